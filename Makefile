@@ -18,12 +18,14 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # The sample contains deliberately broken files, so ingest exits 3 ("some inputs failed"); any other
-# non-zero exit fails the demo.
+# non-zero exit fails the demo. Its 8 s video clips are shorter than the dataset's 25–50 s: --no-clip-limits.
 demo: install
 	rm -rf $(DEMO)
 	$(BIN)/piv3etl sample $(DEMO)/capture --scenes 6 --seed 0
-	$(BIN)/piv3etl ingest $(DEMO)/capture --store $(DEMO)/store --workers 2 || test $$? -eq 3
+	$(BIN)/piv3etl ingest $(DEMO)/capture --store $(DEMO)/store --workers 2 --no-clip-limits || test $$? -eq 3
 	$(BIN)/piv3etl verify $(DEMO)/store
+	$(BIN)/piv3etl export $(DEMO)/store $(DEMO)/piv3cams --layout piv3cams
+	$(BIN)/piv3etl sql $(DEMO)/store "SELECT scene, camera, round(offset_frames, 2) AS offset_frames, method, round(confidence, 2) AS confidence, status, grid_frames FROM alignment ORDER BY scene, camera"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT camera, count(*) AS images, count(*) FILTER (WHERE len(flags) > 0) AS flagged, array_to_string(list_sort(list_distinct(flatten(list(flags)))), ', ') AS flags_seen FROM images GROUP BY camera ORDER BY camera"
 
 test: install
@@ -31,6 +33,8 @@ test: install
 
 bench: install
 	$(BIN)/python bench/raw_ingest.py
+	$(BIN)/python bench/video_ingest.py --repeat 3
+	$(BIN)/python bench/stereo.py
 
 clean:
 	rm -rf $(DEMO) .pytest_cache .hypothesis

@@ -1,11 +1,11 @@
 """Video ingest throughput on one 1080p H.264 clip, in one run:
 
-    python bench/video_ingest.py [--seconds 10]
+    python bench/video_ingest.py [--seconds 10] [--codecs zstd,jpegxl,jpegxl-lossless] [--repeat 3]
 
 - ours: ``piv3etl.pipeline.run_serial`` on a folder holding only the clip (decode → shard-aligned Zarr frames,
-  timestamps, timing flags, manifests), in a subprocess so its peak RSS can be read;
+  timestamps, timing flags, ego-motion for alignment, manifests), in a subprocess so its peak RSS can be read;
 - (a) bare ffmpeg decode to rawvideo → /dev/null;
-- (b) bare decode piped into a bare Zarr write with the same chunks, shards and codec, no overlap;
+- (b) bare decode piped into a bare Zarr write with the same chunks, shards and codec, no overlap (per codec);
 - (c) the original workflow: ffmpeg → one PNG per frame.
 
 Goals from the issue: ours ≥ 1.0× (b), ≥ 3× (c); peak RSS for a 4× longer clip within 10 % of the short one.
@@ -25,24 +25,32 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+ENV = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}
 
 OURS = r"""
 import json, resource, sys, time
+from piv3etl.config import IngestConfig
 from piv3etl.pipeline import run_serial
+cfg = IngestConfig.from_dict(json.loads(sys.argv[3]))
 t = time.perf_counter()
-summary = run_serial(sys.argv[1], sys.argv[2])
+summary = run_serial(sys.argv[1], sys.argv[2], cfg)
 print(json.dumps({"seconds": time.perf_counter() - t, "frames": summary["counts"]["frames_written"],
                   "rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
 BARE_ZARR = r"""
 import subprocess, sys, time, numpy as np, zarr
-from zarr.codecs import BloscCodec
 from piv3etl.config import IngestConfig
 from piv3etl.decode.video import ffmpeg_exe
-path, out, w, h = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
-cfg = IngestConfig()
+from piv3etl.store.zarr_store import array_codecs, chunk_layout
+path, out, w, h, config = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+cfg = IngestConfig.from_dict(__import__("json").loads(config))
+# the same chunks, shards and codec as ours (taken from our config helpers), written by zarr alone
 per_shard = cfg.video.frames_per_shard(w * h * 3)
+chunks, shards = chunk_layout((h, w, 3), cfg.store)
+if cfg.store.rgb_codec == "jpegxl":
+    chunks, shards = (h, w, 3), None
+codecs = array_codecs(np.uint8, (h, w, 3), cfg.store)
 t = time.perf_counter()
 proc = subprocess.Popen([ffmpeg_exe(), "-v", "error", "-i", path, "-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"],
                         stdout=subprocess.PIPE)
@@ -59,9 +67,8 @@ while True:
         break
     block = np.stack(frames)
     if z is None:
-        z = zarr.create_array(store=out, shape=block.shape, dtype=np.uint8, chunks=(1, 512, 512, 3),
-                              shards=(per_shard, -(-h // 512) * 512, -(-w // 512) * 512, 3), fill_value=0,
-                              compressors=BloscCodec(cname="zstd", clevel=1, shuffle="noshuffle", typesize=1))
+        z = zarr.create_array(store=out, shape=block.shape, dtype=np.uint8, chunks=(1, *chunks),
+                              shards=(per_shard, *(shards or (h, w, 3))), fill_value=0, **codecs.kwargs)
     else:
         z.resize((n + len(block), h, w, 3))
     z[n:n + len(block)] = block
@@ -87,7 +94,7 @@ def timed(args: list[str]) -> float:
     return time.perf_counter() - t
 
 
-def ours(clip: Path, work: Path) -> dict:
+def ours(clip: Path, work: Path, config: dict) -> dict:
     inputs, store = work / "in", work / "store"
     shutil.rmtree(inputs, ignore_errors=True)
     shutil.rmtree(store, ignore_errors=True)
@@ -97,16 +104,33 @@ def ours(clip: Path, work: Path) -> dict:
         os.link(clip, inputs / "Canon_01.MOV")
     except OSError:
         shutil.copy(clip, inputs / "Canon_01.MOV")
-    res = subprocess.run([sys.executable, "-c", OURS, str(inputs), str(store)], capture_output=True, text=True,
-                         check=True, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
+    res = subprocess.run([sys.executable, "-c", OURS, str(inputs), str(store), json.dumps(config)],
+                         capture_output=True, text=True, check=True, env=ENV)
     info = json.loads(res.stdout.strip().splitlines()[-1])
     info["stored_bytes"] = sum(p.stat().st_size for p in (store / "data.zarr" / "videos").rglob("*") if p.is_file())
     return info
 
 
+def bare_zarr(clip: Path, out: Path, config: dict) -> float:
+    shutil.rmtree(out, ignore_errors=True)
+    res = subprocess.run([sys.executable, "-c", BARE_ZARR, str(clip), str(out), "1920", "1080", json.dumps(config)],
+                         capture_output=True, text=True, check=True, env=ENV)
+    return float(res.stdout.strip().splitlines()[-1])
+
+
+CODECS = {
+    "zstd": ("lossless default: Zstandard level 1", {}),
+    "jpegxl": ("visually lossless: JPEG-XL distance 1", {"store": {"rgb_codec": "jpegxl"}}),
+    "jpegxl-lossless": ("lossless JPEG-XL, effort 1", {"store": {"rgb_codec": "jpegxl", "jpegxl_distance": 0.0,
+                                                                 "jpegxl_effort": 1}}),
+}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--codecs", default="zstd,jpegxl", help="comma-separated: zstd, jpegxl, jpegxl-lossless")
+    ap.add_argument("--repeat", type=int, default=1, help="best of N runs of (b) and ours (this VM is noisy)")
     ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "piv3etl-bench-video")
     args = ap.parse_args()
     from piv3etl.decode.video import ffmpeg_exe
@@ -118,31 +142,32 @@ def main() -> None:
             make_clip(clip, seconds)
     ff = ffmpeg_exe()
     bare_decode = timed([ff, "-v", "error", "-i", str(short), "-f", "rawvideo", "-pix_fmt", "rgb24", "-y", "/dev/null"])
-    zarr_out = args.workdir / "bare.zarr"
-    shutil.rmtree(zarr_out, ignore_errors=True)
-    res = subprocess.run([sys.executable, "-c", BARE_ZARR, str(short), str(zarr_out), "1920", "1080"],
-                         capture_output=True, text=True, check=True, env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"})
-    bare_zarr = float(res.stdout.strip().splitlines()[-1])
     png_dir = args.workdir / "png"
     shutil.rmtree(png_dir, ignore_errors=True)
     png_dir.mkdir()
     png = timed([ff, "-v", "error", "-i", str(short), str(png_dir / "%06d.png")])
-    mine = ours(short, args.workdir / "ours-short")
-    mine_long = ours(long, args.workdir / "ours-long")
-    frames = mine["frames"]
     png_bytes = sum(p.stat().st_size for p in png_dir.iterdir())
-    print(f"{frames} frames of 1920×1080 H.264 ({short.stat().st_size / frames / 1024:.0f} KiB/frame in the source)")
-    print(f"{'path':44s} {'seconds':>8s} {'fps':>7s} {'ours is':>9s}")
-    for name, sec in (("(a) bare ffmpeg decode → /dev/null", bare_decode), ("(b) bare decode + bare Zarr write", bare_zarr),
-                      ("(c) ffmpeg → one PNG per frame", png), ("ours (run_serial: decode+store+manifests)", mine["seconds"])):
-        print(f"{name:44s} {sec:8.2f} {frames / sec:7.1f} {sec / mine['seconds']:8.2f}×")
-    print(f"ours vs (b): {bare_zarr / mine['seconds']:.2f}× (goal ≥ 1.0)   ours vs (c): {png / mine['seconds']:.2f}× "
-          f"(goal ≥ 3)")
-    print(f"peak RSS: {mine['rss_mib']:.0f} MiB for {frames} frames, {mine_long['rss_mib']:.0f} MiB for "
-          f"{mine_long['frames']} frames ({mine_long['rss_mib'] / mine['rss_mib'] - 1:+.1%}; goal within 10 %)")
-    print(f"bytes per frame: source {short.stat().st_size / frames / 1024:.0f} KiB, ours (zstd-1, lossless) "
-          f"{mine['stored_bytes'] / frames / 1024:.0f} KiB, PNG {png_bytes / frames / 1024:.0f} KiB, "
-          f"raw {1920 * 1080 * 3 / 1024:.0f} KiB")
+    n_png = len(list(png_dir.iterdir()))
+    print(f"{n_png} frames of 1920×1080 H.264 ({short.stat().st_size / n_png / 1024:.0f} KiB/frame in the source); "
+          f"raw RGB {1920 * 1080 * 3 / 1024:.0f} KiB/frame, PNG export {png_bytes / n_png / 1024:.0f} KiB/frame")
+    print(f"(a) bare ffmpeg decode → /dev/null: {bare_decode:.2f} s ({n_png / bare_decode:.0f} fps); "
+          f"(c) ffmpeg → one PNG per frame: {png:.2f} s ({n_png / png:.1f} fps)")
+    for name in args.codecs.split(","):
+        label, config = CODECS[name]
+        b = min(bare_zarr(short, args.workdir / f"bare-{name}.zarr", config) for _ in range(args.repeat))
+        mine = min((ours(short, args.workdir / f"ours-{name}", config) for _ in range(args.repeat)),
+                   key=lambda r: r["seconds"])
+        mine_long = ours(long, args.workdir / f"ours-{name}-long", config)
+        frames, sec = mine["frames"], mine["seconds"]
+        print(f"\n[{label}]")
+        print(f"  (b) bare decode + bare Zarr write, same chunks/codec: {b:.2f} s ({frames / b:.1f} fps)")
+        print(f"  ours (run_serial: decode+store+timestamps+motion+manifests): {sec:.2f} s ({frames / sec:.1f} fps)")
+        print(f"  ours vs (b): {b / sec:.2f}× (goal ≥ 1.0)   ours vs (c) PNG export: {png / sec:.2f}× (goal ≥ 3)")
+        print(f"  peak RSS: {mine['rss_mib']:.0f} MiB for {frames} frames, {mine_long['rss_mib']:.0f} MiB for "
+              f"{mine_long['frames']} frames ({mine_long['rss_mib'] / mine['rss_mib'] - 1:+.1%}; goal within 10 %)")
+        print(f"  stored: {mine['stored_bytes'] / frames / 1024:.0f} KiB/frame "
+              f"({mine['stored_bytes'] / png_bytes:.2f}× the PNG export, "
+              f"{mine['stored_bytes'] / short.stat().st_size:.1f}× the source video)")
 
 
 if __name__ == "__main__":

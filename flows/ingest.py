@@ -1,4 +1,4 @@
-"""The ingest flow: plan → one task per scene×camera group on Dask → commit.
+"""The ingest flow: plan → one task per scene×camera group on Dask → one alignment task per video set → commit.
 
 All real work is in ``piv3etl.pipeline``; this module only schedules it. Caching is ours (content-hash cache keys
 in the manifests), so Prefect's own input hashing is switched off (``NO_CACHE``): big inputs are never hashed twice.
@@ -24,7 +24,8 @@ from prefect_dask import DaskTaskRunner
 
 from flows._server import prefect_api
 from piv3etl.config import IngestConfig
-from piv3etl.pipeline import RunPlan, finish_run, group_failure_rows, ingest_group, plan_run, prepare_store
+from piv3etl.pipeline import (RunPlan, align_scene, finish_run, group_failure_rows, ingest_group, plan_run,
+                              prepare_store)
 from piv3etl.records import Group, new_run_id
 from piv3etl.store.lock import StoreLock
 from piv3etl.store.manifest import PENDING
@@ -59,10 +60,18 @@ def ingest_group_task(group: dict[str, Any], input_root: str, store: str, config
     return ingest_group(Group.from_dict(group), input_root, store, IngestConfig.from_dict(config), run_id)
 
 
+@task(name="align-set", retries=2, retry_delay_seconds=5, cache_policy=NO_CACHE, retry_condition_fn=retry_on_io,
+      task_run_name="align-{job[scene]}")
+def align_set_task(job: dict[str, Any], input_root: str, store: str, config: dict[str, Any],
+                   run_id: str) -> dict[str, Any]:
+    return align_scene(job, input_root, store, IngestConfig.from_dict(config), run_id)
+
+
 @task(name="commit", retries=2, retry_delay_seconds=2, cache_policy=NO_CACHE, retry_condition_fn=retry_on_io)
 def commit_task(plan: RunPlan, counts: list[dict[str, int]], workers: int | None, dask_address: str | None,
-                failed: list[dict[str, Any]]) -> dict[str, Any]:
-    return finish_run(plan, counts, workers=workers, dask_address=dask_address, extra_failures=failed)
+                failed: list[dict[str, Any]], aligned: list[dict[str, Any]]) -> dict[str, Any]:
+    return finish_run(plan, counts, workers=workers, dask_address=dask_address, extra_failures=failed,
+                      align_counts=aligned)
 
 
 def _summary_markdown(summary: dict[str, Any]) -> str:
@@ -96,7 +105,16 @@ def ingest_flow(input_root: str, store: str, config: dict[str, Any] | None = Non
             except Exception as exc:  # a bad group must not stop the run: record it, carry on
                 logger.error("group %s failed: %s: %s", futures[future].name, type(exc).__name__, exc)
                 failed.extend(group_failure_rows(futures[future], exc, run_id))
-        summary = commit_task(plan, counts, workers, dask_address, failed)
+        # After every group: a set's alignment reads the frames rows of all its videos.
+        jobs = {align_set_task.submit(job, plan.input_root, plan.store_root, config, run_id): job
+                for job in plan.align_jobs}
+        aligned = []
+        for future in as_completed(list(jobs)):
+            try:
+                aligned.append(future.result())
+            except Exception as exc:  # the set stays unaligned (its frames are committed); the next run retries
+                logger.error("alignment of set %s failed: %s: %s", jobs[future]["scene"], type(exc).__name__, exc)
+        summary = commit_task(plan, counts, workers, dask_address, failed, aligned)
     create_markdown_artifact(markdown=_summary_markdown(summary), key="ingest-summary",
                              description=f"piv3etl ingest {run_id}")
     return summary

@@ -1,4 +1,4 @@
-"""Command line: ``piv3etl sample | ingest | serve | verify | status | sql``.
+"""Command line: ``piv3etl sample | ingest | serve | export | calib | verify | status | sql``.
 
 Exit codes: 0 success; 1 a store, config or internal error (message, no traceback); 2 usage error; 3 ingest finished
 but some inputs failed (see the ``failures`` table); 4 the store is locked by another run.
@@ -109,6 +109,15 @@ def ingest(
                                                help="JSON file with config overrides (see README)."),
     linear16: bool = typer.Option(False, "--linear16", help="Also store linear 16-bit RGB of every raw."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Retry inputs that failed before."),
+    offsets: list[str] = typer.Option([], "--offset", metavar="SET:CAMERA=SECONDS",
+                                      help="Hand-set start offset of a camera in a video set, e.g. "
+                                           "set01:p20=0.233 (t_reference = t_camera + offset); repeatable."),
+    max_side: Optional[int] = typer.Option(None, "--max-side", min=16,
+                                           help="Downscale video frames so the long side is at most N px."),
+    scale: Optional[float] = typer.Option(None, "--scale", min=0.01, max=1.0,
+                                          help="Downscale video frames by this factor (recorded per video)."),
+    no_clip_limits: bool = typer.Option(False, "--no-clip-limits",
+                                        help="Align clips of any length (default: 25–50 s, as the dataset)."),
     wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
 ) -> None:
@@ -127,6 +136,15 @@ def ingest(
             overrides.setdefault("raw", {})["linear16"] = True
         if retry_failed:
             overrides["retry_failed"] = True
+        if max_side is not None:
+            overrides.setdefault("video", {})["max_side"] = max_side
+        if scale is not None:
+            overrides.setdefault("video", {})["scale"] = scale
+        if no_clip_limits:
+            overrides.setdefault("align", {}).update(min_clip_s=None, max_clip_s=None)
+        for spec in offsets:
+            scene, camera, seconds = _parse_offset(spec)
+            overrides.setdefault("align", {}).setdefault("offsets", {}).setdefault(scene, {})[camera] = seconds
         config = IngestConfig.from_dict(overrides)
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
@@ -151,7 +169,8 @@ def ingest(
         stop.set()
         watcher.join()
     out.print(_summary_table(summary))
-    if summary["status"] != "completed":
+    _print_alignment_warnings(store, run_id)
+    if summary["status"] == "completed_with_failures":
         from piv3etl.store.query import connect
 
         rows = connect(store).execute(
@@ -165,6 +184,28 @@ def ingest(
             console.print(f"{earlier} input(s) failed in earlier runs and still do (not retried without "
                           f"--retry-failed); list them with: piv3etl sql {store} 'SELECT * FROM failures'")
         raise typer.Exit(EXIT_FAILED_INPUTS)
+
+
+def _parse_offset(spec: str) -> tuple[str, str, float]:
+    try:
+        where, seconds = spec.split("=", 1)
+        scene, camera = where.rsplit(":", 1)
+        return scene, camera, float(seconds)
+    except ValueError:
+        raise ValueError(f"--offset {spec!r}: write SET:CAMERA=SECONDS, e.g. set01:p20=0.233") from None
+
+
+def _print_alignment_warnings(store: Path, run_id: str) -> None:
+    from piv3etl.store.query import connect
+
+    rows = connect(store).execute(
+        "SELECT scene, camera, status, message FROM alignment WHERE run_id = ? AND status <> 'ok' "
+        "ORDER BY scene, camera", [run_id]).fetchall()
+    for scene, camera, status, message in rows:
+        console.print(f"[yellow]not aligned[/] {escape(scene)}/{camera} ({status}): {escape(message or '')}")
+    if rows:
+        console.print("these videos keep their frames but get no aligned_index; fix with --offset SET:CAMERA=S "
+                      "or the align section of --config")
 
 
 @app.command()
@@ -187,6 +228,34 @@ def serve(
 
 
 @app.command()
+def calib(
+    path: Path = typer.Argument(..., exists=True, dir_okay=False, help="SN<serial>.conf or calib.txt."),
+    width: Optional[int] = typer.Option(None, "--width", help="Only the resolution of images this wide per eye."),
+) -> None:
+    """Print a ZED calibration as JSON: per resolution fx fy cx cy k1 k2 p1 p2 k3 (left, right), baseline_mm,
+    translation and stereo rotation, and the rectified focal length and baseline."""
+    from piv3etl.decode.zed_calib import read_calibration, resolution_for
+    from piv3etl.derive.stereo import rectification
+
+    try:
+        calibs = read_calibration(path)
+        if width is not None:
+            name = resolution_for(width)
+            if name not in calibs:
+                _fail(f"{path}: no calibration for {name} ({width} px per eye); it has {', '.join(calibs)}")
+            calibs = {name: calibs[name]}
+    except Piv3Error as exc:
+        _fail(str(exc))
+    doc = {}
+    for name, c in calibs.items():
+        rect = rectification(c)
+        doc[name] = {**c.to_dict(), "translation_mm": c.T.tolist(),
+                     "rectified": {"focal_px": rect.focal_px, "baseline_mm": rect.baseline_mm,
+                                   "cx": float(rect.P1[0, 2]), "cy": float(rect.P1[1, 2])}}
+    out.print_json(json.dumps(doc))
+
+
+@app.command()
 def verify(
     store: Path = typer.Argument(..., help="Store to check."),
     quick: bool = typer.Option(False, "--quick", help="Skip content checksums (shape/dtype/schema only)."),
@@ -206,6 +275,45 @@ def verify(
     else:
         out.print(f"store has {len(report.problems)} problem(s) ({checked})")
         raise typer.Exit(1)
+
+
+@app.command()
+def export(
+    store: Path = typer.Argument(..., help="Store to export."),
+    out_dir: Path = typer.Argument(..., help="Folder to write the layout into (created if missing)."),
+    layout: str = typer.Option("piv3cams", "--layout", help="Target layout (piv3cams: the original dataset's)."),
+    sets: list[str] = typer.Option([], "--set", help="Only this video set (repeatable)."),
+    images: str = typer.Option("srgb", "--images", help="IMAGE_DATA JPEGs from our sRGB development (srgb) or "
+                                                        "the camera's own JPEG (camera-jpeg)."),
+    jpeg_quality: int = typer.Option(95, "--jpeg-quality", min=1, max=100),
+    png_compression: int = typer.Option(1, "--png-compression", min=0, max=9,
+                                        help="zlib level of the frame PNGs (lossless at every level)."),
+) -> None:
+    """Write the store in the PIV3CAMS layout: aligned, trimmed video frames as PNG and the photos as JPEG."""
+    from piv3etl.export.piv3cams import IMAGE_SOURCES, export_piv3cams
+
+    if layout != "piv3cams":
+        _fail(f"--layout {layout!r}: only piv3cams is supported", 2)
+    if images not in IMAGE_SOURCES:
+        _fail(f"--images {images!r}: choose {' or '.join(IMAGE_SOURCES)}", 2)
+    try:
+        with console.status("exporting"):
+            report = export_piv3cams(store, out_dir, sets=sets or None, images=images, jpeg_quality=jpeg_quality,
+                                     png_compression=png_compression)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    for where, why in report.skipped_sets.items():
+        console.print(f"[yellow]not exported[/] {escape(where)}: {escape(why)}")
+    for why in report.skipped_images:
+        console.print(f"[yellow]not exported[/] {escape(why)}")
+    table = Table(title=f"export to {report.out}")
+    table.add_column("folder")
+    table.add_column("files", justify="right")
+    for folder, files in sorted(report.written.items()):
+        table.add_row(folder, str(files))
+    out.print(table)
+    if report.skipped_existing:
+        out.print(f"{len(report.skipped_existing)} folder(s)/file(s) already exported, kept")
 
 
 @app.command()

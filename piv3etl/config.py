@@ -77,6 +77,12 @@ class StoreConfig:
     # data in uint16 and hurts 8-bit RGB ("auto" picks per dtype). `python bench/raw_ingest.py --codecs` measures it.
     clevel: int = 1
     shuffle: str = "auto"
+    # 8-bit RGB images and video frames: "blosc" (lossless, the codec above) or "jpegxl" (per-chunk JPEG-XL,
+    # read back by plain zarr through our registered codec). Mosaics and linear16 always stay lossless.
+    rgb_codec: str = "blosc"
+    # JPEG-XL Butteraugli distance: 1.0 visually lossless, 0 lossless; effort 1 (fast) … 9 (small).
+    jpegxl_distance: float = 1.0
+    jpegxl_effort: int = 3
 
     def __post_init__(self) -> None:
         if self.chunk_px < 64 or self.chunk_px % 2:
@@ -87,6 +93,11 @@ class StoreConfig:
             raise ConfigError(f"store.shuffle={self.shuffle!r}: choose auto, bitshuffle, shuffle or noshuffle")
         if not 0 <= self.clevel <= 9:
             raise ConfigError(f"store.clevel={self.clevel}: use 0–9")
+        if self.rgb_codec not in ("blosc", "jpegxl"):
+            raise ConfigError(f"store.rgb_codec={self.rgb_codec!r}: choose blosc or jpegxl")
+        if not 0 <= self.jpegxl_distance <= 25 or not 1 <= self.jpegxl_effort <= 9:
+            raise ConfigError("store.jpegxl_distance must be 0–25 (1 = visually lossless, 0 = lossless) and "
+                              "store.jpegxl_effort 1–9")
 
 
 @dataclass(frozen=True)
@@ -95,6 +106,8 @@ class VideoConfig:
 
     # Downscale so the long side is at most this many pixels (None: native resolution).
     max_side: int | None = None
+    # Resize every frame by this factor (e.g. 0.5: 4K → 1080p); max_side still caps the result.
+    scale: float | None = None
     # Frames per shard: as many as fit in this many MiB (uncompressed), at most ``max_frames_per_shard``.
     shard_mib: int = 64
     max_frames_per_shard: int = 30
@@ -104,11 +117,109 @@ class VideoConfig:
     def __post_init__(self) -> None:
         if self.max_side is not None and self.max_side < 16:
             raise ConfigError(f"video.max_side={self.max_side}: use ≥ 16 or null")
+        if self.scale is not None and not 0.01 <= self.scale <= 1.0:
+            raise ConfigError(f"video.scale={self.scale}: use 0.01–1 (downscaling only) or null")
         if self.shard_mib < 1 or self.max_frames_per_shard < 1:
             raise ConfigError("video.shard_mib and video.max_frames_per_shard must be ≥ 1")
 
     def frames_per_shard(self, frame_bytes: int) -> int:
         return max(1, min(self.max_frames_per_shard, (self.shard_mib << 20) // max(1, frame_bytes)))
+
+
+SGBM_MODES = ("sgbm", "sgbm3way", "hh", "hh4")
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """Semi-global matching and depth range of the ZED stereo pairs (``piv3etl.derive.stereo``)."""
+
+    block_size: int = 5
+    # None: enough disparities for min_depth_mm at the rectified focal length and baseline (multiple of 16).
+    num_disparities: int | None = None
+    max_num_disparities: int = 320
+    # P1/P2 follow OpenCV's advice, 8·3·b² and 32·3·b² (b = block size, 3 channels).
+    p1_factor: int = 8
+    p2_factor: int = 32
+    uniqueness_ratio: int = 10
+    disp12_max_diff: int = 1
+    speckle_window_size: int = 100
+    speckle_range: int = 2
+    # "sgbm" (5 paths) matches bare OpenCV SGBM; "sgbm3way" is ~3× faster and, on the nine Middlebury pairs of
+    # the corpus, better on 7 and up to 12 % worse (bad-2.0) on 2.
+    mode: str = "sgbm"
+    # Depth outside [min, max] is invalid (0): the ZED's own range, 0.5–20 m.
+    min_depth_mm: float = 500.0
+    max_depth_mm: float = 20000.0
+    # Left/right disparities further apart than this (px) → "occluded" (with right_depth = "match").
+    lr_max_diff_px: float = 1.0
+    # Right-view depth: "warp" the left disparity (one SGBM per pair) or "match" with the right view as
+    # reference (a second SGBM: twice the time; also covers what only the right camera sees).
+    right_depth: str = "warp"
+
+    def __post_init__(self) -> None:
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise ConfigError(f"stereo.block_size={self.block_size}: use an odd number ≥ 1")
+        if self.num_disparities is not None and (self.num_disparities < 16 or self.num_disparities % 16):
+            raise ConfigError(f"stereo.num_disparities={self.num_disparities}: use a multiple of 16 or null")
+        if self.right_depth not in ("warp", "match"):
+            raise ConfigError(f"stereo.right_depth={self.right_depth!r}: choose warp or match")
+        if self.mode not in SGBM_MODES:
+            raise ConfigError(f"stereo.mode={self.mode!r}: choose {', '.join(SGBM_MODES)}")
+        if not 0 < self.min_depth_mm < self.max_depth_mm <= 65535:
+            raise ConfigError("stereo: need 0 < min_depth_mm < max_depth_mm ≤ 65535 (uint16 millimetres)")
+
+
+CAMERA_ORDER = ("canon", "p20", "zed", "unknown")
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    """Start alignment and trimming of the videos of one set (``piv3etl.video_align``)."""
+
+    # The first of these cameras present in a set is its reference (offset 0).
+    reference_cameras: tuple[str, ...] = CAMERA_ORDER
+    # Frame rate of the common grid that numbers aligned frames; None: the reference video's own rate.
+    grid_fps: float | None = None
+    # Offsets searched: ±0.75 s covers the rig's ~0.5 s trigger jitter (15 frames) with margin.
+    max_offset_s: float = 0.75
+    # Estimates below this confidence are flagged and not used (motion: peak correlation; audio: peak sharpness).
+    min_confidence: float = 0.5
+    # Audio and motion estimates further apart than this many grid frames → "methods_disagree", not used.
+    max_disagreement_frames: float = 1.5
+    # Clip-length limits of the original dataset: shorter common overlaps are flagged "too_short" and get no
+    # aligned_index; longer ones are trimmed to max_clip_s. None switches a limit off (short samples).
+    min_clip_s: float | None = 25.0
+    max_clip_s: float | None = 50.0
+    # Hand-set offsets, seconds: {"set01": {"p20": 0.233}} (t_reference = t_camera + offset). They replace the
+    # estimate for that camera, as the original workflow's on-screen-timer alignment did.
+    offsets: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.reference_cameras) - set(CAMERA_ORDER))
+        if unknown:
+            raise ConfigError(f"align.reference_cameras: unknown camera(s) {unknown}; use {', '.join(CAMERA_ORDER)}")
+        if self.grid_fps is not None and not 1 <= self.grid_fps <= 1000:
+            raise ConfigError(f"align.grid_fps={self.grid_fps}: use 1–1000 or null")
+        if not 0 < self.max_offset_s <= 30:
+            raise ConfigError(f"align.max_offset_s={self.max_offset_s}: use (0, 30] seconds")
+        if self.min_clip_s is not None and self.max_clip_s is not None and self.min_clip_s > self.max_clip_s:
+            raise ConfigError(f"align.min_clip_s={self.min_clip_s} exceeds align.max_clip_s={self.max_clip_s}")
+        if not isinstance(self.offsets, dict):
+            raise ConfigError("align.offsets must map set → {camera: seconds}")
+        for scene, per_camera in self.offsets.items():
+            if not isinstance(per_camera, dict):
+                raise ConfigError(f"align.offsets[{scene!r}] must map camera → seconds")
+            for camera, value in per_camera.items():
+                if camera not in CAMERA_ORDER or not isinstance(value, (int, float)):
+                    raise ConfigError(f"align.offsets[{scene!r}][{camera!r}]={value!r}: camera must be one of "
+                                      f"{', '.join(CAMERA_ORDER)} and the offset a number of seconds")
+                if abs(value) > 3600:
+                    raise ConfigError(f"align.offsets[{scene!r}][{camera!r}]={value}: more than an hour")
+
+    def with_offset(self, scene: str, camera: str, seconds: float) -> "AlignConfig":
+        offsets = {k: dict(v) for k, v in self.offsets.items()}
+        offsets.setdefault(scene, {})[camera] = float(seconds)
+        return dataclasses.replace(self, offsets=offsets)
 
 
 @dataclass(frozen=True)
@@ -117,6 +228,8 @@ class IngestConfig:
     quality: QualityConfig = field(default_factory=QualityConfig)
     store: StoreConfig = field(default_factory=StoreConfig)
     video: VideoConfig = field(default_factory=VideoConfig)
+    # Not part of the videos' cache keys: changing it re-aligns sets without decoding their videos again.
+    align: AlignConfig = field(default_factory=AlignConfig)
     # EXIF and time.txt disagreeing by more than this → "time_mismatch".
     time_tolerance_s: float = 2.0
     # Re-attempt inputs that failed before with the same content and parameters.
@@ -139,14 +252,15 @@ class IngestConfig:
     def from_dict(cls, data: dict[str, Any] | None) -> "IngestConfig":
         """Build from a (partial) nested dict; unknown keys are an error, not silently ignored."""
         data = dict(data or {})
-        sections = {"raw": RawConfig, "quality": QualityConfig, "store": StoreConfig, "video": VideoConfig}
+        sections = {"raw": RawConfig, "quality": QualityConfig, "store": StoreConfig, "video": VideoConfig,
+                    "align": AlignConfig}
         kwargs: dict[str, Any] = {}
         for name, klass in sections.items():
             if name in data:
                 kwargs[name] = _build(klass, data.pop(name), name)
         for key in list(data):
             if key not in {f.name for f in dataclasses.fields(cls)}:
-                raise ConfigError(f"unknown config key {key!r}; known: raw, quality, store, video, "
+                raise ConfigError(f"unknown config key {key!r}; known: raw, quality, store, video, align, "
                                   "time_tolerance_s, retry_failed")
             kwargs[key] = data.pop(key)
         return cls(**kwargs)

@@ -19,20 +19,24 @@ from pathlib import Path, PurePosixPath
 from typing import Any, Callable
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from piv3etl import PIPELINE_VERSION, __version__
 from piv3etl.config import IngestConfig
 from piv3etl.decode.image import decode_image
 from piv3etl.decode.raw import RawMeta, RawReader
 from piv3etl.decode.timestamps import lookup_time, parse_time_txt
+from piv3etl.decode.video import read_audio
 from piv3etl.derive.quality import FLAG_TIME_MISMATCH, QualityScores, flags_for, score_image
 from piv3etl.discover import InputFile, discover
 from piv3etl.errors import InputError, UnsupportedFormatError
 from piv3etl.hashing import stable_json
 from piv3etl.records import (Group, Unit, array_rows, failure_row, group_attrs, group_path, new_run_id,
-                              unit_key, utcnow)
+                              safe_name, unit_key, utcnow)
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.zarr_store import ArrayInfo, ArrayStore
+from piv3etl.video_align import AUDIO_RATE_HZ, align_set, alignment_key
 from piv3etl.video_ingest import ingest_video
 
 log = logging.getLogger(__name__)
@@ -51,6 +55,8 @@ class RunPlan:
     skipped_failed: int = 0
     started_at: datetime = field(default_factory=utcnow)
     discover_seconds: float = 0.0
+    # Video sets whose alignment is missing or stale: {"scene", "video_keys", "key"}.
+    align_jobs: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _pair_units(files: list[InputFile]) -> list[tuple[InputFile, InputFile | None]]:
@@ -159,12 +165,15 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
     for f in inputs:
         if f.status == "ok" and f.role in ("raw", "jpeg", "png", "video"):
             by_group.setdefault((f.scene, f.camera), []).append(f)
+    videos_by_scene: dict[str, list[str]] = {}
     for (scene, camera), files in sorted(by_group.items()):
         units = []
         stills = [f for f in files if f.role != "video"]
         videos = [(f, None) for f in files if f.role == "video"]
         for primary, companion in _pair_units(stills) + videos:
             key = unit_key(primary, companion, cfg)
+            if primary.role == "video":
+                videos_by_scene.setdefault(scene, []).append(key)
             if key in done:
                 plan.skipped_done += 1
                 continue
@@ -174,6 +183,11 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
             units.append(Unit(primary, companion, key, _time_for(primary, tables)))
         if units:
             plan.groups.append(Group(scene=scene, camera=camera, units=tuple(units)))
+    aligned = set(manifests.read("alignment", columns=["alignment_key"]).column("alignment_key").to_pylist())
+    for scene, keys in sorted(videos_by_scene.items()):
+        key = alignment_key(scene, keys, cfg.align)
+        if key not in aligned:
+            plan.align_jobs.append({"scene": scene, "video_keys": sorted(keys), "key": key})
     return plan
 
 
@@ -321,12 +335,64 @@ def ingest_group(group: Group, input_root: str | Path, store_root: str | Path, c
             "seconds": time.perf_counter() - started}
 
 
+def _rows_for(manifests: Manifests, run_id: str, table: str, keys: set[str]) -> tuple[list[dict], dict[str, str]]:
+    """Rows of ``table`` with ``cache_key`` in ``keys``: this run's pending rows, else committed ones.
+    Also returns cache_key → pending unit for the pending rows."""
+    pending = manifests.read_pending(run_id, table)
+    pending = pending.filter(pc.is_in(pending.column("cache_key"), value_set=pa.array(sorted(keys), pa.string())))
+    units = dict(zip(pending.column("cache_key").to_pylist(), pending.column("_unit").to_pylist()))
+    committed = manifests.read(table)
+    missing = sorted(keys - set(units))
+    committed = committed.filter(pc.is_in(committed.column("cache_key"), value_set=pa.array(missing, pa.string())))
+    return pending.drop_columns(["_unit"]).to_pylist() + committed.to_pylist(), units
+
+
+def align_scene(job: dict[str, Any], input_root: str | Path, store_root: str | Path, cfg: IngestConfig,
+                run_id: str) -> dict[str, Any]:
+    """Align the videos of one set (``plan.align_jobs`` entry) and stage its alignment and frames rows.
+
+    Runs after the set's videos were ingested; their frames rows (pending in this run, or committed before)
+    are rewritten with ``aligned_index`` and replace the earlier ones.
+    """
+    started = time.perf_counter()
+    manifests = Manifests(Path(store_root) / "manifests")
+    keys = set(job["video_keys"])
+    videos, _ = _rows_for(manifests, run_id, "videos", keys)
+    frames_rows, frame_units = _rows_for(manifests, run_id, "frames", keys)
+    counts = {"scene": job["scene"], "videos": len(videos), "ok": 0, "not_ok": 0, "seconds": 0.0}
+    if not videos:  # every video of the set failed to decode: the failures table says why
+        return counts
+    frames: dict[str, list[dict[str, Any]]] = {v["cache_key"]: [] for v in videos}
+    for row in frames_rows:
+        frames[row["cache_key"]].append(row)
+    for rows in frames.values():
+        rows.sort(key=lambda r: r["frame_index"])
+
+    def audio(video: dict[str, Any]) -> np.ndarray:
+        path = Path(input_root) / video["source_path"]
+        if not path.exists():
+            raise InputError(f"{video['source_path']}: source no longer under the input root")
+        return read_audio(path, rate=AUDIO_RATE_HZ)
+
+    rows, new_frames = align_set(job["scene"], videos, frames, cfg.align, job["key"], run_id, audio)
+    supersedes: dict[str, list[str]] = {unit: ["frames"] for unit in sorted(set(frame_units.values()))}
+    manifests.stage_unit(run_id, f"align-{safe_name(job['scene'])}",
+                         {"alignment": rows, "frames": [f for fs in new_frames.values() for f in fs]},
+                         supersedes=supersedes)
+    counts.update(ok=sum(r["status"] == "ok" for r in rows), not_ok=sum(r["status"] != "ok" for r in rows),
+                  seconds=time.perf_counter() - started)
+    return counts
+
+
 def finish_run(plan: RunPlan, group_counts: list[dict[str, int]], *, workers: int | None,
-               dask_address: str | None, extra_failures: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+               dask_address: str | None, extra_failures: list[dict[str, Any]] | None = None,
+               align_counts: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """Commit all rows of the run (pending group rows + inputs + discovery failures + the runs row).
 
-    ``extra_failures`` are rows for groups whose task failed outright (``group_failure_rows``).
+    ``extra_failures`` are rows for groups whose task failed outright (``group_failure_rows``);
+    ``align_counts`` the results of ``align_scene``.
     """
+    align_counts = align_counts or []
     extra_failures = extra_failures or []
     store = ArrayStore(plan.store_root)
     manifests = Manifests(Path(plan.store_root) / "manifests")
@@ -341,12 +407,16 @@ def finish_run(plan: RunPlan, group_counts: list[dict[str, int]], *, workers: in
         "videos_written": sum(c.get("videos", 0) for c in group_counts),
         "frames_written": sum(c.get("frames", 0) for c in group_counts),
         "arrays_written": sum(c["arrays"] for c in group_counts),
+        "sets_aligned": len(align_counts),
+        "videos_not_aligned": sum(c["not_ok"] for c in align_counts),
         "failures_new": failed_now, "failed_inputs_inspect": failed_inputs,
         "skipped_done": plan.skipped_done, "skipped_failed_before": plan.skipped_failed,
         "discover_seconds": round(plan.discover_seconds, 3),
         "group_seconds": round(sum(c.get("seconds", 0.0) for c in group_counts), 3),
     }
     status = "completed_with_failures" if (failed_now or failed_inputs or plan.skipped_failed) else "completed"
+    if status == "completed" and counts["videos_not_aligned"]:
+        status = "completed_with_warnings"
     run_row = {
         "run_id": plan.run_id, "started_at": plan.started_at, "finished_at": finished,
         "code_version": __version__, "pipeline_version": PIPELINE_VERSION, "params": plan.config.to_json(),
@@ -391,7 +461,8 @@ def run_serial(input_root: str | Path, store_root: str | Path, cfg: IngestConfig
         prepare_store(store_root, run_id)
         plan = plan_run(input_root, store_root, cfg, run_id=run_id)
         counts = [ingest_group(g, plan.input_root, plan.store_root, cfg, run_id) for g in plan.groups]
-        return finish_run(plan, counts, workers=1, dask_address=None)
+        aligned = [align_scene(job, plan.input_root, plan.store_root, cfg, run_id) for job in plan.align_jobs]
+        return finish_run(plan, counts, workers=1, dask_address=None, align_counts=aligned)
 
 
 def store_status(store_root: str | Path, input_root: str | Path | None = None,

@@ -9,6 +9,7 @@ from typing import Any
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.video import VideoReader, output_size
+from piv3etl.derive.align import MotionTracker
 from piv3etl.derive.frame_timing import dropped_before, timing_flags
 from piv3etl.errors import InputError
 from piv3etl.records import Group, Unit, array_rows, failure_row, group_attrs, group_path
@@ -23,24 +24,26 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
     p = unit.primary
     rows: dict[str, list[dict[str, Any]]] = {"videos": [], "frames": [], "arrays": [], "failures": []}
     try:
-        reader = VideoReader(str(input_root / p.path), max_side=cfg.video.max_side,
+        reader = VideoReader(str(input_root / p.path), max_side=cfg.video.max_side, scale=cfg.video.scale,
                              stall_timeout_s=cfg.video.stall_timeout_s).__enter__()
     except InputError as exc:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", exc, unit.key, run_id))
         return rows
     info = reader.info
-    width, height = output_size(info, cfg.video.max_side)
-    pts, checksums = [], []
+    width, height = output_size(info, cfg.video.max_side, cfg.video.scale)
+    pts, checksums, shifts = [], [], []
+    tracker = MotionTracker()  # the set alignment's ego-motion cue, computed while the frame is at hand
     staging = store.stage(group_path("videos", unit, group), group_attrs(unit, group, run_id), cfg.store)
     with reader, staging as staged, \
             ThreadPoolExecutor(max_workers=1, thread_name_prefix="piv3etl-writer") as writer:
         stream = staged.stream("frames", (height, width, 3), kind="frames", dims=FRAME_DIMS, writer=writer,
                                frames_per_shard=cfg.video.frames_per_shard(width * height * 3),
                                attributes={"units": "sRGB 8-bit"})
-        for frame in reader.frames():
+        for frame in reader.frames(buffer=stream.slot):  # decoded straight into the shard buffer
             stream.append(frame.image)
             pts.append(frame.pts_s)
             checksums.append(frame.checksum)
+            shifts.append(tracker.update(frame.pts_s, frame.image))
         if stream.count == 0:
             error = reader.error or InputError(f"{p.path}: no frames decoded")
             rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", error, unit.key, run_id))
@@ -58,13 +61,15 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
         "source_width": info.width, "source_height": info.height, "rotation": info.rotation, "fps": info.fps,
         "duration_s": info.duration_s, "frame_count": len(pts), "has_audio": info.has_audio,
         "audio_codec": info.audio_codec, "audio_rate": info.audio_rate, "array": array.path,
-        "max_side": cfg.video.max_side, "decode_error": str(reader.error) if reader.error else None,
+        "max_side": cfg.video.max_side, "scale": cfg.video.scale, "decode_error": str(reader.error) if reader.error else None,
         "decoder_warnings": list(reader.warnings), "cache_key": unit.key, "run_id": run_id,
     })
+    # aligned_index is filled in by the set's alignment (piv3etl.video_align), which rewrites these rows.
     rows["frames"] = [
-        {**common, "frame_index": i, "pts_s": t, "array": array.path, "array_index": i, "flags": f,
-         "dropped_before": d, "checksum": c, "cache_key": unit.key, "run_id": run_id}
-        for i, (t, f, d, c) in enumerate(zip(pts, flags, lost, checksums))
+        {**common, "frame_index": i, "pts_s": t, "array": array.path, "array_index": i, "aligned_index": None,
+         "flags": f, "dropped_before": d, "checksum": c, "motion_x": m[0] if m else None,
+         "motion_y": m[1] if m else None, "cache_key": unit.key, "run_id": run_id}
+        for i, (t, f, d, c, m) in enumerate(zip(pts, flags, lost, checksums, shifts))
     ]
     rows["arrays"] = array_rows([array], unit, run_id)
     return rows

@@ -8,7 +8,8 @@ from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
 
 
-def assert_store_matches_truth(store, truth: dict) -> None:
+def assert_store_matches_truth(store, truth: dict, *, aligned: bool = False) -> None:
+    """``aligned``: the run had the clip limits off, so every sample set must be aligned exactly."""
     m = Manifests(store / "manifests")
     images = {r["source_path"]: r for r in m.read("images").to_pylist()}
     expected = {i["source_path"]: i for i in truth["images"]}
@@ -36,6 +37,14 @@ def assert_store_matches_truth(store, truth: dict) -> None:
     videos = {r["source_path"]: r for r in m.read("videos").to_pylist()}
     expected_videos = {p: (s["frames"][cam], s["set"]) for s in truth.get("videos", []) for cam, p in s["paths"].items()}
     assert {p: (v["frame_count"], v["scene"]) for p, v in videos.items()} == expected_videos
+    alignment = {(r["scene"], r["camera"]): r for r in m.read("alignment").to_pylist()}
+    for video_set in truth.get("videos", []):
+        for cam, k in video_set["offset_frames"].items():
+            row = alignment[(video_set["set"], cam)]
+            if aligned:
+                assert row["status"] == "ok" and round(row["offset_frames"]) == k, row
+            else:  # the dataset's 25–50 s limits: the 8 s sample is flagged, not numbered
+                assert row["status"] == "too_short", row
     report = verify_store(store)
     assert report.ok, report.problems
     assert report.checked["checksums"] == report.checked["arrays"] > 0

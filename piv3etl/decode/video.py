@@ -15,7 +15,7 @@ import subprocess
 import threading
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -118,12 +118,15 @@ def _last_line(text: str) -> str:
     return lines[-1][:200] if lines else "no output"
 
 
-def output_size(info: VideoInfo, max_side: int | None) -> tuple[int, int]:
-    """(width, height) of decoded frames: the displayed size, downscaled to ``max_side`` (kept even)."""
+def output_size(info: VideoInfo, max_side: int | None, scale: float | None = None) -> tuple[int, int]:
+    """(width, height) of decoded frames: the displayed size, times ``scale`` and/or downscaled so the long side
+    is at most ``max_side`` (both kept even when they change)."""
     w, h = info.width, info.height
-    if max_side and max(w, h) > max_side:
-        scale = max_side / max(w, h)
-        w, h = max(2, round(w * scale / 2) * 2), max(2, round(h * scale / 2) * 2)
+    factor = scale if scale and scale != 1.0 else 1.0
+    if max_side and max(w, h) * factor > max_side:
+        factor = max_side / max(w, h)
+    if factor != 1.0:
+        w, h = max(2, round(w * factor / 2) * 2), max(2, round(h * factor / 2) * 2)
     return w, h
 
 
@@ -145,6 +148,7 @@ class VideoReader:
 
     path: str
     max_side: int | None = None
+    scale: float | None = None
     stall_timeout_s: float = 60.0
     info: VideoInfo | None = None
     warnings: list[str] = field(default_factory=list)
@@ -169,8 +173,12 @@ class VideoReader:
                 if stream:
                     stream.close()
 
-    def frames(self, *, strict: bool = False) -> Iterator[Frame]:
-        width, height = output_size(self.info, self.max_side)
+    def frames(self, *, strict: bool = False,
+               buffer: Callable[[], np.ndarray] | None = None) -> Iterator[Frame]:
+        """Decoded frames in order. ``buffer`` returns a writable (H, W, 3) uint8 array to decode the next frame
+        into (e.g. the next slot of a shard being filled; a frame's image is valid until the next is asked for);
+        without it, every frame gets a new array."""
+        width, height = output_size(self.info, self.max_side, self.scale)
         vf = "showinfo" + (f",scale={width}:{height}:flags=area" if (width, height) != (self.info.width,
                                                                                    self.info.height) else "")
         args = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "info", "-i", self.path, "-map", "0:v:0",
@@ -208,8 +216,10 @@ class VideoReader:
         index = 0
         try:
             while True:
-                data = _read_exact(self._proc.stdout, frame_bytes)
-                if len(data) < frame_bytes:
+                image = buffer() if buffer is not None else np.empty((height, width, 3), np.uint8)
+                if image.shape != (height, width, 3) or not image.flags.c_contiguous:
+                    raise ValueError(f"frame buffer is {image.shape}, expected a C-contiguous {(height, width, 3)}")
+                if _read_into(self._proc.stdout, memoryview(image).cast("B")) < frame_bytes:
                     break
                 watchdog.cancel()
                 watchdog = threading.Timer(self.stall_timeout_s, self._proc.kill)
@@ -220,7 +230,6 @@ class VideoReader:
                     if not stamps:
                         raise CorruptInputError(f"{self.path}: frame {index} arrived without a timestamp")
                     n, pts, checksum = stamps.popleft()
-                image = np.frombuffer(data, np.uint8).reshape(height, width, 3)
                 yield Frame(index=index, pts_s=pts, checksum=checksum, image=image)
                 index += 1
             returncode = self._proc.wait(timeout=self.stall_timeout_s)
@@ -242,15 +251,15 @@ class VideoReader:
             raise self.error
 
 
-def _read_exact(stream, n: int) -> bytes:
-    chunks, got = [], 0
+def _read_into(stream, view: memoryview) -> int:
+    """Fill ``view`` from an unbuffered pipe (no intermediate bytes objects); returns the bytes read."""
+    got, n = 0, len(view)
     while got < n:
-        block = stream.read(n - got)
-        if not block:
+        k = stream.readinto(view[got:])
+        if not k:
             break
-        chunks.append(block)
-        got += len(block)
-    return b"".join(chunks)
+        got += k
+    return got
 
 
 def count_frames(path: str | os.PathLike, *, timeout_s: float = 300.0) -> int:

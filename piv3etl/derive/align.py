@@ -16,7 +16,7 @@ Both return a sub-sample estimate (parabolic peak interpolation) and a confidenc
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import cv2
 import numpy as np
@@ -45,27 +45,57 @@ class Offset:
     method: str
 
 
+class MotionTracker:
+    """Global shift between consecutive frames, one frame at a time (so ingest can compute it while it stores).
+
+    ``update`` returns (dx, dy) in frame widths/heights from the previous frame to this one, or None for the
+    first frame and for frames whose stamp does not advance.
+    """
+
+    def __init__(self, analysis_width: int = 160):
+        self.analysis_width = analysis_width
+        self._window = None
+        self._prev: np.ndarray | None = None
+        self._prev_t: float | None = None
+
+    def update(self, t: float, image: np.ndarray) -> tuple[float, float] | None:
+        h, w = image.shape[:2]
+        size = (self.analysis_width, max(8, round(h * self.analysis_width / w)))
+        step = max(1, w // (4 * self.analysis_width))  # cheap pre-decimation; the area filter still averages 4×4
+        grey = cv2.cvtColor(cv2.resize(image[::step, ::step], size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
+        grey = grey.astype(np.float32)
+        if self._window is None or self._window.shape[::-1] != size:
+            self._window = cv2.createHanningWindow(size, cv2.CV_32F)
+        shift = None
+        if self._prev is not None and self._prev.shape == grey.shape and t > self._prev_t:
+            (dx, dy), _ = cv2.phaseCorrelate(self._prev, grey, self._window)
+            shift = (dx / size[0], dy / size[1])
+        self._prev, self._prev_t = grey, t
+        return shift
+
+
+def signal_from_shifts(pts_s: Sequence[float], shifts: Sequence[tuple[float, float] | None]) -> MotionSignal:
+    """A ``MotionSignal`` from per-frame stamps and shifts (as stored in the ``frames`` table)."""
+    times, vel = [], []
+    prev_t = None
+    for t, shift in zip(pts_s, shifts):
+        if shift is not None and prev_t is not None and t > prev_t and None not in shift:
+            times.append((t + prev_t) / 2)
+            vel.append((shift[0] / (t - prev_t), shift[1] / (t - prev_t)))
+        prev_t = t
+    if len(times) < 8:
+        raise AlignmentError(f"too few frames with motion for motion alignment ({len(times)})")
+    return MotionSignal(np.asarray(times), np.asarray(vel))
+
+
 def motion_signal(frames: Iterable[tuple[float, np.ndarray]], *, analysis_width: int = 160) -> MotionSignal:
     """``frames``: (pts_s, (H, W, 3) uint8) in order. Frames are reduced to ``analysis_width`` wide grey images."""
-    window = None
-    prev = prev_t = None
-    times, vel = [], []
+    tracker = MotionTracker(analysis_width)
+    pts, shifts = [], []
     for t, image in frames:
-        h, w = image.shape[:2]
-        size = (analysis_width, max(8, round(h * analysis_width / w)))
-        grey = cv2.cvtColor(cv2.resize(image, size, interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
-        grey = grey.astype(np.float32)
-        if window is None:
-            window = cv2.createHanningWindow(size, cv2.CV_32F)
-        if prev is not None and t > prev_t:
-            (dx, dy), _ = cv2.phaseCorrelate(prev, grey, window)
-            dt = t - prev_t
-            times.append((t + prev_t) / 2)
-            vel.append((dx / size[0] / dt, dy / size[1] / dt))
-        prev, prev_t = grey, t
-    if len(times) < 8:
-        raise AlignmentError(f"too few frames for motion alignment ({len(times) + 1})")
-    return MotionSignal(np.asarray(times), np.asarray(vel))
+        shifts.append(tracker.update(t, image))
+        pts.append(t)
+    return signal_from_shifts(pts, shifts)
 
 
 def _resample(signal: MotionSignal, t0: float, t1: float) -> np.ndarray:

@@ -16,6 +16,7 @@ every row they see points at arrays that were committed before it.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -24,11 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from piv3etl.errors import SchemaError, StoreError
 from piv3etl.store.durable import fsync_dir, fsync_tree
-from piv3etl.store.schema import TABLES, arrow_schema, empty_table, to_table
+from piv3etl.store.schema import TABLES, arrow_schema, empty_table, replace_key, to_table
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +38,8 @@ PENDING = "_pending"
 ROW_GROUP_ROWS = 65_536
 # Tables are committed one file at a time, referenced tables first (images rows point at arrays rows), and the
 # runs row last: it marks the run complete. A crash between two files leaves a consistent prefix.
-COMMIT_ORDER = ("arrays", "images", "videos", "frames", "inputs", "failures", "runs")
+COMMIT_ORDER = ("arrays", "images", "videos", "frames", "alignment", "inputs", "failures", "runs")
+SUPERSEDES = "_supersedes.json"
 assert sorted(COMMIT_ORDER) == sorted(TABLES)
 
 
@@ -72,13 +75,24 @@ class Manifests:
         if not files:
             empty = empty_table(table)
             return empty.select(columns) if columns else empty
-        parts = [pq.read_table(f, columns=columns, schema=schema) for f in files]
-        return pa.concat_tables(parts)
+        key = replace_key(table)
+        wanted = None if columns is None else list(dict.fromkeys([*columns, *(key or ())]))
+        parts = [pq.read_table(f, columns=wanted, schema=schema) for f in files]
+        combined = pa.concat_tables(parts)
+        if key and len(parts) > 1:
+            combined = newest_rows(combined, key)
+        return combined.select(columns) if columns else combined
 
     # -- write path ---------------------------------------------------------------------------------------------
 
-    def stage_unit(self, run_id: str, unit: str, rows: dict[str, list[dict[str, Any]]]) -> None:
-        """Record the rows of one finished unit of work (all tables at once, atomically)."""
+    def stage_unit(self, run_id: str, unit: str, rows: dict[str, list[dict[str, Any]]], *,
+                   supersedes: dict[str, list[str]] | None = None) -> None:
+        """Record the rows of one finished unit of work (all tables at once, atomically).
+
+        ``supersedes`` maps other pending units of the run to tables of theirs this unit replaces (the set
+        alignment rewrites its videos' frames rows); replaced rows are dropped at commit. One rename makes the
+        new rows and the replacement visible together, so a crash never leaves both or neither.
+        """
         tables = {name: to_table(name, r) for name, r in rows.items() if r}
         final = self.dir / PENDING / run_id / unit
         if final.exists():
@@ -87,6 +101,8 @@ class Manifests:
         tmp.mkdir(parents=True)
         for name, table in tables.items():
             pq.write_table(table, tmp / f"{name}.parquet", compression="zstd")
+        if supersedes:
+            (tmp / SUPERSEDES).write_text(json.dumps(supersedes, sort_keys=True))
         (tmp / "_complete").touch()
         fsync_tree(tmp)
         os.rename(tmp, final)
@@ -108,13 +124,14 @@ class Manifests:
         Returns rows committed per table. Safe to call again after a crash at any point.
         """
         units = self.pending_units(run_id)
+        replaced = self._superseded(units)
         counts: dict[str, int] = {}
         for table in COMMIT_ORDER:
             target = self.table_dir(table) / f"part-{run_id}.parquet"
             if target.exists():
                 continue  # committed before a crash interrupted the clean-up
             pieces = [pq.read_table(u / f"{table}.parquet", schema=arrow_schema(table))
-                      for u in units if (u / f"{table}.parquet").exists()]
+                      for u in units if (u / f"{table}.parquet").exists() and (u.name, table) not in replaced]
             if extra and extra.get(table):
                 pieces.append(to_table(table, extra[table]))
             if not pieces:
@@ -124,6 +141,29 @@ class Manifests:
             counts[table] = combined.num_rows
         shutil.rmtree(self.dir / PENDING / run_id, ignore_errors=True)
         return counts
+
+    @staticmethod
+    def _superseded(units: list[Path]) -> set[tuple[str, str]]:
+        out = set()
+        for u in units:
+            if (u / SUPERSEDES).exists():
+                for unit, tables in json.loads((u / SUPERSEDES).read_text()).items():
+                    out.update((unit, t) for t in tables)
+        return out
+
+    def read_pending(self, run_id: str, table: str) -> pa.Table:
+        """Rows of ``table`` staged so far by ``run_id`` (not yet visible to readers), with a ``_unit`` column."""
+        pieces = []
+        units = self.pending_units(run_id)
+        replaced = self._superseded(units)
+        for u in units:
+            if (u / f"{table}.parquet").exists() and (u.name, table) not in replaced:
+                t = pq.read_table(u / f"{table}.parquet", schema=arrow_schema(table))
+                pieces.append(t.append_column("_unit", pa.array([u.name] * t.num_rows, pa.string())))
+        if not pieces:
+            empty = empty_table(table)
+            return empty.append_column("_unit", pa.array([], pa.string()))
+        return pa.concat_tables(pieces)
 
     def recover(self, current_run: str) -> list[str]:
         """Commit what runs that died left pending (their arrays were committed first). Call under the lock."""
@@ -144,6 +184,14 @@ class Manifests:
                 tmp.unlink(missing_ok=True)
             removed += 1
         return removed
+
+
+def newest_rows(table: pa.Table, key: tuple[str, ...]) -> pa.Table:
+    """Keep, per ``key``, the row of the newest run (rows are in run order: part files sort by run id)."""
+    indexed = table.append_column("_row", pa.array(range(table.num_rows), pa.int64()))
+    last = indexed.group_by(list(key), use_threads=False).aggregate([("_row", "max")]).column("_row_max")
+    keep = pc.is_in(indexed.column("_row"), value_set=last)
+    return table.filter(keep)
 
 
 def require_store(root: str | os.PathLike) -> Path:

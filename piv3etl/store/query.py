@@ -8,7 +8,7 @@ from pathlib import Path
 import duckdb
 
 from piv3etl.store.manifest import Manifests, require_store
-from piv3etl.store.schema import TABLES, empty_table
+from piv3etl.store.schema import TABLES, empty_table, replace_key
 
 
 def connect(store: str | os.PathLike) -> duckdb.DuckDBPyConnection:
@@ -20,7 +20,14 @@ def connect(store: str | os.PathLike) -> duckdb.DuckDBPyConnection:
         files = [str(p) for p in manifests.part_files(table)]
         if files:
             listed = ", ".join("'" + f.replace("'", "''") + "'" for f in files)  # DDL takes no parameters
-            con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet([{listed}], union_by_name = true)")
+            source = f"read_parquet([{listed}], union_by_name = true, filename = '_part')"
+            key = replace_key(table)
+            if key:  # rewritten rows: the newest run's row per key (part files are named by run id)
+                keys = ", ".join(key)
+                con.execute(f"CREATE VIEW {table} AS SELECT * EXCLUDE (_part) FROM {source} "
+                            f"QUALIFY row_number() OVER (PARTITION BY {keys} ORDER BY _part DESC) = 1")
+            else:
+                con.execute(f"CREATE VIEW {table} AS SELECT * EXCLUDE (_part) FROM {source}")
         else:
             con.register(f"_{table}_empty", empty_table(table))
             con.execute(f"CREATE VIEW {table} AS SELECT * FROM _{table}_empty")

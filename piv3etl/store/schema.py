@@ -13,7 +13,7 @@ import pyarrow as pa
 
 from piv3etl.errors import SchemaError
 
-TABLES = ("inputs", "images", "videos", "frames", "arrays", "failures", "runs")
+TABLES = ("inputs", "images", "videos", "frames", "alignment", "arrays", "failures", "runs")
 MANIFEST_VERSION = 1
 
 
@@ -23,6 +23,12 @@ def json_schema(table: str, version: int = MANIFEST_VERSION) -> dict[str, Any]:
         raise SchemaError(f"unknown manifest table {table!r}; tables are {', '.join(TABLES)}")
     text = resources.files("piv3etl.schemas.manifest").joinpath(f"{table}.v{version}.json").read_text()
     return json.loads(text)
+
+
+def replace_key(table: str) -> tuple[str, ...] | None:
+    """Columns identifying a row that later runs may rewrite (``x-replace-key``); the newest run's row wins."""
+    key = json_schema(table).get("x-replace-key")
+    return tuple(key) if key else None
 
 
 @functools.cache

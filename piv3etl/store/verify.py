@@ -17,7 +17,7 @@ from piv3etl.errors import StoreError
 from piv3etl.hashing import sha256_array
 from piv3etl.store.manifest import PENDING, Manifests
 from piv3etl.store.schema import MANIFEST_VERSION, TABLES, layout_schema
-from piv3etl.store.zarr_store import ArrayStore
+from piv3etl.store.zarr_store import ArrayStore, stored_sha256
 
 IMAGE_ARRAY_COLUMNS = ("array", "mosaic_array", "linear16_array", "companion_array")
 
@@ -88,7 +88,12 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
                 continue
             if checksums:
                 report.checked["checksums"] += 1
-                if sha256_array(np.asarray(arr[...])) != row["sha256"]:
+                if row.get("checksum_of") == "stored_bytes":  # lossy codec: decode everything, hash the files
+                    np.asarray(arr[...])
+                    actual = stored_sha256(store.data / path)
+                else:
+                    actual = sha256_array(np.asarray(arr[...]))
+                if actual != row["sha256"]:
                     report.problems.append(f"{path}: content checksum differs from the manifest (corrupted data)")
         except Exception as exc:  # a damaged chunk can fail in any codec; report it, check the rest
             report.problems.append(f"{path}: unreadable ({type(exc).__name__}: {exc})")
@@ -118,6 +123,7 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
         if array["shape"][0] != row["frame_count"] or frames_per_video[row["array"]] != row["frame_count"]:
             report.problems.append(f"videos: {row['source_path']} says {row['frame_count']} frames; the array has "
                                    f"{array['shape'][0]}, the frames table {frames_per_video[row['array']]}")
+    _check_alignment(manifests, report)
     inputs = manifests.read("inputs", columns=["path", "sha256"]).to_pylist()
     for key, n in Counter((r["path"], r["sha256"]) for r in inputs).items():
         if n > 1:
@@ -132,6 +138,23 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
     if (root / PENDING).exists():
         report.warnings.append("stray pending directory at the store root")
     return report
+
+
+def _check_alignment(manifests: Manifests, report: VerifyReport) -> None:
+    """Alignment rows name stored videos; aligned_index stays on its set's grid, once per grid point."""
+    video_keys = set(manifests.read("videos", columns=["cache_key"]).column("cache_key").to_pylist())
+    grid = {}
+    for row in manifests.read("alignment").to_pylist():
+        report.checked["alignment"] += 1
+        if row["cache_key"] not in video_keys:
+            report.problems.append(f"alignment: {row['scene']}/{row['source_path']} names no stored video")
+        grid[row["cache_key"]] = row["grid_frames"] if row["status"] == "ok" else 0
+    frames = manifests.read("frames", columns=["cache_key", "aligned_index"]).to_pylist()
+    seen = Counter((f["cache_key"], f["aligned_index"]) for f in frames if f["aligned_index"] is not None)
+    for (key, index), n in seen.items():
+        if n > 1 or not 0 <= index < grid.get(key, 0):
+            report.problems.append(f"frames: video {key[:12]}… aligned_index {index} is off its grid "
+                                   f"({grid.get(key, 0)} points) or used {n} times")
 
 
 def _consolidated_paths(store: ArrayStore) -> set[str] | None:

@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 import zarr
-from zarr.codecs import BloscCodec
+from zarr.codecs import BloscCodec, ZstdCodec
 from zarr.storage import LocalStore
 
 from piv3etl import __version__
@@ -66,28 +66,84 @@ class ArrayInfo:
     sha256: str
     nbytes: int
     stored_bytes: int
+    lossy: bool = False
+    # "values": sha256 of the array values (C order); "stored_bytes": of its stored files in key order — for
+    # lossy arrays, whose values differ from what was written by design.
+    checksum_of: str = "values"
+
+
+def tile_size(n: int, target: int) -> int:
+    """The largest (even, for even ``n``) divisor of ``n`` in [target/2, target]: tiles then cover the image
+    exactly — no padded edge chunks to compress and store (a 1080-row frame in 512-row chunks pads 42 %).
+    Without such a divisor, ``target`` (the edge chunks are padded)."""
+    if n <= target:
+        return n
+    for d in range(target, target // 2 - 1, -1):
+        if n % d == 0 and (n % 2 or d % 2 == 0):
+            return d
+    return target
 
 
 def chunk_layout(shape: tuple[int, ...], cfg: StoreConfig) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
-    """Chunks of ``chunk_px`` square over the two image axes (trailing channel axis whole); one shard per image.
-
-    Shards must be whole multiples of the chunk, so the shard is the image rounded up to chunk multiples.
+    """Chunks of at most ``chunk_px`` square over the two image axes (``tile_size``; trailing channel axis
+    whole); one shard per image. Shards must be whole multiples of the chunk, so a shard is the image rounded up to
+    chunk multiples (exactly the image when the tiles divide it).
     """
     if len(shape) < 2:
         raise ValueError(f"image arrays have at least 2 dimensions, got shape {shape}")
     c = cfg.chunk_px
-    chunks = (min(c, shape[0]), min(c, shape[1]), *shape[2:])
+    chunks = (tile_size(shape[0], c), tile_size(shape[1], c), *shape[2:])
     if not cfg.shard_images or (shape[0] <= c and shape[1] <= c):
         return chunks, None
     shards = (math.ceil(shape[0] / chunks[0]) * chunks[0], math.ceil(shape[1] / chunks[1]) * chunks[1], *shape[2:])
     return chunks, shards
 
 
-def _codec(dtype: np.dtype, cfg: StoreConfig) -> BloscCodec:
+@dataclass(frozen=True)
+class Codecs:
+    """The codec chain of one array: what ``zarr.create_array`` takes, and how the manifest describes it."""
+
+    serializer: Any
+    compressors: Any
+    lossy: bool
+
+    @property
+    def kwargs(self) -> dict[str, Any]:
+        return {"serializer": self.serializer, "compressors": self.compressors}
+
+    def describe(self) -> str:
+        parts = [c.to_dict() for c in (self.serializer, self.compressors) if c not in (None, "auto")]
+        return json.dumps(parts, sort_keys=True)
+
+
+def array_codecs(dtype: np.dtype, shape: tuple[int, ...], cfg: StoreConfig) -> Codecs:
+    """8-bit RGB images and frames use ``cfg.rgb_codec``; everything else (mosaics, linear16) lossless Blosc."""
+    dtype = np.dtype(dtype)
+    if cfg.rgb_codec == "jpegxl" and dtype == np.uint8 and len(shape) >= 3 and shape[-1] == 3:
+        from piv3etl.store.codecs import JpegXLCodec
+
+        codec = JpegXLCodec(distance=cfg.jpegxl_distance, effort=cfg.jpegxl_effort)
+        return Codecs(codec, None, lossy=not codec.lossless)
     shuffle = cfg.shuffle
     if shuffle == "auto":
         shuffle = "bitshuffle" if dtype.itemsize > 1 else "noshuffle"
-    return BloscCodec(cname=cfg.codec, clevel=cfg.clevel, shuffle=shuffle, typesize=dtype.itemsize)
+    if cfg.codec == "zstd" and shuffle == "noshuffle":
+        # Nothing to shuffle: plain Zstandard, whose window spans the whole chunk, is ~30 % smaller than Blosc's
+        # blocked zstd on 8-bit frames, at less CPU (bench/video_ingest.py --codecs).
+        return Codecs("auto", ZstdCodec(level=cfg.clevel), lossy=False)
+    return Codecs("auto", BloscCodec(cname=cfg.codec, clevel=cfg.clevel, shuffle=shuffle, typesize=dtype.itemsize),
+                  lossy=False)
+
+
+def stored_sha256(path: Path) -> str:
+    """sha256 over an array's stored files (relative name and bytes, in sorted order)."""
+    h = hashlib.sha256()
+    for f in sorted(p for p in path.rglob("*") if p.is_file() and p.name != "zarr.json"):
+        h.update(f.relative_to(path).as_posix().encode() + b"\0")
+        with open(f, "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 22), b""):
+                h.update(block)
+    return h.hexdigest()
 
 
 def _dir_bytes(path: Path) -> int:
@@ -119,18 +175,19 @@ class StagedGroup:
         if len(dims) != data.ndim:
             raise ValueError(f"{name}: {len(dims)} dimension names for a {data.ndim}-d array")
         chunks, shards = chunk_layout(data.shape, self._cfg)
-        codec = _codec(data.dtype, self._cfg)
+        codecs = array_codecs(data.dtype, data.shape, self._cfg)
         arr = zarr.create_array(
             store=self._local, name=name, shape=data.shape, dtype=data.dtype, chunks=chunks, shards=shards,
-            compressors=codec, fill_value=0, dimension_names=dims,
+            **codecs.kwargs, fill_value=0, dimension_names=dims,
             attributes={"kind": kind, **(attributes or {})},
         )
         arr[...] = data
         info = ArrayInfo(
             path=f"{self.final_path}/{name}", kind=kind, dtype=str(data.dtype), shape=list(data.shape),
-            chunks=list(chunks), shards=list(shards) if shards else None,
-            codec=json.dumps(codec.to_dict()["configuration"], sort_keys=True),
-            sha256=sha256_array(data), nbytes=int(data.nbytes), stored_bytes=_dir_bytes(self._dir / name),
+            chunks=list(chunks), shards=list(shards) if shards else None, codec=codecs.describe(),
+            sha256=stored_sha256(self._dir / name) if codecs.lossy else sha256_array(data),
+            nbytes=int(data.nbytes), stored_bytes=_dir_bytes(self._dir / name), lossy=codecs.lossy,
+            checksum_of="stored_bytes" if codecs.lossy else "values",
         )
         self._record(name, info)
         return info
@@ -178,9 +235,11 @@ class StagedGroup:
 class FrameStream:
     """Appends (H, W, C) uint8 frames to a (T, H, W, C) array inside a staged group.
 
-    Frames are buffered into whole shards of ``frames_per_shard`` and each shard is written exactly once, by one
-    call (several writers into one shard corrupt it silently). With a ``writer`` pool the write overlaps the
-    caller's decoding; at most one shard is in flight, so memory stays at two shards whatever the length.
+    Frames are collected into whole shards of ``frames_per_shard`` and each shard is written exactly once, by one
+    call (several writers into one shard corrupt it silently). With a ``writer`` pool the write (compression and
+    file writes) overlaps the caller's decoding; at most one shard is in flight. Two preallocated shard
+    buffers alternate, and ``slot()`` lets a decoder write a frame straight into its place: no per-frame copies,
+    and memory stays at two shards whatever the length.
     """
 
     def __init__(self, staged: StagedGroup, name: str, frame_shape: tuple[int, ...], *, kind: str,
@@ -192,45 +251,57 @@ class FrameStream:
         self.frame_shape, self.dims = tuple(frame_shape), dims
         self.frames_per_shard = max(1, frames_per_shard)
         spatial_chunks, spatial_shards = chunk_layout(self.frame_shape, staged._cfg)
+        if staged._cfg.rgb_codec == "jpegxl":
+            spatial_chunks = self.frame_shape  # one image per chunk: the codec sees whole frames
+            spatial_shards = None
         self.chunks = (1, *spatial_chunks)
         self.shards = (self.frames_per_shard, *(spatial_shards or self.frame_shape))
-        self._codec = _codec(np.dtype(np.uint8), staged._cfg)
+        self._codecs = array_codecs(np.dtype(np.uint8), self.frame_shape, staged._cfg)
         self._attributes = {"kind": kind, **(attributes or {})}
         self._array: zarr.Array | None = None
-        self._buffer: list[np.ndarray] = []
+        self._buffers = [np.empty((self.frames_per_shard, *self.frame_shape), np.uint8)]
+        self._fill = 0  # frames in the current buffer
         self._count = 0
-        self._hash = hashlib.sha256()
         self._writer = writer
         self._in_flight: Future | None = None
+
+    def slot(self) -> np.ndarray:
+        """The place of the next frame (write it, then ``append(slot)``); valid until the next ``slot()``."""
+        return self._buffers[0][self._fill]
 
     def append(self, frame: np.ndarray) -> None:
         if frame.shape != self.frame_shape or frame.dtype != np.uint8:
             raise ValueError(f"{self.name}: frame {self._count} is {frame.dtype}{frame.shape}, "
                              f"expected uint8{self.frame_shape}")
-        self._hash.update(np.ascontiguousarray(frame).data)
-        self._buffer.append(frame)
+        target = self._buffers[0][self._fill]
+        if not np.shares_memory(frame, target):
+            target[...] = frame
+        self._fill += 1
         self._count += 1
-        if len(self._buffer) == self.frames_per_shard:
+        if self._fill == self.frames_per_shard:
             self._flush()
 
     def _flush(self) -> None:
-        if not self._buffer:
+        if not self._fill:
             return
-        block, start = np.stack(self._buffer), self._count - len(self._buffer)
-        self._buffer = []
+        block, start = self._buffers[0][: self._fill], self._count - self._fill
         if self._in_flight is not None:
-            self._in_flight.result()
+            self._in_flight.result()  # the other buffer is free again
         if self._writer is None:
             self._write(block, start)
         else:
             self._in_flight = self._writer.submit(self._write, block, start)
+            if len(self._buffers) == 1:
+                self._buffers.append(np.empty_like(self._buffers[0]))
+        self._buffers.reverse()
+        self._fill = 0
 
     def _write(self, block: np.ndarray, start: int) -> None:
         end = start + block.shape[0]
         if self._array is None:
             self._array = zarr.create_array(
                 store=self._staged._local, name=self.name, shape=(end, *self.frame_shape), dtype=np.uint8,
-                chunks=self.chunks, shards=self.shards, compressors=self._codec, fill_value=0,
+                chunks=self.chunks, shards=self.shards, **self._codecs.kwargs, fill_value=0,
                 dimension_names=self.dims, attributes=self._attributes)
         else:
             self._array.resize((end, *self.frame_shape))
@@ -246,9 +317,10 @@ class FrameStream:
         info = ArrayInfo(
             path=f"{self._staged.final_path}/{self.name}", kind=self.kind, dtype="uint8",
             shape=[self._count, *self.frame_shape], chunks=list(self.chunks), shards=list(self.shards),
-            codec=json.dumps(self._codec.to_dict()["configuration"], sort_keys=True), sha256=self._hash.hexdigest(),
+            codec=self._codecs.describe(), sha256=stored_sha256(self._staged._dir / self.name),
             nbytes=self._count * int(np.prod(self.frame_shape)),
-            stored_bytes=_dir_bytes(self._staged._dir / self.name))
+            stored_bytes=_dir_bytes(self._staged._dir / self.name), lossy=self._codecs.lossy,
+            checksum_of="stored_bytes")
         self._staged._record(self.name, info)
         return info
 

@@ -51,20 +51,26 @@ def _store_fingerprint(store):
 def test_flow_on_local_cluster_matches_truth_and_reports_to_the_server(prefect_api_url, sample_copy, tmp_path):
     from flows.ingest import run_ingest
 
+    from piv3etl.config import IngestConfig
+
     capture, truth = sample_copy
     store = tmp_path / "store"
-    summary = run_ingest(capture, store, workers=2)
+    config = IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}})
+    summary = run_ingest(capture, store, workers=2, config=config)
     assert summary["counts"]["groups"] == truth["counts"]["images"] + truth["counts"]["videos"]
-    assert_store_matches_truth(store, truth)
+    assert summary["counts"]["sets_aligned"] == len(truth["videos"])
+    assert_store_matches_truth(store, truth, aligned=True)
 
     def completed():
         flows, tasks = _flow_runs_and_tasks()
         ours = [f for f in flows if f.parameters.get("run_id") == summary["run_id"]]
-        groups = [t for t in tasks if ours and t.flow_run_id == ours[0].id and t.name.startswith("ingest-")
-                  and t.state and t.state.is_completed()]
-        return ours and ours[0].state.is_completed() and len(groups) == summary["counts"]["groups"]
+        mine = [t for t in tasks if ours and t.flow_run_id == ours[0].id and t.state and t.state.is_completed()]
+        groups = [t for t in mine if t.name.startswith("ingest-")]
+        sets = [t for t in mine if t.name.startswith("align-")]
+        return (ours and ours[0].state.is_completed() and len(groups) == summary["counts"]["groups"]
+                and len(sets) == len(truth["videos"]))
 
-    assert _poll(completed), "flow run and one completed task per scene×camera group visible on the server"
+    assert _poll(completed), "flow run, one task per scene×camera group and one per video set on the server"
 
 
 @pytest.fixture(scope="module")

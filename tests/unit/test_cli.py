@@ -32,3 +32,37 @@ def test_sql_and_verify(sample_capture, tmp_path):
     assert res.exit_code == 0 and "store OK" in res.output
     res = runner.invoke(app, ["verify", str(tmp_path / "missing")])
     assert res.exit_code == 1
+
+
+def test_offset_option_is_checked_and_recorded(tmp_path):
+    res = runner.invoke(app, ["ingest", str(tmp_path), "--store", str(tmp_path / "s"), "--offset", "set01-p20"])
+    assert res.exit_code == 2 and "SET:CAMERA=SECONDS" in res.output
+    res = runner.invoke(app, ["ingest", str(tmp_path), "--store", str(tmp_path / "s"), "--offset", "set01:gopro=1"])
+    assert res.exit_code == 2 and "gopro" in res.output
+
+
+def test_export_command(sample_capture, tmp_path):
+    from piv3etl.config import IngestConfig
+
+    capture, truth = sample_capture
+    store = tmp_path / "store"
+    run_serial(capture, store, IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    res = runner.invoke(app, ["export", str(store), str(tmp_path / "out"), "--layout", "piv3cams"])
+    assert res.exit_code == 0, res.output
+    assert "VIDEO_DATA/Frames/set01/canon_frames" in res.output and "IMAGE_DATA/Compressed/Canon" in res.output
+    assert len(list((tmp_path / "out/VIDEO_DATA/Frames/set01/p20_frames").glob("*.png"))) > 200
+    res = runner.invoke(app, ["export", str(store), str(tmp_path / "out"), "--layout", "kitti"])
+    assert res.exit_code == 2 and "only piv3cams" in res.output
+
+
+def test_calib_command(tmp_path):
+    from tests.unit.test_zed_calib import CONF
+
+    (tmp_path / "SN1.conf").write_text(CONF)
+    res = runner.invoke(app, ["calib", str(tmp_path / "SN1.conf")])
+    assert res.exit_code == 0
+    doc = json.loads(res.output)
+    assert doc["HD"]["left"]["fx"] == 700.1 and doc["HD"]["baseline_mm"] == 119.9
+    assert abs(doc["HD"]["rectified"]["baseline_mm"] - 119.9) < 1e-6
+    res = runner.invoke(app, ["calib", str(tmp_path / "SN1.conf"), "--width", "1920"])
+    assert res.exit_code == 1 and "calibration for FHD" in " ".join(res.output.split())

@@ -65,3 +65,41 @@ def test_rows_are_checked_against_the_json_schema(tmp_path, bad, match):
 def test_empty_table_has_schema(tmp_path):
     t = Manifests(tmp_path).read("images")
     assert t.num_rows == 0 and "cache_key" in t.schema.names
+
+
+def frame(index, run, aligned=None, key="k1"):
+    return {"scene": "set01", "camera": "canon", "source_path": "Canon_01.MOV", "frame_index": index,
+            "pts_s": index / 30, "array": "videos/set01/canon/x/frames", "array_index": index,
+            "aligned_index": aligned, "flags": [], "dropped_before": 0, "checksum": "0", "motion_x": None,
+            "motion_y": None, "cache_key": key, "run_id": run}
+
+
+def test_a_superseding_unit_replaces_rows_of_another_at_commit(tmp_path):
+    m = Manifests(tmp_path)
+    m.stage_unit("r1", "videos-canon", {"frames": [frame(0, "r1"), frame(1, "r1")],
+                                         "failures": [failure("keep")]})
+    assert m.read_pending("r1", "frames").column("_unit").to_pylist() == ["videos-canon"] * 2
+    m.stage_unit("r1", "align-set01", {"frames": [frame(0, "r1", 0), frame(1, "r1", 1)]},
+                 supersedes={"videos-canon": ["frames"]})
+    pending = m.read_pending("r1", "frames")
+    assert pending.column("aligned_index").to_pylist() == [0, 1], "pending readers see the replacement too"
+    m.commit_pending("r1")
+    assert m.read("frames").column("aligned_index").to_pylist() == [0, 1]
+    assert m.read("failures").column("path").to_pylist() == ["keep"], "only the named table is replaced"
+
+
+def test_rows_rewritten_by_a_later_run_replace_older_ones_on_read(tmp_path):
+    from piv3etl.store.query import connect
+    from piv3etl.store.zarr_store import ArrayStore
+
+    ArrayStore.open(tmp_path)
+    m = Manifests(tmp_path / "manifests")
+    m.stage_unit("20260101T000000Z-a", "u", {"frames": [frame(0, "a"), frame(1, "a"), frame(0, "a", key="k2")]})
+    m.commit_pending("20260101T000000Z-a")
+    m.stage_unit("20260102T000000Z-b", "u", {"frames": [frame(1, "b", 7)]})
+    m.commit_pending("20260102T000000Z-b")
+    rows = sorted((r["cache_key"], r["frame_index"], r["aligned_index"]) for r in m.read("frames").to_pylist())
+    assert rows == [("k1", 0, None), ("k1", 1, 7), ("k2", 0, None)]
+    assert m.read("frames", columns=["aligned_index"]).column_names == ["aligned_index"]
+    con = connect(tmp_path)
+    assert sorted(con.execute("SELECT cache_key, frame_index, aligned_index FROM frames").fetchall()) == rows

@@ -41,3 +41,28 @@ def test_sample_video_set(sample_capture, tmp_path):
     heard = gcc_phat(canon_audio, p20_audio, rate)
     assert abs(heard.offset_s - video_set["offset_s"]["p20"]) < 0.002, (heard, video_set["offset_s"])
     assert np.isfinite(heard.confidence) and heard.confidence > 0.5
+
+
+def test_sample_set_is_aligned_by_the_ingest(sample_capture, tmp_path):
+    """The store's own alignment table: audio (sample-exact) and motion agree with the ground truth."""
+    from piv3etl.config import IngestConfig
+
+    capture, truth = sample_capture
+    (video_set,) = truth["videos"]
+    store = tmp_path / "store"
+    run_serial(capture, store, IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    rows = {r["camera"]: r for r in Manifests(store / "manifests").read("alignment").to_pylist()}
+    assert rows["canon"]["method"] == "reference" and rows["canon"]["reference_path"] == video_set["paths"]["canon"]
+    p20 = rows["p20"]
+    assert (p20["status"], p20["method"]) == ("ok", "audio+motion")
+    assert abs(p20["audio_offset_s"] - video_set["offset_s"]["p20"]) < 0.001
+    assert abs(p20["motion_offset_s"] - video_set["offset_s"]["p20"]) * video_set["fps"]["canon"] <= 1.0
+    assert round(p20["offset_frames"]) == video_set["offset_frames"]["p20"]
+
+    # With the dataset's 25–50 s limits, the 8 s sample is flagged too short, kept, and gets no aligned_index.
+    limited = tmp_path / "limited"
+    summary = run_serial(capture, limited)
+    rows = Manifests(limited / "manifests").read("alignment").to_pylist()
+    assert {r["status"] for r in rows} == {"too_short"} and summary["counts"]["videos_not_aligned"] == 2
+    frames = Manifests(limited / "manifests").read("frames").to_pylist()
+    assert len(frames) == sum(video_set["frames"].values()) and all(f["aligned_index"] is None for f in frames)

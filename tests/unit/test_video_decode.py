@@ -93,3 +93,19 @@ def test_audio_only_and_empty_files(tmp_path):
 def test_count_frames_agrees_with_the_stream(tmp_path):
     path = encode(distinct_frames(17), tmp_path / "c.mp4")
     assert count_frames(path) == len(decode_all(path)[1]) == 17
+
+
+def test_output_size_scale_and_max_side():
+    from piv3etl.decode.video import VideoInfo, output_size
+
+    import dataclasses
+
+    info = VideoInfo(codec="hevc", width=3840, height=2160, coded_width=3840, coded_height=2160, rotation=0.0,
+                     fps=29.76, duration_s=1.0, has_audio=False, audio_codec=None, audio_rate=None, video_streams=1)
+    assert output_size(info, None) == (3840, 2160)
+    assert output_size(info, None, 0.5) == (1920, 1080)
+    assert output_size(info, 1280, 0.5) == (1280, 720), "max_side caps the scaled size"
+    assert output_size(info, 4000, None) == (3840, 2160), "never upscaled"
+    odd = dataclasses.replace(info, width=1001, height=563)
+    assert output_size(odd, None, 0.5) == (500, 282), "kept even"
+    assert output_size(odd, None) == (1001, 563), "odd sizes are kept when nothing is resized"

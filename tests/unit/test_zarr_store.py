@@ -7,17 +7,24 @@ import zarr
 from piv3etl.config import StoreConfig
 from piv3etl.errors import StoreLayoutError
 from piv3etl.hashing import sha256_array
-from piv3etl.store.zarr_store import ArrayStore, chunk_layout
+from piv3etl.store.zarr_store import ArrayStore, chunk_layout, stored_sha256
 
 CFG = StoreConfig()
 
 
 def test_chunk_layout_small_and_large():
     assert chunk_layout((300, 400, 3), CFG) == ((300, 400, 3), None)
+    # Tiles that divide the image exactly (no padded edge chunks): Canon 5D IV, P20, 1080p, 4K.
     chunks, shards = chunk_layout((4480, 6720, 3), CFG)
-    assert chunks == (512, 512, 3) and shards == (4608, 6656 + 512, 3)
+    assert chunks == (448, 480, 3) and shards == (4480, 6720, 3)
+    assert chunk_layout((3840, 5120, 3), CFG) == ((480, 512, 3), (3840, 5120, 3))
+    assert chunk_layout((1080, 1920, 3), CFG)[0] == (360, 480, 3)
+    assert chunk_layout((2160, 3840, 3), CFG)[0] == (432, 480, 3)
     chunks, shards = chunk_layout((448, 1000), CFG)
-    assert chunks == (448, 512) and shards == (448, 1024)
+    assert chunks == (448, 500) and shards == (448, 1000)
+    # No divisor in [256, 512] (a prime side): 512 tiles, the shard padded to a multiple.
+    chunks, shards = chunk_layout((1031, 700, 3), CFG)
+    assert chunks == (512, 350, 3) and shards == (1536, 700, 3)
 
 
 def test_staged_group_round_trips_bit_exactly_and_is_invisible_until_commit(tmp_path):
@@ -30,7 +37,7 @@ def test_staged_group_round_trips_bit_exactly_and_is_invisible_until_commit(tmp_
     assert store.is_committed("images/canon/000001/x-0123456789")
     back = store.open_array("images/canon/000001/x-0123456789/mosaic")[...]
     assert np.array_equal(back, data)
-    assert info.sha256 == sha256_array(data) and info.shards == [1536, 1536] and info.stored_bytes > 0
+    assert info.sha256 == sha256_array(data) and info.shards == [1536, 1300] and info.stored_bytes > 0
     assert list(store.staging.iterdir()) == []
 
 
@@ -89,7 +96,9 @@ def test_frame_stream_writes_whole_shards_and_round_trips(tmp_path):
     back = store.open_array("videos/canon/set01/v-0123456789/frames")
     assert back.shape == (23, 70, 90, 3) and back.shards == (10, 70, 90, 3) and back.chunks == (1, 70, 90, 3)
     assert np.array_equal(back[...], frames)
-    assert info.sha256 == sha256_array(frames) and info.shape == [23, 70, 90, 3]
+    # Frames are checksummed over their stored files (hashing every decoded frame would cost ~10 % of ingest).
+    assert info.checksum_of == "stored_bytes" and info.shape == [23, 70, 90, 3]
+    assert info.sha256 == stored_sha256(store.data / "videos/canon/set01/v-0123456789/frames")
     # 3 shard files: 10 + 10 + 3 frames, each written once
     assert len([p for p in (store.data / "videos/canon/set01/v-0123456789/frames").rglob("*") if p.is_file()
                 and p.name != "zarr.json"]) == 3

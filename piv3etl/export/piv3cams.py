@@ -1,0 +1,215 @@
+"""Export a store to the original PIV3CAMS folder layout:
+
+    OUT/VIDEO_DATA/Frames/setNN/{canon_frames,p20_frames,zed_frames/left}/000001.png   aligned and trimmed
+    OUT/IMAGE_DATA/Compressed/{Canon,P20}/Canon_000001.JPG, P20_000001.jpg             one per image
+
+Video frames: for every aligned set (``alignment.status = ok``), grid point ``i`` of the common overlap becomes
+``{i + 1:06d}.png`` in every camera's folder, so all cameras of a set have the same number of files and file ``n``
+of one camera shows the same instant as file ``n`` of another. The frame written is the one with
+``aligned_index = i``, or — at a grid gap (a slower camera, a dropped frame) — the frame nearest in time, and
+``export.json`` records which.
+
+Each frames folder is written under a temporary name and renamed when complete (its ``export.json`` names the
+alignment it shows; a re-aligned set is rewritten), each JPEG likewise: a rerun writes only what is missing.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import cv2
+import numpy as np
+
+from piv3etl.errors import StoreError
+from piv3etl.store.manifest import Manifests, require_store
+from piv3etl.store.zarr_store import ArrayStore
+
+VIDEO_FOLDERS = {"canon": "canon_frames", "p20": "p20_frames", "zed": "zed_frames/left"}
+IMAGE_FOLDERS = {"canon": ("Canon", "Canon", ".JPG"), "p20": ("P20", "P20", ".jpg")}
+IMAGE_SOURCES = ("srgb", "camera-jpeg")
+
+
+@dataclass
+class ExportReport:
+    out: str
+    written: dict[str, int] = field(default_factory=dict)  # folder → files
+    skipped_existing: list[str] = field(default_factory=list)
+    skipped_sets: dict[str, str] = field(default_factory=dict)  # set → why
+    skipped_images: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(vars(self))
+
+
+def _commit_folder(out: Path, rel: str, version: str, fill: Callable[[Path], dict[str, Any]],
+                   report: ExportReport) -> None:
+    """Write folder ``rel`` via a temporary sibling; an existing one of the same ``version`` is kept."""
+    final = out / rel
+    marker = final / "export.json"
+    if marker.exists() and json.loads(marker.read_text()).get("version") == version:
+        report.skipped_existing.append(rel)
+        return
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.name}.{uuid.uuid4().hex}.partial")
+    tmp.mkdir()
+    try:
+        info = fill(tmp)
+        (tmp / "export.json").write_text(json.dumps({**info, "version": version}, indent=1, sort_keys=True) + "\n")
+        if final.exists():  # an older export (the set was re-aligned since): swap, then drop it
+            old = final.with_name(f".{final.name}.{uuid.uuid4().hex}.old")
+            final.rename(old)
+            tmp.rename(final)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    report.written[rel] = info["files"]
+
+
+def _blocks(array, indices: list[int], block: int) -> Iterator[tuple[int, np.ndarray]]:
+    """(index, frame) for ascending ``indices``, reading ``block`` frames (one shard) per request."""
+    cached_start, cached = -1, None
+    for i in indices:
+        start = i - i % block
+        if start != cached_start:
+            cached_start, cached = start, array[start : min(start + block, array.shape[0])]
+        yield i, cached[i - start]
+
+
+def grid_choice(pts_s: np.ndarray, aligned_index: list[int | None], offset_s: float, start_s: float,
+                grid_fps: float, grid_frames: int) -> tuple[np.ndarray, int]:
+    """Frame number (row position) for each grid point, and how many grid points were gap-filled."""
+    chosen = np.full(grid_frames, -1, dtype=np.int64)
+    for row, idx in enumerate(aligned_index):
+        if idx is not None:
+            chosen[idx] = row
+    gaps = np.flatnonzero(chosen < 0)
+    if len(gaps):
+        times = pts_s + offset_s
+        order = np.argsort(times)
+        targets = start_s + gaps / grid_fps
+        pos = np.clip(np.searchsorted(times[order], targets), 1, len(order) - 1)
+        left, right = order[pos - 1], order[pos]
+        chosen[gaps] = np.where(np.abs(times[left] - targets) <= np.abs(times[right] - targets), left, right)
+    return chosen, len(gaps)
+
+
+def _export_video(out: Path, store: ArrayStore, alignment: dict[str, Any], frames: list[dict[str, Any]],
+                  png_compression: int, pool: ThreadPoolExecutor, report: ExportReport) -> None:
+    folder = VIDEO_FOLDERS.get(alignment["camera"])
+    if folder is None:
+        report.skipped_sets[f"{alignment['scene']}/{alignment['camera']}"] = "camera has no PIV3CAMS folder"
+        return
+    frames = sorted(frames, key=lambda f: f["frame_index"])
+    chosen, filled = grid_choice(np.asarray([f["pts_s"] for f in frames]), [f["aligned_index"] for f in frames],
+                                 alignment["offset_s"], alignment["overlap_start_s"], alignment["grid_fps"],
+                                 alignment["grid_frames"])
+    array = store.open_array(frames[0]["array"])
+    block = array.shards[0] if array.shards else array.chunks[0]
+    params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
+
+    def fill(tmp: Path) -> dict[str, Any]:
+        wanted = sorted({frames[r]["array_index"] for r in chosen})
+        by_array_index: dict[int, list[int]] = {}
+        for grid_i, r in enumerate(chosen):
+            by_array_index.setdefault(frames[r]["array_index"], []).append(grid_i)
+        pending = []
+        for array_index, image in _blocks(array, wanted, block):
+            bgr = np.ascontiguousarray(image[..., ::-1])
+            for grid_i in by_array_index[array_index]:
+                pending.append(pool.submit(_write_png, tmp / f"{grid_i + 1:06d}.png", bgr, params))
+            if len(pending) > 64:  # bound memory: wait for the oldest writes
+                for f in pending[:32]:
+                    f.result()
+                pending = pending[32:]
+        for f in pending:
+            f.result()
+        return {"files": int(len(chosen)), "source_path": alignment["source_path"],
+                "source_sha256": alignment["source_sha256"], "offset_s": alignment["offset_s"],
+                "grid_fps": alignment["grid_fps"], "overlap_start_s": alignment["overlap_start_s"],
+                "gap_filled": filled, "frame_index": [int(frames[r]["frame_index"]) for r in chosen]}
+
+    _commit_folder(out, f"VIDEO_DATA/Frames/{alignment['scene']}/{folder}",
+                   f"{alignment['alignment_key']}:{png_compression}", fill, report)
+
+
+def _write_png(path: Path, bgr: np.ndarray, params: list[int]) -> None:
+    if not cv2.imwrite(str(path), bgr, params):
+        raise OSError(f"could not write {path}")
+
+
+def _export_images(out: Path, store: ArrayStore, images: list[dict[str, Any]], source: str, quality: int,
+                   pool: ThreadPoolExecutor, report: ExportReport) -> None:
+    """One JPEG per image, each written to a temporary name and renamed; existing files are kept."""
+    jobs = []
+    for camera, (folder, prefix, ext) in IMAGE_FOLDERS.items():
+        taken: dict[str, str] = {}
+        for r in sorted((r for r in images if r["camera"] == camera), key=lambda r: r["source_path"]):
+            name = (f"{prefix}_{r['pair_index']}" if r["pair_index"] else Path(r["source_path"]).stem) + ext
+            if name in taken:
+                report.skipped_images.append(f"{r['source_path']}: {name} already taken by {taken[name]}")
+                continue
+            taken[name] = r["source_path"]
+            rel = f"IMAGE_DATA/Compressed/{folder}/{name}"
+            if (out / rel).exists():
+                report.skipped_existing.append(rel)
+                continue
+            array = r["companion_array"] if source == "camera-jpeg" and r["companion_array"] else r["array"]
+            jobs.append((rel, array))
+
+    def one(rel: str, array: str) -> None:
+        final = out / rel
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = final.with_name(f".{final.stem}.{uuid.uuid4().hex}.partial{final.suffix}")
+        rgb = store.open_array(array)[...]
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality]):
+            raise OSError(f"could not write {tmp}")
+        tmp.rename(final)
+
+    for (rel, _), done in zip(jobs, pool.map(lambda job: one(*job), jobs)):
+        folder = rel.rsplit("/", 1)[0]
+        report.written[folder] = report.written.get(folder, 0) + 1
+
+
+def export_piv3cams(store_root: str | Path, out: str | Path, *, sets: list[str] | None = None,
+                    images: str = "srgb", jpeg_quality: int = 95, png_compression: int = 1,
+                    threads: int = 2) -> ExportReport:
+    """Write the PIV3CAMS layout of ``store_root`` under ``out`` (see module doc). Returns what was written."""
+    if images not in IMAGE_SOURCES:
+        raise ValueError(f"images={images!r}: choose {' or '.join(IMAGE_SOURCES)}")
+    root = require_store(store_root)
+    manifests = Manifests(root / "manifests")
+    store = ArrayStore(root)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = ExportReport(out=str(out.resolve()))
+    alignment = manifests.read("alignment").to_pylist()
+    frames = manifests.read("frames").to_pylist()
+    by_video: dict[str, list[dict[str, Any]]] = {}
+    for f in frames:
+        by_video.setdefault(f["cache_key"], []).append(f)
+    scenes = sorted({a["scene"] for a in alignment})
+    unknown = sorted(set(sets or ()) - set(scenes))
+    if unknown:
+        raise StoreError(f"no aligned video set(s) {unknown} in {root}; sets: {', '.join(scenes) or 'none'}")
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="piv3etl-export") as pool:
+        for scene in scenes:
+            if sets and scene not in sets:
+                continue
+            rows = [a for a in alignment if a["scene"] == scene]
+            not_ok = [a for a in rows if a["status"] != "ok"]
+            for a in not_ok:
+                report.skipped_sets[f"{scene}/{a['camera']}"] = f"{a['status']}: {a['message']}"
+            for a in rows:
+                if a["status"] == "ok" and a["grid_frames"]:
+                    _export_video(out, store, a, by_video[a["cache_key"]], png_compression, pool, report)
+        _export_images(out, store, manifests.read("images").to_pylist(), images, jpeg_quality, pool, report)
+    return report

@@ -1,0 +1,107 @@
+"""PIV3CAMS export (aligned, trimmed frames as PNG; photos as JPEG) and re-alignment of a set after a changed
+override: only the set is redone, frames rows are replaced (not duplicated), the export follows."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import zarr
+
+from piv3etl.config import IngestConfig
+from piv3etl.errors import StoreError
+from piv3etl.export.piv3cams import export_piv3cams, grid_choice
+from piv3etl.pipeline import run_serial
+from piv3etl.store.manifest import Manifests
+from piv3etl.store.query import connect
+from piv3etl.store.verify import verify_store
+
+NO_LIMITS = {"min_clip_s": None, "max_clip_s": None}
+
+
+@pytest.fixture(scope="module")
+def aligned_store(tmp_path_factory):
+    from piv3etl.sample import make_sample
+
+    root = tmp_path_factory.mktemp("export")
+    truth = make_sample(root / "capture", scenes=2, seed=3, video_sets=2)
+    run_serial(root / "capture", root / "store", IngestConfig.from_dict({"align": NO_LIMITS}))
+    return root, truth
+
+
+def test_export_layout_and_content(aligned_store, tmp_path):
+    root, truth = aligned_store
+    out = tmp_path / "out"
+    report = export_piv3cams(root / "store", out)
+    m = Manifests(root / "store" / "manifests")
+    alignment = {(r["scene"], r["camera"]): r for r in m.read("alignment").to_pylist()}
+    frames = m.read("frames").to_pylist()
+    data = zarr.open_group(root / "store" / "data.zarr", mode="r")
+    for video_set in truth["videos"]:
+        scene = video_set["set"]
+        grid_frames = alignment[(scene, "canon")]["grid_frames"]
+        for cam in ("canon", "p20"):
+            folder = out / "VIDEO_DATA" / "Frames" / scene / f"{cam}_frames"
+            pngs = sorted(folder.glob("*.png"))
+            assert [p.name for p in pngs[:2]] == ["000001.png", "000002.png"]
+            assert len(pngs) == grid_frames == report.written[f"VIDEO_DATA/Frames/{scene}/{cam}_frames"]
+            info = json.loads((folder / "export.json").read_text())
+            a = alignment[(scene, cam)]
+            rows = {f["frame_index"]: f for f in frames if f["scene"] == scene and f["camera"] == cam}
+            # File n shows the frame nearest grid point n − 1 on the common timeline…
+            for n in (0, grid_frames // 2, grid_frames - 1):
+                row = rows[info["frame_index"][n]]
+                t = row["pts_s"] + a["offset_s"] - (a["overlap_start_s"] + n / a["grid_fps"])
+                assert abs(t) <= 1.0 / a["grid_fps"], (cam, n, t)
+            # …losslessly.
+            n = grid_frames // 3
+            row = rows[info["frame_index"][n]]
+            png = cv2.cvtColor(cv2.imread(str(pngs[n])), cv2.COLOR_BGR2RGB)
+            assert np.array_equal(png, data[row["array"]][row["array_index"]])
+    photos = {p.relative_to(out).as_posix() for p in (out / "IMAGE_DATA" / "Compressed").rglob("*") if p.is_file()}
+    expected = {f"IMAGE_DATA/Compressed/Canon/Canon_{r['pair_index']}.JPG" if r["camera"] == "canon"
+                else f"IMAGE_DATA/Compressed/P20/P20_{r['pair_index']}.jpg" for r in m.read("images").to_pylist()}
+    assert photos == expected
+    video_folders = {k for k in report.written if k.startswith("VIDEO_DATA")}
+    again = export_piv3cams(root / "store", out)
+    assert again.written == {} and set(again.skipped_existing) == video_folders | photos
+    with pytest.raises(StoreError, match="no aligned video set"):
+        export_piv3cams(root / "store", out, sets=["set99"])
+
+
+def test_grid_choice_fills_gaps_with_the_nearest_frame():
+    pts = np.array([0.0, 1 / 30, 3 / 30, 4 / 30])  # frame for grid point 2 was dropped
+    chosen, filled = grid_choice(pts, [0, 1, 3, 4], 0.0, 0.0, 30.0, 5)
+    assert filled == 1 and chosen.tolist()[:2] == [0, 1] and chosen[3] == 2 and chosen[2] in (1, 2)
+
+
+def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
+    import shutil
+
+    root, truth = aligned_store
+    store = tmp_path / "store"
+    shutil.copytree(root / "store", store)
+    out = tmp_path / "out"
+    export_piv3cams(store, out)
+    before = Manifests(store / "manifests").read("frames").to_pylist()
+    first = truth["videos"][0]["set"]
+    cfg = IngestConfig.from_dict({"align": {**NO_LIMITS, "offsets": {first: {"p20": 0.1}}}})
+    summary = run_serial(root / "capture", store, cfg)
+    assert summary["counts"]["videos_written"] == 0 and summary["counts"]["sets_aligned"] == 1
+    m = Manifests(store / "manifests")
+    after = m.read("frames").to_pylist()
+    assert len(after) == len(before), "re-aligned rows replace the old ones"
+    con = connect(store)
+    assert con.execute("SELECT count(*) FROM frames").fetchone()[0] == len(after)
+    assert con.execute("SELECT count(*) FROM alignment").fetchone()[0] == m.read("alignment").num_rows == 4
+    p20 = con.execute("SELECT method, offset_s FROM alignment WHERE scene = ? AND camera = 'p20'",
+                      [first]).fetchone()
+    assert p20 == ("override", 0.1)
+    changed = {(f["scene"], f["camera"]) for f, g in zip(
+        sorted(before, key=lambda f: (f["cache_key"], f["frame_index"])),
+        sorted(after, key=lambda f: (f["cache_key"], f["frame_index"]))) if f["aligned_index"] != g["aligned_index"]}
+    assert changed and {scene for scene, _ in changed} == {first}
+    assert run_serial(root / "capture", store, cfg)["counts"]["sets_aligned"] == 0, "nothing left to do"
+    report = export_piv3cams(store, out)
+    assert set(report.written) == {f"VIDEO_DATA/Frames/{first}/canon_frames", f"VIDEO_DATA/Frames/{first}/p20_frames"}
+    assert verify_store(store).ok
