@@ -55,12 +55,16 @@ def sample(
     full_res: bool = typer.Option(False, "--full-res", help="Real sensor sizes (6720×4480, 5120×3840; video "
                                                               "1920×1080 and 3840×2160)."),
     video_sets: int = typer.Option(1, "--video-sets", min=0, max=50, help="VIDEO_DATA sets (Canon + P20 clip)."),
+    zed_pairs: int = typer.Option(2, "--zed-pairs", min=0, max=500,
+                                  help="Rendered ZED stereo pairs with exact depth (+ their calib.txt)."),
 ) -> None:
     """Write a synthetic PIV3CAMS-layout capture with known ground truth (OUT/ground_truth.json)."""
     from piv3etl.sample import make_sample
 
-    truth = make_sample(out_dir, scenes=scenes, seed=seed, full_res=full_res, video_sets=video_sets)
-    out.print(f"wrote {truth['counts']['images']} images, {truth['counts']['videos']} videos, "
+    truth = make_sample(out_dir, scenes=scenes, seed=seed, full_res=full_res, video_sets=video_sets,
+                        zed_pairs=zed_pairs)
+    out.print(f"wrote {truth['counts']['images']} images ({zed_pairs} of them ZED stereo pairs), "
+              f"{truth['counts']['videos']} videos, "
               f"{truth['counts']['failures']} deliberately broken files and ground truth to {out_dir}")
 
 

@@ -152,6 +152,8 @@ class StereoConfig:
     max_depth_mm: float = 20000.0
     # Left/right disparities further apart than this (px) → "occluded" (with right_depth = "match").
     lr_max_diff_px: float = 1.0
+    # ZED PNG pairs as the vendor exports them are already rectified; False: undistort and rectify first.
+    inputs_rectified: bool = True
     # Right-view depth: "warp" the left disparity (one SGBM per pair) or "match" with the right view as
     # reference (a second SGBM: twice the time; also covers what only the right camera sees).
     right_depth: str = "warp"
@@ -230,6 +232,8 @@ class IngestConfig:
     video: VideoConfig = field(default_factory=VideoConfig)
     # Not part of the videos' cache keys: changing it re-aligns sets without decoding their videos again.
     align: AlignConfig = field(default_factory=AlignConfig)
+    # Only stereo pairs' cache keys include it.
+    stereo: StereoConfig = field(default_factory=StereoConfig)
     # EXIF and time.txt disagreeing by more than this → "time_mismatch".
     time_tolerance_s: float = 2.0
     # Re-attempt inputs that failed before with the same content and parameters.
@@ -253,14 +257,14 @@ class IngestConfig:
         """Build from a (partial) nested dict; unknown keys are an error, not silently ignored."""
         data = dict(data or {})
         sections = {"raw": RawConfig, "quality": QualityConfig, "store": StoreConfig, "video": VideoConfig,
-                    "align": AlignConfig}
+                    "align": AlignConfig, "stereo": StereoConfig}
         kwargs: dict[str, Any] = {}
         for name, klass in sections.items():
             if name in data:
                 kwargs[name] = _build(klass, data.pop(name), name)
         for key in list(data):
             if key not in {f.name for f in dataclasses.fields(cls)}:
-                raise ConfigError(f"unknown config key {key!r}; known: raw, quality, store, video, align, "
+                raise ConfigError(f"unknown config key {key!r}; known: raw, quality, store, video, align, stereo, "
                                   "time_tolerance_s, retry_failed")
             kwargs[key] = data.pop(key)
         return cls(**kwargs)

@@ -28,6 +28,7 @@ CAMERAS = ("canon", "p20", "zed", "unknown")
 _INDEX_RE = re.compile(r"(?<!\d)(\d{6})(?!\d)")
 _SCENE_DIR_RE = re.compile(r"^(set|scene)[_\-]?[A-Za-z0-9]+$", re.IGNORECASE)
 _VIDEO_SET_RE = re.compile(r"^(canon|p20|huawei|zed)[_\-](\d{1,3})$", re.IGNORECASE)
+_ZED_MAP_RE = re.compile(r"(^|/)(depth|confidence)(/|_)|_(depth|confidence)_")
 _PATH_CAMERA_TOKENS = {"canon": "canon", "p20": "p20", "huawei": "p20", "zed": "zed"}
 
 
@@ -138,7 +139,9 @@ def describe_file(root: Path, abspath: Path, *, known: dict[str, tuple[int, int,
     index = pair_index_of(rel)
     error = sniffed.error
     role = role_of(sniffed.format, error is not None)
-    status = "failed" if error is not None else ("ignored" if role in ("text", "unknown") else "ok")
+    if role == "png" and camera == "zed" and _ZED_MAP_RE.search(rel.lower()):
+        role = "zed_map"  # depth/confidence maps of an earlier export: outputs, not captures to ingest
+    status = "failed" if error is not None else ("ignored" if role in ("text", "unknown", "zed_map") else "ok")
     return InputFile(
         path=rel, sha256=digest, size_bytes=st.st_size, mtime_ns=st.st_mtime_ns, format=sniffed.format,
         camera=camera, camera_source=source, scene=scene_of(rel, index), pair_index=index, role=role,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import re
 import socket
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -28,7 +29,9 @@ from piv3etl.decode.image import decode_image
 from piv3etl.decode.raw import RawMeta, RawReader
 from piv3etl.decode.timestamps import lookup_time, parse_time_txt
 from piv3etl.decode.video import read_audio
+from piv3etl.decode.zed_calib import CalibrationError, calibration_for_size, read_calibration
 from piv3etl.derive.quality import FLAG_TIME_MISMATCH, QualityScores, flags_for, score_image
+from piv3etl.derive.stereo import compute_depth, rectification, rectify_pair
 from piv3etl.discover import InputFile, discover
 from piv3etl.errors import InputError, UnsupportedFormatError
 from piv3etl.hashing import stable_json
@@ -77,6 +80,52 @@ def _pair_units(files: list[InputFile]) -> list[tuple[InputFile, InputFile | Non
         pairs.append((raw, match))
     pairs.extend((j, None) for j in others if j.path not in used)
     return pairs
+
+
+def _stereo_side(path: str) -> str | None:
+    """"left"/"right" from the nearest folder or file-name token that says so (ZED_left_000001.png, color/right/…)."""
+    parts = PurePosixPath(path).parts
+    for part in reversed([PurePosixPath(parts[-1]).stem, *parts[:-1]]):
+        tokens = set(re.split(r"[_\-\s.]+", part.lower()))
+        for side in ("left", "right"):
+            if side in tokens:
+                return side
+    return None
+
+
+def _stereo_pairs(files: list[InputFile]) -> tuple[list[tuple[InputFile, InputFile]], list[InputFile]]:
+    """ZED stills → (left, right) pairs by pairing index; the rest (no side, no partner) stay single images."""
+    sides: dict[tuple[str, str], InputFile] = {}
+    rest = []
+    for f in files:
+        side = _stereo_side(f.path) if f.role in ("png", "jpeg") and f.pair_index else None
+        if side is None or (f.pair_index, side) in sides:
+            rest.append(f)
+        else:
+            sides[(f.pair_index, side)] = f
+    pairs = []
+    for (index, side), f in sorted(sides.items()):
+        if side == "left" and (index, "right") in sides:
+            pairs.append((f, sides[(index, "right")]))
+        elif (index, "left" if side == "right" else "right") not in sides:
+            rest.append(f)
+    return pairs, rest
+
+
+def _calibration_for(f: InputFile, calibrations: list[InputFile]) -> InputFile | None:
+    """The calibration file sharing the longest folder prefix with ``f`` (ties: the shallower, then by name)."""
+    parent = PurePosixPath(f.path).parent.parts
+
+    def shared(c: InputFile) -> int:
+        n = 0
+        for a, b in zip(parent, PurePosixPath(c.path).parent.parts):
+            if a != b:
+                break
+            n += 1
+        return n
+
+    best = sorted(calibrations, key=lambda c: (-shared(c), len(PurePosixPath(c.path).parts), c.path))
+    return best[0] if best else None
 
 
 def _time_tables(inputs: list[InputFile], root: Path, run_id: str) -> tuple[dict[str, dict], list[dict[str, Any]]]:
@@ -166,10 +215,23 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
         if f.status == "ok" and f.role in ("raw", "jpeg", "png", "video"):
             by_group.setdefault((f.scene, f.camera), []).append(f)
     videos_by_scene: dict[str, list[str]] = {}
+    calibrations = [f for f in inputs if f.role == "calibration" and f.status == "ok"]
     for (scene, camera), files in sorted(by_group.items()):
         units = []
         stills = [f for f in files if f.role != "video"]
         videos = [(f, None) for f in files if f.role == "video"]
+        stereo: list[tuple[InputFile, InputFile]] = []
+        if camera == "zed":
+            stereo, stills = _stereo_pairs(stills)
+        for left, right in stereo:
+            calib = _calibration_for(left, calibrations)
+            key = unit_key(left, right, cfg, calibration=calib, stereo=True)
+            if key in done:
+                plan.skipped_done += 1
+            elif key in failed_keys and not cfg.retry_failed:
+                plan.skipped_failed += 1
+            else:
+                units.append(Unit(left, right, key, _time_for(left, tables), stereo=True, calibration=calib))
         for primary, companion in _pair_units(stills) + videos:
             key = unit_key(primary, companion, cfg)
             if primary.role == "video":
@@ -237,6 +299,13 @@ def _image_row(unit: Unit, group: Group, image: np.ndarray, scores: QualityScore
 
 
 _RGB = ("y", "x", "c")
+STEREO_KINDS = {"image": "image", "right": "right", "depth_left": "depth", "depth_right": "depth",
+                "confidence": "confidence", "validity_left": "validity", "validity_right": "validity"}
+STEREO_UNITS = {"image": "sRGB 8-bit, rectified left", "right": "sRGB 8-bit, rectified right",
+                "depth_left": "mm, 0 = invalid", "depth_right": "mm, 0 = invalid",
+                "confidence": "1 (best) … 100 (least trustworthy)",
+                "validity_left": "0 valid, 1 no_match, 2 occluded, 3 too_near, 4 too_far",
+                "validity_right": "0 valid, 1 no_match, 2 occluded, 3 too_near, 4 too_far"}
 
 
 def _ingest_raw(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
@@ -299,6 +368,8 @@ def ingest_unit(unit: Unit, group: Group, input_root: Path, store: ArrayStore, c
     p, c = unit.primary, unit.companion
     if p.role == "video":
         return ingest_video(unit, group, input_root, store, cfg, run_id)
+    if unit.stereo:
+        return ingest_stereo(unit, group, input_root, store, cfg, run_id)
     if p.role != "raw":
         try:
             return _ingest_still(unit, group, input_root, store, cfg, run_id)
@@ -318,19 +389,81 @@ def ingest_unit(unit: Unit, group: Group, input_root: Path, store: ArrayStore, c
     return rows
 
 
+def ingest_stereo(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
+                  run_id: str) -> dict[str, list[dict[str, Any]]]:
+    """A ZED left/right pair: both images, left and right depth (uint16 mm), validity and confidence.
+
+    Without a usable calibration the two images are still ingested, each on its own, and the missing depth is a
+    failure row saying what to provide."""
+    left_f, right_f, calib_f = unit.primary, unit.companion, unit.calibration
+    try:
+        left, right = decode_image(input_root / left_f.path), decode_image(input_root / right_f.path)
+        if calib_f is None:
+            raise CalibrationError(f"{left_f.path}: no ZED calibration found for this stereo pair; put its "
+                                   "calib.txt or SN<serial>.conf next to the capture (e.g. IMAGE_DATA/RAW/)")
+        if left.shape != right.shape:
+            raise CalibrationError(f"{left_f.path} is {left.shape[1]}×{left.shape[0]} but {right_f.path} is "
+                                   f"{right.shape[1]}×{right.shape[0]}: not a stereo pair")
+        calib = calibration_for_size(read_calibration(input_root / calib_f.path), left.shape[1], left.shape[0],
+                                     calib_f.path)
+        rect = rectification(calib)
+        if not cfg.stereo.inputs_rectified:
+            left, right = rectify_pair(left, right, rect)
+        result = compute_depth(left, right, rect.focal_px, rect.baseline_mm, cfg.stereo)
+    except InputError as exc:
+        failed = failure_row(left_f.path, left_f.sha256, "depth", exc, unit.key, run_id)
+        rows: dict[str, list[dict[str, Any]]] = {"images": [], "arrays": [], "failures": [failed]}
+        for f in (left_f, right_f):  # lose nothing: each image on its own
+            for table, got in ingest_unit(Unit(f, None, unit_key(f, None, cfg), unit.time_txt_time), group,
+                                          input_root, store, cfg, run_id).items():
+                rows.setdefault(table, []).extend(got)
+        return rows
+    scores = score_image(left, cfg.quality)
+    arrays_in = {"image": left, "right": right, "depth_left": result.depth_left, "depth_right": result.depth_right,
+                 "confidence": result.confidence, "validity_left": result.validity_left,
+                 "validity_right": result.validity_right}
+    with store.stage(group_path("images", unit, group), group_attrs(unit, group, run_id), cfg.store) as staged:
+        arrays = {name: staged.write(name, data, kind=STEREO_KINDS[name], dims=_RGB if data.ndim == 3 else ("y", "x"),
+                                     attributes={"units": STEREO_UNITS[name]})
+                  for name, data in arrays_in.items()}
+        staged.commit()
+    row = _image_row(unit, group, left, scores, flags_for(scores, cfg.quality), {"image": arrays["image"]}, None,
+                     None, run_id, cfg.time_tolerance_s, companion_ok=True)
+    row["companion_array"] = arrays["right"].path
+    common = {"scene": group.scene, "camera": group.camera, "index": left_f.pair_index, "source_left": left_f.path,
+              "source_right": right_f.path, "calibration_path": calib_f.path, "calibration_sha256": calib_f.sha256,
+              "calibration": stable_json(calib.to_dict()),
+              "resolution": calib.resolution, "focal_px": rect.focal_px, "baseline_mm": rect.baseline_mm,
+              "num_disparities": result.num_disparities, "inputs_rectified": cfg.stereo.inputs_rectified,
+              "stereo_params": stable_json(dataclasses.asdict(cfg.stereo)), "cache_key": unit.key, "run_id": run_id}
+    depth_rows = []
+    for name in ("depth_left", "depth_right", "confidence", "validity_left", "validity_right"):
+        data = arrays_in[name]
+        validity = result.validity_left if name in ("depth_left", "confidence", "validity_left") else \
+            result.validity_right
+        depth_rows.append({**common, "kind": name, "array": arrays[name].path,
+                           "valid_fraction": float(np.mean(validity == 0)),
+                           "median_depth_mm": float(np.median(data[data > 0])) if name.startswith("depth") and
+                           np.any(data > 0) else None})
+    return {"images": [row], "depth": depth_rows, "arrays": array_rows(arrays.values(), unit, run_id),
+            "failures": []}
+
+
 def ingest_group(group: Group, input_root: str | Path, store_root: str | Path, cfg: IngestConfig,
                  run_id: str) -> dict[str, int]:
     """Ingest every unit of a group, then stage its manifest rows. Returns counts."""
     input_root = Path(input_root)
     store = ArrayStore(store_root)
     manifests = Manifests(Path(store_root) / "manifests")
-    rows: dict[str, list[dict[str, Any]]] = {"images": [], "videos": [], "frames": [], "arrays": [], "failures": []}
+    rows: dict[str, list[dict[str, Any]]] = {"images": [], "videos": [], "frames": [], "depth": [], "arrays": [],
+                                             "failures": []}
     started = time.perf_counter()
     for unit in group.units:
         for table, got in ingest_unit(unit, group, input_root, store, cfg, run_id).items():
             rows[table].extend(got)
     manifests.stage_unit(run_id, group.name, rows)
     return {"units": len(group.units), "images": len(rows["images"]), "videos": len(rows["videos"]),
+            "depth_maps": sum(r["kind"].startswith("depth") for r in rows["depth"]),
             "frames": len(rows["frames"]), "failures": len(rows["failures"]), "arrays": len(rows["arrays"]),
             "seconds": time.perf_counter() - started}
 
@@ -406,6 +539,7 @@ def finish_run(plan: RunPlan, group_counts: list[dict[str, int]], *, workers: in
         "images_written": sum(c["images"] for c in group_counts),
         "videos_written": sum(c.get("videos", 0) for c in group_counts),
         "frames_written": sum(c.get("frames", 0) for c in group_counts),
+        "depth_maps_written": sum(c.get("depth_maps", 0) for c in group_counts),
         "arrays_written": sum(c["arrays"] for c in group_counts),
         "sets_aligned": len(align_counts),
         "videos_not_aligned": sum(c["not_ok"] for c in align_counts),

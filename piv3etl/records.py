@@ -32,16 +32,21 @@ class Unit:
     companion: InputFile | None
     key: str
     time_txt_time: datetime | None = None
+    # A ZED stereo pair: primary = left, companion = right, with the calibration file found for it (if any).
+    stereo: bool = False
+    calibration: InputFile | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"primary": self.primary.to_dict(), "companion": self.companion.to_dict() if self.companion else None,
-                "key": self.key, "time_txt_time": self.time_txt_time}
+                "key": self.key, "time_txt_time": self.time_txt_time, "stereo": self.stereo,
+                "calibration": self.calibration.to_dict() if self.calibration else None}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Unit":
         return cls(primary=InputFile.from_dict(d["primary"]),
                    companion=InputFile.from_dict(d["companion"]) if d["companion"] else None,
-                   key=d["key"], time_txt_time=d["time_txt_time"])
+                   key=d["key"], time_txt_time=d["time_txt_time"], stereo=d.get("stereo", False),
+                   calibration=InputFile.from_dict(d["calibration"]) if d.get("calibration") else None)
 
 
 @dataclass(frozen=True)
@@ -66,14 +71,20 @@ def safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]", "_", text)[:120] or "_"
 
 
-def unit_key(primary: InputFile, companion: InputFile | None, cfg: IngestConfig) -> str:
+def unit_key(primary: InputFile, companion: InputFile | None, cfg: IngestConfig, *,
+             calibration: InputFile | None = None, stereo: bool = False) -> str:
     """Content + place: the same bytes under another path are another input (each path gets its own row).
 
-    The stage is the input's role, so a video and a photo never share a key.
+    The stage is the input's role, so a video and a photo never share a key; a stereo pair's key also covers its
+    calibration file and the stereo parameters (which no other unit depends on).
     """
     content = f"{primary.path}@{primary.sha256}" + (f":{companion.path}@{companion.sha256}" if companion else "")
-    stage = "video" if primary.role == "video" else "image"
-    return cache_key(content, cfg.output_params(), stage)
+    params = cfg.output_params()
+    if stereo:
+        content += f"|calib:{calibration.path}@{calibration.sha256}" if calibration else "|calib:none"
+        params = {**params, "stereo": asdict(cfg.stereo)}
+    stage = "video" if primary.role == "video" else "stereo" if stereo else "image"
+    return cache_key(content, params, stage)
 
 
 def failure_row(path: str, sha256: str | None, stage: str, exc: BaseException, key: str | None,

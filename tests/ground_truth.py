@@ -11,7 +11,8 @@ from piv3etl.store.verify import verify_store
 def assert_store_matches_truth(store, truth: dict, *, aligned: bool = False) -> None:
     """``aligned``: the run had the clip limits off, so every sample set must be aligned exactly."""
     m = Manifests(store / "manifests")
-    images = {r["source_path"]: r for r in m.read("images").to_pylist()}
+    all_images = m.read("images").to_pylist()
+    images = {r["source_path"]: r for r in all_images if r["camera"] != "zed"}
     expected = {i["source_path"]: i for i in truth["images"]}
     assert set(images) == set(expected), "every good image ingested, nothing else"
     for path, want in expected.items():
@@ -45,6 +46,36 @@ def assert_store_matches_truth(store, truth: dict, *, aligned: bool = False) -> 
                 assert row["status"] == "ok" and round(row["offset_frames"]) == k, row
             else:  # the dataset's 25–50 s limits: the 8 s sample is flagged, not numbered
                 assert row["status"] == "too_short", row
+    assert_stereo_matches_truth(store, truth, all_images)
     report = verify_store(store)
     assert report.ok, report.problems
     assert report.checked["checksums"] == report.checked["arrays"] > 0
+
+
+def assert_stereo_matches_truth(store, truth: dict, images: list[dict]) -> None:
+    """Every ZED pair: one image row (left, right as companion) and depth within 2 % of the rendered truth."""
+    import numpy as np
+    import zarr
+
+    from piv3etl.sample.stereo import render_pair
+
+    m = Manifests(store / "manifests")
+    zed = {r["source_path"]: r for r in images if r["camera"] == "zed"}
+    assert set(zed) == {p["left"] for p in truth.get("stereo", [])}
+    depth = {(r["index"], r["kind"]): r for r in m.read("depth").to_pylist()}
+    root = zarr.open_group(store / "data.zarr", mode="r", use_consolidated=True)
+    for pair in truth.get("stereo", []):
+        assert zed[pair["left"]]["companion_path"] == pair["right"]
+        _, _, expected = render_pair(pair["spec"])
+        got = root[depth[(pair["pair_index"], "depth_left")]["array"]][...].astype(np.float64)
+        valid = got > 0
+        assert valid.mean() > 0.7, valid.mean()
+        rel = np.abs(got[valid] - expected[valid]) / expected[valid]
+        fb = pair["spec"]["focal_px"] * pair["spec"]["baseline_mm"]
+        disparity_error = np.abs(fb / got[valid] - fb / expected[valid])
+        print(f"stereo pair {pair['pair_index']}: median |rel. depth error| {np.median(rel):.4f}, median |disparity "
+              f"error| {np.median(disparity_error):.3f} px, {valid.mean():.0%} of pixels with depth")
+        # SGBM's sub-pixel step locks towards whole pixels: ~0.2 px, i.e. 1–2 % at this VGA geometry
+        assert np.median(rel) < 0.02 and np.median(disparity_error) < 0.3, (np.median(rel), np.median(disparity_error))
+        conf = root[depth[(pair["pair_index"], "confidence")]["array"]][...]
+        assert conf.min() >= 1 and conf.max() <= 100 and np.all(conf[~valid] == 100)

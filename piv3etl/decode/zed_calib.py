@@ -91,6 +91,11 @@ class StereoCalibration:
         d["rotation"] = list(self.rotation)
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "StereoCalibration":
+        return cls(**{**d, "left": Intrinsics(**d["left"]), "right": Intrinsics(**d["right"]),
+                      "rotation": tuple(d["rotation"])})
+
 
 def resolution_for(width: int, height: int | None = None) -> str:
     """The .conf section name for per-eye images ``width`` px wide (side-by-side frames: pass half the width)."""
@@ -143,6 +148,16 @@ def read_conf(source: str | Path, *, text: str | None = None) -> dict[str, Stere
         raise CalibrationError(f"{where}: no LEFT_CAM_<RES>/RIGHT_CAM_<RES> section pair "
                                f"(<RES> one of {', '.join(RESOLUTIONS)})")
     return found
+
+
+def calibration_for_size(calibs: dict[str, StereoCalibration], width: int, height: int,
+                         source: str | Path) -> StereoCalibration:
+    """The one of ``calibs`` made for per-eye images of ``width`` × ``height``."""
+    for calib in calibs.values():
+        if (calib.width, calib.height) == (width, height):
+            return calib
+    raise CalibrationError(f"{source}: no calibration for {width}×{height} images (it has "
+                           + ", ".join(f"{c.resolution} {c.width}×{c.height}" for c in calibs.values()) + ")")
 
 
 def conf_for_size(source: str | Path, width: int, height: int | None = None) -> StereoCalibration:

@@ -2,6 +2,10 @@
 
     OUT/VIDEO_DATA/Frames/setNN/{canon_frames,p20_frames,zed_frames/left}/000001.png   aligned and trimmed
     OUT/IMAGE_DATA/Compressed/{Canon,P20}/Canon_000001.JPG, P20_000001.jpg             one per image
+    OUT/IMAGE_DATA/Compressed/ZED/color/{left,right}/ZED_{left,right}_000001.png      ZED stereo pairs
+    OUT/IMAGE_DATA/Compressed/ZED/depth/{left,right}/ZED_depth_{left,right}_000001.png  uint16 mm, 0 = none
+    OUT/IMAGE_DATA/Compressed/ZED/confidence/ZED_confidence_000001.png                uint8 1–100
+    OUT/IMAGE_DATA/RAW/calib.txt                                                       (format: decode/zed_calib.py)
 
 Video frames: for every aligned set (``alignment.status = ok``), grid point ``i`` of the common overlap becomes
 ``{i + 1:06d}.png`` in every camera's folder, so all cameras of a set have the same number of files and file ``n``
@@ -179,6 +183,62 @@ def _export_images(out: Path, store: ArrayStore, images: list[dict[str, Any]], s
         report.written[folder] = report.written.get(folder, 0) + 1
 
 
+ZED_FILES = {  # array name in the pair's group → (folder under ZED/, file stem prefix)
+    "image": ("color/left", "ZED_left"), "right": ("color/right", "ZED_right"),
+    "depth_left": ("depth/left", "ZED_depth_left"), "depth_right": ("depth/right", "ZED_depth_right"),
+    "confidence": ("confidence", "ZED_confidence"),
+}
+
+
+def _write_png_atomic(final: Path, data: np.ndarray) -> None:
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.stem}.{uuid.uuid4().hex}.partial.png")
+    _write_png(tmp, np.ascontiguousarray(data[..., ::-1]) if data.ndim == 3 else data, [])
+    tmp.rename(final)
+
+
+def _export_zed(out: Path, store: ArrayStore, images: list[dict[str, Any]], depth: list[dict[str, Any]],
+                pool: ThreadPoolExecutor, report: ExportReport) -> None:
+    """Every stereo pair's images and maps, 16-bit depth PNGs exact (lossless); one calib.txt per capture."""
+    from piv3etl.decode.zed_calib import StereoCalibration, write_calib_txt
+
+    by_key = {}
+    for row in depth:
+        by_key.setdefault(row["cache_key"], {})[row["kind"]] = row
+    jobs, calibrations = [], set()
+    for image in images:
+        maps = by_key.get(image["cache_key"])
+        if image["camera"] != "zed" or not maps:
+            continue
+        index = image["pair_index"]
+        group = image["array"].rsplit("/", 1)[0]
+        for name, (folder, prefix) in ZED_FILES.items():
+            rel = f"IMAGE_DATA/Compressed/ZED/{folder}/{prefix}_{index}.png"
+            if (out / rel).exists():
+                report.skipped_existing.append(rel)
+            else:
+                jobs.append((rel, f"{group}/{name}"))
+        calibrations.add(maps["depth_left"]["calibration"])
+    if len(calibrations) > 1:
+        report.skipped_images.append(f"IMAGE_DATA/RAW/calib.txt: the pairs use {len(calibrations)} calibrations; "
+                                     "written from the first (pairs with another one need their own export)")
+    for (rel, _), _done in zip(jobs, pool.map(lambda job: _write_png_atomic(out / job[0],
+                                                                             store.open_array(job[1])[...]), jobs)):
+        folder = rel.rsplit("/", 1)[0]
+        report.written[folder] = report.written.get(folder, 0) + 1
+    if calibrations:
+        calib = StereoCalibration.from_dict(json.loads(sorted(calibrations)[0]))
+        path, text = out / "IMAGE_DATA" / "RAW" / "calib.txt", write_calib_txt(calib)
+        if path.exists() and path.read_text() == text:
+            report.skipped_existing.append("IMAGE_DATA/RAW/calib.txt")
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".calib.{uuid.uuid4().hex}.partial.txt")
+            tmp.write_text(text)
+            tmp.rename(path)
+            report.written["IMAGE_DATA/RAW"] = 1
+
+
 def export_piv3cams(store_root: str | Path, out: str | Path, *, sets: list[str] | None = None,
                     images: str = "srgb", jpeg_quality: int = 95, png_compression: int = 1,
                     threads: int = 2) -> ExportReport:
@@ -211,5 +271,7 @@ def export_piv3cams(store_root: str | Path, out: str | Path, *, sets: list[str] 
             for a in rows:
                 if a["status"] == "ok" and a["grid_frames"]:
                     _export_video(out, store, a, by_video[a["cache_key"]], png_compression, pool, report)
-        _export_images(out, store, manifests.read("images").to_pylist(), images, jpeg_quality, pool, report)
+        image_rows = manifests.read("images").to_pylist()
+        _export_images(out, store, image_rows, images, jpeg_quality, pool, report)
+        _export_zed(out, store, image_rows, manifests.read("depth").to_pylist(), pool, report)
     return report

@@ -122,11 +122,40 @@ def _write_video_sets(out: Path, n_sets: int, seed: int, full_res: bool, truth: 
         truth["videos"].append(entry)
 
 
+def _write_zed_pairs(out: Path, n_pairs: int, seed: int, truth: dict[str, Any]) -> None:
+    """Rectified ZED-style PNG pairs (VGA, 672×376 per eye) with exact depth, and the calib.txt that goes with
+    them, in the dataset's layout: IMAGE_DATA/Compressed/ZED/color/{left,right}/ZED_{left,right}_NNNNNN.png."""
+    if n_pairs == 0:
+        return
+    from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
+    from piv3etl.sample.stereo import make_spec, render_pair
+
+    color = out / "IMAGE_DATA" / "Compressed" / "ZED" / "color"
+    for side in ("left", "right"):
+        (color / side).mkdir(parents=True, exist_ok=True)
+    for n in range(1, n_pairs + 1):
+        tag = f"{n:06d}"
+        spec = make_spec(seed * 100 + n)
+        left, right, _ = render_pair(spec)
+        paths = {}
+        for side, image in (("left", left), ("right", right)):
+            path = color / side / f"ZED_{side}_{tag}.png"
+            cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            paths[side] = path.relative_to(out).as_posix()
+        truth["stereo"].append({"pair_index": tag, **paths, "spec": spec})
+    w, h = truth["stereo"][0]["spec"]["size"]
+    f, b = truth["stereo"][0]["spec"]["focal_px"], truth["stereo"][0]["spec"]["baseline_mm"]
+    eye = Intrinsics(f, f, w / 2, h / 2)
+    calib = StereoCalibration("VGA", w, h, eye, eye, b, 0.0, 0.0, (0.0, 0.0, 0.0))
+    (out / "IMAGE_DATA" / "RAW").mkdir(parents=True, exist_ok=True)
+    (out / "IMAGE_DATA" / "RAW" / "calib.txt").write_text(write_calib_txt(calib))
+
+
 def make_sample(out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bool = False,
-                video_sets: int = 1) -> dict[str, Any]:
+                video_sets: int = 1, zed_pairs: int = 2) -> dict[str, Any]:
     """Write the sample capture under ``out`` and return (and write) its ground truth."""
-    if scenes < 1 or video_sets < 0:
-        raise ValueError("scenes must be ≥ 1 and video_sets ≥ 0")
+    if scenes < 1 or video_sets < 0 or zed_pairs < 0:
+        raise ValueError("scenes must be ≥ 1, video_sets and zed_pairs ≥ 0")
     out = Path(out)
     rng = np.random.default_rng(seed)
     image_root = out / "IMAGE_DATA"
@@ -138,7 +167,7 @@ def make_sample(out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bo
     bad = {(2, "canon"): "blur", (3, "p20"): "saturated", (4, "canon"): "color_cast"}
     clock_off = {(5, "p20"): timedelta(hours=1)}
     truth: dict[str, Any] = {"seed": seed, "scenes": scenes, "full_res": full_res, "images": [], "failures": [],
-                             "ignored": [], "time_txt": {}, "videos": []}
+                             "ignored": [], "time_txt": {}, "videos": [], "stereo": []}
     time_lines = ["# pairing index   trigger time (camera clock)"]
     for index in range(1, scenes + 2):
         tag = f"{index:06d}"
@@ -190,8 +219,10 @@ def make_sample(out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bo
     (image_root / "time.txt").write_text("\n".join(time_lines) + "\n")
     _write_broken(out, raw_dirs, jpg_dirs, truth, rng)
     _write_video_sets(out, video_sets, seed, full_res, truth, rng)
-    truth["counts"] = {"images": len(truth["images"]), "failures": len(truth["failures"]),
-                       "ignored": len(truth["ignored"]), "videos": 2 * video_sets}
+    _write_zed_pairs(out, zed_pairs, seed, truth)
+    # images: every images row a full ingest writes (photos + one per ZED stereo pair)
+    truth["counts"] = {"images": len(truth["images"]) + zed_pairs, "failures": len(truth["failures"]),
+                       "ignored": len(truth["ignored"]), "videos": 2 * video_sets, "stereo_pairs": zed_pairs}
     (out / "ground_truth.json").write_text(json.dumps(truth, indent=2) + "\n")
     truth["ignored"].append("ground_truth.json")
     return truth

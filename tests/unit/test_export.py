@@ -58,13 +58,18 @@ def test_export_layout_and_content(aligned_store, tmp_path):
             row = rows[info["frame_index"][n]]
             png = cv2.cvtColor(cv2.imread(str(pngs[n])), cv2.COLOR_BGR2RGB)
             assert np.array_equal(png, data[row["array"]][row["array_index"]])
-    photos = {p.relative_to(out).as_posix() for p in (out / "IMAGE_DATA" / "Compressed").rglob("*") if p.is_file()}
+    compressed = out / "IMAGE_DATA" / "Compressed"
+    photos = {p.relative_to(out).as_posix() for folder in ("Canon", "P20") for p in (compressed / folder).iterdir()}
     expected = {f"IMAGE_DATA/Compressed/Canon/Canon_{r['pair_index']}.JPG" if r["camera"] == "canon"
-                else f"IMAGE_DATA/Compressed/P20/P20_{r['pair_index']}.jpg" for r in m.read("images").to_pylist()}
+                else f"IMAGE_DATA/Compressed/P20/P20_{r['pair_index']}.jpg" for r in m.read("images").to_pylist()
+                if r["camera"] != "zed"}
     assert photos == expected
+    zed_files = {p.relative_to(out).as_posix() for p in (compressed / "ZED").rglob("*.png")}
+    assert len(zed_files) == 5 * len(truth["stereo"]) and (out / "IMAGE_DATA" / "RAW" / "calib.txt").exists()
     video_folders = {k for k in report.written if k.startswith("VIDEO_DATA")}
     again = export_piv3cams(root / "store", out)
-    assert again.written == {} and set(again.skipped_existing) == video_folders | photos
+    assert again.written == {}
+    assert set(again.skipped_existing) == video_folders | photos | zed_files | {"IMAGE_DATA/RAW/calib.txt"}
     with pytest.raises(StoreError, match="no aligned video set"):
         export_piv3cams(root / "store", out, sets=["set99"])
 

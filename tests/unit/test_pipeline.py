@@ -48,7 +48,7 @@ def test_new_file_is_the_only_work_and_changed_param_redoes_all(ingested):
     changed = run_serial(capture, store, IngestConfig.from_dict({"raw": {"linear16": True}}))
     assert changed["counts"]["images_written"] == truth["counts"]["images"] + 1
     rows = Manifests(store / "manifests").read("images").to_pylist()
-    assert sum(1 for r in rows if r["linear16_array"]) == truth["counts"]["images"]  # the raws
+    assert sum(1 for r in rows if r["linear16_array"]) == len(truth["images"])  # the raws (+ the new one)
     assert verify_store(store).ok
 
 
@@ -141,5 +141,5 @@ def test_unreadable_time_txt_is_a_failed_input_and_images_keep_exif_times(sample
     assert inputs["IMAGE_DATA/time.txt"]["status"] == "failed"
     failures = {r["path"]: r for r in m.read("failures").to_pylist()}
     assert failures["IMAGE_DATA/time.txt"]["error_type"] == "CorruptInputError"
-    images = m.read("images").to_pylist()
-    assert len(images) == truth["counts"]["images"] and all(r["capture_time_source"] == "exif" for r in images)
+    images = [r for r in m.read("images").to_pylist() if r["camera"] != "zed"]  # ZED PNGs carry no EXIF
+    assert len(images) == len(truth["images"]) and all(r["capture_time_source"] == "exif" for r in images)

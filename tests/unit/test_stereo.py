@@ -9,6 +9,7 @@ from piv3etl.config import StereoConfig
 from piv3etl.decode.zed_calib import CalibrationError, Intrinsics, StereoCalibration
 from piv3etl.derive.stereo import (NO_MATCH, TOO_FAR, TOO_NEAR, VALID, compute_depth, depth_mm,
                                    num_disparities_for, rectification, rectify_pair)
+from piv3etl.sample.stereo import make_spec, render_pair
 
 CALIB = StereoCalibration(
     "HD", 1280, 720,
@@ -39,35 +40,10 @@ def test_rectification_round_trip_puts_matches_on_one_row_at_the_right_disparity
     assert np.max(np.abs((rl[:, 0] - rr[:, 0]) - expected)) < 0.01, "disparity = f·B/Z"
 
 
-def _layered_scene(f=700.0, b=120.0, size=(640, 360), seed=0):
-    """Both views of a textured background plane at 6 m and a box at 1.6 m; left depth in mm."""
-    w, h = size
-    rng = np.random.default_rng(seed)
-    texture = cv2.GaussianBlur(rng.integers(0, 256, (1024, 2048, 3)).astype(np.uint8), (3, 3), 0)
-    layers = [(6000.0, (-1e9, 1e9)), (1600.0, (-300.0, 250.0))]  # depth, x range (mm) in the world
-
-    def render(cam_x):
-        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-        image = np.zeros((h, w, 3), np.uint8)
-        depth = np.zeros((h, w))
-        for z, (x0, x1) in layers:  # far to near: nearer layers overwrite
-            x = (u - w / 2) / f * z + cam_x
-            y = (v - h / 2) / f * z
-            hit = (x >= x0) & (x <= x1) & (np.abs(y) < (1e9 if z > 5000 else 250))
-            mx = (x / (z / 1000) * 1.5 + 1024).astype(np.float32) % 2047
-            my = (y / (z / 1000) * 1.5 + 512).astype(np.float32) % 1023
-            sampled = cv2.remap(texture, mx, my, cv2.INTER_LINEAR)
-            image[hit], depth[hit] = sampled[hit], z
-        return image, depth
-
-    left, depth = render(0.0)
-    right, _ = render(b)
-    return left, right, depth
-
-
 def test_depth_of_a_rendered_scene():
     f, b = 700.0, 120.0
-    left, right, truth = _layered_scene(f, b)
+    spec = make_spec(5, size=(640, 360), focal_px=f, baseline_mm=b)
+    left, right, truth = render_pair(spec)
     res = compute_depth(left, right, f, b, StereoConfig())
     assert res.depth_left.dtype == np.uint16 and res.confidence.dtype == np.uint8
     valid = res.depth_left > 0
@@ -76,10 +52,11 @@ def test_depth_of_a_rendered_scene():
     assert valid[matchable].mean() > 0.8, valid[matchable].mean()
     rel = np.abs(res.depth_left[valid] - truth[valid]) / truth[valid]
     print(f"synthetic layered scene: median |rel. error| {np.median(rel):.4f}, valid {valid.mean():.2f}")
-    assert np.median(rel) < 0.01
+    # SGBM's sub-pixel step is biased towards whole pixels (~0.3 px here, 17–34 px disparities): 1–2 %
+    assert np.median(rel) < 0.02
     assert np.all((res.validity_left == VALID) == valid), "0 depth ⇔ a validity code saying why"
-    box = truth == 1600
-    assert np.median(res.depth_left[box & valid]) == pytest.approx(1600, rel=0.01)
+    nearest = truth == min(layer["depth_mm"] for layer in spec["layers"])
+    assert np.median(res.depth_left[nearest & valid]) == pytest.approx(truth[nearest][0], rel=0.02)
     matched = compute_depth(left, right, f, b, StereoConfig(right_depth="match"))
     both = (matched.depth_right > 0) & (res.depth_right > 0)
     assert np.median(np.abs(matched.depth_right[both].astype(float) - res.depth_right[both])) == 0, \
