@@ -41,6 +41,7 @@ from piv3etl.store.manifest import Manifests
 from piv3etl.store.zarr_store import ArrayInfo, ArrayStore
 from piv3etl.video_align import AUDIO_RATE_HZ, align_set, alignment_key
 from piv3etl.video_ingest import ingest_video
+from piv3etl.zed_ingest import ingest_zed_video
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +162,8 @@ def group_failure_rows(group: Group, exc: BaseException, run_id: str) -> list[di
     reason = f"{type(exc).__name__}: {exc}".strip()[:500]
     rows = []
     for unit in group.units:
-        stage = {"raw": "decode_raw", "video": "decode_video"}.get(unit.primary.role, "decode_image")
+        stage = {"raw": "decode_raw", "video": "decode_video", "zed_video": "decode_video"}.get(unit.primary.role,
+                                                                                             "decode_image")
         message = (f"{unit.primary.path}: the task ingesting group {group.name} failed ({reason}); nothing of "
                    "this group was committed and the next run retries it")
         rows.append({**failure_row(unit.primary.path, unit.primary.sha256, stage, exc, None, run_id),
@@ -212,14 +214,14 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
 
     by_group: dict[tuple[str, str], list[InputFile]] = {}
     for f in inputs:
-        if f.status == "ok" and f.role in ("raw", "jpeg", "png", "video"):
+        if f.status == "ok" and f.role in ("raw", "jpeg", "png", "video", "zed_video"):
             by_group.setdefault((f.scene, f.camera), []).append(f)
     videos_by_scene: dict[str, list[str]] = {}
     calibrations = [f for f in inputs if f.role == "calibration" and f.status == "ok"]
     for (scene, camera), files in sorted(by_group.items()):
         units = []
-        stills = [f for f in files if f.role != "video"]
-        videos = [(f, None) for f in files if f.role == "video"]
+        stills = [f for f in files if f.role not in ("video", "zed_video")]
+        videos = [(f, None) for f in files if f.role in ("video", "zed_video")]
         stereo: list[tuple[InputFile, InputFile]] = []
         if camera == "zed":
             stereo, stills = _stereo_pairs(stills)
@@ -234,7 +236,7 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
                 units.append(Unit(left, right, key, _time_for(left, tables), stereo=True, calibration=calib))
         for primary, companion in _pair_units(stills) + videos:
             key = unit_key(primary, companion, cfg)
-            if primary.role == "video":
+            if primary.role in ("video", "zed_video"):
                 videos_by_scene.setdefault(scene, []).append(key)
             if key in done:
                 plan.skipped_done += 1
@@ -242,7 +244,8 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
             if key in failed_keys and not cfg.retry_failed:
                 plan.skipped_failed += 1
                 continue
-            units.append(Unit(primary, companion, key, _time_for(primary, tables)))
+            calib = _calibration_for(primary, calibrations) if primary.role == "zed_video" else None
+            units.append(Unit(primary, companion, key, _time_for(primary, tables), calibration=calib))
         if units:
             plan.groups.append(Group(scene=scene, camera=camera, units=tuple(units)))
     aligned = set(manifests.read("alignment", columns=["alignment_key"]).column("alignment_key").to_pylist())
@@ -368,6 +371,8 @@ def ingest_unit(unit: Unit, group: Group, input_root: Path, store: ArrayStore, c
     p, c = unit.primary, unit.companion
     if p.role == "video":
         return ingest_video(unit, group, input_root, store, cfg, run_id)
+    if p.role == "zed_video":
+        return ingest_zed_video(unit, group, input_root, store, cfg, run_id)
     if unit.stereo:
         return ingest_stereo(unit, group, input_root, store, cfg, run_id)
     if p.role != "raw":

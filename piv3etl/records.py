@@ -83,7 +83,7 @@ def unit_key(primary: InputFile, companion: InputFile | None, cfg: IngestConfig,
     if stereo:
         content += f"|calib:{calibration.path}@{calibration.sha256}" if calibration else "|calib:none"
         params = {**params, "stereo": asdict(cfg.stereo)}
-    stage = "video" if primary.role == "video" else "stereo" if stereo else "image"
+    stage = "video" if primary.role in ("video", "zed_video") else "stereo" if stereo else "image"
     return cache_key(content, params, stage)
 
 

@@ -55,6 +55,31 @@ class VideoInfo:
     video_streams: int
 
 
+def reap(proc: subprocess.Popen | None) -> None:
+    """Stop a decoder subprocess (if still running), wait for it and close its pipes: never leave a zombie."""
+    if proc is None:
+        return
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
+    for stream in (proc.stdin, proc.stdout, proc.stderr):
+        if stream:
+            stream.close()
+
+
+class DecoderProcess:
+    """A reader that owns one decoder subprocess (``_proc``): ``close()``, or leaving ``with``, reaps it."""
+
+    _proc: subprocess.Popen | None = None
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        proc, self._proc = self._proc, None
+        reap(proc)
+
+
 def _run(args: list[str], timeout_s: float) -> subprocess.CompletedProcess:
     try:
         return subprocess.run(args, stdin=subprocess.DEVNULL, capture_output=True, timeout=timeout_s)
@@ -139,7 +164,7 @@ class Frame:
 
 
 @dataclass
-class VideoReader:
+class VideoReader(DecoderProcess):
     """``with VideoReader(path) as r: for frame in r.frames(): ...`` then ``r.warnings`` / ``r.error``.
 
     Frames decoded before damage are yielded; the damage itself is in ``error`` (raised by ``frames()`` when
@@ -159,19 +184,6 @@ class VideoReader:
         self.path = str(self.path)
         self.info = self.info or probe(self.path, timeout_s=self.stall_timeout_s)
         return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def close(self) -> None:
-        proc, self._proc = self._proc, None
-        if proc is not None:
-            if proc.poll() is None:
-                proc.kill()
-            proc.wait()
-            for stream in (proc.stdout, proc.stderr):
-                if stream:
-                    stream.close()
 
     def frames(self, *, strict: bool = False,
                buffer: Callable[[], np.ndarray] | None = None) -> Iterator[Frame]:

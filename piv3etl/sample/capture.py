@@ -92,8 +92,36 @@ VIDEO_SECONDS = 8.0
 AUDIO_RATE = 48000
 
 
+ZED_VIDEO = dict(name="ZED_{:02d}.svo2", fps=30, size=(336, 188), zoom=0.9, shift=(-30.0, 10.0), eye_shift=6.0)
+
+
+def _write_zed_video(folder: Path, n: int, rig: Rig, canon_fps: float, k: int, out: Path,
+                     entry: dict[str, Any]) -> None:
+    """An SVO2-style ZED recording of the same rig, starting k Canon frames after the Canon (no audio)."""
+    from piv3etl.sample.svo2 import write_svo2
+
+    spec = ZED_VIDEO
+    start, fps = 1.0 + k / canon_fps, spec["fps"]
+    count = int(VIDEO_SECONDS * fps)
+    dx, dy = spec["shift"]
+    pairs = [(rig.view(start + j / fps, spec["size"], spec["zoom"], (dx, dy)),
+              rig.view(start + j / fps, spec["size"], spec["zoom"], (dx + spec["eye_shift"], dy)))
+             for j in range(count)]
+    path = folder / spec["name"].format(n)
+    write_svo2(path, pairs, size=spec["size"], fps=fps, serial=20000000 + n)
+    from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
+
+    w, h = spec["size"]
+    eye = Intrinsics(0.8 * w, 0.8 * w, w / 2, h / 2)  # rendered views: already rectified, so no distortion
+    (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration(f"{w}x{h}", w, h, eye, eye, 120.0, 0.0, 0.0,
+                                                                        (0.0, 0.0, 0.0))))
+    entry["offset_frames"]["zed"], entry["offset_s"]["zed"] = k, start - 1.0
+    entry["paths"]["zed"] = path.relative_to(out).as_posix()
+    entry["frames"]["zed"], entry["fps"]["zed"] = count, float(fps)
+
+
 def _write_video_sets(out: Path, n_sets: int, seed: int, full_res: bool, truth: dict[str, Any],
-                      rng: np.random.Generator) -> None:
+                      rng: np.random.Generator, zed: bool = True) -> None:
     """Rigid-rig recordings with exactly known start offsets: t_reference = t_camera + offset_s."""
     canon_fps = float(Fraction(VIDEO_CAMERAS["canon"]["fps"]))
     for n in range(1, n_sets + 1):
@@ -119,6 +147,8 @@ def _write_video_sets(out: Path, n_sets: int, seed: int, full_res: bool, truth: 
             entry["offset_s"][cam] = starts[cam] - starts["canon"]
             entry["paths"][cam] = path.relative_to(out).as_posix()
             entry["frames"][cam], entry["fps"][cam] = count, fps
+        if zed:
+            _write_zed_video(folder, n, rig, canon_fps, int(rng.integers(-15, 16)), out, entry)
         truth["videos"].append(entry)
 
 
@@ -222,7 +252,7 @@ def make_sample(out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bo
     _write_zed_pairs(out, zed_pairs, seed, truth)
     # images: every images row a full ingest writes (photos + one per ZED stereo pair)
     truth["counts"] = {"images": len(truth["images"]) + zed_pairs, "failures": len(truth["failures"]),
-                       "ignored": len(truth["ignored"]), "videos": 2 * video_sets, "stereo_pairs": zed_pairs}
+                       "ignored": len(truth["ignored"]), "videos": 3 * video_sets, "stereo_pairs": zed_pairs}
     (out / "ground_truth.json").write_text(json.dumps(truth, indent=2) + "\n")
     truth["ignored"].append("ground_truth.json")
     return truth

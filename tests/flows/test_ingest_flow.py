@@ -132,7 +132,8 @@ def test_cli_exit_codes(prefect_api_url, sample_copy, tmp_path):
     queried = run("sql", str(store), "SELECT camera, count(*) AS n FROM images GROUP BY camera ORDER BY camera",
                   "--format", "json")
     assert queried.returncode == 0, queried.stderr
-    assert json.loads(queried.stdout) == [{"camera": "canon", "n": 6}, {"camera": "p20", "n": 7}]
+    assert json.loads(queried.stdout) == [{"camera": "canon", "n": 6}, {"camera": "p20", "n": 7},
+                                          {"camera": "zed", "n": truth["counts"]["stereo_pairs"]}]
 
 
 def test_a_worker_killed_mid_run_does_not_change_the_result(local_fingerprint, sample_copy, tmp_path):

@@ -40,11 +40,11 @@ def test_export_layout_and_content(aligned_store, tmp_path):
     for video_set in truth["videos"]:
         scene = video_set["set"]
         grid_frames = alignment[(scene, "canon")]["grid_frames"]
-        for cam in ("canon", "p20"):
-            folder = out / "VIDEO_DATA" / "Frames" / scene / f"{cam}_frames"
+        for cam, sub in (("canon", "canon_frames"), ("p20", "p20_frames"), ("zed", "zed_frames/left")):
+            folder = out / "VIDEO_DATA" / "Frames" / scene / sub
             pngs = sorted(folder.glob("*.png"))
             assert [p.name for p in pngs[:2]] == ["000001.png", "000002.png"]
-            assert len(pngs) == grid_frames == report.written[f"VIDEO_DATA/Frames/{scene}/{cam}_frames"]
+            assert len(pngs) == grid_frames == report.written[f"VIDEO_DATA/Frames/{scene}/{sub}"]
             info = json.loads((folder / "export.json").read_text())
             a = alignment[(scene, cam)]
             rows = {f["frame_index"]: f for f in frames if f["scene"] == scene and f["camera"] == cam}
@@ -98,7 +98,8 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
     assert len(after) == len(before), "re-aligned rows replace the old ones"
     con = connect(store)
     assert con.execute("SELECT count(*) FROM frames").fetchone()[0] == len(after)
-    assert con.execute("SELECT count(*) FROM alignment").fetchone()[0] == m.read("alignment").num_rows == 4
+    n_videos = sum(len(v["paths"]) for v in truth["videos"])
+    assert con.execute("SELECT count(*) FROM alignment").fetchone()[0] == m.read("alignment").num_rows == n_videos
     p20 = con.execute("SELECT method, offset_s FROM alignment WHERE scene = ? AND camera = 'p20'",
                       [first]).fetchone()
     assert p20 == ("override", 0.1)
@@ -108,5 +109,6 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
     assert changed and {scene for scene, _ in changed} == {first}
     assert run_serial(root / "capture", store, cfg)["counts"]["sets_aligned"] == 0, "nothing left to do"
     report = export_piv3cams(store, out)
-    assert set(report.written) == {f"VIDEO_DATA/Frames/{first}/canon_frames", f"VIDEO_DATA/Frames/{first}/p20_frames"}
+    assert set(report.written) == {f"VIDEO_DATA/Frames/{first}/{folder}"
+                                   for folder in ("canon_frames", "p20_frames", "zed_frames/left")}
     assert verify_store(store).ok

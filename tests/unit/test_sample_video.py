@@ -63,6 +63,7 @@ def test_sample_set_is_aligned_by_the_ingest(sample_capture, tmp_path):
     limited = tmp_path / "limited"
     summary = run_serial(capture, limited)
     rows = Manifests(limited / "manifests").read("alignment").to_pylist()
-    assert {r["status"] for r in rows} == {"too_short"} and summary["counts"]["videos_not_aligned"] == 2
+    assert {r["status"] for r in rows} == {"too_short"}
+    assert summary["counts"]["videos_not_aligned"] == len(video_set["paths"])
     frames = Manifests(limited / "manifests").read("frames").to_pylist()
     assert len(frames) == sum(video_set["frames"].values()) and all(f["aligned_index"] is None for f in frames)

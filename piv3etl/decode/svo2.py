@@ -1,0 +1,225 @@
+"""ZED SVO2 recordings without the vendor SDK: an MCAP container, read with the ``mcap`` package, whose
+``Camera_SN<serial>/side_by_side`` messages are H.264/H.265 access units of the left|right image, decoded with the
+bundled ffmpeg.
+
+Layout (as publicly documented by the RadarML/open-svo2 project's reverse engineering):
+
+- topic ``svo_header``: one JSON message; its ``header`` field is base64 of a binary block starting with
+  u32 width (side-by-side, both eyes), u32 height, u32 serial number, u32 fps (little endian);
+- each video message: u32 total size (excluding these 8 bytes), u32 payload size, the Annex-B access unit
+  (``payload size`` bytes), then a 56-byte footer: u32 width, u32 height, …, u64 timestamp in ns at 0x18, u32 frame
+  size at 0x20, i32 frame type at 0x24, i32 frame index at 0x30.
+
+SVO v1 (``.svo``) is proprietary: only the vendor's ``pyzed`` (CUDA) reads it; ``SvoV1Unsupported`` says how to
+convert it (ZED Explorer / ``ZED_SVO_Export`` to SVO2 or side-by-side MP4).
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import struct
+import subprocess
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from piv3etl.decode.video import DecoderProcess, ffmpeg_exe
+from piv3etl.errors import CorruptInputError, UnsupportedFormatError
+
+VIDEO_TOPIC = re.compile(r"^Camera_SN(\d+)/side_by_side$")
+FOOTER_BYTES = 56
+
+
+class SvoV1Unsupported(UnsupportedFormatError):
+    """An SVO v1 file and no vendor SDK."""
+
+
+@dataclass(frozen=True)
+class SvoInfo:
+    serial: int
+    width: int  # per eye
+    height: int
+    fps: float
+    codec: str  # "h264" | "hevc"
+    frames: int | None  # messages in the video topic, when the file has a summary
+
+
+@dataclass(frozen=True)
+class StereoFrame:
+    index: int  # frame index from the footer
+    timestamp_ns: int
+    left: np.ndarray  # (H, W, 3) uint8
+    right: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Packet:
+    data: bytes
+    timestamp_ns: int
+    index: int
+    width: int
+    height: int
+
+
+def _reader(stream):
+    from mcap.reader import NonSeekingReader
+
+    return NonSeekingReader(stream, validate_crcs=True)
+
+
+def _parse_message(data: bytes, where: str) -> _Packet:
+    if len(data) < 8 + FOOTER_BYTES:
+        raise CorruptInputError(f"{where}: video message of {len(data)} bytes is too short")
+    total, size = struct.unpack_from("<II", data, 0)
+    if total != len(data) - 8 or size + FOOTER_BYTES != total:
+        raise CorruptInputError(f"{where}: video message sizes disagree (total {total}, payload {size}, "
+                                f"message {len(data)} bytes)")
+    footer = data[8 + size:]
+    width, height = struct.unpack_from("<II", footer, 0)
+    (timestamp,) = struct.unpack_from("<Q", footer, 0x18)
+    (index,) = struct.unpack_from("<i", footer, 0x30)
+    return _Packet(data[8 : 8 + size], timestamp, index, width, height)
+
+
+def _codec_of(access_unit: bytes) -> str:
+    """From the first NAL unit after a start code: H.265 VPS/SPS/AUD or H.264 SPS/AUD."""
+    at = access_unit.find(b"\x00\x00\x01")
+    if at < 0:
+        raise CorruptInputError("video message holds no Annex-B start code")
+    nal = access_unit[at + 3]
+    if ((nal >> 1) & 0x3F) in (32, 33, 34, 35):
+        return "hevc"
+    if (nal & 0x1F) in (7, 8, 9):
+        return "h264"
+    raise CorruptInputError(f"cannot tell H.264 from H.265 by its first NAL unit (0x{nal:02x})")
+
+
+def probe_svo2(path: str | Path) -> SvoInfo:
+    """Header of an SVO2 file (raises ``CorruptInputError`` when there is none)."""
+    from mcap.exceptions import McapError
+
+    where = str(path)
+    header = codec = None
+    with open(path, "rb") as fh:
+        try:
+            for _schema, channel, message in _reader(fh).iter_messages(log_time_order=False):
+                if channel.topic == "svo_header" and header is None:
+                    raw = base64.b64decode(json.loads(message.data)["header"])
+                    header = struct.unpack_from("<IIII", raw, 0)
+                elif codec is None and VIDEO_TOPIC.match(channel.topic):
+                    codec = _codec_of(_parse_message(message.data, where).data)
+                if header is not None and codec is not None:
+                    break
+        except CorruptInputError:
+            raise
+        except (McapError, struct.error, KeyError, ValueError, EOFError) as exc:
+            raise CorruptInputError(f"{where}: unreadable SVO2 header ({type(exc).__name__}: {exc})") from None
+    if header is None:
+        raise CorruptInputError(f"{where}: MCAP file without an svo_header message: not an SVO2 recording")
+    if codec is None:
+        raise CorruptInputError(f"{where}: no Camera_SN<serial>/side_by_side video messages")
+    width, height, serial, fps = header
+    if width % 2:
+        raise CorruptInputError(f"{where}: side-by-side width {width} is odd")
+    return SvoInfo(serial=serial, width=width // 2, height=height, fps=float(fps), codec=codec, frames=None)
+
+
+class Svo2Reader(DecoderProcess):
+    """``with Svo2Reader(path) as r: for frame in r.frames(): ...``; damage ends the stream and is in ``error``
+    (the frames before it are kept)."""
+
+    def __init__(self, path: str | Path, *, timeout_s: float = 60.0):
+        self.path = str(path)
+        self.timeout_s = timeout_s
+        self.info = probe_svo2(path)
+        self.error: CorruptInputError | None = None
+        self._proc: subprocess.Popen | None = None
+
+    def __enter__(self) -> "Svo2Reader":
+        return self
+
+
+    def _packets(self) -> Iterator[_Packet]:
+        from mcap.exceptions import McapError
+
+        with open(self.path, "rb") as fh:
+            try:
+                for _schema, channel, message in _reader(fh).iter_messages(log_time_order=False):
+                    if VIDEO_TOPIC.match(channel.topic):
+                        yield _parse_message(message.data, self.path)
+            except (McapError, struct.error, EOFError, ValueError) as exc:
+                self.error = exc if isinstance(exc, CorruptInputError) else CorruptInputError(
+                    f"{self.path}: recording damaged after the frames read so far ({type(exc).__name__}: {exc})")
+
+    def frames(self) -> Iterator[StereoFrame]:
+        w, h = self.info.width, self.info.height
+        args = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-f", self.info.codec, "-i",
+                "pipe:0", "-fps_mode", "passthrough", "-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"]
+        self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      bufsize=0)
+        stamps: list[tuple[int, int]] = []
+        lock = threading.Lock()
+
+        def feed() -> None:
+            try:
+                for packet in self._packets():
+                    if (packet.width, packet.height) != (2 * w, h):
+                        self.error = CorruptInputError(f"{self.path}: frame {packet.index} is {packet.width}×"
+                                                       f"{packet.height}, the header says {2 * w}×{h}")
+                        break
+                    with lock:
+                        stamps.append((packet.index, packet.timestamp_ns))
+                    self._proc.stdin.write(packet.data)
+            except (BrokenPipeError, OSError, AttributeError):
+                pass
+            finally:
+                try:
+                    self._proc.stdin.close()
+                except (OSError, AttributeError):
+                    pass
+
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        frame_bytes = 2 * w * h * 3
+        n = 0
+        try:
+            while True:
+                buf = bytearray(frame_bytes)
+                view, got = memoryview(buf), 0
+                while got < frame_bytes:
+                    k = self._proc.stdout.readinto(view[got:])
+                    if not k:
+                        break
+                    got += k
+                if got < frame_bytes:
+                    break
+                image = np.frombuffer(buf, np.uint8).reshape(h, 2 * w, 3)
+                with lock:
+                    index, stamp = stamps[n] if n < len(stamps) else (n, -1)
+                # Decode order is presentation order: the ZED encodes without B-frames.
+                yield StereoFrame(index, stamp, image[:, :w], image[:, w:])
+                n += 1
+            feeder.join(self.timeout_s)
+            code = self._proc.wait(timeout=self.timeout_s)
+            if code != 0 and self.error is None:
+                message = self._proc.stderr.read().decode("utf-8", "replace").strip().splitlines()
+                self.error = CorruptInputError(f"{self.path}: decoding stopped after {n} frames "
+                                               f"({message[-1] if message else f'ffmpeg exit {code}'})")
+        except subprocess.TimeoutExpired:
+            self.error = CorruptInputError(f"{self.path}: decoder stalled after {n} frames and was stopped")
+        finally:
+            self.close()
+        if n == 0 and self.error is None:
+            self.error = CorruptInputError(f"{self.path}: no video frames decoded")
+
+
+def svo_v1_error(path: str | Path) -> SvoV1Unsupported:
+    return SvoV1Unsupported(
+        f"{path}: SVO v1 recordings can only be read by the ZED SDK (pyzed, needs CUDA), which is not installed; "
+        "convert it to SVO2 (ZED Explorer, SDK ≥ 4) or export left|right side-by-side MP4 with the SDK's "
+        "ZED_SVO_Export sample, then ingest that")

@@ -1,0 +1,100 @@
+"""Ingest of one ZED recording: SVO2 (no SDK) decoded as a stream into rectified left and right (T, H, W, 3)
+frame arrays, one ``videos`` row (camera ``zed``) and one ``frames`` row per frame, timed by the recording's own
+nanosecond stamps. The left stream's rows carry the ego-motion cue, so the set alignment places the ZED next to the
+Canon and the P20. SVO v1 needs the vendor SDK: a failure row says how to convert it."""
+
+from __future__ import annotations
+
+import zlib
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from piv3etl.config import IngestConfig
+from piv3etl.decode.svo2 import Svo2Reader, svo_v1_error
+from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
+from piv3etl.derive.align import MotionTracker
+from piv3etl.derive.frame_timing import dropped_before, timing_flags
+from piv3etl.derive.stereo import rectification, rectify_pair
+from piv3etl.errors import InputError
+from piv3etl.records import Group, Unit, array_rows, failure_row, group_attrs, group_path
+from piv3etl.store.zarr_store import ArrayStore
+
+FRAME_DIMS = ("t", "y", "x", "c")
+
+
+def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
+                     run_id: str) -> dict[str, list[dict[str, Any]]]:
+    p = unit.primary
+    rows: dict[str, list[dict[str, Any]]] = {"videos": [], "frames": [], "arrays": [], "failures": []}
+    if p.format == "svo":
+        rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", svo_v1_error(p.path), unit.key,
+                                            run_id))
+        return rows
+    try:
+        reader = Svo2Reader(input_root / p.path, timeout_s=cfg.video.stall_timeout_s)
+    except InputError as exc:
+        rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", exc, unit.key, run_id))
+        return rows
+    info = reader.info
+    warnings, rect = [], None
+    if unit.calibration is None:
+        warnings.append("frames are not rectified: no calib.txt or SN<serial>.conf found for this recording")
+    else:
+        try:
+            calib = calibration_for_size(read_calibration(input_root / unit.calibration.path), info.width,
+                                         info.height, unit.calibration.path)
+            rect = rectification(calib)
+        except InputError as exc:
+            warnings.append(f"frames are not rectified: {exc}")
+    size = (info.height, info.width, 3)
+    stamps, checksums, shifts = [], [], []
+    tracker = MotionTracker()
+    staging = store.stage(group_path("videos", unit, group), group_attrs(unit, group, run_id), cfg.store)
+    attrs = {"units": "sRGB 8-bit", "rectified": rect is not None,
+             "calibration": unit.calibration.path if rect is not None else None}
+    per_shard = cfg.video.frames_per_shard(info.width * info.height * 3)
+    with reader, staging as staged, ThreadPoolExecutor(max_workers=2, thread_name_prefix="piv3etl-writer") as pool:
+        left_stream = staged.stream("frames", size, kind="frames", dims=FRAME_DIMS, writer=pool,
+                                    frames_per_shard=per_shard, attributes={**attrs, "eye": "left"})
+        right_stream = staged.stream("right", size, kind="frames", dims=FRAME_DIMS, writer=pool,
+                                     frames_per_shard=per_shard, attributes={**attrs, "eye": "right"})
+        for frame in reader.frames():
+            left, right = frame.left, frame.right
+            if rect is not None:
+                left, right = rectify_pair(left, right, rect)
+            left_stream.append(left)
+            right_stream.append(right)
+            stamps.append(frame.timestamp_ns)
+            t = (frame.timestamp_ns - stamps[0]) / 1e9  # from integer ns: float seconds since 1970 lose µs
+            checksums.append(f"{zlib.adler32(left.tobytes()):08x}")
+            shifts.append(tracker.update(t, left))
+        if left_stream.count == 0:
+            rows["failures"].append(failure_row(p.path, p.sha256, "decode_video",
+                                                reader.error or InputError(f"{p.path}: no frames decoded"),
+                                                unit.key, run_id))
+            staged.abort()
+            return rows
+        arrays = [left_stream.close(), right_stream.close()]
+        staged.commit()
+    if reader.error is not None:
+        rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", reader.error, unit.key, run_id))
+    pts = [(ns - stamps[0]) / 1e9 for ns in stamps]  # seconds from the first frame, like a container's pts
+    flags, lost = timing_flags(pts, checksums, info.fps), dropped_before(pts, info.fps)
+    common = {"scene": group.scene, "camera": group.camera, "source_path": p.path}
+    rows["videos"].append({
+        **common, "source_sha256": p.sha256, "codec": info.codec, "width": info.width, "height": info.height,
+        "source_width": 2 * info.width, "source_height": info.height, "rotation": 0.0, "fps": info.fps,
+        "duration_s": pts[-1] + 1 / info.fps if info.fps else pts[-1], "frame_count": len(pts),
+        "has_audio": False, "audio_codec": None, "audio_rate": None, "array": arrays[0].path,
+        "max_side": None, "scale": None, "decode_error": str(reader.error) if reader.error else None,
+        "decoder_warnings": warnings, "cache_key": unit.key, "run_id": run_id,
+    })
+    rows["frames"] = [
+        {**common, "frame_index": i, "pts_s": t, "array": arrays[0].path, "array_index": i, "aligned_index": None,
+         "flags": f, "dropped_before": d, "checksum": c, "motion_x": m[0] if m else None,
+         "motion_y": m[1] if m else None, "cache_key": unit.key, "run_id": run_id}
+        for i, (t, f, d, c, m) in enumerate(zip(pts, flags, lost, checksums, shifts))
+    ]
+    rows["arrays"] = array_rows(arrays, unit, run_id)
+    return rows
