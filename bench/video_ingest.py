@@ -143,9 +143,13 @@ def main() -> None:
     ff = ffmpeg_exe()
     bare_decode = timed([ff, "-v", "error", "-i", str(short), "-f", "rawvideo", "-pix_fmt", "rgb24", "-y", "/dev/null"])
     png_dir = args.workdir / "png"
-    shutil.rmtree(png_dir, ignore_errors=True)
-    png_dir.mkdir()
-    png = timed([ff, "-v", "error", "-i", str(short), str(png_dir / "%06d.png")])
+
+    def png_export() -> float:
+        shutil.rmtree(png_dir, ignore_errors=True)
+        png_dir.mkdir()
+        return timed([ff, "-v", "error", "-i", str(short), str(png_dir / "%06d.png")])
+
+    png = png_export()
     png_bytes = sum(p.stat().st_size for p in png_dir.iterdir())
     n_png = len(list(png_dir.iterdir()))
     print(f"{n_png} frames of 1920×1080 H.264 ({short.stat().st_size / n_png / 1024:.0f} KiB/frame in the source); "
@@ -154,9 +158,12 @@ def main() -> None:
           f"(c) ffmpeg → one PNG per frame: {png:.2f} s ({n_png / png:.1f} fps)")
     for name in args.codecs.split(","):
         label, config = CODECS[name]
-        b = min(bare_zarr(short, args.workdir / f"bare-{name}.zarr", config) for _ in range(args.repeat))
-        mine = min((ours(short, args.workdir / f"ours-{name}", config) for _ in range(args.repeat)),
-                   key=lambda r: r["seconds"])
+        # Interleaved, best of N each: this VM's speed drifts by tens of percent within minutes.
+        runs = [(bare_zarr(short, args.workdir / f"bare-{name}.zarr", config),
+                 ours(short, args.workdir / f"ours-{name}", config), png_export()) for _ in range(args.repeat)]
+        b = min(r[0] for r in runs)
+        mine = min((r[1] for r in runs), key=lambda r: r["seconds"])
+        png = min([png, *(r[2] for r in runs)])
         mine_long = ours(long, args.workdir / f"ours-{name}-long", config)
         frames, sec = mine["frames"], mine["seconds"]
         print(f"\n[{label}]")

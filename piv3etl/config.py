@@ -113,6 +113,14 @@ class VideoConfig:
     max_frames_per_shard: int = 30
     # A decoder that produces nothing for this long is stopped (and its file recorded as damaged).
     stall_timeout_s: float = 60.0
+    # ffmpeg decoder threads; 0: one thread up to 1920×1080 (it decodes H.264 at ~135 fps here, and frame
+    # threading costs ~25 % more CPU that ingest needs for compression), ffmpeg's own choice above.
+    decoder_threads: int = 0
+
+    def threads_for(self, width: int, height: int) -> int | None:
+        if self.decoder_threads:
+            return self.decoder_threads
+        return 1 if width * height <= 1920 * 1088 else None
 
     def __post_init__(self) -> None:
         if self.max_side is not None and self.max_side < 16:
@@ -154,6 +162,9 @@ class StereoConfig:
     lr_max_diff_px: float = 1.0
     # ZED PNG pairs as the vendor exports them are already rectified; False: undistort and rectify first.
     inputs_rectified: bool = True
+    # ZED recordings: also compute left depth and confidence for every frame (needs a calibration; SGBM costs
+    # ~1.5 s per FHD frame on 2 cores).
+    video_depth: bool = True
     # Right-view depth: "warp" the left disparity (one SGBM per pair) or "match" with the right view as
     # reference (a second SGBM: twice the time; also covers what only the right camera sees).
     right_depth: str = "warp"
@@ -248,7 +259,8 @@ class IngestConfig:
     def output_params(self) -> dict[str, Any]:
         """The parameters that change what ingest writes for an image; they enter its cache key."""
         store = {k: v for k, v in dataclasses.asdict(self.store).items() if k != "fsync"}  # durability, not content
-        video = {k: v for k, v in dataclasses.asdict(self.video).items() if k != "stall_timeout_s"}
+        video = {k: v for k, v in dataclasses.asdict(self.video).items()
+                 if k not in ("stall_timeout_s", "decoder_threads")}  # speed, not content
         return {"raw": dataclasses.asdict(self.raw), "quality": dataclasses.asdict(self.quality),
                 "store": store, "video": video, "time_tolerance_s": self.time_tolerance_s}
 

@@ -235,7 +235,9 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
             else:
                 units.append(Unit(left, right, key, _time_for(left, tables), stereo=True, calibration=calib))
         for primary, companion in _pair_units(stills) + videos:
-            key = unit_key(primary, companion, cfg)
+            calib = _calibration_for(primary, calibrations) if primary.role == "zed_video" else None
+            # A ZED recording's rectification and depth depend on its calibration and the stereo parameters.
+            key = unit_key(primary, companion, cfg, calibration=calib, stereo=primary.role == "zed_video")
             if primary.role in ("video", "zed_video"):
                 videos_by_scene.setdefault(scene, []).append(key)
             if key in done:
@@ -244,7 +246,6 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
             if key in failed_keys and not cfg.retry_failed:
                 plan.skipped_failed += 1
                 continue
-            calib = _calibration_for(primary, calibrations) if primary.role == "zed_video" else None
             units.append(Unit(primary, companion, key, _time_for(primary, tables), calibration=calib))
         if units:
             plan.groups.append(Group(scene=scene, camera=camera, units=tuple(units)))
@@ -460,8 +461,8 @@ def ingest_group(group: Group, input_root: str | Path, store_root: str | Path, c
     input_root = Path(input_root)
     store = ArrayStore(store_root)
     manifests = Manifests(Path(store_root) / "manifests")
-    rows: dict[str, list[dict[str, Any]]] = {"images": [], "videos": [], "frames": [], "depth": [], "arrays": [],
-                                             "failures": []}
+    rows: dict[str, list[dict[str, Any]]] = {"images": [], "videos": [], "frames": [], "depth": [], "poses": [],
+                                             "arrays": [], "failures": []}
     started = time.perf_counter()
     for unit in group.units:
         for table, got in ingest_unit(unit, group, input_root, store, cfg, run_id).items():

@@ -18,6 +18,13 @@ from piv3etl.store.zarr_store import ArrayStore
 FRAME_DIMS = ("t", "y", "x", "c")
 
 
+def _expected_frames(info) -> int | None:
+    """From the container's duration and rate; the array is sized to it once (and corrected at the end)."""
+    if info.duration_s and info.fps:
+        return int(info.duration_s * info.fps) + 1
+    return None
+
+
 def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
                  run_id: str) -> dict[str, list[dict[str, Any]]]:
     """Decode, store and describe one video. Input problems become failure rows; store IO errors propagate."""
@@ -30,15 +37,16 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", exc, unit.key, run_id))
         return rows
     info = reader.info
+    reader.decoder_threads = cfg.video.threads_for(info.width, info.height)
     width, height = output_size(info, cfg.video.max_side, cfg.video.scale)
     pts, checksums, shifts = [], [], []
     tracker = MotionTracker()  # the set alignment's ego-motion cue, computed while the frame is at hand
     staging = store.stage(group_path("videos", unit, group), group_attrs(unit, group, run_id), cfg.store)
     with reader, staging as staged, \
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="piv3etl-writer") as writer:
+            ThreadPoolExecutor(max_workers=2, thread_name_prefix="piv3etl-writer") as writer:  # 2 shards at once
         stream = staged.stream("frames", (height, width, 3), kind="frames", dims=FRAME_DIMS, writer=writer,
                                frames_per_shard=cfg.video.frames_per_shard(width * height * 3),
-                               attributes={"units": "sRGB 8-bit"})
+                               attributes={"units": "sRGB 8-bit"}, expected_frames=_expected_frames(info))
         for frame in reader.frames(buffer=stream.slot):  # decoded straight into the shard buffer
             stream.append(frame.image)
             pts.append(frame.pts_s)

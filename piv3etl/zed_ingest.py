@@ -7,16 +7,21 @@ from __future__ import annotations
 
 import zlib
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.svo2 import Svo2Reader, svo_v1_error
 from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
 from piv3etl.derive.align import MotionTracker
 from piv3etl.derive.frame_timing import dropped_before, timing_flags
-from piv3etl.derive.stereo import rectification, rectify_pair
+from piv3etl.derive.odometry import Odometry
+from piv3etl.derive.stereo import compute_depth, num_disparities_for, rectification, rectify_pair
 from piv3etl.errors import InputError
+from piv3etl.hashing import stable_json
 from piv3etl.records import Group, Unit, array_rows, failure_row, group_attrs, group_path
 from piv3etl.store.zarr_store import ArrayStore
 
@@ -26,7 +31,8 @@ FRAME_DIMS = ("t", "y", "x", "c")
 def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
                      run_id: str) -> dict[str, list[dict[str, Any]]]:
     p = unit.primary
-    rows: dict[str, list[dict[str, Any]]] = {"videos": [], "frames": [], "arrays": [], "failures": []}
+    rows: dict[str, list[dict[str, Any]]] = {"videos": [], "frames": [], "arrays": [], "failures": [], "depth": [],
+                                             "poses": []}
     if p.format == "svo":
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", svo_v1_error(p.path), unit.key,
                                             run_id))
@@ -54,17 +60,33 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
     attrs = {"units": "sRGB 8-bit", "rectified": rect is not None,
              "calibration": unit.calibration.path if rect is not None else None}
     per_shard = cfg.video.frames_per_shard(info.width * info.height * 3)
+    with_depth = rect is not None and cfg.stereo.video_depth
     with reader, staging as staged, ThreadPoolExecutor(max_workers=2, thread_name_prefix="piv3etl-writer") as pool:
         left_stream = staged.stream("frames", size, kind="frames", dims=FRAME_DIMS, writer=pool,
-                                    frames_per_shard=per_shard, attributes={**attrs, "eye": "left"})
+                                    frames_per_shard=per_shard, attributes={**attrs, "eye": "left"}, in_flight=1)
         right_stream = staged.stream("right", size, kind="frames", dims=FRAME_DIMS, writer=pool,
-                                     frames_per_shard=per_shard, attributes={**attrs, "eye": "right"})
+                                     frames_per_shard=per_shard, attributes={**attrs, "eye": "right"}, in_flight=1)
+        maps = {}
+        if with_depth:
+            for name, dtype, units in (("depth", np.uint16, "mm, 0 = invalid (left view)"),
+                                       ("confidence", np.uint8, "1 (best) … 100 (least trustworthy)")):
+                maps[name] = staged.stream(name, size[:2], kind=name, dims=("t", "y", "x"), writer=pool,
+                                           frames_per_shard=per_shard, attributes={"units": units}, dtype=dtype,
+                                           in_flight=1)
+        valid, poses = [], []
+        odometry = Odometry(rect.P1[:, :3]) if with_depth else None
         for frame in reader.frames():
             left, right = frame.left, frame.right
             if rect is not None:
                 left, right = rectify_pair(left, right, rect)
             left_stream.append(left)
             right_stream.append(right)
+            if with_depth:
+                result = compute_depth(left, right, rect.focal_px, rect.baseline_mm, cfg.stereo)
+                maps["depth"].append(result.depth_left)
+                maps["confidence"].append(result.confidence)
+                valid.append(float(np.mean(result.depth_left > 0)))
+                poses.append(odometry.update(left, result.depth_left))
             stamps.append(frame.timestamp_ns)
             t = (frame.timestamp_ns - stamps[0]) / 1e9  # from integer ns: float seconds since 1970 lose µs
             checksums.append(f"{zlib.adler32(left.tobytes()):08x}")
@@ -75,7 +97,7 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
                                                 unit.key, run_id))
             staged.abort()
             return rows
-        arrays = [left_stream.close(), right_stream.close()]
+        arrays = [left_stream.close(), right_stream.close(), *(m.close() for m in maps.values())]
         staged.commit()
     if reader.error is not None:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", reader.error, unit.key, run_id))
@@ -97,4 +119,22 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
         for i, (t, f, d, c, m) in enumerate(zip(pts, flags, lost, checksums, shifts))
     ]
     rows["arrays"] = array_rows(arrays, unit, run_id)
+    if with_depth:
+        common_depth = {"scene": group.scene, "camera": group.camera, "index": None, "source_left": p.path,
+                        "source_right": p.path, "calibration_path": unit.calibration.path,
+                        "calibration_sha256": unit.calibration.sha256, "calibration": stable_json(calib.to_dict()),
+                        "resolution": calib.resolution, "focal_px": rect.focal_px, "baseline_mm": rect.baseline_mm,
+                        "num_disparities": num_disparities_for(rect.focal_px, rect.baseline_mm, cfg.stereo),
+                        "inputs_rectified": False, "stereo_params": stable_json(asdict(cfg.stereo)),
+                        "cache_key": unit.key, "run_id": run_id}
+        rows["depth"] = [
+            {**common_depth, "kind": kind, "array": info.path, "valid_fraction": float(np.mean(valid)),
+             "median_depth_mm": None}
+            for kind, info in (("depth_left", arrays[2]), ("confidence", arrays[3]))]
+        rows["poses"] = [
+            {**common, "frame_index": i, "pts_s": t, "pose": pose.ravel().tolist(),
+             "tracked": step is not None or i == 0,
+             "matches": step.matches if step else None, "inliers": step.inliers if step else None,
+             "reprojection_px": step.reprojection_px if step else None, "cache_key": unit.key, "run_id": run_id}
+            for i, (t, (pose, step)) in enumerate(zip(pts, poses))]
     return rows

@@ -174,6 +174,8 @@ class VideoReader(DecoderProcess):
     path: str
     max_side: int | None = None
     scale: float | None = None
+    # ffmpeg decoder threads (None: ffmpeg's choice, one per core plus one)
+    decoder_threads: int | None = None
     stall_timeout_s: float = 60.0
     info: VideoInfo | None = None
     warnings: list[str] = field(default_factory=list)
@@ -193,7 +195,9 @@ class VideoReader(DecoderProcess):
         width, height = output_size(self.info, self.max_side, self.scale)
         vf = "showinfo" + (f",scale={width}:{height}:flags=area" if (width, height) != (self.info.width,
                                                                                    self.info.height) else "")
-        args = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "info", "-i", self.path, "-map", "0:v:0",
+        threads = ["-threads", str(self.decoder_threads)] if self.decoder_threads else []
+        args = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "info", *threads, "-i", self.path,
+                "-map", "0:v:0",
                 "-an", "-sn", "-dn", "-vf", vf, "-fps_mode", "passthrough", "-f", "rawvideo", "-pix_fmt", "rgb24",
                 "pipe:1"]
         self._proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,

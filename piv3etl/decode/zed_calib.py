@@ -186,6 +186,24 @@ def write_calib_txt(calib: StereoCalibration) -> str:
     ]) + "\n"
 
 
+def write_conf(calibs: list[StereoCalibration]) -> str:
+    """A ``SN<serial>.conf`` in the vendor's INI layout for standard-resolution calibrations (one baseline)."""
+    lines = []
+    for c in calibs:
+        if c.resolution not in RESOLUTIONS or RESOLUTIONS[c.resolution] != (c.width, c.height):
+            raise CalibrationError(f"{c.resolution} {c.width}×{c.height} is not a ZED resolution; use calib.txt")
+        for side, eye in (("LEFT", c.left), ("RIGHT", c.right)):
+            lines.append(f"[{side}_CAM_{c.resolution}]")
+            lines += [f"{k}={getattr(eye, k)!r}" for k in ("fx", "fy", "cx", "cy", *DISTORTION_KEYS)]
+            lines.append("")
+    first = calibs[0]
+    lines += ["[STEREO]", f"Baseline={first.baseline_mm!r}", f"TY={first.ty_mm!r}", f"TZ={first.tz_mm!r}"]
+    for c in calibs:
+        for axis, value in zip(("RX", "CV", "RZ"), c.rotation):
+            lines.append(f"{axis}_{c.resolution}={float(value)!r}")
+    return "\n".join(lines) + "\n"
+
+
 def read_calib_txt(source: str | Path, *, text: str | None = None) -> StereoCalibration:
     where = str(source)
     text = Path(source).read_text(encoding="utf-8") if text is None else text

@@ -58,6 +58,8 @@ class Odometry:
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.ratio, self.ransac_px = ratio, ransac_px
         self.depth_range = (min_depth_mm, max_depth_mm)
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+        self._pose = np.eye(4)
 
     def _features(self, image: np.ndarray):
         keypoints, descriptors = self.orb.detectAndCompute(_grey(image), None)
@@ -99,21 +101,23 @@ class Odometry:
         T[:3, 3] = tvec[:, 0]
         return Step(T, len(obj), len(idx), rms)
 
+    def update(self, image: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, Step | None]:
+        """Feed the next frame: (its camera-to-world pose, the step from the previous frame or None). The first
+        pose is the identity; a frame that cannot be tracked keeps the previous pose (tracking resumes from it)."""
+        step = None
+        if self._prev is not None:
+            try:
+                step = self.step(self._prev, image)
+                self._pose = self._pose @ np.linalg.inv(step.T)
+            except TrackingError:
+                step = None
+        self._prev = (image, depth)
+        return self._pose.copy(), step
+
     def track(self, frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> Iterator[tuple[np.ndarray, Step | None]]:
-        """(pose, step) per (image, depth) frame; the first pose is the identity. A frame that cannot be
-        tracked keeps the previous pose and yields ``step = None`` (tracking resumes from it)."""
-        pose = np.eye(4)
-        prev = None
+        """``update`` over (image, depth) frames."""
         for image, depth in frames:
-            step = None
-            if prev is not None:
-                try:
-                    step = self.step(prev, image)
-                    pose = pose @ np.linalg.inv(step.T)  # camera-to-world of the current frame
-                except TrackingError:
-                    step = None
-            yield pose.copy(), step
-            prev = (image, depth)
+            yield self.update(image, depth)
 
 
 def rotation_error_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:

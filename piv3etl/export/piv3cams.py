@@ -6,6 +6,11 @@
     OUT/IMAGE_DATA/Compressed/ZED/depth/{left,right}/ZED_depth_{left,right}_000001.png  uint16 mm, 0 = none
     OUT/IMAGE_DATA/Compressed/ZED/confidence/ZED_confidence_000001.png                uint8 1–100
     OUT/IMAGE_DATA/RAW/calib.txt                                                       (format: decode/zed_calib.py)
+    OUT/VIDEO_DATA/Frames/setNN/zed_frames/{left,depth}/000001.png, pose.txt, calib.txt  ZED recordings
+
+``pose.txt``: one line per exported frame, ``NNNNNN r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz`` — the left
+camera's camera-to-world pose (right-handed, y down, z forward, mm) with the world frame re-based to the first
+exported frame, i.e. the start of the trimmed clip.
 
 Video frames: for every aligned set (``alignment.status = ok``), grid point ``i`` of the common overlap becomes
 ``{i + 1:06d}.png`` in every camera's folder, so all cameras of a set have the same number of files and file ``n``
@@ -107,7 +112,8 @@ def grid_choice(pts_s: np.ndarray, aligned_index: list[int | None], offset_s: fl
 
 
 def _export_video(out: Path, store: ArrayStore, alignment: dict[str, Any], frames: list[dict[str, Any]],
-                  png_compression: int, pool: ThreadPoolExecutor, report: ExportReport) -> None:
+                  png_compression: int, pool: ThreadPoolExecutor, report: ExportReport,
+                  poses: dict[int, dict[str, Any]] | None = None) -> None:
     folder = VIDEO_FOLDERS.get(alignment["camera"])
     if folder is None:
         report.skipped_sets[f"{alignment['scene']}/{alignment['camera']}"] = "camera has no PIV3CAMS folder"
@@ -116,7 +122,44 @@ def _export_video(out: Path, store: ArrayStore, alignment: dict[str, Any], frame
     chosen, filled = grid_choice(np.asarray([f["pts_s"] for f in frames]), [f["aligned_index"] for f in frames],
                                  alignment["offset_s"], alignment["overlap_start_s"], alignment["grid_fps"],
                                  alignment["grid_frames"])
-    array = store.open_array(frames[0]["array"])
+    targets = [(folder, frames[0]["array"])]
+    if alignment["camera"] == "zed":  # a ZED recording's per-frame depth, as 16-bit PNGs next to the left view
+        depth = frames[0]["array"].rsplit("/", 1)[0] + "/depth"
+        if store.has_array(depth):
+            targets.append(("zed_frames/depth", depth))
+    for sub, path in targets:
+        _write_frames(out, store.open_array(path), frames, chosen, filled, alignment,
+                      f"VIDEO_DATA/Frames/{alignment['scene']}/{sub}", png_compression, pool, report)
+    if poses and alignment["camera"] == "zed":
+        _write_poses(out / "VIDEO_DATA" / "Frames" / alignment["scene"] / "zed_frames", frames, chosen, poses,
+                     report)
+
+
+def _write_text_atomic(path: Path, text: str, report: ExportReport, rel: str) -> None:
+    if path.exists() and path.read_text() == text:
+        report.skipped_existing.append(rel)
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex}.partial{path.suffix}")
+    tmp.write_text(text)
+    tmp.rename(path)
+    report.written[rel] = 1
+
+
+def _write_poses(folder: Path, frames: list[dict[str, Any]], chosen: np.ndarray, poses: dict[int, dict[str, Any]],
+                 report: ExportReport) -> None:
+    first = np.linalg.inv(np.asarray(poses[frames[chosen[0]]["frame_index"]]["pose"]).reshape(4, 4))
+    lines = []
+    for n, r in enumerate(chosen, start=1):
+        pose = first @ np.asarray(poses[frames[r]["frame_index"]]["pose"]).reshape(4, 4)
+        lines.append(f"{n:06d} " + " ".join(f"{v:.6f}" for v in pose[:3].ravel()))
+    rel = folder.relative_to(folder.parents[3]).as_posix() + "/pose.txt"
+    _write_text_atomic(folder / "pose.txt", "\n".join(lines) + "\n", report, rel)
+
+
+def _write_frames(out: Path, array, frames: list[dict[str, Any]], chosen: np.ndarray, filled: int,
+                  alignment: dict[str, Any], rel: str, png_compression: int, pool: ThreadPoolExecutor,
+                  report: ExportReport) -> None:
     block = array.shards[0] if array.shards else array.chunks[0]
     params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
 
@@ -127,9 +170,9 @@ def _export_video(out: Path, store: ArrayStore, alignment: dict[str, Any], frame
             by_array_index.setdefault(frames[r]["array_index"], []).append(grid_i)
         pending = []
         for array_index, image in _blocks(array, wanted, block):
-            bgr = np.ascontiguousarray(image[..., ::-1])
+            data = np.ascontiguousarray(image[..., ::-1]) if image.ndim == 3 else image  # RGB → BGR for OpenCV
             for grid_i in by_array_index[array_index]:
-                pending.append(pool.submit(_write_png, tmp / f"{grid_i + 1:06d}.png", bgr, params))
+                pending.append(pool.submit(_write_png, tmp / f"{grid_i + 1:06d}.png", data, params))
             if len(pending) > 64:  # bound memory: wait for the oldest writes
                 for f in pending[:32]:
                     f.result()
@@ -141,8 +184,7 @@ def _export_video(out: Path, store: ArrayStore, alignment: dict[str, Any], frame
                 "grid_fps": alignment["grid_fps"], "overlap_start_s": alignment["overlap_start_s"],
                 "gap_filled": filled, "frame_index": [int(frames[r]["frame_index"]) for r in chosen]}
 
-    _commit_folder(out, f"VIDEO_DATA/Frames/{alignment['scene']}/{folder}",
-                   f"{alignment['alignment_key']}:{png_compression}", fill, report)
+    _commit_folder(out, rel, f"{alignment['alignment_key']}:{png_compression}", fill, report)
 
 
 def _write_png(path: Path, bgr: np.ndarray, params: list[int]) -> None:
@@ -256,6 +298,9 @@ def export_piv3cams(store_root: str | Path, out: str | Path, *, sets: list[str] 
     by_video: dict[str, list[dict[str, Any]]] = {}
     for f in frames:
         by_video.setdefault(f["cache_key"], []).append(f)
+    poses_by_video: dict[str, dict[int, dict[str, Any]]] = {}
+    for row in manifests.read("poses").to_pylist():
+        poses_by_video.setdefault(row["cache_key"], {})[row["frame_index"]] = row
     scenes = sorted({a["scene"] for a in alignment})
     unknown = sorted(set(sets or ()) - set(scenes))
     if unknown:
@@ -270,7 +315,8 @@ def export_piv3cams(store_root: str | Path, out: str | Path, *, sets: list[str] 
                 report.skipped_sets[f"{scene}/{a['camera']}"] = f"{a['status']}: {a['message']}"
             for a in rows:
                 if a["status"] == "ok" and a["grid_frames"]:
-                    _export_video(out, store, a, by_video[a["cache_key"]], png_compression, pool, report)
+                    _export_video(out, store, a, by_video[a["cache_key"]], png_compression, pool, report,
+                                  poses=poses_by_video.get(a["cache_key"]))
         image_rows = manifests.read("images").to_pylist()
         _export_images(out, store, image_rows, images, jpeg_quality, pool, report)
         _export_zed(out, store, image_rows, manifests.read("depth").to_pylist(), pool, report)

@@ -157,7 +157,7 @@ def _write_zed_pairs(out: Path, n_pairs: int, seed: int, truth: dict[str, Any]) 
     them, in the dataset's layout: IMAGE_DATA/Compressed/ZED/color/{left,right}/ZED_{left,right}_NNNNNN.png."""
     if n_pairs == 0:
         return
-    from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
+    from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt, write_conf
     from piv3etl.sample.stereo import make_spec, render_pair
 
     color = out / "IMAGE_DATA" / "Compressed" / "ZED" / "color"
@@ -177,8 +177,10 @@ def _write_zed_pairs(out: Path, n_pairs: int, seed: int, truth: dict[str, Any]) 
     f, b = truth["stereo"][0]["spec"]["focal_px"], truth["stereo"][0]["spec"]["baseline_mm"]
     eye = Intrinsics(f, f, w / 2, h / 2)
     calib = StereoCalibration("VGA", w, h, eye, eye, b, 0.0, 0.0, (0.0, 0.0, 0.0))
-    (out / "IMAGE_DATA" / "RAW").mkdir(parents=True, exist_ok=True)
+    (out / "IMAGE_DATA" / "RAW" / "ZED").mkdir(parents=True, exist_ok=True)
     (out / "IMAGE_DATA" / "RAW" / "calib.txt").write_text(write_calib_txt(calib))
+    # The vendor's file for the same camera, as a capture folder would carry it (calib.txt is nearer: used).
+    (out / "IMAGE_DATA" / "RAW" / "ZED" / "SN20000000.conf").write_text(write_conf([calib]))
 
 
 def make_sample(out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bool = False,

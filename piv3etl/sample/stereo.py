@@ -52,6 +52,7 @@ def render_pair(spec: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarra
             image[hit], depth[hit] = sampled[hit], z
         return image, depth
 
-    left, depth = view(0.0)
-    right, _ = view(b)
+    origin = spec.get("camera_x_mm", 0.0)  # where the rig stands (a sequence moves it sideways)
+    left, depth = view(origin)
+    right, _ = view(origin + b)
     return left, right, depth

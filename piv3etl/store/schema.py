@@ -13,7 +13,7 @@ import pyarrow as pa
 
 from piv3etl.errors import SchemaError
 
-TABLES = ("inputs", "images", "videos", "frames", "alignment", "depth", "arrays", "failures", "runs")
+TABLES = ("inputs", "images", "videos", "frames", "alignment", "depth", "poses", "arrays", "failures", "runs")
 MANIFEST_VERSION = 1
 
 

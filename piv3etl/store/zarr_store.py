@@ -194,10 +194,10 @@ class StagedGroup:
 
     def stream(self, name: str, frame_shape: tuple[int, ...], *, kind: str, dims: tuple[str, ...],
                frames_per_shard: int, attributes: dict[str, Any] | None = None,
-               writer: ThreadPoolExecutor | None = None) -> "FrameStream":
-        """An array that grows along axis 0 one frame at a time (see ``FrameStream``)."""
+               writer: ThreadPoolExecutor | None = None, **options: Any) -> "FrameStream":
+        """An array that grows along axis 0 one frame at a time (see ``FrameStream`` for ``options``)."""
         return FrameStream(self, name, frame_shape, kind=kind, dims=dims, frames_per_shard=frames_per_shard,
-                           attributes=attributes, writer=writer)
+                           attributes=attributes, writer=writer, **options)
 
     def _record(self, name: str, info: ArrayInfo) -> None:
         self._written.append((name, info))
@@ -233,46 +233,51 @@ class StagedGroup:
 
 
 class FrameStream:
-    """Appends (H, W, C) uint8 frames to a (T, H, W, C) array inside a staged group.
+    """Appends frames (uint8 (H, W, C) by default; any dtype/shape) to a (T, …) array inside a staged group.
 
     Frames are collected into whole shards of ``frames_per_shard`` and each shard is written exactly once, by one
-    call (several writers into one shard corrupt it silently). With a ``writer`` pool the write (compression and
-    file writes) overlaps the caller's decoding; at most one shard is in flight. Two preallocated shard
-    buffers alternate, and ``slot()`` lets a decoder write a frame straight into its place: no per-frame copies,
-    and memory stays at two shards whatever the length.
+    call (several writers into one shard corrupt it silently). With a ``writer`` pool the writes (compression and
+    file writes) overlap the caller's decoding, up to ``in_flight`` shards at a time — each to its own shard, and
+    the array is sized ahead (``expected_frames``, doubling when exceeded while no write is in flight), so
+    concurrent writes never race a resize. ``in_flight + 1`` preallocated shard buffers rotate, and ``slot()``
+    lets a decoder write a frame straight into its place: no per-frame copies, and memory stays bounded whatever
+    the length.
     """
 
     def __init__(self, staged: StagedGroup, name: str, frame_shape: tuple[int, ...], *, kind: str,
                  dims: tuple[str, ...], frames_per_shard: int, attributes: dict[str, Any] | None,
-                 writer: ThreadPoolExecutor | None):
+                 writer: ThreadPoolExecutor | None, dtype: Any = np.uint8, in_flight: int = 2,
+                 expected_frames: int | None = None):
         if len(dims) != len(frame_shape) + 1:
             raise ValueError(f"{name}: {len(dims)} dimension names for {len(frame_shape) + 1}-d frames")
         self._staged, self.name, self.kind = staged, name, kind
-        self.frame_shape, self.dims = tuple(frame_shape), dims
+        self.frame_shape, self.dims, self.dtype = tuple(frame_shape), dims, np.dtype(dtype)
         self.frames_per_shard = max(1, frames_per_shard)
         spatial_chunks, spatial_shards = chunk_layout(self.frame_shape, staged._cfg)
-        if staged._cfg.rgb_codec == "jpegxl":
+        if staged._cfg.rgb_codec == "jpegxl" and self.dtype == np.uint8:
             spatial_chunks = self.frame_shape  # one image per chunk: the codec sees whole frames
             spatial_shards = None
         self.chunks = (1, *spatial_chunks)
         self.shards = (self.frames_per_shard, *(spatial_shards or self.frame_shape))
-        self._codecs = array_codecs(np.dtype(np.uint8), self.frame_shape, staged._cfg)
+        self._codecs = array_codecs(self.dtype, self.frame_shape, staged._cfg)
         self._attributes = {"kind": kind, **(attributes or {})}
         self._array: zarr.Array | None = None
-        self._buffers = [np.empty((self.frames_per_shard, *self.frame_shape), np.uint8)]
+        self._capacity = max(self.frames_per_shard, expected_frames or 0)
+        self._in_flight_max = max(1, in_flight) if writer is not None else 1
+        self._buffers = [np.empty((self.frames_per_shard, *self.frame_shape), self.dtype)]
+        self._pending: list[Future] = []
         self._fill = 0  # frames in the current buffer
         self._count = 0
         self._writer = writer
-        self._in_flight: Future | None = None
 
     def slot(self) -> np.ndarray:
         """The place of the next frame (write it, then ``append(slot)``); valid until the next ``slot()``."""
         return self._buffers[0][self._fill]
 
     def append(self, frame: np.ndarray) -> None:
-        if frame.shape != self.frame_shape or frame.dtype != np.uint8:
+        if frame.shape != self.frame_shape or frame.dtype != self.dtype:
             raise ValueError(f"{self.name}: frame {self._count} is {frame.dtype}{frame.shape}, "
-                             f"expected uint8{self.frame_shape}")
+                             f"expected {self.dtype}{self.frame_shape}")
         target = self._buffers[0][self._fill]
         if not np.shares_memory(frame, target):
             target[...] = frame
@@ -281,44 +286,54 @@ class FrameStream:
         if self._fill == self.frames_per_shard:
             self._flush()
 
+    def _drain(self) -> None:
+        for future in self._pending:
+            future.result()
+        self._pending = []
+
+    def _ensure_array(self, end: int) -> None:
+        """Create or grow the array in this thread, never while a write is in flight."""
+        if self._array is None:
+            self._capacity = max(self._capacity, end)
+            self._array = zarr.create_array(
+                store=self._staged._local, name=self.name, shape=(self._capacity, *self.frame_shape),
+                dtype=self.dtype, chunks=self.chunks, shards=self.shards, **self._codecs.kwargs, fill_value=0,
+                dimension_names=self.dims, attributes=self._attributes)
+        elif end > self._capacity:
+            self._drain()
+            self._capacity = max(end, 2 * self._capacity)
+            self._array.resize((self._capacity, *self.frame_shape))
+
     def _flush(self) -> None:
         if not self._fill:
             return
         block, start = self._buffers[0][: self._fill], self._count - self._fill
-        if self._in_flight is not None:
-            self._in_flight.result()  # the other buffer is free again
+        self._ensure_array(start + self._fill)
         if self._writer is None:
-            self._write(block, start)
+            self._array[start : start + self._fill] = block
         else:
-            self._in_flight = self._writer.submit(self._write, block, start)
-            if len(self._buffers) == 1:
+            self._pending.append(self._writer.submit(self._array.__setitem__, slice(start, start + self._fill),
+                                                     block))
+            if len(self._buffers) < self._in_flight_max + 1:
                 self._buffers.append(np.empty_like(self._buffers[0]))
-        self._buffers.reverse()
+            if len(self._pending) >= self._in_flight_max:  # the next buffer to fill is the oldest one written
+                self._pending.pop(0).result()
+        self._buffers.append(self._buffers.pop(0))
         self._fill = 0
-
-    def _write(self, block: np.ndarray, start: int) -> None:
-        end = start + block.shape[0]
-        if self._array is None:
-            self._array = zarr.create_array(
-                store=self._staged._local, name=self.name, shape=(end, *self.frame_shape), dtype=np.uint8,
-                chunks=self.chunks, shards=self.shards, **self._codecs.kwargs, fill_value=0,
-                dimension_names=self.dims, attributes=self._attributes)
-        else:
-            self._array.resize((end, *self.frame_shape))
-        self._array[start:end] = block
 
     def close(self) -> ArrayInfo:
         """Write the last (partial) shard and describe the array. A stream with no frame writes nothing."""
         self._flush()
-        if self._in_flight is not None:
-            self._in_flight.result()
+        self._drain()
         if self._array is None:
             raise ValueError(f"{self.name}: no frames were appended")
+        if self._capacity != self._count:
+            self._array.resize((self._count, *self.frame_shape))  # drops the unused shards
         info = ArrayInfo(
-            path=f"{self._staged.final_path}/{self.name}", kind=self.kind, dtype="uint8",
+            path=f"{self._staged.final_path}/{self.name}", kind=self.kind, dtype=str(self.dtype),
             shape=[self._count, *self.frame_shape], chunks=list(self.chunks), shards=list(self.shards),
             codec=self._codecs.describe(), sha256=stored_sha256(self._staged._dir / self.name),
-            nbytes=self._count * int(np.prod(self.frame_shape)),
+            nbytes=self._count * int(np.prod(self.frame_shape)) * self.dtype.itemsize,
             stored_bytes=_dir_bytes(self._staged._dir / self.name), lossy=self._codecs.lossy,
             checksum_of="stored_bytes")
         self._staged._record(self.name, info)
@@ -378,6 +393,9 @@ class ArrayStore:
 
     def is_committed(self, group_path: str) -> bool:
         return (self.data / group_path / "zarr.json").exists()
+
+    def has_array(self, path: str) -> bool:
+        return (self.data / path / "zarr.json").exists()
 
     def open_array(self, path: str) -> zarr.Array:
         return zarr.open_array(store=LocalStore(self.data, read_only=True), path=path, mode="r")

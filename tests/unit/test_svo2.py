@@ -80,3 +80,68 @@ def test_zed_recordings_in_ingest(tmp_path, pairs):
     assert [round(f["pts_s"] * 30, 6) for f in sorted(frames, key=lambda f: f["frame_index"])] == list(range(24))
     (failure,) = m.read("failures").to_pylist()
     assert failure["path"].endswith("ZED_02.svo") and "ZED SDK" in failure["message"]
+
+
+def test_calibrated_recording_gets_per_frame_depth_and_exports_it(tmp_path, pairs):
+    import cv2
+    import zarr
+
+    from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
+    from piv3etl.export.piv3cams import export_piv3cams
+
+    folder = tmp_path / "cap" / "VIDEO_DATA" / "RAW" / "set01"
+    folder.mkdir(parents=True)
+    write_svo2(folder / "ZED_01.svo2", pairs, size=SIZE)
+    eye = Intrinsics(170.0, 170.0, SIZE[0] / 2, SIZE[1] / 2)  # the renderer's pinhole: already rectified
+    (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
+                                                                        (0.0, 0.0, 0.0))))
+    cfg = IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}})
+    run_serial(tmp_path / "cap", tmp_path / "store", cfg)
+    m = Manifests(tmp_path / "store" / "manifests")
+    (video,) = m.read("videos").to_pylist()
+    assert video["decoder_warnings"] == []
+    depth = {r["kind"]: r for r in m.read("depth").to_pylist()}
+    assert set(depth) == {"depth_left", "confidence"} and depth["depth_left"]["index"] is None
+    stored = zarr.open_group(tmp_path / "store" / "data.zarr", mode="r")[depth["depth_left"]["array"]]
+    assert stored.shape == (24, 180, 320) and stored.dtype == np.uint16
+    for k in (0, 11, 23):  # frame k is the rendered scene k: compare with its exact depth
+        truth = render_pair(make_spec(k, size=SIZE, focal_px=170.0))[2]
+        got = stored[k].astype(np.float64)
+        valid = got > 0
+        assert valid.mean() > 0.6 and np.median(np.abs(got[valid] - truth[valid]) / truth[valid]) < 0.05
+    export_piv3cams(tmp_path / "store", tmp_path / "out")
+    png = cv2.imread(str(tmp_path / "out/VIDEO_DATA/Frames/set01/zed_frames/depth/000001.png"),
+                     cv2.IMREAD_UNCHANGED)
+    assert png.dtype == np.uint16 and np.array_equal(png, stored[0])
+
+
+def test_recording_poses_and_pose_txt(tmp_path):
+    """A ZED recording moving sideways through a rendered scene: poses per frame, exported as pose.txt."""
+    from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
+    from piv3etl.export.piv3cams import export_piv3cams
+
+    spec = make_spec(3, size=SIZE, focal_px=170.0)
+    step_mm = 20.0
+    pairs = []
+    for k in range(12):  # the rig moves 20 mm to the right per frame
+        pairs.append(render_pair({**spec, "camera_x_mm": step_mm * k})[:2])
+    folder = tmp_path / "cap" / "VIDEO_DATA" / "RAW" / "set01"
+    folder.mkdir(parents=True)
+    write_svo2(folder / "ZED_01.svo2", pairs, size=SIZE)
+    eye = Intrinsics(170.0, 170.0, SIZE[0] / 2, SIZE[1] / 2)
+    (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
+                                                                        (0.0, 0.0, 0.0))))
+    run_serial(tmp_path / "cap", tmp_path / "store",
+               IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    poses = sorted(Manifests(tmp_path / "store" / "manifests").read("poses").to_pylist(),
+                   key=lambda r: r["frame_index"])
+    assert len(poses) == 12 and all(p["tracked"] for p in poses)
+    last = np.asarray(poses[-1]["pose"]).reshape(4, 4)
+    assert np.allclose(np.asarray(poses[0]["pose"]).reshape(4, 4), np.eye(4))
+    # moved 220 mm along +x (right-handed, y down: x to the right), little elsewhere
+    assert abs(last[0, 3] - 11 * step_mm) < 0.1 * 11 * step_mm and abs(last[1, 3]) < 15 and abs(last[2, 3]) < 40
+    export_piv3cams(tmp_path / "store", tmp_path / "out")
+    lines = (tmp_path / "out/VIDEO_DATA/Frames/set01/zed_frames/pose.txt").read_text().splitlines()
+    assert len(lines) == len(list((tmp_path / "out/VIDEO_DATA/Frames/set01/zed_frames/left").glob("*.png")))
+    first = [float(v) for v in lines[0].split()[1:]]
+    assert lines[0].startswith("000001 ") and np.allclose(first, np.eye(4)[:3].ravel(), atol=1e-6)

@@ -69,3 +69,18 @@ def test_calib_txt_errors():
         read_calib_txt("calib.txt", text="resolution 1280 720\nleft 1 1 1 1 0 0 0 0 0\n")
     with pytest.raises(CorruptInputError, match="calib.txt:1: resolution"):
         read_calib_txt("calib.txt", text="resolution 1280 x\n")
+
+
+def test_conf_writer_round_trips(tmp_path):
+    import dataclasses
+
+    from piv3etl.decode.zed_calib import write_conf
+
+    path = tmp_path / "SN1234.conf"
+    path.write_text(CONF)
+    hd = read_conf(path)["HD"]
+    again = tmp_path / "SN5678.conf"
+    again.write_text(write_conf([hd]))
+    assert read_conf(again)["HD"] == dataclasses.replace(hd, source=str(again))
+    with pytest.raises(CalibrationError, match="not a ZED resolution"):
+        write_conf([dataclasses.replace(hd, width=1000)])
