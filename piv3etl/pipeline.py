@@ -28,6 +28,8 @@ from piv3etl.config import IngestConfig
 from piv3etl.decode.image import decode_image
 from piv3etl.decode.raw import RawMeta, RawReader
 from piv3etl.decode.timestamps import lookup_time, parse_time_txt
+from piv3etl.decode.svo2 import is_side_by_side
+from piv3etl.decode.video import probe as probe_video
 from piv3etl.decode.video import read_audio
 from piv3etl.decode.zed_calib import CalibrationError, calibration_for_size, read_calibration
 from piv3etl.derive.quality import FLAG_TIME_MISMATCH, QualityScores, flags_for, score_image
@@ -61,6 +63,8 @@ class RunPlan:
     discover_seconds: float = 0.0
     # Video sets whose alignment is missing or stale: {"scene", "video_keys", "key"}.
     align_jobs: list[dict[str, Any]] = field(default_factory=list)
+    # Rows of calibration files seen for the first time.
+    calibration_rows: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _pair_units(files: list[InputFile]) -> list[tuple[InputFile, InputFile | None]]:
@@ -127,6 +131,20 @@ def _calibration_for(f: InputFile, calibrations: list[InputFile]) -> InputFile |
 
     best = sorted(calibrations, key=lambda c: (-shared(c), len(PurePosixPath(c.path).parts), c.path))
     return best[0] if best else None
+
+
+def calibration_rows(f: InputFile, root: Path, run_id: str) -> list[dict[str, Any]]:
+    """One ``calibration`` row per resolution of a calib.txt / SN<serial>.conf (raises ``InputError``)."""
+    rows = []
+    for calib in read_calibration(root / f.path).values():
+        rect = rectification(calib)
+        eye = lambda e: [e.fx, e.fy, e.cx, e.cy, e.k1, e.k2, e.p1, e.p2, e.k3]  # noqa: E731
+        rows.append({"path": f.path, "sha256": f.sha256, "resolution": calib.resolution, "width": calib.width,
+                     "height": calib.height, "left": eye(calib.left), "right": eye(calib.right),
+                     "baseline_mm": calib.baseline_mm, "translation_mm": calib.T.tolist(),
+                     "rotation_rodrigues": list(calib.rotation), "rectified_focal_px": rect.focal_px,
+                     "rectified_baseline_mm": rect.baseline_mm, "run_id": run_id})
+    return rows
 
 
 def _time_tables(inputs: list[InputFile], root: Path, run_id: str) -> tuple[dict[str, dict], list[dict[str, Any]]]:
@@ -235,9 +253,11 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
             else:
                 units.append(Unit(left, right, key, _time_for(left, tables), stereo=True, calibration=calib))
         for primary, companion in _pair_units(stills) + videos:
-            calib = _calibration_for(primary, calibrations) if primary.role == "zed_video" else None
+            # ZED videos: SVO/SVO2, or MP4/MOV that may be left|right side by side (decided by size at ingest)
+            zed_recording = primary.role == "zed_video" or (primary.role == "video" and camera == "zed")
+            calib = _calibration_for(primary, calibrations) if zed_recording else None
             # A ZED recording's rectification and depth depend on its calibration and the stereo parameters.
-            key = unit_key(primary, companion, cfg, calibration=calib, stereo=primary.role == "zed_video")
+            key = unit_key(primary, companion, cfg, calibration=calib, stereo=zed_recording)
             if primary.role in ("video", "zed_video"):
                 videos_by_scene.setdefault(scene, []).append(key)
             if key in done:
@@ -246,9 +266,18 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
             if key in failed_keys and not cfg.retry_failed:
                 plan.skipped_failed += 1
                 continue
-            units.append(Unit(primary, companion, key, _time_for(primary, tables), calibration=calib))
+            units.append(Unit(primary, companion, key, _time_for(primary, tables), calibration=calib,
+                              stereo=zed_recording and primary.role == "video"))
         if units:
             plan.groups.append(Group(scene=scene, camera=camera, units=tuple(units)))
+    known = {(r["path"], r["sha256"]) for r in manifests.read("calibration", columns=["path", "sha256"]).to_pylist()}
+    for f in calibrations:
+        if (f.path, f.sha256) in known or (f.path, f.sha256) in failed_inspect:
+            continue
+        try:
+            plan.calibration_rows.extend(calibration_rows(f, root, run_id))
+        except InputError as exc:  # e.g. a .conf missing a key: named in the message
+            plan.failure_rows.append(failure_row(f.path, f.sha256, "inspect", exc, None, run_id))
     aligned = set(manifests.read("alignment", columns=["alignment_key"]).column("alignment_key").to_pylist())
     for scene, keys in sorted(videos_by_scene.items()):
         key = alignment_key(scene, keys, cfg.align)
@@ -366,14 +395,22 @@ def _ingest_still(unit: Unit, group: Group, input_root: Path, store: ArrayStore,
     return {"images": [row], "arrays": array_rows(arrays.values(), unit, run_id), "failures": []}
 
 
+def _side_by_side(path: Path) -> bool:
+    try:
+        info = probe_video(path)
+    except InputError:
+        return False  # the plain video path reports the problem
+    return is_side_by_side(info.width, info.height)
+
+
 def ingest_unit(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
                 run_id: str) -> dict[str, list[dict[str, Any]]]:
     """Decode, score and store one unit. Input problems become failure rows; store IO errors propagate."""
     p, c = unit.primary, unit.companion
+    if p.role == "zed_video" or (p.role == "video" and unit.stereo and _side_by_side(input_root / p.path)):
+        return ingest_zed_video(unit, group, input_root, store, cfg, run_id)
     if p.role == "video":
         return ingest_video(unit, group, input_root, store, cfg, run_id)
-    if p.role == "zed_video":
-        return ingest_zed_video(unit, group, input_root, store, cfg, run_id)
     if unit.stereo:
         return ingest_stereo(unit, group, input_root, store, cfg, run_id)
     if p.role != "raw":
@@ -568,7 +605,8 @@ def finish_run(plan: RunPlan, group_counts: list[dict[str, int]], *, workers: in
     # steps leaves no row pointing at an array readers cannot see.
     store.consolidate()
     committed = manifests.commit_pending(plan.run_id, extra={
-        "inputs": plan.new_input_rows, "failures": plan.failure_rows + extra_failures, "runs": [run_row]})
+        "inputs": plan.new_input_rows, "calibration": plan.calibration_rows,
+        "failures": plan.failure_rows + extra_failures, "runs": [run_row]})
     return {"run_id": plan.run_id, "status": status, "counts": counts, "committed_rows": committed,
             "host": socket.gethostname()}
 

@@ -1,4 +1,5 @@
-"""Ingest of one ZED recording: SVO2 (no SDK) decoded as a stream into rectified left and right (T, H, W, 3)
+"""Ingest of one ZED recording — SVO2 (no SDK), or a left|right side-by-side MP4/MOV from open capture tools —
+decoded as a stream into rectified left and right (T, H, W, 3)
 frame arrays, one ``videos`` row (camera ``zed``) and one ``frames`` row per frame, timed by the recording's own
 nanosecond stamps. The left stream's rows carry the ego-motion cue, so the set alignment places the ZED next to the
 Canon and the P20. SVO v1 needs the vendor SDK: a failure row says how to convert it."""
@@ -14,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from piv3etl.config import IngestConfig
-from piv3etl.decode.svo2 import Svo2Reader, svo_v1_error
+from piv3etl.decode.svo2 import SideBySideReader, Svo2Reader, svo_v1_error
 from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
 from piv3etl.derive.align import MotionTracker
 from piv3etl.derive.frame_timing import dropped_before, timing_flags
@@ -38,7 +39,8 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
                                             run_id))
         return rows
     try:
-        reader = Svo2Reader(input_root / p.path, timeout_s=cfg.video.stall_timeout_s)
+        opener = Svo2Reader if p.role == "zed_video" else SideBySideReader
+        reader = opener(input_root / p.path, timeout_s=cfg.video.stall_timeout_s)
     except InputError as exc:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", exc, unit.key, run_id))
         return rows

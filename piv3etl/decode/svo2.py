@@ -223,3 +223,37 @@ def svo_v1_error(path: str | Path) -> SvoV1Unsupported:
         f"{path}: SVO v1 recordings can only be read by the ZED SDK (pyzed, needs CUDA), which is not installed; "
         "convert it to SVO2 (ZED Explorer, SDK ≥ 4) or export left|right side-by-side MP4 with the SDK's "
         "ZED_SVO_Export sample, then ingest that")
+
+
+class SideBySideReader:
+    """A left|right side-by-side video from open capture tools (MP4/MOV, e.g. 2560×720 for two HD eyes), with the
+    ``Svo2Reader`` interface: ``info`` per eye, ``frames()`` of ``StereoFrame``, ``error``."""
+
+    def __init__(self, path: str | Path, *, timeout_s: float = 60.0):
+        from piv3etl.decode.video import VideoReader
+
+        self.path = str(path)
+        self._video = VideoReader(self.path, stall_timeout_s=timeout_s).__enter__()
+        v = self._video.info
+        self.info = SvoInfo(serial=0, width=v.width // 2, height=v.height, fps=v.fps or 0.0, codec=v.codec,
+                            frames=None)
+        self.error: CorruptInputError | None = None
+
+    def __enter__(self) -> "SideBySideReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._video.close()
+
+    def frames(self) -> Iterator[StereoFrame]:
+        w = self.info.width
+        for frame in self._video.frames():
+            yield StereoFrame(frame.index, round(frame.pts_s * 1e9), frame.image[:, :w], frame.image[:, w : 2 * w])
+        self.error = self._video.error
+
+
+def is_side_by_side(width: int, height: int) -> bool:
+    """Two ZED eyes next to each other: 2 × a ZED resolution (4416×1242, 3840×1080, 2560×720, 1344×376)."""
+    from piv3etl.decode.zed_calib import RESOLUTIONS
+
+    return any((2 * w, h) == (width, height) for w, h in RESOLUTIONS.values())

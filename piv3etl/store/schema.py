@@ -13,7 +13,8 @@ import pyarrow as pa
 
 from piv3etl.errors import SchemaError
 
-TABLES = ("inputs", "images", "videos", "frames", "alignment", "depth", "poses", "arrays", "failures", "runs")
+TABLES = ("inputs", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "arrays", "failures",
+          "runs")
 MANIFEST_VERSION = 1
 
 

@@ -107,3 +107,20 @@ def test_zed_export_round_trips_through_ingest(tmp_path):
              if r["kind"] == "depth_left"}
     back = zarr.open_group(tmp_path / "store2" / "data.zarr", mode="r")[again["000001"]["array"]][...]
     assert np.array_equal(back, stored)
+
+
+def test_calibration_table_and_a_broken_conf(tmp_path):
+    _capture(tmp_path / "cap", pairs=1)
+    (tmp_path / "cap" / "IMAGE_DATA" / "RAW" / "ZED").mkdir()
+    (tmp_path / "cap" / "IMAGE_DATA" / "RAW" / "ZED" / "SN77.conf").write_text(
+        "[LEFT_CAM_HD]\nfx=1\nfy=1\ncx=1\n[RIGHT_CAM_HD]\nfx=1\nfy=1\ncx=1\ncy=1\n[STEREO]\nBaseline=120\n")
+    run_serial(tmp_path / "cap", tmp_path / "store")
+    m = Manifests(tmp_path / "store" / "manifests")
+    (row,) = m.read("calibration").to_pylist()
+    assert (row["path"], row["resolution"], row["width"], row["baseline_mm"]) == (
+        "IMAGE_DATA/RAW/calib.txt", "VGA", 672, 120.0)
+    assert row["rectified_focal_px"] == 350.0 and row["translation_mm"] == [-120.0, 0.0, 0.0]
+    (failure,) = [f for f in m.read("failures").to_pylist() if f["path"].endswith("SN77.conf")]
+    assert failure["stage"] == "inspect" and "[LEFT_CAM_HD] has no cy" in failure["message"]
+    again = run_serial(tmp_path / "cap", tmp_path / "store")
+    assert m.read("calibration").num_rows == 1 and again["counts"]["failures_new"] == 0

@@ -145,3 +145,23 @@ def test_recording_poses_and_pose_txt(tmp_path):
     assert len(lines) == len(list((tmp_path / "out/VIDEO_DATA/Frames/set01/zed_frames/left").glob("*.png")))
     first = [float(v) for v in lines[0].split()[1:]]
     assert lines[0].startswith("000001 ") and np.allclose(first, np.eye(4)[:3].ravel(), atol=1e-6)
+
+
+def test_side_by_side_mp4_from_open_tools_is_a_zed_recording(tmp_path):
+    """A left|right 1344×376 MP4 (two VGA eyes) named for the ZED: split, timed by its container, aligned."""
+    from piv3etl.sample.video import encode_video
+
+    folder = tmp_path / "cap" / "VIDEO_DATA" / "RAW" / "set01"
+    folder.mkdir(parents=True)
+    frames = []
+    for k in range(15):
+        left, right, _ = render_pair(make_spec(k, size=(672, 376), focal_px=350.0))
+        frames.append(np.concatenate([left, right], axis=1))
+    encode_video(iter(frames), folder / "ZED_01.mp4", size=(1344, 376), fps="30")
+    run_serial(tmp_path / "cap", tmp_path / "store", IngestConfig.from_dict({"align": {"min_clip_s": None,
+                                                                                      "max_clip_s": None}}))
+    m = Manifests(tmp_path / "store" / "manifests")
+    (video,) = m.read("videos").to_pylist()
+    assert (video["camera"], video["width"], video["height"], video["frame_count"]) == ("zed", 672, 376, 15)
+    shapes = {r["path"].rsplit("/", 1)[1]: r["shape"] for r in m.read("arrays").to_pylist()}
+    assert shapes["frames"] == shapes["right"] == [15, 376, 672, 3]
