@@ -109,6 +109,6 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
     assert changed and {scene for scene, _ in changed} == {first}
     assert run_serial(root / "capture", store, cfg)["counts"]["sets_aligned"] == 0, "nothing left to do"
     report = export_piv3cams(store, out)
-    assert set(report.written) == {f"VIDEO_DATA/Frames/{first}/{folder}"
-                                   for folder in ("canon_frames", "p20_frames", "zed_frames/left")}
+    assert set(report.written) == {f"VIDEO_DATA/Frames/{first}/{folder}" for folder in (
+        "canon_frames", "p20_frames", "zed_frames/left", "zed_frames/depth", "zed_frames/pose.txt")}
     assert verify_store(store).ok
