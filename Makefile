@@ -25,9 +25,13 @@ demo: install
 	$(BIN)/piv3etl ingest $(DEMO)/capture --store $(DEMO)/store --workers 2 --no-clip-limits || test $$? -eq 3
 	$(BIN)/piv3etl verify $(DEMO)/store
 	$(BIN)/piv3etl export $(DEMO)/store $(DEMO)/piv3cams --layout piv3cams
+	$(BIN)/piv3etl stats $(DEMO)/store --workers 2
+	$(BIN)/piv3etl report $(DEMO)/store
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT index, kind, round(valid_fraction, 3) AS valid, median_depth_mm, round(focal_px) AS f_px, baseline_mm FROM depth WHERE kind LIKE 'depth%' ORDER BY index, kind"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT scene, camera, round(offset_frames, 2) AS offset_frames, method, round(confidence, 2) AS confidence, status, grid_frames FROM alignment ORDER BY scene, camera"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT camera, count(*) AS images, count(*) FILTER (WHERE len(flags) > 0) AS flagged, array_to_string(list_sort(list_distinct(flatten(list(flags)))), ', ') AS flags_seen FROM images GROUP BY camera ORDER BY camera"
+	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, scenes, images_analysed, instances, round(instances_per_scene, 3) AS per_scene, model FROM summary"
+	@echo "report: $(DEMO)/store/report.html"
 
 test: install
 	$(BIN)/python -m pytest -q
@@ -36,6 +40,7 @@ bench: install
 	$(BIN)/python bench/raw_ingest.py
 	$(BIN)/python bench/video_ingest.py --repeat 3
 	$(BIN)/python bench/stereo.py
+	$(BIN)/python bench/stats.py
 
 clean:
 	rm -rf $(DEMO) .pytest_cache .hypothesis

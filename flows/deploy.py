@@ -1,7 +1,8 @@
 """Scheduled deployments, served by a long-running process (``piv3etl serve``): no work pool needed.
 
-A Prefect server must be reachable through ``PREFECT_API_URL`` (schedules live there). Statistics and NVS
-evaluation deployments join this list when those flows exist.
+A Prefect server must be reachable through ``PREFECT_API_URL`` (schedules live there). Served: the nightly
+ingest and, two hours later, the statistics of the same store (it waits for the store lock if an ingest still
+runs). NVS evaluation joins this list when that flow exists.
 """
 
 from __future__ import annotations
@@ -10,8 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from flows.ingest import ingest_job
+from flows.stats import stats_job
 
 DEFAULT_CRON = "0 2 * * *"  # nightly at 02:00 (server time zone: UTC unless configured)
+DEFAULT_STATS_CRON = "0 4 * * *"
 
 
 def ingest_deployment(input_root: str | Path, store: str | Path, *, cron: str = DEFAULT_CRON, workers: int = 2,
@@ -25,8 +28,25 @@ def ingest_deployment(input_root: str | Path, store: str | Path, *, cron: str = 
     )
 
 
-def serve_ingest(input_root: str | Path, store: str | Path, **kwargs: Any) -> None:
-    """Register the deployment with its schedule and run scheduled and triggered runs until stopped."""
+def stats_deployment(store: str | Path, *, cron: str = DEFAULT_STATS_CRON, workers: int = 2,
+                     dask_address: str | None = None, config: dict[str, Any] | None = None,
+                     name: str = "nightly-stats") -> Any:
+    return stats_job.to_deployment(
+        name=name, cron=cron, tags=["piv3etl", "stats"], description=f"Statistics of {store}",
+        parameters={"store": str(Path(store).resolve()), "workers": workers, "dask_address": dask_address,
+                    "config": config or {}},
+    )
+
+
+def serve_ingest(input_root: str | Path, store: str | Path, *, stats_cron: str | None = DEFAULT_STATS_CRON,
+                 **kwargs: Any) -> None:
+    """Register the deployments with their schedules and run scheduled and triggered runs until stopped.
+    ``stats_cron=None`` serves the ingest alone."""
     from prefect import serve
 
-    serve(ingest_deployment(input_root, store, **kwargs), print_starting_message=False)
+    deployments = [ingest_deployment(input_root, store, **kwargs)]
+    if stats_cron:
+        deployments.append(stats_deployment(store, cron=stats_cron, workers=kwargs.get("workers", 2),
+                                            dask_address=kwargs.get("dask_address"),
+                                            name=f"{kwargs.get('name', 'nightly')}-stats"))
+    serve(*deployments, print_starting_message=False)

@@ -2,8 +2,8 @@
 #   prefect work-pool create piv3etl --type process
 #   INPUT_ROOT=/data/captures STORE=/data/store prefect deploy --prefect-file infra/prefect.yaml --all
 #   prefect worker start --pool piv3etl
-# Run from the repository root (entrypoints are relative to it). Statistics and NVS evaluation deployments are
-# added here when those flows exist.
+# Run from the repository root (entrypoints are relative to it). The statistics run two hours after the ingest
+# and wait for the store lock if it is still held. NVS evaluation is added here when that flow exists.
 name: piv3etl
 prefect-version: 3.9.4
 
@@ -17,6 +17,21 @@ deployments:
         timezone: UTC
     parameters:
       input_root: "{{ $INPUT_ROOT }}"
+      store: "{{ $STORE }}"
+      workers: 2
+      dask_address: null
+      config: {}
+    work_pool:
+      name: piv3etl
+
+  - name: nightly-stats
+    description: Dataset statistics of the store (reads the store only; only new scenes are computed).
+    entrypoint: flows/stats.py:stats_job
+    tags: [piv3etl, stats]
+    schedules:
+      - cron: "0 4 * * *"
+        timezone: UTC
+    parameters:
       store: "{{ $STORE }}"
       workers: 2
       dask_address: null

@@ -1,4 +1,4 @@
-"""Command line: ``piv3etl sample | ingest | serve | export | calib | verify | status | sql``.
+"""Command line: ``piv3etl sample | ingest | stats | report | serve | export | calib | verify | status | sql``.
 
 Exit codes: 0 success; 1 a store, config or internal error (message, no traceback); 2 usage error; 3 ingest finished
 but some inputs failed (see the ``failures`` table); 4 the store is locked by another run.
@@ -213,22 +213,105 @@ def _print_alignment_warnings(store: Path, run_id: str) -> None:
 
 
 @app.command()
+def stats(
+    store: Path = typer.Argument(..., exists=True, file_okay=False, help="Store written by `piv3etl ingest`."),
+    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
+    dask_address: Optional[str] = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
+                                               help="JSON file with statistics config (StatsConfig fields)."),
+    every: Optional[int] = typer.Option(None, "--every", min=1, help="Sample every Nth video frame (default 10)."),
+    model: Optional[Path] = typer.Option(None, "--model", exists=True, dir_okay=False,
+                                         help="Detector: a TensorFlow .pb (with .pbtxt beside it) or an .onnx file."),
+    no_detect: bool = typer.Option(False, "--no-detect", help="Skip object detection."),
+    serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
+    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
+) -> None:
+    """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
+    STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
+    if not verbose:
+        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    from piv3etl.config import StatsConfig
+    from piv3etl.store.lock import StoreLockedError
+
+    try:
+        overrides = json.loads(config_file.read_text()) if config_file else {}
+        if every is not None:
+            overrides["video_every"] = every
+        if model is not None:
+            overrides.setdefault("detect", {})["model_path"] = str(model.resolve())
+        if no_detect:
+            overrides.setdefault("detect", {})["enabled"] = False
+        config = StatsConfig.from_dict(overrides)
+    except (ValueError, AttributeError, Piv3Error) as exc:
+        _fail(f"bad configuration: {exc}", 2)
+    try:
+        if serial:
+            from piv3etl.stats.run import run_stats_serial
+
+            summary = run_stats_serial(store, config, wait_for_lock_s=wait)
+        else:
+            from flows.stats import run_stats
+
+            summary = run_stats(store, config=config, workers=workers, dask_address=dask_address,
+                                wait_for_lock_s=wait)
+    except StoreLockedError as exc:
+        _fail(str(exc), EXIT_LOCKED)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    except Exception as exc:
+        if verbose:
+            raise
+        _fail(f"statistics stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")
+    table = Table(title=f"statistics {summary['run_id']}")
+    table.add_column("count")
+    table.add_column("value", justify="right")
+    for key, value in summary["counts"].items():
+        table.add_row(key, str(value))
+    out.print(table)
+    if summary["objects_skipped"]:
+        console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
+    out.print(f"tables in {store / 'stats'}, plots in {store / 'stats' / 'plots'}")
+
+
+@app.command()
+def report(
+    store: Path = typer.Argument(..., exists=True, file_okay=False, help="Store written by `piv3etl ingest`."),
+    out_path: Optional[Path] = typer.Option(None, "--out", dir_okay=False, help="HTML file (default STORE/report.html)."),
+) -> None:
+    """Write one self-contained HTML page: run summary, failures, flagged shots, alignment and statistics."""
+    from piv3etl.report import write_report
+
+    try:
+        path = write_report(store, out_path)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    out.print(f"wrote {path}")
+
+
+@app.command()
 def serve(
     input_root: Path = typer.Argument(..., exists=True, file_okay=False, help="Capture folder to ingest."),
     store: Path = typer.Option(..., "--store", help="Output store."),
     cron: str = typer.Option("0 2 * * *", "--cron", help="Schedule (cron syntax, server time zone)."),
     workers: int = typer.Option(2, "--workers", min=1, max=256),
     dask_address: Optional[str] = typer.Option(None, "--dask-address"),
-    name: str = typer.Option("nightly", "--name", help="Deployment name."),
+    name: str = typer.Option("nightly", "--name", help="Deployment name (the statistics one gets '-stats')."),
+    stats_cron: str = typer.Option("0 4 * * *", "--stats-cron", help="Schedule of the statistics of the store."),
+    no_stats: bool = typer.Option(False, "--no-stats", help="Serve the ingest deployment alone."),
 ) -> None:
-    """Register a scheduled ingest deployment on the Prefect server (PREFECT_API_URL) and serve its runs."""
+    """Register scheduled ingest and statistics deployments on the Prefect server (PREFECT_API_URL) and serve
+    their runs."""
     if not os.environ.get("PREFECT_API_URL"):
         _fail("serve needs a Prefect server: start one (`prefect server start --host 127.0.0.1`) and set "
               "PREFECT_API_URL=http://127.0.0.1:4200/api", 2)
     from flows.deploy import serve_ingest
 
-    console.print(f"serving piv3etl-ingest-job/{name} ({cron}); Ctrl-C stops it")
-    serve_ingest(input_root, store, cron=cron, workers=workers, dask_address=dask_address, name=name)
+    served = f"piv3etl-ingest-job/{name} ({cron})" + ("" if no_stats else f", piv3etl-stats-job/{name}-stats ({stats_cron})")
+    console.print(f"serving {served}; Ctrl-C stops it")
+    serve_ingest(input_root, store, cron=cron, workers=workers, dask_address=dask_address, name=name,
+                 stats_cron=None if no_stats else stats_cron)
 
 
 @app.command()

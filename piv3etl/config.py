@@ -282,6 +282,75 @@ class IngestConfig:
         return cls(**kwargs)
 
 
+@dataclass(frozen=True)
+class DetectConfig:
+    """Object detector of the statistics flow (``piv3etl.detect``)."""
+
+    # A TensorFlow frozen graph (.pb, with its OpenCV text graph .pbtxt next to it or in `graph_config`) or an
+    # ONNX file. None: the `detect` extra's SSD MobileNet v2 (COCO) if installed, else objects are skipped.
+    model_path: str | None = None
+    graph_config: str | None = None
+    # Label map for an ONNX model: a JSON file {"<id>": "<name>"}; TensorFlow COCO models use the built-in map.
+    labels_path: str | None = None
+    input_size: int = 300
+    score_threshold: float = 0.5
+    # Class-agnostic NMS over the detector's per-class output: one object, one box.
+    nms_iou: float = 0.7
+    max_detections: int = 100
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.score_threshold < 1.0 or not 0.0 < self.nms_iou <= 1.0:
+            raise ConfigError("detect.score_threshold must be in (0, 1) and detect.nms_iou in (0, 1]")
+        if self.input_size < 32 or self.max_detections < 1:
+            raise ConfigError("detect.input_size must be ≥ 32 and detect.max_detections ≥ 1")
+
+
+@dataclass(frozen=True)
+class StatsConfig:
+    """Dataset statistics (``piv3etl.stats``). The measurement fields (not ``detect``, ``top_k``, ``plots``) enter
+    the partials' keys, so changing a bin count recomputes the colour partials but not the detections."""
+
+    # Video frames sampled for colour and objects: every Nth frame (the original work used every 10th).
+    video_every: int = 10
+    hue_bins: int = 36
+    saturation_bins: int = 32
+    value_bins: int = 32
+    # Hue of near-grey or near-black pixels is noise: only pixels with S and V above these (0–1) count for hue.
+    hue_min_saturation: float = 0.1
+    hue_min_value: float = 0.1
+    depth_min_mm: int = 500
+    depth_max_mm: int = 20_000
+    depth_bin_mm: int = 250
+    density_bins: int = 20
+    top_k: int = 30
+    # Write the PNG figures (STORE/stats/plots) after the tables.
+    plots: bool = True
+    detect: DetectConfig = field(default_factory=DetectConfig)
+
+    def __post_init__(self) -> None:
+        if self.video_every < 1 or min(self.hue_bins, self.saturation_bins, self.value_bins, self.density_bins) < 1:
+            raise ConfigError("stats.video_every and every bin count must be ≥ 1")
+        if not 0 < self.depth_min_mm < self.depth_max_mm or self.depth_bin_mm < 1:
+            raise ConfigError("stats: need 0 < depth_min_mm < depth_max_mm and depth_bin_mm ≥ 1")
+        if (self.depth_max_mm - self.depth_min_mm) % self.depth_bin_mm:
+            raise ConfigError("stats: depth_bin_mm must divide depth_max_mm − depth_min_mm")
+
+    def measure_params(self) -> dict[str, Any]:
+        """What the colour/depth partials depend on (their cache key)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in ("detect", "top_k", "plots")}
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> "StatsConfig":
+        data = dict(data or {})
+        if "detect" in data:
+            data["detect"] = _build(DetectConfig, data["detect"], "stats.detect")
+        return _build(cls, data, "stats")
+
+
 def _build(klass: type, values: Any, section: str) -> Any:
     if isinstance(values, klass):
         return values

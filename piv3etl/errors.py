@@ -63,3 +63,7 @@ def describe(exc: BaseException) -> tuple[str, str]:
     """Return ``(error_type, message)`` for a failures row: our class name, or the builtin's, and its message."""
     message = str(exc) or repr(exc)
     return type(exc).__name__, message
+
+
+class ModelNotFoundError(Piv3Error, FileNotFoundError):
+    """No model file where the configuration (or the optional extra) says one should be."""

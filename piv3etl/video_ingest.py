@@ -70,7 +70,8 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
         "duration_s": info.duration_s, "frame_count": len(pts), "has_audio": info.has_audio,
         "audio_codec": info.audio_codec, "audio_rate": info.audio_rate, "array": array.path,
         "max_side": cfg.video.max_side, "scale": cfg.video.scale, "decode_error": str(reader.error) if reader.error else None,
-        "decoder_warnings": list(reader.warnings), "cache_key": unit.key, "run_id": run_id,
+        "decoder_warnings": list(reader.warnings), "recorded_at": info.creation_time,
+        "recorded_at_source": "container" if info.creation_time else None, "cache_key": unit.key, "run_id": run_id,
     })
     # aligned_index is filled in by the set's alignment (piv3etl.video_align), which rewrites these rows.
     rows["frames"] = [

@@ -9,6 +9,7 @@ from __future__ import annotations
 import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
+from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -104,6 +105,7 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
     if reader.error is not None:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", reader.error, unit.key, run_id))
     pts = [(ns - stamps[0]) / 1e9 for ns in stamps]  # seconds from the first frame, like a container's pts
+    recorded = _utc_naive(stamps[0]) if p.role == "zed_video" else None  # side-by-side files stamp from 0
     flags, lost = timing_flags(pts, checksums, info.fps), dropped_before(pts, info.fps)
     common = {"scene": group.scene, "camera": group.camera, "source_path": p.path}
     rows["videos"].append({
@@ -112,7 +114,8 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
         "duration_s": pts[-1] + 1 / info.fps if info.fps else pts[-1], "frame_count": len(pts),
         "has_audio": False, "audio_codec": None, "audio_rate": None, "array": arrays[0].path,
         "max_side": None, "scale": None, "decode_error": str(reader.error) if reader.error else None,
-        "decoder_warnings": warnings, "cache_key": unit.key, "run_id": run_id,
+        "decoder_warnings": warnings, "recorded_at": recorded, "recorded_at_source": "svo2" if recorded else None,
+        "cache_key": unit.key, "run_id": run_id,
     })
     rows["frames"] = [
         {**common, "frame_index": i, "pts_s": t, "array": arrays[0].path, "array_index": i, "aligned_index": None,
@@ -140,3 +143,9 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
              "reprojection_px": step.reprojection_px if step else None, "cache_key": unit.key, "run_id": run_id}
             for i, (t, (pose, step)) in enumerate(zip(pts, poses))]
     return rows
+
+
+def _utc_naive(ns: int) -> datetime | None:
+    """An SVO2 frame timestamp (ns since 1970, UTC) as a naive datetime, like the other recorders' clocks."""
+    when = datetime(1970, 1, 1) + timedelta(microseconds=ns // 1000)
+    return when if when.year >= 1971 else None

@@ -14,6 +14,7 @@ import re
 import subprocess
 import threading
 from collections import deque
+from datetime import datetime
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
@@ -27,6 +28,7 @@ _SIZE = re.compile(r", (\d{2,5})x(\d{2,5})[ ,\[]")
 _FPS = re.compile(r"([\d.]+) fps")
 _ROTATION = re.compile(r"rotation of (-?[\d.]+) degrees", re.IGNORECASE)
 _AUDIO_RATE = re.compile(r"(\d+) Hz")
+_CREATION = re.compile(r"^\s*creation_time\s*:\s*(\d{4}-\d\d-\d\d[T ]\d\d:\d\d:\d\d(?:\.\d+)?)", re.MULTILINE)
 _SHOWINFO = re.compile(r"\] n:\s*(\d+) pts:\s*(-?\d+) pts_time:(-?[\d.e+-]+).*? s:(\d+)x(\d+).*? checksum:([0-9A-F]+)")
 _DECODE_ERROR = re.compile(r"error while decoding|Invalid NAL|corrupt|concealing|missing picture", re.IGNORECASE)
 
@@ -53,6 +55,8 @@ class VideoInfo:
     audio_codec: str | None
     audio_rate: int | None
     video_streams: int
+    # The container's creation_time as written (recorders disagree on UTC vs local time; no zone is applied).
+    creation_time: datetime | None = None
 
 
 def reap(proc: subprocess.Popen | None) -> None:
@@ -134,8 +138,19 @@ def probe(path: str | os.PathLike, *, timeout_s: float = 60.0) -> VideoInfo:
         coded_height=ch, rotation=rotation, fps=float(fps.group(1)) if fps else None,
         duration_s=int(dur.group(1)) * 3600 + int(dur.group(2)) * 60 + float(dur.group(3)) if dur else None,
         has_audio=audio is not None, audio_codec=audio[0] if audio else None,
-        audio_rate=int(rate.group(1)) if rate else None, video_streams=n_video,
+        audio_rate=int(rate.group(1)) if rate else None, video_streams=n_video, creation_time=_creation_time(text),
     )
+
+
+def _creation_time(text: str) -> datetime | None:
+    m = _CREATION.search(text.split("Stream #0")[0])  # the container's tag, not a stream's
+    if not m:
+        return None
+    try:
+        when = datetime.fromisoformat(m.group(1).replace(" ", "T"))
+    except ValueError:
+        return None
+    return None if when.year < 1971 else when  # 1970/1904 epochs: the recorder had no clock set
 
 
 def _last_line(text: str) -> str:

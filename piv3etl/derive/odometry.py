@@ -1,4 +1,6 @@
-"""RGB-D visual odometry for the ZED's left stream: ORB features, depth → 3D points, PnP + RANSAC, refinement.
+"""RGB-D visual odometry for the ZED's left stream: corners tracked with pyramidal Lucas–Kanade (forward-backward
+checked, sub-pixel; ORB matching when too few survive, e.g. after a jump), depth → 3D points, PnP + RANSAC, and
+Levenberg–Marquardt refinement.
 
 Convention (the ZED SDK's "IMAGE" frame, which OpenCV's camera frame already is): right-handed, x right, y down,
 z forward, millimetres; a pose is the 4×4 camera-to-world matrix, and the world frame is the first frame's
@@ -16,6 +18,10 @@ import numpy as np
 from piv3etl.errors import Piv3Error
 
 MIN_INLIERS = 20
+MIN_FLOW_TRACKS = 60  # fewer LK tracks with depth than this → fall back to ORB matching
+FB_MAX_PX = 0.5  # forward-backward LK disagreement above this → the track is dropped
+LK_PARAMS = {"winSize": (21, 21), "maxLevel": 4,
+             "criteria": (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 0.01)}
 
 
 class TrackingError(Piv3Error, ValueError):
@@ -54,6 +60,7 @@ class Odometry:
     def __init__(self, K: np.ndarray, *, features: int = 2000, ratio: float = 0.8,
                  ransac_px: float = 2.0, min_depth_mm: float = 100.0, max_depth_mm: float = 20000.0):
         self.K = np.asarray(K, dtype=np.float64)
+        self.features = features
         self.orb = cv2.ORB_create(nfeatures=features)
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.ratio, self.ransac_px = ratio, ransac_px
@@ -61,32 +68,68 @@ class Odometry:
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self._pose = np.eye(4)
 
-    def _features(self, image: np.ndarray):
-        keypoints, descriptors = self.orb.detectAndCompute(_grey(image), None)
-        return keypoints, descriptors
+    def _orb_matches(self, grey0: np.ndarray, grey1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        kp0, des0 = self.orb.detectAndCompute(grey0, None)
+        kp1, des1 = self.orb.detectAndCompute(grey1, None)
+        if des0 is None or des1 is None or len(kp0) < MIN_INLIERS or len(kp1) < MIN_INLIERS:
+            return np.empty((0, 2)), np.empty((0, 2))
+        pairs = self.matcher.knnMatch(des0, des1, k=2)
+        good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
+        return (np.array([kp0[m.queryIdx].pt for m in good]).reshape(-1, 2),
+                np.array([kp1[m.trainIdx].pt for m in good]).reshape(-1, 2))
+
+    def _flow_tracks(self, grey0: np.ndarray, grey1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Corners of ``grey0`` and where LK finds them in ``grey1``, kept only if tracking back lands within
+        ``FB_MAX_PX`` of the start (sub-pixel positions: ORB's pyramid-level keypoints are far coarser)."""
+        corners = cv2.goodFeaturesToTrack(grey0, maxCorners=self.features, qualityLevel=0.01, minDistance=7,
+                                          blockSize=7)
+        if corners is None or len(corners) < MIN_INLIERS:
+            return np.empty((0, 2)), np.empty((0, 2))
+        p0 = corners.astype(np.float32)
+        p1, ok1, _ = cv2.calcOpticalFlowPyrLK(grey0, grey1, p0, None, **LK_PARAMS)
+        back, ok2, _ = cv2.calcOpticalFlowPyrLK(grey1, grey0, p1, None, **LK_PARAMS)
+        good = (ok1[:, 0] == 1) & (ok2[:, 0] == 1) & (np.linalg.norm((back - p0)[:, 0], axis=1) < FB_MAX_PX)
+        return p0[good, 0].astype(np.float64), p1[good, 0].astype(np.float64)
+
+    def _points_with_depth(self, uv: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """3D points (mm, previous camera) of pixels ``uv`` (N, 2), and which had a usable depth.
+
+        Depth is interpolated bilinearly at the sub-pixel position when the four neighbours are valid and within
+        2 % of each other (a surface), else the nearest pixel's (an edge: do not blend foreground and background).
+        """
+        h, w = depth.shape
+        x0 = np.clip(np.floor(uv[:, 0]).astype(int), 0, w - 2)
+        y0 = np.clip(np.floor(uv[:, 1]).astype(int), 0, h - 2)
+        fx_, fy_ = np.clip(uv[:, 0] - x0, 0, 1), np.clip(uv[:, 1] - y0, 0, 1)
+        d = depth.astype(np.float64)
+        n = np.stack([d[y0, x0], d[y0, x0 + 1], d[y0 + 1, x0], d[y0 + 1, x0 + 1]], axis=1)
+        bilinear = ((1 - fx_) * (1 - fy_) * n[:, 0] + fx_ * (1 - fy_) * n[:, 1] + (1 - fx_) * fy_ * n[:, 2]
+                    + fx_ * fy_ * n[:, 3])
+        smooth = (n.min(axis=1) > 0) & (n.max(axis=1) <= 1.02 * n.min(axis=1))
+        near = d[np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)]
+        z = np.where(smooth, bilinear, near)
+        usable = (z >= self.depth_range[0]) & (z <= self.depth_range[1])
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        points = np.stack([(uv[:, 0] - cx) / fx * z, (uv[:, 1] - cy) / fy * z, z], axis=1)
+        return points, usable
 
     def step(self, prev: tuple[np.ndarray, np.ndarray], cur: np.ndarray) -> Step:
         """Motion from ``prev`` = (image, depth) to the image ``cur``."""
         image0, depth0 = prev
         _check(image0, depth0, self.K)
-        kp0, des0 = self._features(image0)
-        kp1, des1 = self._features(cur)
-        if des0 is None or des1 is None or len(kp0) < MIN_INLIERS or len(kp1) < MIN_INLIERS:
-            raise TrackingError("too few features to track (textureless or black frame)")
-        pairs = self.matcher.knnMatch(des0, des1, k=2)
-        good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
-        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        obj, img = [], []
-        for m in good:
-            u, v = kp0[m.queryIdx].pt
-            z = float(depth0[int(round(v)), int(round(u))]) if 0 <= round(v) < depth0.shape[0] and \
-                0 <= round(u) < depth0.shape[1] else 0.0
-            if self.depth_range[0] <= z <= self.depth_range[1]:
-                obj.append(((u - cx) / fx * z, (v - cy) / fy * z, z))
-                img.append(kp1[m.trainIdx].pt)
-        if len(obj) < MIN_INLIERS:
-            raise TrackingError(f"only {len(obj)} matches with depth (need {MIN_INLIERS})")
-        obj_a, img_a = np.asarray(obj, np.float64), np.asarray(img, np.float64)
+        grey0, grey1 = _grey(image0), _grey(cur)
+        uv0, uv1 = self._flow_tracks(grey0, grey1)
+        points, usable = self._points_with_depth(uv0, depth0)
+        if usable.sum() < MIN_FLOW_TRACKS:  # a big jump or a cut: try matching descriptors instead
+            orb0, orb1 = self._orb_matches(grey0, grey1)
+            if len(orb0) < MIN_INLIERS and len(uv0) < MIN_INLIERS:
+                raise TrackingError("too few features to track (textureless or black frame)")
+            orb_points, orb_usable = self._points_with_depth(orb0, depth0)
+            if orb_usable.sum() > usable.sum():
+                uv0, uv1, points, usable = orb0, orb1, orb_points, orb_usable
+        if usable.sum() < MIN_INLIERS:
+            raise TrackingError(f"only {int(usable.sum())} matches with depth (need {MIN_INLIERS})")
+        obj_a, img_a = points[usable], uv1[usable]
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(obj_a, img_a, self.K, None, reprojectionError=self.ransac_px,
                                                      iterationsCount=500, confidence=0.999,
                                                      flags=cv2.SOLVEPNP_EPNP)
@@ -99,7 +142,7 @@ class Odometry:
         T = np.eye(4)
         T[:3, :3] = cv2.Rodrigues(rvec)[0]
         T[:3, 3] = tvec[:, 0]
-        return Step(T, len(obj), len(idx), rms)
+        return Step(T, len(obj_a), len(idx), rms)
 
     def update(self, image: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, Step | None]:
         """Feed the next frame: (its camera-to-world pose, the step from the previous frame or None). The first

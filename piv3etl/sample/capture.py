@@ -108,7 +108,9 @@ def _write_zed_video(folder: Path, n: int, rig: Rig, canon_fps: float, k: int, o
               rig.view(start + j / fps, spec["size"], spec["zoom"], (dx + spec["eye_shift"], dy)))
              for j in range(count)]
     path = folder / spec["name"].format(n)
-    write_svo2(path, pairs, size=spec["size"], fps=fps, serial=20000000 + n)
+    recorded = datetime.fromisoformat(entry["recorded_at"]) + timedelta(seconds=start - 1.0)
+    write_svo2(path, pairs, size=spec["size"], fps=fps, serial=20000000 + n,
+               start_ns=round((recorded - datetime(1970, 1, 1)).total_seconds() * 1e6) * 1000)
     from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
 
     w, h = spec["size"]
@@ -131,8 +133,11 @@ def _write_video_sets(out: Path, n_sets: int, seed: int, full_res: bool, truth: 
         sound = rig_audio(seed * 1000 + n, AUDIO_RATE, VIDEO_SECONDS + 4)
         k = int(rng.integers(-15, 16))
         starts = {"canon": 1.0, "p20": 1.0 + k / canon_fps}  # the P20 started k Canon frames later
+        # Sets are recorded in the afternoon, 40 min apart (the photos are taken in the morning).
+        recorded = BASE_TIME + timedelta(hours=4, minutes=40 * (n - 1))
         entry: dict[str, Any] = {"set": f"set{n:02d}", "reference": "canon", "offset_frames": {"canon": 0, "p20": k},
-                                 "offset_s": {}, "paths": {}, "frames": {}, "fps": {}}
+                                 "offset_s": {}, "paths": {}, "frames": {}, "fps": {},
+                                 "recorded_at": recorded.isoformat()}
         for cam, spec in VIDEO_CAMERAS.items():
             fps = float(Fraction(spec["fps"]))
             size = spec["full_size"] if full_res else spec["size"]
@@ -143,7 +148,8 @@ def _write_video_sets(out: Path, n_sets: int, seed: int, full_res: bool, truth: 
             mic = mic + 0.01 * rng.normal(size=mic.shape).astype(np.float32)
             path = folder / spec["name"].format(n)
             encode_video(frames, path, size=size, fps=spec["fps"], codec=spec["codec"], audio=(mic, AUDIO_RATE),
-                         audio_codec=spec["audio_codec"])
+                         audio_codec=spec["audio_codec"],
+                         creation_time=recorded + timedelta(seconds=starts[cam] - starts["canon"]))
             entry["offset_s"][cam] = starts[cam] - starts["canon"]
             entry["paths"][cam] = path.relative_to(out).as_posix()
             entry["frames"][cam], entry["fps"][cam] = count, fps

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import tempfile
+from datetime import datetime
 import wave
 from pathlib import Path
 from typing import Iterable
@@ -25,7 +26,7 @@ def _write_wav(path: Path, samples: np.ndarray, rate: int) -> None:
 def encode_video(frames: Iterable[np.ndarray], path: str | Path, *, size: tuple[int, int], fps: str,
                  codec: str = "libx264", lossless: bool = False, vf: str | None = None,
                  audio: tuple[np.ndarray, int] | None = None, audio_codec: str = "aac",
-                 extra: Iterable[str] = (), timeout_s: float = 600) -> Path:
+                 extra: Iterable[str] = (), creation_time: datetime | None = None, timeout_s: float = 600) -> Path:
     """Encode (H, W, 3) uint8 frames of ``size`` = (W, H) at ``fps`` (e.g. "30000/1001"). Returns ``path``."""
     path = Path(path)
     w, h = size
@@ -43,6 +44,8 @@ def encode_video(frames: Iterable[np.ndarray], path: str | Path, *, size: tuple[
         else:
             quality = ["-x265-params", ("lossless=1:" if lossless else "crf=20:") + "log-level=error",
                        "-pix_fmt", "yuv420p", "-tag:v", "hvc1"]
+        if creation_time is not None:  # what cameras write: the container's creation_time tag
+            args += ["-metadata", f"creation_time={creation_time.isoformat(timespec='microseconds')}Z"]
         args += ["-c:v", codec, *quality, *extra, str(path)]
         proc = subprocess.Popen(args, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
         try:

@@ -39,12 +39,12 @@ ROW_GROUP_ROWS = 65_536
 # Tables are committed one file at a time, referenced tables first (images rows point at arrays rows), and the
 # runs row last: it marks the run complete. A crash between two files leaves a consistent prefix.
 COMMIT_ORDER = ("arrays", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "inputs",
-                "failures", "runs")
+                "failures", "stats_histograms", "depth_density", "detections", "stats_units", "runs")
 SUPERSEDES = "_supersedes.json"
 assert sorted(COMMIT_ORDER) == sorted(TABLES)
 
 
-def _write_parquet_atomic(table: pa.Table, path: Path) -> None:
+def write_parquet_atomic(table: pa.Table, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, compression="zstd")
@@ -138,7 +138,7 @@ class Manifests:
             if not pieces:
                 continue
             combined = pa.concat_tables(pieces)
-            _write_parquet_atomic(combined, target)
+            write_parquet_atomic(combined, target)
             counts[table] = combined.num_rows
         shutil.rmtree(self.dir / PENDING / run_id, ignore_errors=True)
         return counts

@@ -8,11 +8,12 @@ from pathlib import Path
 import duckdb
 
 from piv3etl.store.manifest import Manifests, require_store
-from piv3etl.store.schema import TABLES, empty_table, replace_key
+from piv3etl.store.schema import SUMMARY_TABLES, TABLES, empty_table, replace_key
 
 
 def connect(store: str | os.PathLike) -> duckdb.DuckDBPyConnection:
-    """An in-memory DuckDB connection with one view per manifest table (``schema.TABLES``)."""
+    """An in-memory DuckDB connection with one view per manifest table (``schema.TABLES``) and per statistics
+    summary of the last ``piv3etl stats`` run (``schema.SUMMARY_TABLES``, empty before the first)."""
     root = require_store(store)
     manifests = Manifests(Path(root) / "manifests")
     con = duckdb.connect(":memory:")
@@ -28,6 +29,14 @@ def connect(store: str | os.PathLike) -> duckdb.DuckDBPyConnection:
                             f"QUALIFY row_number() OVER (PARTITION BY {keys} ORDER BY _part DESC) = 1")
             else:
                 con.execute(f"CREATE VIEW {table} AS SELECT * EXCLUDE (_part) FROM {source}")
+        else:
+            con.register(f"_{table}_empty", empty_table(table))
+            con.execute(f"CREATE VIEW {table} AS SELECT * FROM _{table}_empty")
+    for table in SUMMARY_TABLES:
+        path = Path(root) / "stats" / f"{table}.parquet"
+        if path.exists():
+            quoted = str(path).replace("'", "''")
+            con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet('{quoted}')")
         else:
             con.register(f"_{table}_empty", empty_table(table))
             con.execute(f"CREATE VIEW {table} AS SELECT * FROM _{table}_empty")

@@ -14,15 +14,24 @@ import pyarrow as pa
 from piv3etl.errors import SchemaError
 
 TABLES = ("inputs", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "arrays", "failures",
-          "runs")
+          "runs", "stats_units", "stats_histograms", "depth_density", "detections")
+# Statistics summaries: whole-table snapshots in STORE/stats/<table>.parquet that each stats run rebuilds from the
+# partial tables above (schemas in schemas/stats/).
+SUMMARY_TABLES = ("summary", "time_of_day", "scene_times", "colour", "depth_histogram", "depth_density_scene",
+                  "flag_counts", "objects_per_scene", "class_counts")
 MANIFEST_VERSION = 1
 
 
 @functools.cache
 def json_schema(table: str, version: int = MANIFEST_VERSION) -> dict[str, Any]:
-    if table not in TABLES:
-        raise SchemaError(f"unknown manifest table {table!r}; tables are {', '.join(TABLES)}")
-    text = resources.files("piv3etl.schemas.manifest").joinpath(f"{table}.v{version}.json").read_text()
+    if table in TABLES:
+        package = "piv3etl.schemas.manifest"
+    elif table in SUMMARY_TABLES:
+        package = "piv3etl.schemas.stats"
+    else:
+        raise SchemaError(f"unknown table {table!r}; manifest tables are {', '.join(TABLES)}; statistics tables "
+                          f"are {', '.join(SUMMARY_TABLES)}")
+    text = resources.files(package).joinpath(f"{table}.v{version}.json").read_text()
     return json.loads(text)
 
 
@@ -117,9 +126,9 @@ def empty_table(table: str) -> pa.Table:
 
 
 def markdown_reference() -> str:
-    """Markdown reference of every manifest table, generated from the JSON schemas (embedded in README.md)."""
+    """Markdown reference of every manifest and statistics table, generated from the JSON schemas (in README.md)."""
     lines = []
-    for table in TABLES:
+    for table in (*TABLES, *SUMMARY_TABLES):
         doc = json_schema(table)
         required = set(doc["required"])
         lines += [f"#### `{table}` (v{doc['x-version']})", "", doc["description"], "",

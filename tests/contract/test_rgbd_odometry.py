@@ -29,4 +29,5 @@ def test_odometry_follows_the_ground_truth(corpus):
         trans = np.linalg.norm(pose[:3, 3] - expected[:3, 3])
         path = np.linalg.norm(expected[:3, 3])
         print(f"frame {k}: rotation error {rot:.3f}°, translation error {trans:.1f} mm of {path:.1f} mm")
-        assert rot < 0.5 and trans <= 0.1 * path + 1.0
+        # measured: 0.03° and 2.3 mm of 95 mm at frame 4 (LK tracks; ORB matching gave 0.2° and 7 mm)
+        assert rot < 0.2 and trans <= 0.05 * path + 1.0

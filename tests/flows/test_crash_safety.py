@@ -16,7 +16,10 @@ from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
 
 pytestmark = pytest.mark.slow
+# Kills land mostly in photo work on a photo-only capture and in frame streaming, depth and odometry on a
+# video set; the video trials are fewer because each one re-ingests a whole ZED recording.
 TRIALS = int(os.environ.get("PIV3ETL_CRASH_TRIALS", "20"))
+VIDEO_TRIALS = int(os.environ.get("PIV3ETL_CRASH_VIDEO_TRIALS", "5"))
 CHILD = """
 import sys
 from piv3etl.pipeline import run_serial
@@ -44,9 +47,10 @@ def start_child(capture, store):
     return proc
 
 
-def test_sigkill_at_random_points_then_verify_and_rerun(tmp_path):
+@pytest.mark.parametrize(("video_sets", "trials"), [(0, TRIALS), (1, VIDEO_TRIALS)], ids=["photos", "video"])
+def test_sigkill_at_random_points_then_verify_and_rerun(tmp_path, video_sets, trials):
     capture = tmp_path / "capture"
-    make_sample(capture, scenes=3, seed=1)
+    make_sample(capture, scenes=3, seed=1, video_sets=video_sets)
     reference = tmp_path / "reference"
     proc = start_child(capture, reference)
     t0 = time.monotonic()
@@ -56,9 +60,9 @@ def test_sigkill_at_random_points_then_verify_and_rerun(tmp_path):
     expected = fingerprint(reference)
     assert expected["images"] and expected["failures"]
 
-    rng = np.random.default_rng(2026)
+    rng = np.random.default_rng(2026 + video_sets)
     killed_mid_run = 0
-    for trial in range(TRIALS):
+    for trial in range(trials):
         store = tmp_path / f"trial{trial}"
         proc = start_child(capture, store)
         time.sleep(float(rng.uniform(0.0, work_s)))
@@ -74,4 +78,4 @@ def test_sigkill_at_random_points_then_verify_and_rerun(tmp_path):
         assert report.ok, (trial, report.problems)
         assert fingerprint(store) == expected, f"trial {trial} diverged from the uninterrupted run"
         assert not list((store / ".staging").iterdir()), "no staging data left behind"
-    assert killed_mid_run >= TRIALS * 0.8, f"only {killed_mid_run} kills landed before the run finished"
+    assert killed_mid_run >= trials * 0.8, f"only {killed_mid_run} kills landed before the run finished"

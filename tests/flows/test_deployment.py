@@ -53,6 +53,9 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
         dep = _wait(deployment, 90, "the deployment to be registered")
         crons = [s.schedule.cron for s in dep.schedules]
         assert crons == ["0 2 * * *"] and dep.parameters["store"] == str(store.resolve())
+        stats = next(d for d in _api(lambda c: c.read_deployments()) if d.name == "test-nightly-stats")
+        assert [s.schedule.cron for s in stats.schedules] == ["0 4 * * *"]
+        assert stats.parameters["store"] == str(store.resolve())
 
         def scheduled():
             runs = _api(lambda c: c.read_flow_runs())
@@ -70,6 +73,11 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
 
         run = _wait(finished, 300, "the triggered run to finish")
         assert run.state.is_completed(), (run.state, (tmp_path / "serve.log").read_text()[-3000:])
+        # The statistics deployment, triggered, reads the store the ingest wrote.
+        triggered = run_deployment(name=f"piv3etl-stats-job/{stats.name}", timeout=0,
+                                   parameters={"config": {"plots": False, "detect": {"enabled": False}}})
+        run = _wait(finished, 300, "the triggered statistics run to finish")
+        assert run.state.is_completed(), (run.state, (tmp_path / "serve.log").read_text()[-3000:])
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -79,6 +87,9 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
         log.close()
     images = Manifests(store / "manifests").read("images")
     assert images.num_rows == truth["counts"]["images"]
+    from piv3etl.stats.summary import read_summary
+
+    assert {r["media"]: r["scenes"] for r in read_summary(store, "summary").to_pylist()}["image"] > 0
 
 
 def test_serve_without_a_server_is_a_usage_error(tmp_path):

@@ -30,10 +30,11 @@ def test_rectification_round_trip_puts_matches_on_one_row_at_the_right_disparity
     inside = ((left[:, 0, 0] > 0) & (left[:, 0, 0] < 1280) & (right[:, 0, 0] > 0) & (right[:, 0, 0] < 1280)
               & (np.abs(left[:, 0, 1] - 360) < 360))
     exact = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)  # invert the distortion fully
-    rl = cv2.undistortPoints(left[inside], CALIB.left.matrix, CALIB.left.distortion, R=rect.R1, P=rect.P1,
-                             criteria=exact)[:, 0]
-    rr = cv2.undistortPoints(right[inside], CALIB.right.matrix, CALIB.right.distortion, R=rect.R2, P=rect.P2,
-                             criteria=exact)[:, 0]
+    # OpenCV 4 takes the iteration criteria through undistortPointsIter
+    rl = cv2.undistortPointsIter(left[inside], CALIB.left.matrix, CALIB.left.distortion, rect.R1, rect.P1,
+                                 exact)[:, 0]
+    rr = cv2.undistortPointsIter(right[inside], CALIB.right.matrix, CALIB.right.distortion, rect.R2, rect.P2,
+                                 exact)[:, 0]
     assert np.max(np.abs(rl[:, 1] - rr[:, 1])) < 0.01, "epipolar lines are image rows"
     z_rect = (rect.R1 @ points[inside].T)[2]
     expected = rect.focal_px * rect.baseline_mm / z_rect

@@ -1,0 +1,212 @@
+"""``piv3etl report``: one self-contained HTML page about a store (no external files, scripts or fonts).
+
+Sections (each an ``<section id=…>``): run summary, outputs per camera, failures, quality-flagged shots with
+thumbnails, alignment per video set, statistics (headline figures, plots, top classes, depth density). Images are
+inlined as data URIs; every text from the store is HTML-escaped.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+from collections import Counter
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from piv3etl import __version__
+from piv3etl.stats.run import current_rows
+from piv3etl.stats.summary import read_summary
+from piv3etl.store.manifest import Manifests, require_store
+from piv3etl.store.zarr_store import ArrayStore
+
+SECTIONS = ("run", "outputs", "failures", "flagged", "alignment", "statistics")
+THUMB_SIDE = 192
+MAX_ROWS = 500  # longer tables are cut, with a note saying how to query the rest
+PLOTS = (("time_of_day.png", "Scenes per hour of day"), ("colour.png", "Colour distributions per camera"),
+         ("depth.png", "Depth-map density and depth histogram"), ("classes_images.png", "Top object classes: images"),
+         ("classes_videos.png", "Top object classes: videos"))
+CSS = """
+body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
+h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
+table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ddd;padding:3px 8px;text-align:left;
+vertical-align:top;overflow-wrap:anywhere}th{background:#f4f4f4}td.num{text-align:right;font-variant-numeric:tabular-nums}
+.bad{color:#b00020}.warn{color:#a15c00}.ok{color:#1b7a1b}.note{color:#666}
+.thumbs{display:flex;flex-wrap:wrap;gap:12px}.thumbs figure{margin:0;width:200px}
+.thumbs img{max-width:192px;max-height:192px;border:1px solid #ccc}figure figcaption{font-size:12px;overflow-wrap:anywhere}
+img.plot{max-width:100%;border:1px solid #eee}
+"""
+
+
+def _e(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, (list, tuple)):
+        return html.escape(", ".join(str(v) for v in value))
+    return html.escape(str(value))
+
+
+def table_html(rows: list[dict[str, Any]], columns: list[str], *, empty: str = "none") -> str:
+    if not rows:
+        return f'<p class="note">{_e(empty)}</p>'
+    head = "".join(f"<th>{_e(c)}</th>" for c in columns)
+    body = []
+    for r in rows[:MAX_ROWS]:
+        cells = "".join(f'<td class="num">{_e(r.get(c))}</td>' if isinstance(r.get(c), (int, float))
+                        and not isinstance(r.get(c), bool) else f"<td>{_e(r.get(c))}</td>" for c in columns)
+        body.append(f"<tr>{cells}</tr>")
+    more = (f'<p class="note">{len(rows) - MAX_ROWS} more rows: query them with <code>piv3etl sql</code></p>'
+            if len(rows) > MAX_ROWS else "")
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>{more}"
+
+
+def thumbnail_uri(image: np.ndarray, side: int = THUMB_SIDE) -> str:
+    """A JPEG data URI of an (H, W, 3) RGB image scaled to ``side`` px on its long side."""
+    h, w = image.shape[:2]
+    scale = side / max(h, w)
+    if scale < 1:
+        image = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+    ok, data = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR),
+                            [cv2.IMWRITE_JPEG_QUALITY, 85])
+    if not ok:
+        raise ValueError("JPEG encoding of a thumbnail failed")
+    return "data:image/jpeg;base64," + base64.b64encode(data.tobytes()).decode()
+
+
+def _run_section(manifests: Manifests) -> str:
+    runs = sorted(manifests.read("runs").to_pylist(), key=lambda r: r["run_id"])
+    if not runs:
+        return '<p class="note">no ingest run has finished on this store yet</p>'
+    last = runs[-1]
+    counts = json.loads(last["counts"])
+    css = {"completed": "ok", "completed_with_warnings": "warn"}.get(last["status"], "bad")
+    facts = [{"field": "last run", "value": last["run_id"]}, {"field": "status", "value": last["status"]},
+             {"field": "input root", "value": last.get("input_root")},
+             {"field": "started (UTC)", "value": last["started_at"]},
+             {"field": "duration (s)", "value": round(last["duration_s"], 1)},
+             {"field": "code / pipeline version", "value": f"{last['code_version']} / {last['pipeline_version']}"},
+             {"field": "runs so far", "value": len(runs)}]
+    count_rows = [{"count": k, "value": v} for k, v in counts.items()]
+    return (f'<p>Last ingest: <b class="{css}">{_e(last["status"])}</b></p>' + table_html(facts, ["field", "value"])
+            + "<h3>Counts of the last run</h3>" + table_html(count_rows, ["count", "value"]))
+
+
+def _outputs_section(manifests: Manifests, images: list[dict], videos: list[dict]) -> str:
+    per = Counter()
+    for r in images:
+        per[(r["camera"], "images")] += 1
+    for r in videos:
+        per[(r["camera"], "videos")] += 1
+        per[(r["camera"], "frames")] += r["frame_count"]
+    for r in manifests.read("depth", columns=["camera", "kind"]).to_pylist():
+        per[(r["camera"], "depth maps")] += r["kind"].startswith("depth")
+    arrays = manifests.read("arrays", columns=["stored_bytes", "nbytes"]).to_pylist()
+    cameras = sorted({c for c, _ in per})
+    rows = [{"camera": c, **{k: per.get((c, k), 0) for k in ("images", "videos", "frames", "depth maps")}}
+            for c in cameras]
+    stored = sum(a["stored_bytes"] or 0 for a in arrays) / 2**20
+    raw = sum(a["nbytes"] or 0 for a in arrays) / 2**20
+    return (table_html(rows, ["camera", "images", "videos", "frames", "depth maps"], empty="no outputs yet")
+            + f'<p>{len(arrays)} arrays, {stored:.1f} MiB stored ({raw:.1f} MiB uncompressed)</p>')
+
+
+def _failures_section(manifests: Manifests) -> str:
+    rows = sorted(manifests.read("failures").to_pylist(), key=lambda r: (r["path"], r["stage"]))
+    return (f"<p>{len(rows)} failure rows: the files stay where they are, the run went on.</p>"
+            + table_html(rows, ["path", "stage", "error_type", "message", "sha256", "run_id"],
+                         empty="no failures"))
+
+
+def _flagged_section(store: ArrayStore, images: list[dict]) -> str:
+    flagged = sorted((r for r in images if r["flags"]), key=lambda r: (r["scene"], r["camera"]))
+    if not flagged:
+        return '<p class="note">no photo carries a quality flag</p>'
+    figures = []
+    for r in flagged[:MAX_ROWS]:
+        try:
+            img = f'<img alt="{_e(r["source_path"])}" src="{thumbnail_uri(np.asarray(store.open_array(r["array"])[...]))}">'
+        except (OSError, ValueError, KeyError) as exc:  # a damaged array: say so, keep the report
+            img = f'<p class="bad">thumbnail unavailable: {_e(type(exc).__name__)}: {_e(exc)}</p>'
+        figures.append(f"<figure>{img}<figcaption><b>{_e(r['flags'])}</b><br>{_e(r['source_path'])}<br>"
+                       f"sharpness {_e(r.get('sharpness'))}, clipped {_e(r.get('clipped_fraction'))}, "
+                       f"cast {_e(r.get('color_cast'))}</figcaption></figure>")
+    return f"<p>{len(flagged)} flagged photos.</p><div class=\"thumbs\">{''.join(figures)}</div>"
+
+
+def _alignment_section(manifests: Manifests) -> str:
+    rows = sorted(manifests.read("alignment").to_pylist(), key=lambda r: (r["scene"], r["camera"]))
+    return table_html(rows, ["scene", "camera", "offset_s", "offset_frames", "confidence", "method", "status",
+                             "flags", "overlap_s", "grid_frames", "aligned_frames", "message"],
+                      empty="no video sets aligned")
+
+
+def _plot_uri(path: Path) -> str:
+    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
+
+
+def _statistics_section(root: Path) -> str:
+    summary = read_summary(root, "summary").to_pylist()
+    if not summary:
+        return f'<p class="note">no statistics yet: run <code>piv3etl stats {_e(root)}</code></p>'
+    parts = [table_html(summary, ["media", "scenes", "images_analysed", "instances", "instances_per_scene",
+                                  "model", "model_sha256"])]
+    if all(r["model"] is None for r in summary):
+        parts.append('<p class="warn">objects were skipped (no detector model); the other statistics ran</p>')
+    for name, title in PLOTS:
+        path = root / "stats" / "plots" / name
+        if path.exists():
+            parts.append(f'<h3>{_e(title)}</h3><img class="plot" alt="{_e(title)}" src="{_plot_uri(path)}">')
+    classes = [r for r in read_summary(root, "class_counts").to_pylist() if r["top"]]
+    parts.append("<h3>Top classes</h3>" + table_html(classes, ["media", "rank", "class", "instances", "fraction"],
+                                                     empty="no detections"))
+    density = read_summary(root, "depth_density_scene").to_pylist()
+    parts.append("<h3>Depth density per scene</h3>" + table_html(
+        density, ["scene", "camera", "media", "maps", "valid_fraction", "min_valid_fraction", "max_valid_fraction"],
+        empty="no depth maps"))
+    flags = read_summary(root, "flag_counts").to_pylist()
+    parts.append("<h3>Flags</h3>" + table_html(flags, ["source", "camera", "flag", "count", "total"],
+                                               empty="no flags"))
+    return "".join(parts)
+
+
+def render_report(store_root: str | os.PathLike) -> str:
+    """The report of the store at ``store_root`` as one HTML string."""
+    root = require_store(store_root)
+    manifests = Manifests(root / "manifests")
+    store = ArrayStore(root)
+    images, videos = current_rows(manifests, "images"), current_rows(manifests, "videos")
+    body = {
+        "run": ("Run summary", _run_section(manifests)),
+        "outputs": ("Outputs", _outputs_section(manifests, images, videos)),
+        "failures": ("Failures", _failures_section(manifests)),
+        "flagged": ("Quality-flagged shots", _flagged_section(store, images)),
+        "alignment": ("Video alignment", _alignment_section(manifests)),
+        "statistics": ("Statistics", _statistics_section(root)),
+    }
+    assert tuple(body) == SECTIONS
+    generated = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    nav = " · ".join(f'<a href="#{sid}">{_e(title)}</a>' for sid, (title, _) in body.items())
+    sections = "".join(f'<section id="{sid}"><h2>{_e(title)}</h2>{content}</section>'
+                       for sid, (title, content) in body.items())
+    return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>piv3etl report: {_e(root.name)}'
+            f'</title><style>{CSS}</style></head><body><h1>piv3etl report: {_e(root)}</h1>'
+            f'<p class="note">generated {generated} by piv3etl {__version__}</p><nav>{nav}</nav>{sections}'
+            "</body></html>\n")
+
+
+def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
+    """Write the report (default ``STORE/report.html``) atomically; returns its path."""
+    out = Path(out) if out else Path(store_root) / "report.html"
+    text = render_report(store_root)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, out)
+    return out
