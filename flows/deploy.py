@@ -2,7 +2,8 @@
 
 A Prefect server must be reachable through ``PREFECT_API_URL`` (schedules live there). Served: the nightly
 ingest and, two hours later, the statistics of the same store (it waits for the store lock if an ingest still
-runs). NVS evaluation joins this list when that flow exists.
+runs). ``nvs_eval_deployment`` schedules the evaluation of trained NVS runs (served with ``prefect.serve`` like
+the others, or from ``infra/prefect.yaml``).
 """
 
 from __future__ import annotations
@@ -36,6 +37,17 @@ def stats_deployment(store: str | Path, *, cron: str = DEFAULT_STATS_CRON, worke
         parameters={"store": str(Path(store).resolve()), "workers": workers, "dask_address": dask_address,
                     "config": config or {}},
     )
+
+
+def nvs_eval_deployment(runs: list[str | Path], out_dir: str | Path, source: dict[str, Any] | None = None, *,
+                        cron: str = "0 6 * * 0", name: str = "weekly-nvs-eval") -> Any:
+    """Re-evaluate trained NVS runs on a schedule (e.g. on a store that grows): a variant × dataset table."""
+    from flows.nvs import nvs_eval_flow
+
+    return nvs_eval_flow.to_deployment(
+        name=name, cron=cron, tags=["piv3etl", "nvs"], description=f"NVS evaluation into {out_dir}",
+        parameters={"runs": [str(Path(r).resolve()) for r in runs], "out_dir": str(Path(out_dir).resolve()),
+                    "source": source})
 
 
 def serve_ingest(input_root: str | Path, store: str | Path, *, stats_cron: str | None = DEFAULT_STATS_CRON,

@@ -3,7 +3,7 @@
 #   INPUT_ROOT=/data/captures STORE=/data/store prefect deploy --prefect-file infra/prefect.yaml --all
 #   prefect worker start --pool piv3etl
 # Run from the repository root (entrypoints are relative to it). The statistics run two hours after the ingest
-# and wait for the store lock if it is still held. NVS evaluation is added here when that flow exists.
+# and wait for the store lock if it is still held. NVS evaluation re-scores trained runs weekly on the store.
 name: piv3etl
 prefect-version: 3.9.4
 
@@ -36,5 +36,20 @@ deployments:
       workers: 2
       dask_address: null
       config: {}
+    work_pool:
+      name: piv3etl
+
+  - name: weekly-nvs-eval
+    description: Re-evaluate trained NVS runs on the held-out pairs of the store (variant × dataset table).
+    entrypoint: flows/nvs.py:nvs_eval_flow
+    tags: [piv3etl, nvs]
+    schedules:
+      - cron: "0 6 * * 0"
+        timezone: UTC
+    parameters:
+      runs: ["{{ $NVS_RUNS }}"]
+      out_dir: "{{ $NVS_EVAL_OUT }}"
+      source:
+        store: "{{ $STORE }}"
     work_pool:
       name: piv3etl

@@ -1,4 +1,4 @@
-"""Command line: ``piv3etl sample | ingest | stats | report | serve | export | calib | verify | status | sql``.
+"""Command line: ``piv3etl sample | ingest | stats | report | nvs | serve | export | calib | verify | status | sql``.
 
 Exit codes: 0 success; 1 a store, config or internal error (message, no traceback); 2 usage error; 3 ingest finished
 but some inputs failed (see the ``failures`` table); 4 the store is locked by another run.
@@ -20,9 +20,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 
 from piv3etl import __version__
+from piv3etl.cli_nvs import nvs_app
 from piv3etl.errors import Piv3Error
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.split("\n")[0])
+app.add_typer(nvs_app, name="nvs")
 console = Console(stderr=True)
 out = Console()
 
@@ -94,11 +96,11 @@ def _watch_progress(store: Path, run_id: str, stop: threading.Event) -> None:
                         description="committed" if total else "nothing new to ingest")
 
 
-def _summary_table(summary: dict) -> Table:
-    table = Table(title=f"run {summary['run_id']} — {summary['status']}")
+def _counts_table(title: str, counts: dict) -> Table:
+    table = Table(title=title)
     table.add_column("count")
     table.add_column("value", justify="right")
-    for key, value in summary["counts"].items():
+    for key, value in counts.items():
         table.add_row(key, str(value))
     return table
 
@@ -172,7 +174,7 @@ def ingest(
     finally:
         stop.set()
         watcher.join()
-    out.print(_summary_table(summary))
+    out.print(_counts_table(f"run {summary['run_id']} — {summary['status']}", summary["counts"]))
     _print_alignment_warnings(store, run_id)
     if summary["status"] == "completed_with_failures":
         from piv3etl.store.query import connect
@@ -264,12 +266,7 @@ def stats(
         if verbose:
             raise
         _fail(f"statistics stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")
-    table = Table(title=f"statistics {summary['run_id']}")
-    table.add_column("count")
-    table.add_column("value", justify="right")
-    for key, value in summary["counts"].items():
-        table.add_row(key, str(value))
-    out.print(table)
+    out.print(_counts_table(f"statistics {summary['run_id']}", summary["counts"]))
     if summary["objects_skipped"]:
         console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
     out.print(f"tables in {store / 'stats'}, plots in {store / 'stats' / 'plots'}")

@@ -351,6 +351,49 @@ class StatsConfig:
         return _build(cls, data, "stats")
 
 
+@dataclass(frozen=True)
+class NVSConfig:
+    """Novel-view-synthesis training (``piv3etl.nvs``): the model of Chen et al. (2019) and its depth variants."""
+
+    variant: str = "baseline"
+    image_size: int = 256  # crops S × S; the encoder has log2(S) − 1 layers (7 at 256)
+    base_channels: int = 32  # first conv width, doubling per layer up to 512
+    points: int = 200  # latent z ∈ R^{points × 3}
+    use_translation: bool = True  # z' = R z + t (t in metres) rather than R z alone
+    max_gap: int = 3  # source/target pairs at most this many frames apart
+    short_side: int | None = None  # resize frames so their short side is this before cropping (None: as stored)
+    held_out: float = 0.25  # the last quarter of each sequence's frames is evaluation data
+    batch_size: int = 16
+    lr: float = 6e-5
+    betas: tuple[float, float] = (0.5, 0.999)
+    l1_weight: float = 10.0
+    gan_weight: float = 2.0
+    vgg_weight: float = 0.5
+    # A local VGG16 state dict (torchvision layout) for the perceptual loss; None or missing: λ_VGG = 0, warned.
+    vgg_weights: str | None = None
+    disc_channels: int = 64
+    seed: int = 0
+    loader_workers: int = 0
+    checkpoint_every: int = 50
+
+    def __post_init__(self) -> None:
+        from piv3etl.nvs.models import VARIANTS  # the registry is the one list of names
+
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"nvs.variant {self.variant!r}: choose one of {', '.join(VARIANTS)}")
+        if self.image_size < 16 or self.image_size & (self.image_size - 1):
+            raise ConfigError("nvs.image_size must be a power of two ≥ 16")
+        if not 0 < self.held_out < 1 or self.batch_size < 1 or self.max_gap < 1:
+            raise ConfigError("nvs: need 0 < held_out < 1, batch_size ≥ 1 and max_gap ≥ 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> "NVSConfig":
+        return _build(cls, dict(data or {}), "nvs")
+
+
 def _build(klass: type, values: Any, section: str) -> Any:
     if isinstance(values, klass):
         return values

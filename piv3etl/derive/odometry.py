@@ -134,7 +134,7 @@ class Odometry:
                                                      iterationsCount=500, confidence=0.999,
                                                      flags=cv2.SOLVEPNP_EPNP)
         if not ok or inliers is None or len(inliers) < MIN_INLIERS:
-            raise TrackingError(f"PnP found {0 if inliers is None else len(inliers)} inliers of {len(obj)}")
+            raise TrackingError(f"PnP found {0 if inliers is None else len(inliers)} inliers of {len(obj_a)}")
         idx = inliers[:, 0]
         rvec, tvec = cv2.solvePnPRefineLM(obj_a[idx], img_a[idx], self.K, None, rvec, tvec)
         projected, _ = cv2.projectPoints(obj_a[idx], rvec, tvec, self.K, None)

@@ -1,0 +1,87 @@
+"""``piv3etl nvs train | eval``: novel-view-synthesis training and evaluation from a store or RGB-D folders."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from piv3etl.errors import Piv3Error
+
+nvs_app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.split("\n")[0])
+console = Console(stderr=True)
+out = Console()
+
+
+def _source(store: Optional[Path], rgbd: list[Path], depth_scale: float) -> dict[str, Any]:
+    if bool(store) == bool(rgbd):
+        console.print("[bold red]error:[/] give either --store or --rgbd (one or more folders)")
+        raise typer.Exit(2)
+    if store:
+        return {"store": str(store.resolve())}
+    return {"rgbd": [str(p.resolve()) for p in rgbd], "depth_scale": depth_scale}
+
+
+@nvs_app.command("train")
+def train_command(
+    out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Run directory (resumed if it exists)."),
+    store: Optional[Path] = typer.Option(None, "--store", exists=True, file_okay=False,
+                                         help="Store with ZED recordings (depth + poses)."),
+    rgbd: list[Path] = typer.Option([], "--rgbd", exists=True, file_okay=False,
+                                    help="RGB-D folder (color/, depth/, trajectory); repeatable."),
+    depth_scale: float = typer.Option(1000.0, "--depth-scale", help="Depth PNG units per metre (TUM: 5000)."),
+    variant: str = typer.Option("baseline", "--variant", help="baseline, nd-tgt, nd-src, ndnm-tgt, ndvm-*."),
+    steps: int = typer.Option(1000, "--steps", min=1, help="Train until this many steps in total."),
+    config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
+                                               help="JSON with NVSConfig fields."),
+) -> None:
+    """Train one variant; checkpoints and metrics.parquet go to --out, and a rerun resumes."""
+    from piv3etl.config import NVSConfig
+    from piv3etl.nvs.train import train
+
+    source = _source(store, rgbd, depth_scale)
+    try:
+        overrides = json.loads(config_file.read_text()) if config_file else {}
+        cfg = NVSConfig.from_dict({**overrides, "variant": variant})
+    except (ValueError, Piv3Error) as exc:
+        console.print(f"[bold red]error:[/] bad configuration: {exc}")
+        raise typer.Exit(2)
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.fields[loss]}"), console=console) as bar:
+        task = bar.add_task(f"training {variant}", total=steps, loss="")
+
+        def progress(step: int, row: dict) -> None:
+            bar.update(task, completed=step, loss=f"loss {row['total']:.3f}")
+
+        try:
+            summary = train(out_dir, source, cfg, steps, progress=progress)
+        except Piv3Error as exc:
+            console.print(f"[bold red]error:[/] {exc}")
+            raise typer.Exit(1)
+    out.print(json.dumps(summary))
+
+
+@nvs_app.command("eval")
+def eval_command(
+    runs: list[Path] = typer.Option(..., "--runs", exists=True, file_okay=False, help="Run directories."),
+    store: Optional[Path] = typer.Option(None, "--store", exists=True, file_okay=False),
+    rgbd: list[Path] = typer.Option([], "--rgbd", exists=True, file_okay=False),
+    depth_scale: float = typer.Option(1000.0, "--depth-scale"),
+    out_dir: Path = typer.Option(Path("nvs-eval"), "--out", file_okay=False, help="Where eval.parquet, eval.md and "
+                                                                                  "examples.png go."),
+) -> None:
+    """Score runs on the held-out pairs: a variant × dataset table of L1, SSIM and PSNR, and an example grid."""
+    from piv3etl.nvs.evaluate import evaluate
+
+    source = _source(store, rgbd, depth_scale) if (store or rgbd) else None
+    try:
+        evaluate(runs, out_dir, source)
+    except (Piv3Error, FileNotFoundError) as exc:
+        console.print(f"[bold red]error:[/] {exc}")
+        raise typer.Exit(1)
+    out.print((out_dir / "eval.md").read_text())
+    out.print(f"wrote {out_dir / 'eval.parquet'}, {out_dir / 'eval.md'}, {out_dir / 'examples.png'}")
