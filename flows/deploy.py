@@ -16,6 +16,7 @@ from flows.stats import stats_job
 
 DEFAULT_CRON = "0 2 * * *"  # nightly at 02:00 (server time zone: UTC unless configured)
 DEFAULT_STATS_CRON = "0 4 * * *"
+DEFAULT_NVS_CRON = "0 6 * * 0"  # weekly, Sunday 06:00
 
 
 def ingest_deployment(input_root: str | Path, store: str | Path, *, cron: str = DEFAULT_CRON, workers: int = 2,
@@ -40,7 +41,7 @@ def stats_deployment(store: str | Path, *, cron: str = DEFAULT_STATS_CRON, worke
 
 
 def nvs_eval_deployment(runs: list[str | Path], out_dir: str | Path, source: dict[str, Any] | None = None, *,
-                        cron: str = "0 6 * * 0", name: str = "weekly-nvs-eval") -> Any:
+                        cron: str = DEFAULT_NVS_CRON, name: str = "weekly-nvs-eval") -> Any:
     """Re-evaluate trained NVS runs on a schedule (e.g. on a store that grows): a variant × dataset table."""
     from flows.nvs import nvs_eval_flow
 
@@ -51,14 +52,19 @@ def nvs_eval_deployment(runs: list[str | Path], out_dir: str | Path, source: dic
 
 
 def serve_ingest(input_root: str | Path, store: str | Path, *, stats_cron: str | None = DEFAULT_STATS_CRON,
-                 **kwargs: Any) -> None:
+                 nvs_runs: list[str | Path] = (), nvs_out: str | Path | None = None,
+                 nvs_cron: str = DEFAULT_NVS_CRON, **kwargs: Any) -> None:
     """Register the deployments with their schedules and run scheduled and triggered runs until stopped.
-    ``stats_cron=None`` serves the ingest alone."""
+    ``stats_cron=None`` serves the ingest alone; ``nvs_runs`` adds the evaluation of those NVS runs on the store."""
     from prefect import serve
 
+    name = kwargs.get("name", "nightly")
     deployments = [ingest_deployment(input_root, store, **kwargs)]
     if stats_cron:
         deployments.append(stats_deployment(store, cron=stats_cron, workers=kwargs.get("workers", 2),
-                                            dask_address=kwargs.get("dask_address"),
-                                            name=f"{kwargs.get('name', 'nightly')}-stats"))
+                                            dask_address=kwargs.get("dask_address"), name=f"{name}-stats"))
+    if nvs_runs:
+        deployments.append(nvs_eval_deployment(nvs_runs, nvs_out or Path(store) / "nvs-eval",
+                                               {"store": str(Path(store).resolve())}, cron=nvs_cron,
+                                               name=f"{name}-nvs-eval"))
     serve(*deployments, print_starting_message=False)

@@ -275,7 +275,8 @@ def stats(
 @app.command()
 def report(
     store: Path = typer.Argument(..., exists=True, file_okay=False, help="Store written by `piv3etl ingest`."),
-    out_path: Optional[Path] = typer.Option(None, "--out", dir_okay=False, help="HTML file (default STORE/report.html)."),
+    out_path: Optional[Path] = typer.Option(None, "--out", dir_okay=False,
+                                            help="HTML file (default STORE/report.html)."),
 ) -> None:
     """Write one self-contained HTML page: run summary, failures, flagged shots, alignment and statistics."""
     from piv3etl.report import write_report
@@ -297,6 +298,9 @@ def serve(
     name: str = typer.Option("nightly", "--name", help="Deployment name (the statistics one gets '-stats')."),
     stats_cron: str = typer.Option("0 4 * * *", "--stats-cron", help="Schedule of the statistics of the store."),
     no_stats: bool = typer.Option(False, "--no-stats", help="Serve the ingest deployment alone."),
+    nvs_runs: list[Path] = typer.Option([], "--nvs-runs", exists=True, file_okay=False,
+                                        help="Also re-evaluate these NVS runs on the store (repeatable)."),
+    nvs_cron: str = typer.Option("0 6 * * 0", "--nvs-cron", help="Schedule of the NVS evaluation."),
 ) -> None:
     """Register scheduled ingest and statistics deployments on the Prefect server (PREFECT_API_URL) and serve
     their runs."""
@@ -305,10 +309,14 @@ def serve(
               "PREFECT_API_URL=http://127.0.0.1:4200/api", 2)
     from flows.deploy import serve_ingest
 
-    served = f"piv3etl-ingest-job/{name} ({cron})" + ("" if no_stats else f", piv3etl-stats-job/{name}-stats ({stats_cron})")
+    served = f"piv3etl-ingest-job/{name} ({cron})"
+    if not no_stats:
+        served += f", piv3etl-stats-job/{name}-stats ({stats_cron})"
+    if nvs_runs:
+        served += f", piv3etl-nvs-eval/{name}-nvs-eval ({nvs_cron})"
     console.print(f"serving {served}; Ctrl-C stops it")
     serve_ingest(input_root, store, cron=cron, workers=workers, dask_address=dask_address, name=name,
-                 stats_cron=None if no_stats else stats_cron)
+                 stats_cron=None if no_stats else stats_cron, nvs_runs=[str(p) for p in nvs_runs], nvs_cron=nvs_cron)
 
 
 @app.command()

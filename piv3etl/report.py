@@ -35,10 +35,12 @@ CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ddd;padding:3px 8px;text-align:left;
-vertical-align:top;overflow-wrap:anywhere}th{background:#f4f4f4}td.num{text-align:right;font-variant-numeric:tabular-nums}
+vertical-align:top;overflow-wrap:anywhere}th{background:#f4f4f4}
+td.num{text-align:right;font-variant-numeric:tabular-nums}
 .bad{color:#b00020}.warn{color:#a15c00}.ok{color:#1b7a1b}.note{color:#666}
 .thumbs{display:flex;flex-wrap:wrap;gap:12px}.thumbs figure{margin:0;width:200px}
-.thumbs img{max-width:192px;max-height:192px;border:1px solid #ccc}figure figcaption{font-size:12px;overflow-wrap:anywhere}
+.thumbs img{max-width:192px;max-height:192px;border:1px solid #ccc}
+figure figcaption{font-size:12px;overflow-wrap:anywhere}
 img.plot{max-width:100%;border:1px solid #eee}
 """
 
@@ -131,7 +133,8 @@ def _flagged_section(store: ArrayStore, images: list[dict]) -> str:
     figures = []
     for r in flagged[:MAX_ROWS]:
         try:
-            img = f'<img alt="{_e(r["source_path"])}" src="{thumbnail_uri(np.asarray(store.open_array(r["array"])[...]))}">'
+            uri = thumbnail_uri(np.asarray(store.open_array(r["array"])[...]))
+            img = f'<img alt="{_e(r["source_path"])}" src="{uri}">'
         except (OSError, ValueError, KeyError) as exc:  # a damaged array: say so, keep the report
             img = f'<p class="bad">thumbnail unavailable: {_e(type(exc).__name__)}: {_e(exc)}</p>'
         figures.append(f"<figure>{img}<figcaption><b>{_e(r['flags'])}</b><br>{_e(r['source_path'])}<br>"

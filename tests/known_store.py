@@ -108,7 +108,8 @@ def build_store(root: Path, images: list[KnownImage], videos: list[KnownVideo] =
                                             source, key, run_id))
         rows["videos"].append({
             "scene": v.scene, "camera": v.camera, "source_path": source, "source_sha256": key, "codec": "h264",
-            "width": w, "height": h, "source_width": w, "source_height": h, "rotation": 0.0, "fps": 30.0, "duration_s": t / 30, "frame_count": t, "has_audio": False,
+            "width": w, "height": h, "source_width": w, "source_height": h, "rotation": 0.0, "fps": 30.0,
+            "duration_s": t / 30, "frame_count": t, "has_audio": False,
             "array": f"{path}/frames", "decoder_warnings": [], "recorded_at": v.recorded_at,
             "recorded_at_source": "container" if v.recorded_at else None, "cache_key": key, "run_id": run_id})
         flags = v.frame_flags or [()] * t

@@ -18,7 +18,7 @@ COPY piv3etl ./piv3etl
 COPY flows ./flows
 COPY schemas ./schemas
 COPY infra ./infra
-RUN pip install torch==2.13.0 && pip install . && mkdir -p "$PREFECT_HOME"
+RUN pip install torch==2.13.0 && pip install ".[detect]" && mkdir -p "$PREFECT_HOME"
 
 # Non-root by default; services bind 127.0.0.1 unless told otherwise.
 RUN useradd --create-home piv3etl && chown -R piv3etl /var/lib/piv3etl

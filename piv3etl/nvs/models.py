@@ -17,8 +17,8 @@ Variants differ in the depth used for warping and in a visibility mask V (pixels
 | ndvm-tgt-sparse / -dense | ground-truth target depth | target pixels that the source sees (z-buffer test) |
 | ndvm-src-sparse / -dense | splatted source depth | where a source point landed |
 
-With V, warped pixels are used only inside V: I = V·((1 − M)·warped + M·pixels) + (1 − V)·pixels. "dense" closes V
-morphologically (3×3) and fills the depth inside it by normalised averaging of its visible neighbours.
+With V, warped pixels are used only inside V: I = V·((1 − M)·warped + M·pixels) + (1 − V)·pixels. "dense"
+closes V morphologically (3×3) and fills the depth inside it by normalised averaging of its visible neighbours.
 """
 
 from __future__ import annotations

@@ -37,14 +37,26 @@ def _wait(predicate, timeout, what):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def _tiny_nvs_run(tmp_path):
+    """An NVS run trained for 3 steps on a generated RGB-D folder (what the evaluation deployment re-scores)."""
+    from piv3etl.config import NVSConfig
+    from piv3etl.nvs.train import train
+    from piv3etl.sample.rgbd import write_rgbd_sequence
+
+    folder = write_rgbd_sequence(tmp_path / "rgbd", frames=8, size=(64, 48))
+    cfg = NVSConfig(image_size=32, base_channels=8, points=16, batch_size=4, short_side=32, vgg_weight=0.0)
+    return Path(train(tmp_path / "nvs-run", {"rgbd": [str(folder)]}, cfg, 3)["run"])
+
+
 def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, sample_copy, tmp_path):
     capture, truth = sample_copy
     store = tmp_path / "store"
+    nvs_run = _tiny_nvs_run(tmp_path)
     env = {**os.environ, "PREFECT_API_URL": prefect_api_url}
     log = open(tmp_path / "serve.log", "w")
     proc = subprocess.Popen([PIV3ETL, "serve", str(capture), "--store", str(store), "--cron", "0 2 * * *",
-                             "--workers", "1", "--name", "test-nightly"], env=env, stdout=log,
-                            stderr=subprocess.STDOUT)
+                             "--workers", "1", "--name", "test-nightly", "--nvs-runs", str(nvs_run)], env=env,
+                            stdout=log, stderr=subprocess.STDOUT)
     try:
         def deployment():
             deps = _api(lambda c: c.read_deployments())
@@ -53,9 +65,13 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
         dep = _wait(deployment, 90, "the deployment to be registered")
         crons = [s.schedule.cron for s in dep.schedules]
         assert crons == ["0 2 * * *"] and dep.parameters["store"] == str(store.resolve())
-        stats = next(d for d in _api(lambda c: c.read_deployments()) if d.name == "test-nightly-stats")
+        deployments = {d.name: d for d in _api(lambda c: c.read_deployments())}
+        stats = deployments["test-nightly-stats"]
         assert [s.schedule.cron for s in stats.schedules] == ["0 4 * * *"]
         assert stats.parameters["store"] == str(store.resolve())
+        nvs = deployments["test-nightly-nvs-eval"]
+        assert [s.schedule.cron for s in nvs.schedules] == ["0 6 * * 0"]
+        assert nvs.parameters["runs"] == [str(nvs_run.resolve())]
 
         def scheduled():
             runs = _api(lambda c: c.read_flow_runs())
@@ -78,6 +94,10 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
                                    parameters={"config": {"plots": False, "detect": {"enabled": False}}})
         run = _wait(finished, 300, "the triggered statistics run to finish")
         assert run.state.is_completed(), (run.state, (tmp_path / "serve.log").read_text()[-3000:])
+        # The NVS evaluation deployment scores the run on the store's ZED recording (held-out pairs).
+        triggered = run_deployment(name=f"piv3etl-nvs-eval/{nvs.name}", timeout=0)
+        run = _wait(finished, 300, "the triggered NVS evaluation to finish")
+        assert run.state.is_completed(), (run.state, (tmp_path / "serve.log").read_text()[-3000:])
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -90,6 +110,10 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
     from piv3etl.stats.summary import read_summary
 
     assert {r["media"]: r["scenes"] for r in read_summary(store, "summary").to_pylist()}["image"] > 0
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(store / "nvs-eval" / "eval.parquet").to_pylist()
+    assert rows[0]["dataset"] == "store:store" and rows[0]["pairs"] > 0
 
 
 def test_serve_without_a_server_is_a_usage_error(tmp_path):

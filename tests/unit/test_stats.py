@@ -103,7 +103,8 @@ def test_colour_time_depth_and_flags_are_exact(known_store, detect_cfg):
     per_frame = connect(known_store).sql("SELECT index, valid_pixels FROM depth_density WHERE media = 'video' "
                                          "ORDER BY index").fetchall()
     assert per_frame == [(k, 10 * k) for k in range(25)]
-    hist = {(r["media"], r["bin"]): r["count"] for r in rows(known_store, "depth_histogram", camera="zed") if r["count"]}
+    hist = {(r["media"], r["bin"]): r["count"]
+            for r in rows(known_store, "depth_histogram", camera="zed") if r["count"]}
     assert hist == {("image", 2): 100, ("image", 5): 200, ("video", 10): 3000}
     assert rows(known_store, "depth_histogram")[0]["lo_mm"] == 500
 
