@@ -1,4 +1,5 @@
-"""Command line: ``piv3etl sample | ingest | stats | report | nvs | serve | export | calib | verify | status | sql``.
+"""Command line: ``piv3etl sample | ingest | stats | report | register | pairs | nvs | serve | export | calib |
+verify | status | sql``.
 
 Exit codes: 0 success; 1 a store, config or internal error (message, no traceback); 2 usage error; 3 ingest finished
 but some inputs failed (see the ``failures`` table); 4 the store is locked by another run.
@@ -286,6 +287,69 @@ def report(
     except Piv3Error as exc:
         _fail(str(exc))
     out.print(f"wrote {path}")
+
+
+@app.command()
+def register(
+    store: Path = typer.Argument(..., exists=True, file_okay=False, help="Store written by `piv3etl ingest`."),
+    pairs: list[str] = typer.Option([], "--pair", metavar="FROM:TO", help="Camera pair, e.g. p20:canon; "
+                                    "repeatable (default: p20:canon, zed:canon, zed:p20)."),
+    config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
+                                               help="JSON with RegisterConfig fields."),
+    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
+) -> None:
+    """Register photo pairs and sampled aligned video frames across cameras into the `registration` table."""
+    from piv3etl.config import RegisterConfig
+    from piv3etl.register.run import run_register
+    from piv3etl.store.lock import StoreLockedError
+
+    try:
+        overrides = json.loads(config_file.read_text()) if config_file else {}
+        if pairs:
+            overrides["pairs"] = [p.split(":", 1) for p in pairs]
+            if any(len(p) != 2 for p in overrides["pairs"]):
+                raise ValueError("--pair takes FROM:TO, e.g. p20:canon")
+        cfg = RegisterConfig.from_dict(overrides)
+    except (ValueError, Piv3Error) as exc:
+        _fail(f"bad configuration: {exc}", 2)
+    with Progress(TextColumn("registering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console) as bar:
+        task = bar.add_task("", total=None)
+        try:
+            summary = run_register(store, cfg, wait_for_lock_s=wait,
+                                   progress=lambda n, total: bar.update(task, completed=n, total=total))
+        except StoreLockedError as exc:
+            _fail(str(exc), EXIT_LOCKED)
+        except Piv3Error as exc:
+            _fail(str(exc))
+    counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
+    out.print(_counts_table(f"registration {summary['run_id']}", counts))
+
+
+@app.command(name="pairs")
+def pairs_command(
+    store: Path = typer.Argument(..., exists=True, file_okay=False),
+    camera_from: str = typer.Option(..., "--from", help="Low-quality / low-resolution camera, e.g. p20."),
+    camera_to: str = typer.Option(..., "--to", help="High-quality / high-resolution camera, e.g. canon."),
+    out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Folder for low/, high/ and pairs.csv."),
+    patch: int = typer.Option(256, "--patch", min=16),
+    stride: Optional[int] = typer.Option(None, "--stride", min=1, help="Default: the patch size."),
+    mode: str = typer.Option("enhance", "--mode", help="enhance (same size) or sr (low = patch / scale)."),
+    min_status: str = typer.Option("ok", "--min-status", help="ok, or weak to include weaker registrations."),
+    keep_parallax: bool = typer.Option(False, "--keep-parallax", help="Also cut patches where parallax remains."),
+) -> None:
+    """Export pixel-aligned patch pairs of registered views as PNG (for tools that do not use our loader)."""
+    from piv3etl.register.pairs import PatchPairs, export_pairs
+
+    if min_status not in ("ok", "weak"):
+        _fail("--min-status is ok or weak", 2)
+    try:
+        dataset = PatchPairs(store, camera_from, camera_to, patch=patch, stride=stride, mode=mode,
+                             min_status=min_status, exclude_parallax=not keep_parallax)
+        n = export_pairs(dataset, out_dir)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    out.print(f"wrote {n} pairs from {len(dataset.pairs)} registered views to {out_dir}")
 
 
 @app.command()

@@ -394,6 +394,46 @@ class NVSConfig:
         return _build(cls, dict(data or {}), "nvs")
 
 
+@dataclass(frozen=True)
+class RegisterConfig:
+    """Cross-camera registration (``piv3etl.register``): SIFT + MAGSAC++ homography, ECC refinement, scores."""
+
+    # Camera pairs registered by `piv3etl register` (from → to: H maps `from` pixels to `to` pixels).
+    pairs: tuple[tuple[str, str], ...] = (("p20", "canon"), ("zed", "canon"), ("zed", "p20"))
+    analysis_px: int = 1600  # features are found with the long side scaled to at most this
+    features: int = 4000
+    ratio: float = 0.75  # Lowe's ratio test
+    ransac_px: float = 3.0  # at analysis size
+    min_inliers: int = 15  # fewer → failed
+    weak_inliers: int = 40  # fewer → weak
+    ecc: bool = True
+    ecc_px: int = 1600  # ECC refinement at this long side
+    ecc_iterations: int = 100
+    ecc_max_shift_px: float = 8.0  # ECC moving a corner further than this (full-res px) is not trusted
+    min_overlap: float = 0.2  # fraction of `to` covered by the warped `from`
+    min_photometric: float = 0.5  # NCC of grey warped from vs to over the overlap; below → failed
+    weak_photometric: float = 0.8
+    max_scale: float = 6.0  # |scale| outside [1/max, max] → failed
+    parallax: bool = True  # measure residual flow after warping (content off the homography's plane)
+    parallax_px: float = 2.0
+    max_parallax_fraction: float = 0.2  # more of the overlap off the plane → weak
+    video_every: int = 30  # aligned video frames: register every Nth grid index
+
+    def params(self) -> dict[str, Any]:
+        """What a registration depends on (its cache key): everything but the camera pairs to run."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k != "pairs"}
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None) -> "RegisterConfig":
+        data = dict(data or {})
+        if "pairs" in data:
+            data["pairs"] = tuple(tuple(p) for p in data["pairs"])
+        return _build(cls, data, "register")
+
+
 def _build(klass: type, values: Any, section: str) -> Any:
     if isinstance(values, klass):
         return values

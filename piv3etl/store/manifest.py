@@ -39,7 +39,7 @@ ROW_GROUP_ROWS = 65_536
 # Tables are committed one file at a time, referenced tables first (images rows point at arrays rows), and the
 # runs row last: it marks the run complete. A crash between two files leaves a consistent prefix.
 COMMIT_ORDER = ("arrays", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "inputs",
-                "failures", "stats_histograms", "depth_density", "detections", "stats_units", "runs")
+                "failures", "stats_histograms", "depth_density", "detections", "stats_units", "registration", "runs")
 SUPERSEDES = "_supersedes.json"
 assert sorted(COMMIT_ORDER) == sorted(TABLES)
 

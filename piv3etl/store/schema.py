@@ -14,7 +14,7 @@ import pyarrow as pa
 from piv3etl.errors import SchemaError
 
 TABLES = ("inputs", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "arrays", "failures",
-          "runs", "stats_units", "stats_histograms", "depth_density", "detections")
+          "runs", "stats_units", "stats_histograms", "depth_density", "detections", "registration")
 # Statistics summaries: whole-table snapshots in STORE/stats/<table>.parquet that each stats run rebuilds from the
 # partial tables above (schemas in schemas/stats/).
 SUMMARY_TABLES = ("summary", "time_of_day", "scene_times", "colour", "depth_histogram", "depth_density_scene",

@@ -203,3 +203,27 @@ def test_report_renders_in_headless_chromium(store, tmp_path):
     if keep:
         shutil.copy(shot, keep)
     print(json.dumps({"screenshot": str(shot)}))
+
+
+def test_registration_of_sampled_video_frames_is_stable_over_time(store):
+    """The rig is rigid, so the homography between two cameras should hardly change over a set's aligned frames
+    (it changes a little: the scene is 3D and the plane a homography fits shifts as the rig moves)."""
+    from piv3etl.config import RegisterConfig
+    from piv3etl.register.run import run_register
+
+    root, _ = store
+    summary = run_register(root, RegisterConfig(pairs=(("zed", "canon"), ("p20", "canon"))))
+    assert summary["pairs"] > 0
+    rows = [r for r in Manifests(root / "manifests").read("registration").to_pylist() if r["media"] == "video"]
+    for pair in (("zed", "canon"), ("p20", "canon")):
+        sel = sorted((r for r in rows if (r["camera_from"], r["camera_to"]) == pair and r["homography"]),
+                     key=lambda r: r["index"])
+        assert len(sel) >= 5 and all(r["status"] != "failed" for r in sel)
+        w, h = sel[0]["width_from"], sel[0]["height_from"]
+        corners = np.float64([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]]).reshape(-1, 1, 2)
+        pts = np.array([cv2.perspectiveTransform(corners, np.reshape(r["homography"], (3, 3)))[:, 0] for r in sel])
+        deviation = np.linalg.norm(pts - pts.mean(axis=0), axis=2)
+        rms = float(np.sqrt((deviation ** 2).mean()))
+        print(f"{pair[0]} → {pair[1]}: {len(sel)} sampled frames, corner spread rms {rms:.2f} px, "
+              f"max {deviation.max():.2f} px (to image {sel[0]['width_to']}×{sel[0]['height_to']})")
+        assert rms < 2.5

@@ -1,0 +1,208 @@
+"""Pixel-aligned patch pairs from registered views, generated on the fly (a window read + one warp per patch; see
+``bench/register.py`` for its cost), for image enhancement and super-resolution.
+
+- ``mode="enhance"``: both patches P × P in the ``to`` camera's frame scaled to the lower of the two resolutions
+  (e.g. P20 → Canon: the Canon downscaled to the P20's pixel density; low = P20 warped, high = Canon resized).
+- ``mode="sr"``: high = the ``to`` camera at native resolution (P × P); low = the ``from`` camera warped into the
+  ``to`` frame at 1/r of it ((P/r) × (P/r)), r = round(scale) ≥ 2 (e.g. ZED → Canon: r = 3).
+
+Patches lie wholly inside the warped footprint and, with ``exclude_parallax``, outside regions where dense flow
+after warping still moves more than ``register.parallax_px`` (near objects seen from two positions: a homography
+cannot align them).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from piv3etl.config import RegisterConfig
+from piv3etl.errors import ConfigError
+from piv3etl.store.manifest import Manifests, newest_rows, require_store
+from piv3etl.store.zarr_store import ArrayStore
+
+STATUS_RANK = {"ok": 2, "weak": 1, "failed": 0}
+
+
+@dataclass(frozen=True)
+class PairGeometry:
+    row: dict[str, Any]
+    H: np.ndarray  # from pixels → to pixels
+    frame_scale: float  # common frame = to frame × this
+    low_factor: int  # sr: low patch = P / low_factor
+    origins: tuple[tuple[int, int], ...]  # (y, x) of patches in the common frame
+
+
+def registrations(store_root: str | os.PathLike, camera_from: str, camera_to: str,
+                  min_status: str = "ok") -> list[dict[str, Any]]:
+    """Current registration rows of a camera pair at or above ``min_status``."""
+    table = Manifests(Path(require_store(store_root)) / "manifests").read("registration")
+    if table.num_rows == 0:
+        return []
+    rows = newest_rows(table, ("scene", "index", "media", "camera_from", "camera_to")).to_pylist()
+    floor = STATUS_RANK[min_status]
+    return sorted((r for r in rows if r["camera_from"] == camera_from and r["camera_to"] == camera_to
+                   and r["homography"] is not None and STATUS_RANK[r["status"]] >= floor),
+                  key=lambda r: (r["scene"], r["index"]))
+
+
+def _read(arr, frame: int | None, y0: int, y1: int, x0: int, x1: int) -> np.ndarray:
+    return np.asarray(arr[y0:y1, x0:x1] if frame is None else arr[frame, y0:y1, x0:x1])
+
+
+def warp_patch(arr, frame: int | None, M: np.ndarray, size: int, shape: tuple[int, int]) -> np.ndarray:
+    """The size × size output of source pixels mapped by M (source → patch), reading only the window needed."""
+    corners = np.float64([[0, 0], [size, 0], [size, size], [0, size]]).reshape(-1, 1, 2)
+    src = cv2.perspectiveTransform(corners, np.linalg.inv(M))[:, 0]
+    x0, y0 = np.floor(src.min(axis=0)).astype(int) - 2
+    x1, y1 = np.ceil(src.max(axis=0)).astype(int) + 3
+    x0, y0 = max(x0, 0), max(y0, 0)
+    x1, y1 = min(x1, shape[1]), min(y1, shape[0])
+    window = _read(arr, frame, y0, y1, x0, x1)
+    shift = np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])
+    return cv2.warpPerspective(window, M @ shift, (size, size), flags=cv2.INTER_AREA if np.linalg.det(M[:2, :2]) < 1
+                               else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def _valid_origins(valid: np.ndarray, size: int, stride: int) -> list[tuple[int, int]]:
+    """Top-left corners (stride grid) of size × size windows lying wholly inside ``valid``."""
+    integral = cv2.integral(valid.astype(np.uint8))
+    out = []
+    for y in range(0, valid.shape[0] - size + 1, stride):
+        for x in range(0, valid.shape[1] - size + 1, stride):
+            if integral[y + size, x + size] - integral[y, x + size] - integral[y + size, x] + integral[y, x] \
+                    == size * size:
+                out.append((y, x))
+    return out
+
+
+class PatchPairs(Dataset):
+    """(low, high, metadata) patch pairs of registered ``camera_from`` → ``camera_to`` views (see module doc).
+
+    low/high are (3, h, w) float tensors in [0, 1]. Safe with multi-worker DataLoaders (arrays opened per worker).
+    """
+
+    def __init__(self, store_root: str | os.PathLike, camera_from: str, camera_to: str, *, patch: int = 256,
+                 stride: int | None = None, mode: str = "enhance", min_status: str = "ok",
+                 exclude_parallax: bool = True, cfg: RegisterConfig | None = None):
+        if mode not in ("enhance", "sr"):
+            raise ConfigError(f"mode must be enhance or sr, got {mode!r}")
+        self.root, self.patch, self.mode = Path(store_root), patch, mode
+        self.stride = stride or patch
+        self.cfg = cfg or RegisterConfig()
+        self._store, self._pid = None, None
+        self.pairs: list[PairGeometry] = []
+        for row in registrations(store_root, camera_from, camera_to, min_status):
+            geometry = self._geometry(row, exclude_parallax)
+            if geometry is not None:
+                self.pairs.append(geometry)
+        self.index = [(p, k) for p, g in enumerate(self.pairs) for k in range(len(g.origins))]
+
+    @property
+    def store(self) -> ArrayStore:
+        if self._store is None or self._pid != os.getpid():
+            self._store, self._pid = ArrayStore(self.root), os.getpid()
+        return self._store
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_store": None}
+
+    def _geometry(self, row: dict[str, Any], exclude_parallax: bool) -> PairGeometry | None:
+        H = np.asarray(row["homography"], np.float64).reshape(3, 3)
+        scale = row["scale"] or 1.0
+        if self.mode == "enhance":
+            frame_scale, low = min(1.0, 1.0 / scale), 1
+        else:
+            low = int(round(scale))
+            if low < 2:
+                raise ConfigError(f"{row['camera_from']} → {row['camera_to']} has scale {scale:.2f}: super-resolution "
+                                  "needs the to camera at ≥ 2× the from camera's pixel density")
+            frame_scale = 1.0
+            if self.patch % low:
+                raise ConfigError(f"patch {self.patch} is not a multiple of the scale factor {low}")
+        S = np.diag([frame_scale, frame_scale, 1.0])
+        w, h = round(row["width_to"] * frame_scale), round(row["height_to"] * frame_scale)
+        ones = np.full((row["height_from"], row["width_from"]), 255, np.uint8)
+        valid = cv2.warpPerspective(ones, S @ H, (w, h), flags=cv2.INTER_NEAREST) == 255
+        if exclude_parallax and row["parallax_fraction"]:
+            valid &= ~self._parallax(row, S @ H, (h, w))
+        origins = _valid_origins(valid, self.patch, self.stride)
+        return PairGeometry(row, H, frame_scale, low, tuple(origins)) if origins else None
+
+    def _parallax(self, row: dict[str, Any], M: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """Pixels of the common frame where residual flow after warping exceeds parallax_px (dilated a little)."""
+        arr_f, arr_t = self.store.open_array(row["array_from"]), self.store.open_array(row["array_to"])
+        a = _read(arr_f, row["frame_from"], 0, row["height_from"], 0, row["width_from"])
+        b = _read(arr_t, row["frame_to"], 0, row["height_to"], 0, row["width_to"])
+        grey_a = cv2.warpPerspective(cv2.cvtColor(a, cv2.COLOR_RGB2GRAY), M, shape[::-1])
+        grey_b = cv2.resize(cv2.cvtColor(b, cv2.COLOR_RGB2GRAY), shape[::-1], interpolation=cv2.INTER_AREA)
+        flow = cv2.calcOpticalFlowFarneback(grey_b, grey_a, None, 0.5, 3, 15, 3, 5, 1.2, 0)
+        bad = (np.linalg.norm(flow, axis=2) > self.cfg.parallax_px).astype(np.uint8)  # common-frame pixels
+        return cv2.dilate(bad, np.ones((9, 9), np.uint8)) > 0
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
+        p, k = self.index[i]
+        g = self.pairs[p]
+        y, x = g.origins[k]
+        row = g.row
+        P = self.patch
+        to_patch = np.array([[g.frame_scale, 0, -x], [0, g.frame_scale, -y], [0, 0, 1.0]])  # to px → patch px
+        arr_f, arr_t = self.store.open_array(row["array_from"]), self.store.open_array(row["array_to"])
+        high = warp_patch(arr_t, row["frame_to"], to_patch, P, (row["height_to"], row["width_to"]))
+        if self.mode == "enhance":
+            low = warp_patch(arr_f, row["frame_from"], to_patch @ g.H, P, (row["height_from"], row["width_from"]))
+        else:
+            down = np.diag([1 / g.low_factor, 1 / g.low_factor, 1.0])
+            low = warp_patch(arr_f, row["frame_from"], down @ to_patch @ g.H, P // g.low_factor,
+                             (row["height_from"], row["width_from"]))
+        meta = {"scene": row["scene"], "index": row["index"], "media": row["media"],
+                "camera_from": row["camera_from"], "camera_to": row["camera_to"], "y": y, "x": x,
+                "status": row["status"], "photometric": row["photometric"], "frame_scale": g.frame_scale}
+
+        def tensor(img: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float() / 255.0
+
+        return tensor(low), tensor(high), meta
+
+
+def export_pairs(dataset: PatchPairs, out: str | os.PathLike) -> int:
+    """Write every pair as ``low/NNNNNN.png`` + ``high/NNNNNN.png`` and ``pairs.csv``; existing files are kept
+    (a rerun writes only what is missing). Returns the number of pairs."""
+    import csv
+
+    out = Path(out)
+    (out / "low").mkdir(parents=True, exist_ok=True)
+    (out / "high").mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i in range(len(dataset)):
+        name = f"{i:06d}.png"
+        low_path, high_path = out / "low" / name, out / "high" / name
+        p, k = dataset.index[i]
+        g = dataset.pairs[p]
+        y, x = g.origins[k]
+        rows.append({"pair": name, "scene": g.row["scene"], "index": g.row["index"], "media": g.row["media"],
+                     "camera_from": g.row["camera_from"], "camera_to": g.row["camera_to"], "y": y, "x": x,
+                     "frame_scale": g.frame_scale, "status": g.row["status"], "photometric": g.row["photometric"]})
+        if low_path.exists() and high_path.exists():
+            continue
+        low, high, _ = dataset[i]
+        for path, img in ((low_path, low), (high_path, high)):
+            rgb = (img.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+            tmp = path.with_name(f".{path.name}.tmp.png")
+            cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+            os.replace(tmp, path)
+    with open(out / "pairs.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["pair"])
+        writer.writeheader()
+        writer.writerows(rows)
+    return len(rows)

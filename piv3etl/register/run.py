@@ -1,0 +1,128 @@
+"""The registration run over a store: photo pairs with the same pairing index and sampled aligned video frames,
+for every configured camera pair; rows go to the ``registration`` table. Reads the store only; a rerun registers
+only pairs whose key (both arrays' checksums, frames, parameters, code version) is new."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from piv3etl import PIPELINE_VERSION
+from piv3etl.config import RegisterConfig
+from piv3etl.hashing import stable_json
+from piv3etl.records import failure_row, new_run_id
+from piv3etl.register.homography import Registration, register_pair
+from piv3etl.stats.run import current_rows
+from piv3etl.store.manifest import Manifests, require_store
+from piv3etl.store.zarr_store import ArrayStore
+
+log = logging.getLogger(__name__)
+REGISTER_VERSION = "register-1"
+
+
+@dataclass(frozen=True)
+class RegisterJob:
+    scene: str
+    index: int
+    media: str  # image | video
+    camera_from: str
+    camera_to: str
+    array_from: str
+    array_to: str
+    frame_from: int | None
+    frame_to: int | None
+    key: str
+
+
+def _key(sha: dict[str, str], job: dict[str, Any], cfg: RegisterConfig) -> str:
+    payload = stable_json({"from": sha[job["array_from"]], "to": sha[job["array_to"]],
+                           "frames": [job["frame_from"], job["frame_to"]], "params": cfg.params(),
+                           "version": REGISTER_VERSION, "pipeline": PIPELINE_VERSION})
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[RegisterJob], int]:
+    """(pending jobs, jobs already done)."""
+    manifests = Manifests(Path(require_store(store_root)) / "manifests")
+    sha = {r["path"]: r["sha256"] for r in manifests.read("arrays", columns=["path", "sha256"]).to_pylist()}
+    specs: list[dict[str, Any]] = []
+    photos = {(r["scene"], r["camera"]): r["array"] for r in current_rows(manifests, "images")}
+    for (scene, camera), array in sorted(photos.items()):
+        for src, dst in cfg.pairs:
+            if camera == src and (scene, dst) in photos:
+                specs.append({"scene": scene, "index": 0, "media": "image", "camera_from": src, "camera_to": dst,
+                              "array_from": array, "array_to": photos[(scene, dst)], "frame_from": None,
+                              "frame_to": None})
+    videos = {v["cache_key"] for v in current_rows(manifests, "videos")}
+    grid: dict[tuple[str, str], dict[int, tuple[str, int]]] = defaultdict(dict)
+    for r in manifests.read("frames", columns=["scene", "camera", "array", "array_index", "aligned_index",
+                                                "cache_key"]).to_pylist():
+        if r["aligned_index"] is not None and r["cache_key"] in videos and r["aligned_index"] % cfg.video_every == 0:
+            grid[(r["scene"], r["camera"])][r["aligned_index"]] = (r["array"], r["array_index"])
+    for (scene, camera), frames in sorted(grid.items()):
+        for src, dst in cfg.pairs:
+            other = grid.get((scene, dst))
+            if camera != src or other is None:
+                continue
+            for g in sorted(set(frames) & set(other)):
+                specs.append({"scene": scene, "index": g, "media": "video", "camera_from": src, "camera_to": dst,
+                              "array_from": frames[g][0], "array_to": other[g][0], "frame_from": frames[g][1],
+                              "frame_to": other[g][1]})
+    done = set(manifests.read("registration", columns=["register_key"]).column("register_key").to_pylist())
+    jobs = [RegisterJob(**s, key=_key(sha, s, cfg)) for s in specs if s["array_from"] in sha and s["array_to"] in sha]
+    pending = [j for j in jobs if j.key not in done]
+    return pending, len(jobs) - len(pending)
+
+
+def _image(store: ArrayStore, array: str, frame: int | None) -> np.ndarray:
+    arr = store.open_array(array)
+    return np.asarray(arr[...] if frame is None else arr[frame])
+
+
+def registration_row(job: RegisterJob, reg: Registration, a: np.ndarray, b: np.ndarray, run_id: str) -> dict:
+    return {**{k: v for k, v in asdict(job).items() if k != "key"}, "width_from": a.shape[1],
+            "height_from": a.shape[0], "width_to": b.shape[1], "height_to": b.shape[0],
+            "homography": None if reg.H is None else reg.H.ravel().tolist(), "matches": reg.matches,
+            "inliers": reg.inliers, "reprojection_px": reg.reprojection_px, "overlap": reg.overlap,
+            "photometric": reg.photometric, "scale": reg.scale, "parallax_fraction": reg.parallax_fraction,
+            "ecc_refined": reg.ecc_refined, "status": reg.status,
+            "reason": "; ".join(x for x in (reg.reason, *reg.notes) if x) or None, "register_key": job.key,
+            "run_id": run_id}
+
+
+def run_register(store_root: str | Path, cfg: RegisterConfig | None = None, *, run_id: str | None = None,
+                 wait_for_lock_s: float = 0.0, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Register every pending pair (holding the store lock); returns counts per status."""
+    from piv3etl.pipeline import prepare_store
+    from piv3etl.store.lock import StoreLock
+
+    cfg = cfg or RegisterConfig()
+    root = require_store(store_root)
+    run_id = run_id or new_run_id()
+    manifests = Manifests(Path(root) / "manifests")
+    store = ArrayStore(root)
+    counts: dict[str, int] = defaultdict(int)
+    with StoreLock(root, run_id, wait_s=wait_for_lock_s):
+        prepare_store(root, run_id)
+        jobs, done = plan_register(root, cfg)
+        for n, job in enumerate(jobs, 1):
+            try:
+                a, b = _image(store, job.array_from, job.frame_from), _image(store, job.array_to, job.frame_to)
+                row = registration_row(job, register_pair(a, b, cfg), a, b, run_id)
+                manifests.stage_unit(run_id, f"register-{job.key[:20]}", {"registration": [row]})
+                counts[row["status"]] += 1
+            except (OSError, ValueError, RuntimeError) as exc:  # a damaged chunk: record it, go on
+                log.error("registration of %s → %s failed: %s", job.array_from, job.array_to, exc)
+                manifests.stage_unit(run_id, f"register-{job.key[:20]}", {"failures": [
+                    failure_row(job.array_from, None, "register", exc, job.key, run_id)]})
+                counts["errors"] += 1
+            if progress:
+                progress(n, len(jobs))
+        committed = manifests.commit_pending(run_id)
+    return {"run_id": run_id, "pairs": len(jobs), "skipped_done": done, **counts, "committed_rows": committed}
