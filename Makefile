@@ -34,7 +34,7 @@ demo: install
 	@echo "report: $(DEMO)/store/report.html"
 
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=30
 
 bench: install
 	$(BIN)/python bench/raw_ingest.py
