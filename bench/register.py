@@ -9,6 +9,9 @@
 
 Images: scikit-image's real photos scaled to ``--size`` on the long side, warped by random homographies with
 colour changes, noise and JPEG. Prints the time of each, the ratio and both corner errors against the truth.
+
+Then the cost of generating aligned patch pairs on the fly (``PatchPairs``: a window read from Zarr and one warp
+per 256² patch) against warping the whole image once and slicing (what storing aligned pairs would cost up front).
 """
 
 from __future__ import annotations
@@ -71,6 +74,41 @@ def main() -> None:
     print(f"bare: {np.median(bare_t):.2f} s per pair (median), corner error median {np.median(bare_e):.3f} px, "
           f"95th pct {np.percentile(bare_e, 95):.3f} px")
     print(f"time ours/bare: {np.median(ours_t) / np.median(bare_t):.2f}×")
+    patches(cases[0])
+
+
+def patches(case) -> None:
+    import shutil
+    import tempfile
+    from datetime import datetime
+
+    from piv3etl.register.pairs import PatchPairs
+    from piv3etl.register.run import run_register
+    from tests.known_store import KnownImage, build_store
+
+    a, b, _ = case
+    work = Path(tempfile.mkdtemp(prefix="piv3etl-bench-register-"))
+    try:
+        when = datetime(2019, 7, 12, 10)
+        build_store(work / "store", [KnownImage("000001", "p20", a, when), KnownImage("000001", "canon", b, when)])
+        run_register(work / "store", RegisterConfig(pairs=(("p20", "canon"),)))
+        ds = PatchPairs(work / "store", "p20", "canon", patch=256, min_status="weak", exclude_parallax=False)
+        t0 = time.perf_counter()
+        for i in range(len(ds)):
+            ds[i]
+        per_patch = (time.perf_counter() - t0) / max(len(ds), 1)
+        g = ds.pairs[0]
+        S = np.diag([g.frame_scale, g.frame_scale, 1.0])
+        t0 = time.perf_counter()
+        size = (round(b.shape[1] * g.frame_scale), round(b.shape[0] * g.frame_scale))
+        cv2.warpPerspective(a, S @ g.H, size)
+        cv2.warpPerspective(b, S, size)
+        whole = time.perf_counter() - t0
+        print(f"patch pairs on the fly: {per_patch * 1000:.1f} ms per 256² pair ({len(ds)} pairs); warping both "
+              f"whole images once: {whole * 1000:.0f} ms ({whole / max(len(ds), 1) * 1000:.1f} ms per pair), "
+              "plus storing them")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

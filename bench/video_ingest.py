@@ -120,6 +120,7 @@ def bare_zarr(clip: Path, out: Path, config: dict) -> float:
 
 CODECS = {
     "zstd": ("lossless default: Zstandard level 1", {}),
+    "lz4": ("lossless, faster, larger: Blosc-LZ4 level 1", {"store": {"codec": "lz4"}}),
     "jpegxl": ("visually lossless: JPEG-XL distance 1", {"store": {"rgb_codec": "jpegxl"}}),
     "jpegxl-lossless": ("lossless JPEG-XL, effort 1", {"store": {"rgb_codec": "jpegxl", "jpegxl_distance": 0.0,
                                                                  "jpegxl_effort": 1}}),
@@ -129,7 +130,7 @@ CODECS = {
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--codecs", default="zstd,jpegxl", help="comma-separated: zstd, jpegxl, jpegxl-lossless")
+    ap.add_argument("--codecs", default="zstd,jpegxl", help="comma-separated: zstd, lz4, jpegxl, jpegxl-lossless")
     ap.add_argument("--repeat", type=int, default=1, help="best of N runs of (b) and ours (this VM is noisy)")
     ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "piv3etl-bench-video")
     args = ap.parse_args()

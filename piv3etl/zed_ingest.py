@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from piv3etl.config import IngestConfig
+from piv3etl.decode.svo1 import Svo1Reader, pyzed_available
 from piv3etl.decode.svo2 import SideBySideReader, Svo2Reader, svo_v1_error
 from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
 from piv3etl.derive.align import MotionTracker
@@ -35,12 +36,12 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
     p = unit.primary
     rows: dict[str, list[dict[str, Any]]] = {"videos": [], "frames": [], "arrays": [], "failures": [], "depth": [],
                                              "poses": []}
-    if p.format == "svo":
+    if p.format == "svo" and not pyzed_available():
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", svo_v1_error(p.path), unit.key,
                                             run_id))
         return rows
     try:
-        opener = Svo2Reader if p.role == "zed_video" else SideBySideReader
+        opener = Svo1Reader if p.format == "svo" else Svo2Reader if p.role == "zed_video" else SideBySideReader
         reader = opener(input_root / p.path, timeout_s=cfg.video.stall_timeout_s)
     except InputError as exc:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", exc, unit.key, run_id))
@@ -114,7 +115,7 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
         "duration_s": pts[-1] + 1 / info.fps if info.fps else pts[-1], "frame_count": len(pts),
         "has_audio": False, "audio_codec": None, "audio_rate": None, "array": arrays[0].path,
         "max_side": None, "scale": None, "decode_error": str(reader.error) if reader.error else None,
-        "decoder_warnings": warnings, "recorded_at": recorded, "recorded_at_source": "svo2" if recorded else None,
+        "decoder_warnings": warnings, "recorded_at": recorded, "recorded_at_source": (p.format if recorded else None),
         "cache_key": unit.key, "run_id": run_id,
     })
     rows["frames"] = [

@@ -165,3 +165,53 @@ def test_side_by_side_mp4_from_open_tools_is_a_zed_recording(tmp_path):
     assert (video["camera"], video["width"], video["height"], video["frame_count"]) == ("zed", 672, 376, 15)
     shapes = {r["path"].rsplit("/", 1)[1]: r["shape"] for r in m.read("arrays").to_pylist()}
     assert shapes["frames"] == shapes["right"] == [15, 376, 672, 3]
+
+
+@pytest.fixture
+def standin_sdk(monkeypatch):
+    """``pyzed`` importable for one test (the stand-in), and gone again afterwards (also from sys.modules)."""
+    import sys
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "zed_sdk_standin"))
+    yield
+    for name in [n for n in sys.modules if n == "pyzed" or n.startswith("pyzed.")]:
+        del sys.modules[name]
+
+
+def test_svo_v1_through_the_zed_sdk_api_when_it_is_installed(tmp_path, pairs, standin_sdk):
+    """With ``pyzed`` importable (here: a stand-in of its documented API), .svo files are ingested like SVO2:
+    unrectified frames rectified with the calibration, nanosecond stamps, depth; a mid-file SDK error keeps the
+    frames before it."""
+    from pyzed.sl import write_standin_svo
+
+    from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
+
+    folder = tmp_path / "cap" / "VIDEO_DATA" / "RAW" / "set01"
+    folder.mkdir(parents=True)
+    stamps = write_standin_svo(folder / "ZED_01.svo", pairs, serial=777)
+    write_standin_svo(folder / "ZED_02.svo", pairs[:10], fail_at=6)
+    eye = Intrinsics(170.0, 170.0, SIZE[0] / 2, SIZE[1] / 2)
+    (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
+                                                                        (0.0, 0.0, 0.0))))
+    run_serial(tmp_path / "cap", tmp_path / "store",
+               IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    m = Manifests(tmp_path / "store" / "manifests")
+    videos = {v["source_path"].rsplit("/", 1)[1]: v for v in m.read("videos").to_pylist()}
+    good, cut = videos["ZED_01.svo"], videos["ZED_02.svo"]
+    assert (good["codec"], good["frame_count"], good["width"], good["decoder_warnings"]) == ("svo1", 24, 320, [])
+    assert good["recorded_at_source"] == "svo" and good["recorded_at"].year == 2019
+    frames = sorted((f for f in m.read("frames").to_pylist() if f["source_path"].endswith("ZED_01.svo")),
+                    key=lambda f: f["frame_index"])
+    assert [round(f["pts_s"] * 1e9) + stamps[0] for f in frames] == stamps
+    assert cut["frame_count"] == 6 and "stopped at frame 6" in cut["decode_error"]
+    import zarr
+
+    depth = next(r for r in m.read("depth").to_pylist() if r["source_left"].endswith("ZED_01.svo")
+                 and r["kind"] == "depth_left")
+    stored = zarr.open_group(tmp_path / "store" / "data.zarr", mode="r")[depth["array"]]
+    for k in (0, 11, 23):  # the same scenes and bound as the SVO2 test
+        truth = render_pair(make_spec(k, size=SIZE, focal_px=170.0))[2]
+        got = stored[k].astype(np.float64)
+        valid = got > 0
+        assert valid.mean() > 0.6 and np.median(np.abs(got[valid] - truth[valid]) / truth[valid]) < 0.05
