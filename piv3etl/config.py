@@ -375,6 +375,10 @@ class NVSConfig:
     seed: int = 0
     loader_workers: int = 0
     checkpoint_every: int = 50
+    # torch CPU threads while training (None: torch's default). With more than one, some backward passes
+    # (grid_sample's) accumulate in a timing-dependent order: runs agree only to ~1e-3 after a few Adam steps.
+    # threads = 1 makes a run bit-for-bit reproducible (and a resumed run equal to an uninterrupted one).
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         from piv3etl.nvs.models import VARIANTS  # the registry is the one list of names

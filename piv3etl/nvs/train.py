@@ -95,7 +95,17 @@ def batch_to(batch: dict[str, Any]) -> dict[str, Any]:
 def train(run_dir: str | os.PathLike, source: dict[str, Any], cfg: NVSConfig, steps: int,
           progress: Callable[[int, dict[str, float]], None] | None = None) -> dict[str, Any]:
     """Train until ``steps`` total steps (resuming a run directory where it stopped). Returns a summary."""
-    run = Path(run_dir)
+    previous_threads = torch.get_num_threads()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    try:
+        return _train(Path(run_dir), source, cfg, steps, progress)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _train(run: Path, source: dict[str, Any], cfg: NVSConfig, steps: int,
+           progress: Callable[[int, dict[str, float]], None] | None) -> dict[str, Any]:
     run.mkdir(parents=True, exist_ok=True)
     if (run / CONFIG).exists():
         saved = json.loads((run / CONFIG).read_text())

@@ -12,14 +12,14 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from piv3etl.config import NVSConfig
-from piv3etl.nvs.train import load_checkpoint, train
+from piv3etl.nvs.train import load_checkpoint
 from piv3etl.sample.rgbd import write_rgbd_sequence
 
 pytestmark = [pytest.mark.flow, pytest.mark.slow]
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
 SMALL = {"image_size": 32, "base_channels": 8, "points": 16, "batch_size": 8, "short_side": 32,
          "checkpoint_every": 10, "vgg_weight": 0.0}
+EXACT = {**SMALL, "threads": 1}  # bit-for-bit reproducible runs (see NVSConfig.threads)
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def sequence(tmp_path_factory):
 
 def test_cli_trains_resumes_and_resuming_equals_training_straight(sequence, tmp_path):
     config = tmp_path / "nvs.json"
-    config.write_text(json.dumps(SMALL))
+    config.write_text(json.dumps(EXACT))
     run = tmp_path / "run"
     args = [PIV3ETL, "nvs", "train", "--rgbd", str(sequence), "--variant", "nd-tgt", "--out", str(run),
             "--config", str(config)]
@@ -40,10 +40,11 @@ def test_cli_trains_resumes_and_resuming_equals_training_straight(sequence, tmp_
     metrics = pq.read_table(run / "metrics.parquet").to_pylist()
     assert [r["step"] for r in metrics] == list(range(1, 21))
     straight = tmp_path / "straight"
-    train(straight, {"rgbd": [str(sequence.resolve())], "depth_scale": 1000.0},
-          NVSConfig.from_dict({**SMALL, "variant": "nd-tgt"}), 20)
+    whole = subprocess.run([*args[:-4], "--out", str(straight), "--config", str(config), "--steps", "20"],
+                           capture_output=True, text=True)
+    assert whole.returncode == 0, whole.stderr
     a, b = load_checkpoint(run)["generator"], load_checkpoint(straight)["generator"]
-    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-5) for k in a), "resume ≠ straight run"
+    assert all(torch.equal(a[k], b[k]) for k in a), "resume ≠ straight run"
     other = subprocess.run([*args[:-2], "--steps", "5"], capture_output=True, text=True)  # another config
     assert other.returncode == 1 and "another config" in other.stderr
 
@@ -52,7 +53,7 @@ def test_flow_trains_variants_and_eval_ranks_nd_tgt_above_baseline(prefect_api_u
     from flows.nvs import run_nvs_train
 
     rows = run_nvs_train({"rgbd": [str(sequence)]}, tmp_path / "runs", ["baseline", "nd-tgt"], steps=40,
-                         config=SMALL)
+                         config=EXACT)
     by = {r["variant"]: r for r in rows}
     print(json.dumps(rows, indent=1))
     assert by["nd-tgt"]["l1"] < by["baseline"]["l1"] and by["nd-tgt"]["ssim"] > by["baseline"]["ssim"]
