@@ -25,7 +25,7 @@ from flows.ingest import retry_on_io, task_runner
 from piv3etl.config import StatsConfig
 from piv3etl.pipeline import prepare_store
 from piv3etl.records import new_run_id
-from piv3etl.stats.run import StatsPlan, StatsJob, finish_stats, plan_stats, run_stats_job
+from piv3etl.stats.run import ModelInfo, StatsJob, StatsPlan, finish_stats, plan_stats, run_stats_job
 from piv3etl.store.lock import StoreLock
 
 
@@ -37,9 +37,9 @@ def plan_task(store: str, config: dict[str, Any], run_id: str) -> StatsPlan:
 @task(name="stats-group", retries=2, retry_delay_seconds=5, cache_policy=NO_CACHE, retry_condition_fn=retry_on_io,
       task_run_name="stats-{camera}-{scene}")
 def stats_group_task(scene: str, camera: str, jobs: list[dict[str, Any]], store: str, config: dict[str, Any],
-                     run_id: str, plan: StatsPlan) -> list[dict[str, Any]]:
+                     run_id: str, model: ModelInfo | None) -> list[dict[str, Any]]:
     cfg = StatsConfig.from_dict(config)
-    return [run_stats_job(StatsJob.from_dict(j), store, cfg, run_id, plan.model) for j in jobs]
+    return [run_stats_job(StatsJob.from_dict(j), store, cfg, run_id, model) for j in jobs]
 
 
 @task(name="stats-commit", retries=2, retry_delay_seconds=2, cache_policy=NO_CACHE, retry_condition_fn=retry_on_io)
@@ -72,7 +72,7 @@ def stats_flow(store: str, config: dict[str, Any] | None = None, run_id: str | N
             groups[(job.scene, job.camera)].append(job.to_dict())
         logger.info("%d statistics units in %d groups (%d already done)", len(plan.jobs), len(groups),
                     plan.skipped_done)
-        futures = [stats_group_task.submit(scene, camera, jobs, plan.store_root, config, run_id, plan)
+        futures = [stats_group_task.submit(scene, camera, jobs, plan.store_root, config, run_id, plan.model)
                    for (scene, camera), jobs in sorted(groups.items())]
         results: list[dict[str, Any]] = []
         for future in as_completed(futures):

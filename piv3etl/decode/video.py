@@ -245,6 +245,7 @@ class VideoReader(DecoderProcess):
         watchdog.daemon = True
         watchdog.start()
         index = 0
+        unstamped = False
         try:
             while True:
                 image = buffer() if buffer is not None else np.empty((height, width, 3), np.uint8)
@@ -259,10 +260,15 @@ class VideoReader(DecoderProcess):
                 with ready:
                     ready.wait_for(lambda: stamps or done.is_set(), timeout=self.stall_timeout_s)
                     if not stamps:
-                        raise CorruptInputError(f"{self.path}: frame {index} arrived without a timestamp")
+                        # On damaged input the decoder's own messages can cut into a showinfo line: this frame's
+                        # timestamp is lost, so it and the rest are not trusted (the frames before are kept).
+                        unstamped = True
+                        break
                     n, pts, checksum = stamps.popleft()
                 yield Frame(index=index, pts_s=pts, checksum=checksum, image=image)
                 index += 1
+            if unstamped:
+                reap(self._proc)  # stop the decoder first: it may be blocked writing the next frame
             returncode = self._proc.wait(timeout=self.stall_timeout_s)
             reader.join(self.stall_timeout_s)
         except subprocess.TimeoutExpired:
@@ -270,7 +276,10 @@ class VideoReader(DecoderProcess):
         finally:
             watchdog.cancel()
             self.close()
-        if returncode is None or returncode < 0:
+        if unstamped:
+            self.error = CorruptInputError(f"{self.path}: frame {index} arrived without a timestamp (damaged "
+                                           f"stream); the {index} frames before it are kept")
+        elif returncode is None or returncode < 0:
             self.error = CorruptInputError(f"{self.path}: decoder stalled for {self.stall_timeout_s:.0f} s after "
                                            f"{index} frames and was stopped")
         elif returncode != 0:

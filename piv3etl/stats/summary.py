@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from piv3etl.config import StatsConfig
@@ -28,8 +29,6 @@ def _rows_with_keys(manifests: Manifests, table: str, keys: set[str]) -> list[di
     rows = manifests.read(table)
     if rows.num_rows == 0 or not keys:
         return []
-    import pyarrow.compute as pc
-
     return rows.filter(pc.is_in(rows.column("stats_key"), value_set=pa.array(sorted(keys)))).to_pylist()
 
 
