@@ -58,14 +58,16 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
                              "--workers", "1", "--name", "test-nightly", "--nvs-runs", str(nvs_run)], env=env,
                             stdout=log, stderr=subprocess.STDOUT)
     try:
-        def deployment():
-            deps = _api(lambda c: c.read_deployments())
-            return next((d for d in deps if d.name == "test-nightly"), None)
+        wanted = {"test-nightly", "test-nightly-stats", "test-nightly-nvs-eval"}
 
-        dep = _wait(deployment, 90, "the deployment to be registered")
+        def registered():  # serve registers its deployments one after another
+            deps = {d.name: d for d in _api(lambda c: c.read_deployments())}
+            return deps if wanted <= set(deps) else None
+
+        deployments = _wait(registered, 90, "the three deployments to be registered")
+        dep = deployments["test-nightly"]
         crons = [s.schedule.cron for s in dep.schedules]
         assert crons == ["0 2 * * *"] and dep.parameters["store"] == str(store.resolve())
-        deployments = {d.name: d for d in _api(lambda c: c.read_deployments())}
         stats = deployments["test-nightly-stats"]
         assert [s.schedule.cron for s in stats.schedules] == ["0 4 * * *"]
         assert stats.parameters["store"] == str(store.resolve())
