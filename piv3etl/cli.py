@@ -337,6 +337,8 @@ def pairs_command(
     mode: str = typer.Option("enhance", "--mode", help="enhance (same size) or sr (low = patch / scale)."),
     min_status: str = typer.Option("ok", "--min-status", help="ok, or weak to include weaker registrations."),
     keep_parallax: bool = typer.Option(False, "--keep-parallax", help="Also cut patches where parallax remains."),
+    colour_normalise: bool = typer.Option(False, "--colour-normalise",
+                                          help="Map the low patches' colours to the high camera's (recorded)."),
 ) -> None:
     """Export pixel-aligned patch pairs of registered views as PNG (for tools that do not use our loader)."""
     from piv3etl.register.pairs import PatchPairs, export_pairs
@@ -345,7 +347,8 @@ def pairs_command(
         _fail("--min-status is ok or weak", 2)
     try:
         dataset = PatchPairs(store, camera_from, camera_to, patch=patch, stride=stride, mode=mode,
-                             min_status=min_status, exclude_parallax=not keep_parallax)
+                             min_status=min_status, exclude_parallax=not keep_parallax,
+                             colour_normalise=colour_normalise)
         n = export_pairs(dataset, out_dir)
     except Piv3Error as exc:
         _fail(str(exc))

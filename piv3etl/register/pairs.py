@@ -8,11 +8,14 @@
 
 Patches lie wholly inside the warped footprint and, with ``exclude_parallax``, outside regions where dense flow
 after warping still moves more than ``register.parallax_px`` (near objects seen from two positions: a homography
-cannot align them).
+cannot align them). With ``colour_normalise``, the low patch's channels are mapped by a per-pair gain and offset
+(matching each channel's mean and standard deviation over the overlap to the high image's); the values are in
+each item's metadata and in ``pairs.csv``.
 """
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +41,7 @@ class PairGeometry:
     frame_scale: float  # common frame = to frame × this
     low_factor: int  # sr: low patch = P / low_factor
     origins: tuple[tuple[int, int], ...]  # (y, x) of patches in the common frame
+    colour: tuple[tuple[float, float], ...] | None = None  # per channel (gain, offset) applied to low patches
 
 
 def registrations(store_root: str | os.PathLike, camera_from: str, camera_to: str,
@@ -91,10 +95,10 @@ class PatchPairs(Dataset):
 
     def __init__(self, store_root: str | os.PathLike, camera_from: str, camera_to: str, *, patch: int = 256,
                  stride: int | None = None, mode: str = "enhance", min_status: str = "ok",
-                 exclude_parallax: bool = True, cfg: RegisterConfig | None = None):
+                 exclude_parallax: bool = True, colour_normalise: bool = False, cfg: RegisterConfig | None = None):
         if mode not in ("enhance", "sr"):
             raise ConfigError(f"mode must be enhance or sr, got {mode!r}")
-        self.root, self.patch, self.mode = Path(store_root), patch, mode
+        self.root, self.patch, self.mode, self.colour_normalise = Path(store_root), patch, mode, colour_normalise
         self.stride = stride or patch
         self.cfg = cfg or RegisterConfig()
         self._store, self._pid = None, None
@@ -134,7 +138,26 @@ class PatchPairs(Dataset):
         if exclude_parallax and row["parallax_fraction"]:
             valid &= ~self._parallax(row, S @ H, (h, w))
         origins = _valid_origins(valid, self.patch, self.stride)
-        return PairGeometry(row, H, frame_scale, low, tuple(origins)) if origins else None
+        if not origins:
+            return None
+        colour = self._colour(row, S @ H, (h, w), valid) if self.colour_normalise else None
+        return PairGeometry(row, H, frame_scale, low, tuple(origins), colour)
+
+    def _colour(self, row: dict[str, Any], M: np.ndarray, shape: tuple[int, int],
+                valid: np.ndarray) -> tuple[tuple[float, float], ...]:
+        """Per-channel (gain, offset) taking the warped from image's mean and std over the overlap to the to's."""
+        a = _read(self.store.open_array(row["array_from"]), row["frame_from"], 0, row["height_from"], 0,
+                  row["width_from"])
+        b = _read(self.store.open_array(row["array_to"]), row["frame_to"], 0, row["height_to"], 0, row["width_to"])
+        warped = cv2.warpPerspective(a, M, shape[::-1]).astype(np.float64)
+        target = cv2.resize(b, shape[::-1], interpolation=cv2.INTER_AREA).astype(np.float64)
+        inside = cv2.erode(valid.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        out = []
+        for c in range(3):
+            x, y = warped[..., c][inside], target[..., c][inside]
+            gain = float(y.std() / x.std()) if x.std() > 0 else 1.0
+            out.append((gain, float(y.mean() - gain * x.mean())))
+        return tuple(out)
 
     def _parallax(self, row: dict[str, Any], M: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """Pixels of the common frame where residual flow after warping exceeds parallax_px (dilated a little)."""
@@ -165,9 +188,14 @@ class PatchPairs(Dataset):
             down = np.diag([1 / g.low_factor, 1 / g.low_factor, 1.0])
             low = warp_patch(arr_f, row["frame_from"], down @ to_patch @ g.H, P // g.low_factor,
                              (row["height_from"], row["width_from"]))
+        if g.colour is not None:
+            gains, offsets = np.array([c[0] for c in g.colour]), np.array([c[1] for c in g.colour])
+            low = np.clip(np.rint(low * gains + offsets), 0, 255).astype(np.uint8)
         meta = {"scene": row["scene"], "index": row["index"], "media": row["media"],
                 "camera_from": row["camera_from"], "camera_to": row["camera_to"], "y": y, "x": x,
                 "status": row["status"], "photometric": row["photometric"], "frame_scale": g.frame_scale}
+        if g.colour is not None:  # (gain, offset) per channel; absent without normalisation (collates cleanly)
+            meta["colour"] = [list(c) for c in g.colour]
 
         def tensor(img: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).float() / 255.0
@@ -192,7 +220,8 @@ def export_pairs(dataset: PatchPairs, out: str | os.PathLike) -> int:
         y, x = g.origins[k]
         rows.append({"pair": name, "scene": g.row["scene"], "index": g.row["index"], "media": g.row["media"],
                      "camera_from": g.row["camera_from"], "camera_to": g.row["camera_to"], "y": y, "x": x,
-                     "frame_scale": g.frame_scale, "status": g.row["status"], "photometric": g.row["photometric"]})
+                     "frame_scale": g.frame_scale, "status": g.row["status"], "photometric": g.row["photometric"],
+                     "colour_gain_offset": json.dumps(g.colour) if g.colour else ""})
         if low_path.exists() and high_path.exists():
             continue
         low, high, _ = dataset[i]

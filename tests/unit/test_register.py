@@ -60,6 +60,7 @@ def _sr_store(root: Path) -> tuple[np.ndarray, np.ndarray]:
     A[:, 2] += (180 - 512 + 7, 180 - 512 - 5)  # the canon centre lands near the zed centre
     H_to_zed = np.vstack([A, [0, 0, 1]])
     low = cv2.warpPerspective(high, H_to_zed, (360, 360), flags=cv2.INTER_AREA)
+    low = np.clip(low * np.array([0.8, 1.0, 1.1]) + np.array([10, 0, -5]), 0, 255).astype(np.uint8)  # its colours
     build_store(root, [KnownImage("000001", "canon", high, datetime(2019, 7, 12, 10)),
                        KnownImage("000001", "zed", low, datetime(2019, 7, 12, 10)),
                        KnownImage("000002", "canon", photo("coffee"), datetime(2019, 7, 12, 11)),
@@ -84,7 +85,13 @@ def test_store_run_pairs_and_export(tmp_path):
     low, hi, meta = sr[0]
     assert low.shape == (3, 64, 64) and hi.shape == (3, 128, 128) and meta["scene"] == "000001"
     down = torch.nn.functional.avg_pool2d(hi[None], 2)[0]
-    assert float((down - low).abs().mean()) < 0.03  # the low patch is the high patch at half resolution
+    assert float((down - low).abs().mean()) > 0.03  # the zed's colours differ …
+    normalised = PatchPairs(root, "zed", "canon", patch=128, mode="sr", exclude_parallax=False,
+                            colour_normalise=True)
+    low_n, hi_n, meta_n = normalised[0]
+    assert float((torch.nn.functional.avg_pool2d(hi_n[None], 2)[0] - low_n).abs().mean()) < 0.03  # … until mapped
+    gains = [c[0] for c in meta_n["colour"]]
+    assert gains == pytest.approx([1 / 0.8, 1.0, 1 / 1.1], rel=0.05)
     enhance = PatchPairs(root, "zed", "canon", patch=64, mode="enhance", exclude_parallax=False)
     low, hi, meta = enhance[len(enhance) // 2]
     assert low.shape == hi.shape == (3, 64, 64) and meta["frame_scale"] == pytest.approx(0.5, abs=0.01)
