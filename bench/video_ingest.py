@@ -5,7 +5,10 @@
 - ours: ``piv3etl.pipeline.run_serial`` on a folder holding only the clip (decode → shard-aligned Zarr frames,
   timestamps, timing flags, ego-motion for alignment, manifests), in a subprocess so its peak RSS can be read;
 - (a) bare ffmpeg decode to rawvideo → /dev/null;
-- (b) bare decode piped into a bare Zarr write with the same chunks, shards and codec, no overlap (per codec);
+- (b) bare decode piped into a bare Zarr write with the same chunks, shards and codec, no overlap (per codec),
+  once with zarr's default array config and once with ``write_empty_chunks=True`` as ours uses (zarr otherwise
+  compares every chunk with the fill value before writing it, which costs about as much as compressing it);
+  the goal is measured against the faster of the two;
 - (c) the original workflow: ffmpeg → one PNG per frame.
 
 Goals from the issue: ours ≥ 1.0× (b), ≥ 3× (c); peak RSS for a 4× longer clip within 10 % of the short one.
@@ -44,6 +47,7 @@ from piv3etl.config import IngestConfig
 from piv3etl.decode.video import ffmpeg_exe
 from piv3etl.store.zarr_store import array_codecs, chunk_layout
 path, out, w, h, config = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
+array_config = {"write_empty_chunks": sys.argv[6] == "1"}
 cfg = IngestConfig.from_dict(__import__("json").loads(config))
 # the same chunks, shards and codec as ours (taken from our config helpers), written by zarr alone
 per_shard = cfg.video.frames_per_shard(w * h * 3)
@@ -68,7 +72,8 @@ while True:
     block = np.stack(frames)
     if z is None:
         z = zarr.create_array(store=out, shape=block.shape, dtype=np.uint8, chunks=(1, *chunks),
-                              shards=(per_shard, *(shards or (h, w, 3))), fill_value=0, **codecs.kwargs)
+                              shards=(per_shard, *(shards or (h, w, 3))), fill_value=0, **codecs.kwargs,
+                              config=array_config)
     else:
         z.resize((n + len(block), h, w, 3))
     z[n:n + len(block)] = block
@@ -111,9 +116,10 @@ def ours(clip: Path, work: Path, config: dict) -> dict:
     return info
 
 
-def bare_zarr(clip: Path, out: Path, config: dict) -> float:
+def bare_zarr(clip: Path, out: Path, config: dict, write_empty_chunks: bool) -> float:
     shutil.rmtree(out, ignore_errors=True)
-    res = subprocess.run([sys.executable, "-c", BARE_ZARR, str(clip), str(out), "1920", "1080", json.dumps(config)],
+    res = subprocess.run([sys.executable, "-c", BARE_ZARR, str(clip), str(out), "1920", "1080", json.dumps(config),
+                          "1" if write_empty_chunks else "0"],
                          capture_output=True, text=True, check=True, env=ENV)
     return float(res.stdout.strip().splitlines()[-1])
 
@@ -160,17 +166,22 @@ def main() -> None:
     for name in args.codecs.split(","):
         label, config = CODECS[name]
         # Interleaved, best of N each: this VM's speed drifts by tens of percent within minutes.
-        runs = [(bare_zarr(short, args.workdir / f"bare-{name}.zarr", config),
+        runs = [(bare_zarr(short, args.workdir / f"bare-{name}.zarr", config, False),
+                 bare_zarr(short, args.workdir / f"bare-{name}.zarr", config, True),
                  ours(short, args.workdir / f"ours-{name}", config), png_export()) for _ in range(args.repeat)]
-        b = min(r[0] for r in runs)
-        mine = min((r[1] for r in runs), key=lambda r: r["seconds"])
-        png = min([png, *(r[2] for r in runs)])
+        b_default = min(r[0] for r in runs)
+        b = min(r[1] for r in runs)
+        mine = min((r[2] for r in runs), key=lambda r: r["seconds"])
+        png = min([png, *(r[3] for r in runs)])
         mine_long = ours(long, args.workdir / f"ours-{name}-long", config)
         frames, sec = mine["frames"], mine["seconds"]
         print(f"\n[{label}]")
-        print(f"  (b) bare decode + bare Zarr write, same chunks/codec: {b:.2f} s ({frames / b:.1f} fps)")
+        print(f"  (b) bare decode + bare Zarr write, same chunks/codec, zarr's default array config: "
+              f"{b_default:.2f} s ({frames / b_default:.1f} fps)")
+        print(f"  (b) the same with write_empty_chunks=True, as ours: {b:.2f} s ({frames / b:.1f} fps)")
         print(f"  ours (run_serial: decode+store+timestamps+motion+manifests): {sec:.2f} s ({frames / sec:.1f} fps)")
-        print(f"  ours vs (b): {b / sec:.2f}× (goal ≥ 1.0)   ours vs (c) PNG export: {png / sec:.2f}× (goal ≥ 3)")
+        print(f"  ours vs (b): {b / sec:.2f}× (goal ≥ 1.0; vs zarr's default config {b_default / sec:.2f}×)")
+        print(f"  ours vs (c) PNG export: {png / sec:.2f}× (goal ≥ 3)")
         print(f"  peak RSS: {mine['rss_mib']:.0f} MiB for {frames} frames, {mine_long['rss_mib']:.0f} MiB for "
               f"{mine_long['frames']} frames ({mine_long['rss_mib'] / mine['rss_mib'] - 1:+.1%}; goal within 10 %)")
         print(f"  stored: {mine['stored_bytes'] / frames / 1024:.0f} KiB/frame "

@@ -13,6 +13,7 @@ import os
 import re
 import subprocess
 import threading
+import time
 from collections import deque
 from datetime import datetime
 from dataclasses import dataclass, field
@@ -217,6 +218,7 @@ class VideoReader(DecoderProcess):
                 "pipe:1"]
         self._proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                       bufsize=0)
+        _widen_pipe(self._proc.stdout)
         stamps: deque[tuple[int, float, str]] = deque()
         tail: deque[str] = deque(maxlen=20)
         ready = threading.Condition()
@@ -241,9 +243,7 @@ class VideoReader(DecoderProcess):
         reader = threading.Thread(target=read_stderr, daemon=True)
         reader.start()
         frame_bytes = width * height * 3
-        watchdog = threading.Timer(self.stall_timeout_s, self._proc.kill)
-        watchdog.daemon = True
-        watchdog.start()
+        watchdog = _Watchdog(self._proc, self.stall_timeout_s)
         index = 0
         unstamped = False
         try:
@@ -251,14 +251,12 @@ class VideoReader(DecoderProcess):
                 image = buffer() if buffer is not None else np.empty((height, width, 3), np.uint8)
                 if image.shape != (height, width, 3) or not image.flags.c_contiguous:
                     raise ValueError(f"frame buffer is {image.shape}, expected a C-contiguous {(height, width, 3)}")
+                watchdog.waiting()
                 if _read_into(self._proc.stdout, memoryview(image).cast("B")) < frame_bytes:
                     break
-                watchdog.cancel()
-                watchdog = threading.Timer(self.stall_timeout_s, self._proc.kill)
-                watchdog.daemon = True
-                watchdog.start()
                 with ready:
                     ready.wait_for(lambda: stamps or done.is_set(), timeout=self.stall_timeout_s)
+                    watchdog.served()
                     if not stamps:
                         # On damaged input the decoder's own messages can cut into a showinfo line: this frame's
                         # timestamp is lost, so it and the rest are not trusted (the frames before are kept).
@@ -274,7 +272,7 @@ class VideoReader(DecoderProcess):
         except subprocess.TimeoutExpired:
             returncode = None
         finally:
-            watchdog.cancel()
+            watchdog.stop()
             self.close()
         if unstamped:
             self.error = CorruptInputError(f"{self.path}: frame {index} arrived without a timestamp (damaged "
@@ -289,6 +287,44 @@ class VideoReader(DecoderProcess):
             self.error = CorruptInputError(f"{self.path}: the video stream decoded to no frames")
         if self.error is not None and strict:
             raise self.error
+
+
+class _Watchdog:
+    """Kills ``proc`` when one wait for its output lasts longer than ``timeout_s``. Only the time spent waiting
+    for the decoder counts, not the time the caller takes per frame; one thread per decoder."""
+
+    def __init__(self, proc: subprocess.Popen, timeout_s: float):
+        self._proc, self._timeout_s = proc, timeout_s
+        self._waiting_since: float | None = None
+        self._stopped = threading.Event()
+        threading.Thread(target=self._watch, daemon=True, name="piv3etl-decoder-watchdog").start()
+
+    def waiting(self) -> None:
+        self._waiting_since = time.monotonic()
+
+    def served(self) -> None:
+        self._waiting_since = None
+
+    def stop(self) -> None:
+        self._stopped.set()
+
+    def _watch(self) -> None:
+        while not self._stopped.wait(min(1.0, self._timeout_s / 4)):
+            since = self._waiting_since
+            if since is not None and time.monotonic() - since > self._timeout_s:
+                self._proc.kill()  # the reader then sees the pipe close; reaping stays with the reader
+                return
+
+
+def _widen_pipe(stream) -> None:
+    """Ask Linux for a 1 MiB pipe (default 64 KiB): a 1080p frame then takes ~6 reads instead of ~95, and
+    the decoder blocks (and context-switches) that much less. Elsewhere, or when refused, nothing changes."""
+    try:
+        import fcntl  # POSIX only
+
+        fcntl.fcntl(stream.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), 1 << 20)
+    except (ImportError, OSError, ValueError):
+        pass
 
 
 def _read_into(stream, view: memoryview) -> int:

@@ -298,7 +298,10 @@ class FrameStream:
             self._array = zarr.create_array(
                 store=self._staged._local, name=self.name, shape=(self._capacity, *self.frame_shape),
                 dtype=self.dtype, chunks=self.chunks, shards=self.shards, **self._codecs.kwargs, fill_value=0,
-                dimension_names=self.dims, attributes=self._attributes)
+                dimension_names=self.dims, attributes=self._attributes,
+                # zarr would compare every chunk with the fill value first, which costs as much as compressing it;
+                # an all-fill chunk of a frame stream is rare and compresses to a few bytes anyway.
+                config={"write_empty_chunks": True})
         elif end > self._capacity:
             self._drain()
             self._capacity = max(end, 2 * self._capacity)

@@ -109,3 +109,58 @@ def test_output_size_scale_and_max_side():
     odd = dataclasses.replace(info, width=1001, height=563)
     assert output_size(odd, None, 0.5) == (500, 282), "kept even"
     assert output_size(odd, None) == (1001, 563), "odd sizes are kept when nothing is resized"
+
+
+def test_a_stalled_decoder_is_stopped_and_the_frames_before_are_kept(tmp_path):
+    """A source that stops delivering bytes without closing (a hung network mount, a recorder still writing)
+    must not hang ingest: the watchdog kills the decoder and the frames decoded so far are kept."""
+    import os
+    import threading
+    import time
+
+    rng = np.random.default_rng(3)
+    noise = rng.integers(0, 256, size=(60, 240, 320, 3), dtype=np.uint8)  # incompressible: bytes ≈ frames
+    full = encode(noise, tmp_path / "full.ts")  # MPEG-TS plays from a pipe (no index needed)
+    data = full.read_bytes()
+    fifo = tmp_path / "stalling.ts"
+    os.mkfifo(fifo)
+    release = threading.Event()
+
+    def feed() -> None:
+        with open(fifo, "wb") as pipe:
+            pipe.write(data[: len(data) * 2 // 3])
+            pipe.flush()
+            release.wait(120)  # keep the pipe open: the reader sees no end, only silence
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    try:
+        t = time.monotonic()
+        r, frames = decode_all(str(fifo), info=probe(full), stall_timeout_s=3.0)
+        elapsed = time.monotonic() - t
+    finally:
+        release.set()
+        feeder.join(10)
+    assert 0 < len(frames) < 60, "frames before the stall are kept"
+    for f in (frames[0], frames[-1]):  # in order, each the frame it claims to be (YUV 4:4:4 rounding: ≤ 2)
+        assert np.abs(f.image.astype(int) - noise[f.index]).max() <= 2
+    assert r.error is not None and "stalled" in str(r.error) and f"after {len(frames)} frames" in str(r.error)
+    assert elapsed < 30, f"the stall was cut after the timeout, not waited out ({elapsed:.1f} s)"
+    assert not _ffmpeg_children(), "the decoder was reaped"
+
+
+def _ffmpeg_children() -> list[int]:
+    """PIDs of this process's ffmpeg children, running or zombie (an unreaped child stays listed)."""
+    import os
+    import pathlib
+
+    found = []
+    for proc in pathlib.Path("/proc").glob("[0-9]*"):
+        try:
+            stat = (proc / "stat").read_text()
+        except OSError:
+            continue
+        comm, rest = stat[stat.index("(") + 1 : stat.rindex(")")], stat[stat.rindex(")") + 2 :].split()
+        if "ffmpeg" in comm and int(rest[1]) == os.getpid():
+            found.append(int(proc.name))
+    return found
