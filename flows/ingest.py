@@ -24,11 +24,11 @@ from prefect_dask import DaskTaskRunner
 
 from flows._server import prefect_api
 from piv3etl.config import IngestConfig
-from piv3etl.pipeline import (RunPlan, align_scene, finish_run, group_failure_rows, ingest_group, plan_run,
-                              prepare_store)
+from piv3etl.pipeline import RunPlan, align_scene, finish_run, group_failure_rows, ingest_group, plan_run
 from piv3etl.records import Group, new_run_id
 from piv3etl.store.lock import StoreLock
 from piv3etl.store.manifest import PENDING
+from piv3etl.store.recovery import prepare_store
 
 PLAN_FILE = ".plan.json"
 

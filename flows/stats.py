@@ -23,10 +23,10 @@ from prefect.futures import as_completed
 from flows._server import prefect_api
 from flows.ingest import retry_on_io, task_runner
 from piv3etl.config import StatsConfig
-from piv3etl.pipeline import prepare_store
 from piv3etl.records import new_run_id
 from piv3etl.stats.run import ModelInfo, StatsJob, StatsPlan, finish_stats, plan_stats, run_stats_job
 from piv3etl.store.lock import StoreLock
+from piv3etl.store.recovery import prepare_store
 
 
 @task(name="stats-plan", retries=2, retry_delay_seconds=2, cache_policy=NO_CACHE, retry_condition_fn=retry_on_io)

@@ -40,6 +40,7 @@ from piv3etl.hashing import stable_json
 from piv3etl.records import (Group, Unit, array_rows, failure_row, group_attrs, group_path, new_run_id,
                               safe_name, unit_key, utcnow)
 from piv3etl.store.manifest import Manifests
+from piv3etl.store.recovery import prepare_store
 from piv3etl.store.zarr_store import ArrayInfo, ArrayStore
 from piv3etl.video_align import AUDIO_RATE_HZ, align_set, alignment_key
 from piv3etl.video_ingest import ingest_video
@@ -609,22 +610,6 @@ def finish_run(plan: RunPlan, group_counts: list[dict[str, int]], *, workers: in
         "failures": plan.failure_rows + extra_failures, "runs": [run_row]})
     return {"run_id": plan.run_id, "status": status, "counts": counts, "committed_rows": committed,
             "host": socket.gethostname()}
-
-
-def prepare_store(store_root: str | Path, run_id: str) -> list[str]:
-    """Open (or create) the store and tidy what an interrupted run left. Call while holding the store lock.
-
-    Commits rows other runs left pending (their arrays were committed first) and removes abandoned staging data.
-    Returns the ids of the runs whose rows were recovered.
-    """
-    store = ArrayStore.open(store_root)
-    manifests = Manifests(Path(store_root) / "manifests")
-    if any(run != run_id for run in manifests.pending_runs()):
-        store.consolidate()  # the interrupted run's arrays are committed; make them visible before its rows
-    recovered = manifests.recover(run_id)
-    store.clean_staging()
-    manifests.clean_temporaries()
-    return recovered
 
 
 def run_serial(input_root: str | Path, store_root: str | Path, cfg: IngestConfig | None = None, *,

@@ -1,7 +1,7 @@
 """``piv3etl report``: one self-contained HTML page about a store (no external files, scripts or fonts).
 
 Sections (each an ``<section id=…>``): run summary, outputs per camera, failures, quality-flagged shots with
-thumbnails, alignment per video set, statistics (headline figures, plots, top classes, depth density). Images are
+thumbnails, alignment per video set, cross-camera registration, statistics (headline figures, plots, top classes, depth density). Images are
 inlined as data URIs; every text from the store is HTML-escaped.
 """
 
@@ -25,7 +25,7 @@ from piv3etl.stats.summary import read_summary
 from piv3etl.store.manifest import Manifests, require_store
 from piv3etl.store.zarr_store import ArrayStore
 
-SECTIONS = ("run", "outputs", "failures", "flagged", "alignment", "statistics")
+SECTIONS = ("run", "outputs", "failures", "flagged", "alignment", "registration", "statistics")
 THUMB_SIDE = 192
 MAX_ROWS = 500  # longer tables are cut, with a note saying how to query the rest
 PLOTS = (("time_of_day.png", "Scenes per hour of day"), ("colour.png", "Colour distributions per camera"),
@@ -150,6 +150,36 @@ def _alignment_section(manifests: Manifests) -> str:
                       empty="no video sets aligned")
 
 
+def _median(values: list[Any]) -> float | None:
+    present = [v for v in values if v is not None]
+    return float(np.median(present)) if present else None
+
+
+def _registration_section(manifests: Manifests, root: Path) -> str:
+    rows = manifests.read("registration").to_pylist()
+    if not rows:
+        return f'<p class="note">no registration yet: run <code>piv3etl register {_e(root)}</code></p>'
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r["media"], r["camera_from"], r["camera_to"]), []).append(r)
+    summary = []
+    for (media, cam_from, cam_to), group in sorted(groups.items()):
+        status = Counter(r["status"] for r in group)
+        usable = [r for r in group if r["status"] != "failed"]
+        summary.append({
+            "media": media, "pair": f"{cam_from} → {cam_to}", "pairs": len(group), "ok": status["ok"],
+            "weak": status["weak"], "failed": status["failed"],
+            "median_reprojection_px": _median([r["reprojection_px"] for r in usable]),
+            "median_inliers": _median([r["inliers"] for r in usable]),
+            "median_overlap": _median([r["overlap"] for r in usable]),
+            "median_parallax_fraction": _median([r["parallax_fraction"] for r in usable])})
+    doubtful = sorted((r for r in rows if r["status"] != "ok"), key=lambda r: (r["status"], r["scene"], r["index"]))
+    return (table_html(summary, list(summary[0]))
+            + "<h3>Weak and failed pairs</h3>"
+            + table_html(doubtful, ["scene", "index", "media", "camera_from", "camera_to", "status", "reason",
+                                    "inliers", "reprojection_px", "overlap"], empty="every pair registered ok"))
+
+
 def _plot_uri(path: Path) -> str:
     return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
 
@@ -191,6 +221,7 @@ def render_report(store_root: str | os.PathLike) -> str:
         "failures": ("Failures", _failures_section(manifests)),
         "flagged": ("Quality-flagged shots", _flagged_section(store, images)),
         "alignment": ("Video alignment", _alignment_section(manifests)),
+        "registration": ("Registration", _registration_section(manifests, root)),
         "statistics": ("Statistics", _statistics_section(root)),
     }
     assert tuple(body) == SECTIONS

@@ -152,7 +152,7 @@ def store_sequences(store_root: str | os.PathLike) -> list[Sequence]:
     from piv3etl.decode.zed_calib import StereoCalibration
     from piv3etl.derive.stereo import rectification
     from piv3etl.store.manifest import Manifests, require_store
-    from piv3etl.store.zarr_store import ArrayStore
+    from piv3etl.store.zarr_store import ArrayStore, read_window
 
     root = require_store(store_root)
     manifests = Manifests(Path(root) / "manifests")
@@ -178,15 +178,8 @@ def store_sequences(store_root: str | os.PathLike) -> list[Sequence]:
         out.append(Sequence(
             name=f"{video['scene']}/{Path(video['source_path']).stem}", length=min(frames.shape[0], depth.shape[0]),
             frame_shape=tuple(frames.shape[1:3]), K=K, poses=tuple(by_frame.get(i) for i in range(frames.shape[0])),
-            read_rgb=functools.partial(_read_window, frames), read_depth_mm=functools.partial(_read_window, depth)))
+            read_rgb=functools.partial(read_window, frames), read_depth_mm=functools.partial(read_window, depth)))
     return out
-
-
-def _read_window(arr: Any, i: int, window: tuple[int, int, int, int] | None) -> np.ndarray:
-    if window is None:
-        return np.asarray(arr[i])
-    y0, y1, x0, x1 = window
-    return np.asarray(arr[i, y0:y1, x0:x1])
 
 
 def _cut(image: np.ndarray, window: tuple[int, int, int, int] | None) -> np.ndarray:

@@ -95,14 +95,22 @@ def _refine_ecc(grey_a: np.ndarray, grey_b: np.ndarray, H: np.ndarray, cfg: Regi
     return refined / refined[2, 2]
 
 
+def residual_flow_px(warped_a: np.ndarray, grey_b: np.ndarray) -> np.ndarray:
+    """(H, W) magnitude of the dense flow from grey B to grey A already warped into B: the motion the homography
+    leaves unexplained (both uint8, same shape)."""
+    if warped_a.shape != grey_b.shape or warped_a.ndim != 2:
+        raise ValueError(f"residual flow needs two grey images of one shape, got {warped_a.shape} and {grey_b.shape}")
+    flow = cv2.calcOpticalFlowFarneback(grey_b, warped_a, None, 0.5, 3, 15, 3, 5, 1.2, 0)
+    return np.linalg.norm(flow, axis=2)
+
+
 def _residual_parallax(warped_a: np.ndarray, grey_b: np.ndarray, mask: np.ndarray, cfg: RegisterConfig) -> float:
     """Fraction of the overlap where dense flow between warped A and B still exceeds ``parallax_px``: content off
     the plane the homography explains (near objects seen from two positions)."""
     a, S = _scaled(warped_a, cfg.analysis_px)
     b, _ = _scaled(grey_b, cfg.analysis_px)
     m, _ = _scaled(mask.astype(np.uint8) * 255, cfg.analysis_px)
-    flow = cv2.calcOpticalFlowFarneback(b, a, None, 0.5, 3, 15, 3, 5, 1.2, 0)
-    magnitude = np.linalg.norm(flow, axis=2) / S[0, 0]  # back to full-resolution pixels
+    magnitude = residual_flow_px(a, b) / S[0, 0]  # back to full-resolution pixels
     inside = m > 127
     return float((magnitude[inside] > cfg.parallax_px).mean()) if inside.any() else 0.0
 

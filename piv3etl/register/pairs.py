@@ -28,8 +28,9 @@ from torch.utils.data import Dataset
 
 from piv3etl.config import RegisterConfig
 from piv3etl.errors import ConfigError
+from piv3etl.register.homography import residual_flow_px
 from piv3etl.store.manifest import Manifests, newest_rows, require_store
-from piv3etl.store.zarr_store import ArrayStore
+from piv3etl.store.zarr_store import ArrayStore, read_window
 
 STATUS_RANK = {"ok": 2, "weak": 1, "failed": 0}
 
@@ -57,10 +58,6 @@ def registrations(store_root: str | os.PathLike, camera_from: str, camera_to: st
                   key=lambda r: (r["scene"], r["index"]))
 
 
-def _read(arr, frame: int | None, y0: int, y1: int, x0: int, x1: int) -> np.ndarray:
-    return np.asarray(arr[y0:y1, x0:x1] if frame is None else arr[frame, y0:y1, x0:x1])
-
-
 def warp_patch(arr, frame: int | None, M: np.ndarray, size: int, shape: tuple[int, int]) -> np.ndarray:
     """The size × size output of source pixels mapped by M (source → patch), reading only the window needed."""
     corners = np.float64([[0, 0], [size, 0], [size, size], [0, size]]).reshape(-1, 1, 2)
@@ -69,7 +66,7 @@ def warp_patch(arr, frame: int | None, M: np.ndarray, size: int, shape: tuple[in
     x1, y1 = np.ceil(src.max(axis=0)).astype(int) + 3
     x0, y0 = max(x0, 0), max(y0, 0)
     x1, y1 = min(x1, shape[1]), min(y1, shape[0])
-    window = _read(arr, frame, y0, y1, x0, x1)
+    window = read_window(arr, frame, (y0, y1, x0, x1))
     shift = np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])
     return cv2.warpPerspective(window, M @ shift, (size, size), flags=cv2.INTER_AREA if np.linalg.det(M[:2, :2]) < 1
                                else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
@@ -146,9 +143,7 @@ class PatchPairs(Dataset):
     def _colour(self, row: dict[str, Any], M: np.ndarray, shape: tuple[int, int],
                 valid: np.ndarray) -> tuple[tuple[float, float], ...]:
         """Per-channel (gain, offset) taking the warped from image's mean and std over the overlap to the to's."""
-        a = _read(self.store.open_array(row["array_from"]), row["frame_from"], 0, row["height_from"], 0,
-                  row["width_from"])
-        b = _read(self.store.open_array(row["array_to"]), row["frame_to"], 0, row["height_to"], 0, row["width_to"])
+        a, b = self._whole_images(row)
         warped = cv2.warpPerspective(a, M, shape[::-1]).astype(np.float64)
         target = cv2.resize(b, shape[::-1], interpolation=cv2.INTER_AREA).astype(np.float64)
         inside = cv2.erode(valid.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
@@ -159,15 +154,16 @@ class PatchPairs(Dataset):
             out.append((gain, float(y.mean() - gain * x.mean())))
         return tuple(out)
 
+    def _whole_images(self, row: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+        return (read_window(self.store.open_array(row["array_from"]), row["frame_from"]),
+                read_window(self.store.open_array(row["array_to"]), row["frame_to"]))
+
     def _parallax(self, row: dict[str, Any], M: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """Pixels of the common frame where residual flow after warping exceeds parallax_px (dilated a little)."""
-        arr_f, arr_t = self.store.open_array(row["array_from"]), self.store.open_array(row["array_to"])
-        a = _read(arr_f, row["frame_from"], 0, row["height_from"], 0, row["width_from"])
-        b = _read(arr_t, row["frame_to"], 0, row["height_to"], 0, row["width_to"])
+        a, b = self._whole_images(row)
         grey_a = cv2.warpPerspective(cv2.cvtColor(a, cv2.COLOR_RGB2GRAY), M, shape[::-1])
         grey_b = cv2.resize(cv2.cvtColor(b, cv2.COLOR_RGB2GRAY), shape[::-1], interpolation=cv2.INTER_AREA)
-        flow = cv2.calcOpticalFlowFarneback(grey_b, grey_a, None, 0.5, 3, 15, 3, 5, 1.2, 0)
-        bad = (np.linalg.norm(flow, axis=2) > self.cfg.parallax_px).astype(np.uint8)  # common-frame pixels
+        bad = (residual_flow_px(grey_a, grey_b) > self.cfg.parallax_px).astype(np.uint8)  # common-frame pixels
         return cv2.dilate(bad, np.ones((9, 9), np.uint8)) > 0
 
     def __len__(self) -> int:

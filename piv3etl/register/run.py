@@ -20,6 +20,7 @@ from piv3etl.records import failure_row, new_run_id
 from piv3etl.register.homography import Registration, register_pair
 from piv3etl.stats.run import current_rows
 from piv3etl.store.manifest import Manifests, require_store
+from piv3etl.store.recovery import prepare_store
 from piv3etl.store.zarr_store import ArrayStore
 
 log = logging.getLogger(__name__)
@@ -99,7 +100,6 @@ def registration_row(job: RegisterJob, reg: Registration, a: np.ndarray, b: np.n
 def run_register(store_root: str | Path, cfg: RegisterConfig | None = None, *, run_id: str | None = None,
                  wait_for_lock_s: float = 0.0, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Register every pending pair (holding the store lock); returns counts per status."""
-    from piv3etl.pipeline import prepare_store
     from piv3etl.store.lock import StoreLock
 
     cfg = cfg or RegisterConfig()

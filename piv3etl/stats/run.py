@@ -27,6 +27,7 @@ from piv3etl.records import failure_row, new_run_id, utcnow
 from piv3etl.stats import measure
 from piv3etl.stats.partials import merge
 from piv3etl.store.manifest import Manifests, newest_rows, require_store
+from piv3etl.store.recovery import prepare_store
 from piv3etl.store.zarr_store import ArrayStore
 
 log = logging.getLogger(__name__)
@@ -254,7 +255,6 @@ def finish_stats(plan: StatsPlan, results: list[dict[str, Any]]) -> dict[str, An
 def run_stats_serial(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id: str | None = None,
                      wait_for_lock_s: float = 0.0, progress: Any = None) -> dict[str, Any]:
     """The whole statistics run in this process (what the flow distributes over Dask)."""
-    from piv3etl.pipeline import prepare_store
     from piv3etl.store.lock import StoreLock
 
     cfg = cfg or StatsConfig()

@@ -2,22 +2,22 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import jsonschema
 import numpy as np
 import pyarrow.parquet as pq
 
 from piv3etl.errors import StoreError
-from piv3etl.hashing import sha256_array
 from piv3etl.store.manifest import PENDING, Manifests
 from piv3etl.store.schema import MANIFEST_VERSION, TABLES, layout_schema
-from piv3etl.store.zarr_store import ArrayStore, stored_sha256
+from piv3etl.store.zarr_store import ArrayStore, stored_files_sha256, stored_sha256
 
 IMAGE_ARRAY_COLUMNS = ("array", "mosaic_array", "linear16_array", "companion_array")
 
@@ -38,6 +38,17 @@ def _array_description(store: ArrayStore, path: str) -> dict:
     attrs = meta.get("attributes", {})
     return {"path": path, "kind": attrs.get("kind"), "dtype": meta.get("data_type"),
             "dimension_names": meta.get("dimension_names"), "attributes": attrs}
+
+
+def _decode_blocks(arr) -> Iterator[np.ndarray]:
+    """The array in blocks of whole shards (or chunks) along axis 0, so memory stays at one shard however long
+    a video is."""
+    if arr.ndim == 0:
+        yield np.asarray(arr[...])
+        return
+    step = max(1, (arr.shards or arr.chunks)[0])
+    for start in range(0, arr.shape[0], step):
+        yield np.asarray(arr[start : start + step])
 
 
 def verify_store(root: str | os.PathLike, *, checksums: bool = True,
@@ -88,11 +99,18 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
                 continue
             if checksums:
                 report.checked["checksums"] += 1
-                if row.get("checksum_of") == "stored_bytes":  # lossy codec: decode everything, hash the files
-                    np.asarray(arr[...])
-                    actual = stored_sha256(store.data / path)
+                values = _decode_blocks(arr)  # every chunk is decoded either way: a damaged codec stream shows
+                checksum_of = row.get("checksum_of")
+                if checksum_of in ("stored_files", "stored_bytes"):
+                    for _ in values:
+                        pass
+                    actual = (stored_files_sha256 if checksum_of == "stored_files" else stored_sha256)(
+                        store.data / path)
                 else:
-                    actual = sha256_array(np.asarray(arr[...]))
+                    h = hashlib.sha256()
+                    for block in values:  # C order, block after block along axis 0 = the whole array's bytes
+                        h.update(np.ascontiguousarray(block).data)
+                    actual = h.hexdigest()
                 if actual != row["sha256"]:
                     report.problems.append(f"{path}: content checksum differs from the manifest (corrupted data)")
         except Exception as exc:  # a damaged chunk can fail in any codec; report it, check the rest

@@ -67,8 +67,9 @@ class ArrayInfo:
     nbytes: int
     stored_bytes: int
     lossy: bool = False
-    # "values": sha256 of the array values (C order); "stored_bytes": of its stored files in key order — for
-    # lossy arrays, whose values differ from what was written by design.
+    # "values": sha256 of the array values (C order). "stored_files" (``stored_files_sha256``): of its stored
+    # files — frame streams (each shard is hashed by the thread that wrote it) and lossy arrays, whose values
+    # differ from what was written by design. "stored_bytes" (``stored_sha256``): older stores' file hash.
     checksum_of: str = "values"
 
 
@@ -135,15 +136,62 @@ def array_codecs(dtype: np.dtype, shape: tuple[int, ...], cfg: StoreConfig) -> C
                   lossy=False)
 
 
+Window = tuple[int, int, int, int]  # (y0, y1, x0, x1) in pixels, end-exclusive
+
+
+def read_window(arr: Any, frame: int | None = None, window: Window | None = None) -> np.ndarray:
+    """Pixels of one frame of a (T, H, W, …) array (``frame``), or of an (H, W, …) image (``frame=None``), cut to
+    ``window``: zarr reads only the chunks the window touches."""
+    index: tuple = () if frame is None else (frame,)
+    if window is not None:
+        y0, y1, x0, x1 = window
+        index += (slice(y0, y1), slice(x0, x1))
+    return np.asarray(arr[index] if index else arr[...])
+
+
 def stored_sha256(path: Path) -> str:
-    """sha256 over an array's stored files (relative name and bytes, in sorted order)."""
+    """sha256 over an array's stored files (relative name and bytes, in sorted order): ``checksum_of =
+    stored_bytes``, what stores written before ``stored_files`` carry; verify still checks it."""
     h = hashlib.sha256()
-    for f in sorted(p for p in path.rglob("*") if p.is_file() and p.name != "zarr.json"):
+    for f in _stored_files(path):
         h.update(f.relative_to(path).as_posix().encode() + b"\0")
         with open(f, "rb") as fh:
             for block in iter(lambda: fh.read(1 << 22), b""):
                 h.update(block)
     return h.hexdigest()
+
+
+def _stored_files(path: Path) -> list[Path]:
+    return sorted(p for p in path.rglob("*") if p.is_file() and p.name != "zarr.json")
+
+
+def file_digest(path: Path) -> str:
+    with open(path, "rb") as fh:
+        return hashlib.file_digest(fh, "sha256").hexdigest()
+
+
+def stored_files_sha256(path: Path, known: dict[str, tuple[int, int, str]] | None = None) -> str:
+    """sha256 of the lines ``<relative name> <sha256 of the file>`` of an array's stored files, sorted by name
+    (``checksum_of = stored_files``). Unlike one hash over all bytes, the file digests can be taken while the
+    array is written (shard by shard, in parallel); ``known`` maps a name to (size, mtime_ns, digest) taken
+    then, and a file whose size or mtime no longer matches is hashed again."""
+    lines = []
+    for f in _stored_files(path):
+        name, st = f.relative_to(path).as_posix(), f.stat()
+        seen = (known or {}).get(name)
+        digest = seen[2] if seen and seen[:2] == (st.st_size, st.st_mtime_ns) else file_digest(f)
+        lines.append(f"{name} {digest}\n")
+    return hashlib.sha256("".join(lines).encode()).hexdigest()
+
+
+def _digests_under(root: Path, sub: Path) -> dict[str, tuple[int, int, str]]:
+    """(size, mtime_ns, sha256) of every file under ``root/sub``, keyed by its name relative to ``root``."""
+    out = {}
+    for f in (root / sub).rglob("*"):
+        if f.is_file():
+            st = f.stat()
+            out[f.relative_to(root).as_posix()] = (st.st_size, st.st_mtime_ns, file_digest(f))
+    return out
 
 
 def _dir_bytes(path: Path) -> int:
@@ -185,9 +233,9 @@ class StagedGroup:
         info = ArrayInfo(
             path=f"{self.final_path}/{name}", kind=kind, dtype=str(data.dtype), shape=list(data.shape),
             chunks=list(chunks), shards=list(shards) if shards else None, codec=codecs.describe(),
-            sha256=stored_sha256(self._dir / name) if codecs.lossy else sha256_array(data),
+            sha256=stored_files_sha256(self._dir / name) if codecs.lossy else sha256_array(data),
             nbytes=int(data.nbytes), stored_bytes=_dir_bytes(self._dir / name), lossy=codecs.lossy,
-            checksum_of="stored_bytes" if codecs.lossy else "values",
+            checksum_of="stored_files" if codecs.lossy else "values",
         )
         self._record(name, info)
         return info
@@ -269,6 +317,7 @@ class FrameStream:
         self._fill = 0  # frames in the current buffer
         self._count = 0
         self._writer = writer
+        self._digests: dict[str, tuple[int, int, str]] = {}  # of the shard files written so far
 
     def slot(self) -> np.ndarray:
         """The place of the next frame (write it, then ``append(slot)``); valid until the next ``slot()``."""
@@ -313,16 +362,22 @@ class FrameStream:
         block, start = self._buffers[0][: self._fill], self._count - self._fill
         self._ensure_array(start + self._fill)
         if self._writer is None:
-            self._array[start : start + self._fill] = block
+            self._write_shard(start, block)
         else:
-            self._pending.append(self._writer.submit(self._array.__setitem__, slice(start, start + self._fill),
-                                                     block))
+            self._pending.append(self._writer.submit(self._write_shard, start, block))
             if len(self._buffers) < self._in_flight_max + 1:
                 self._buffers.append(np.empty_like(self._buffers[0]))
             if len(self._pending) >= self._in_flight_max:  # the next buffer to fill is the oldest one written
                 self._pending.pop(0).result()
         self._buffers.append(self._buffers.pop(0))
         self._fill = 0
+
+    def _write_shard(self, start: int, block: np.ndarray) -> None:
+        """Write one time shard and hash its files while they are in the page cache (in the writer thread,
+        overlapping the decoding of the next shard, rather than re-reading the whole array at the end)."""
+        self._array[start : start + len(block)] = block
+        shard = Path("c") / str(start // self.frames_per_shard)  # zarr's default keys: c/<t>/<y>/<x>/<c>
+        self._digests.update(_digests_under(self._staged._dir / self.name, shard))
 
     def close(self) -> ArrayInfo:
         """Write the last (partial) shard and describe the array. A stream with no frame writes nothing."""
@@ -335,10 +390,11 @@ class FrameStream:
         info = ArrayInfo(
             path=f"{self._staged.final_path}/{self.name}", kind=self.kind, dtype=str(self.dtype),
             shape=[self._count, *self.frame_shape], chunks=list(self.chunks), shards=list(self.shards),
-            codec=self._codecs.describe(), sha256=stored_sha256(self._staged._dir / self.name),
+            codec=self._codecs.describe(),
+            sha256=stored_files_sha256(self._staged._dir / self.name, self._digests),
             nbytes=self._count * int(np.prod(self.frame_shape)) * self.dtype.itemsize,
             stored_bytes=_dir_bytes(self._staged._dir / self.name), lossy=self._codecs.lossy,
-            checksum_of="stored_bytes")
+            checksum_of="stored_files")
         self._staged._record(self.name, info)
         return info
 

@@ -81,7 +81,7 @@ def test_ingest_with_jpegxl_is_recorded_and_verified(sample_capture, tmp_path):
     store = tmp_path / "store"
     run_serial(capture, store, IngestConfig.from_dict({"store": {"rgb_codec": "jpegxl"}}))
     arrays = {r["kind"]: r for r in Manifests(store / "manifests").read("arrays").to_pylist()}
-    assert arrays["frames"]["lossy"] and arrays["frames"]["checksum_of"] == "stored_bytes"
+    assert arrays["frames"]["lossy"] and arrays["frames"]["checksum_of"] == "stored_files"
     assert json.loads(arrays["frames"]["codec"])[0]["name"] == "piv3etl.jpegxl"
     assert not arrays["mosaic"]["lossy"] and arrays["mosaic"]["checksum_of"] == "values"
     report = verify_store(store)

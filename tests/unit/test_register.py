@@ -3,6 +3,8 @@ unrelated or textureless pairs, the store run, aligned patch pairs (enhancement 
 
 from __future__ import annotations
 
+import html
+import re
 import subprocess
 import sys
 from datetime import datetime
@@ -19,6 +21,7 @@ from piv3etl.errors import ConfigError
 from piv3etl.register.homography import corners_error, register_pair
 from piv3etl.register.pairs import PatchPairs, export_pairs
 from piv3etl.register.run import run_register
+from piv3etl.report import render_report
 from piv3etl.sample.views import PHOTOS, other_camera, photo, random_homography
 from piv3etl.store.manifest import Manifests
 from tests.known_store import KnownImage, build_store
@@ -79,6 +82,11 @@ def test_store_run_pairs_and_export(tmp_path):
     assert corners_error(H, H_true, 360, 360).max() < 0.5 and rows["000001"]["scale"] == pytest.approx(2.0, abs=0.01)
     again = run_register(root, RegisterConfig(pairs=(("zed", "canon"),)))
     assert again["pairs"] == 0 and again["skipped_done"] == 2
+    section = render_report(root).split('<section id="registration">')[1].split("</section>")[0]
+    cells = re.findall(r"<td[^>]*>([^<]*)</td>", section)
+    assert cells[:6] == ["image", "zed → canon", "2", "1", "0", "1"], cells  # pairs, ok, weak, failed
+    assert float(cells[6]) == pytest.approx(rows["000001"]["reprojection_px"], rel=1e-3)
+    assert "000002" in cells and html.escape(rows["000002"]["reason"]) in section  # the failed pair, with why
 
     sr = PatchPairs(root, "zed", "canon", patch=128, mode="sr", exclude_parallax=False)
     assert len(sr) > 0 and sr.pairs[0].low_factor == 2

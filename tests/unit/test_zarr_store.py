@@ -1,3 +1,4 @@
+import hashlib
 import json
 
 import numpy as np
@@ -7,7 +8,7 @@ import zarr
 from piv3etl.config import StoreConfig
 from piv3etl.errors import StoreLayoutError
 from piv3etl.hashing import sha256_array
-from piv3etl.store.zarr_store import ArrayStore, chunk_layout, stored_sha256
+from piv3etl.store.zarr_store import ArrayStore, chunk_layout, stored_files_sha256
 
 CFG = StoreConfig()
 
@@ -96,9 +97,18 @@ def test_frame_stream_writes_whole_shards_and_round_trips(tmp_path):
     back = store.open_array("videos/canon/set01/v-0123456789/frames")
     assert back.shape == (23, 70, 90, 3) and back.shards == (10, 70, 90, 3) and back.chunks == (1, 70, 90, 3)
     assert np.array_equal(back[...], frames)
-    # Frames are checksummed over their stored files (hashing every decoded frame would cost ~10 % of ingest).
-    assert info.checksum_of == "stored_bytes" and info.shape == [23, 70, 90, 3]
-    assert info.sha256 == stored_sha256(store.data / "videos/canon/set01/v-0123456789/frames")
+    # Frames are checksummed over their stored files, each shard hashed by the thread that wrote it; the result
+    # equals the digest recomputed from scratch after commit (hashing decoded frames would cost ~10 % of ingest).
+    path = store.data / "videos/canon/set01/v-0123456789/frames"
+    assert info.checksum_of == "stored_files" and info.shape == [23, 70, 90, 3]
+    assert info.sha256 == stored_files_sha256(path)
     # 3 shard files: 10 + 10 + 3 frames, each written once
-    assert len([p for p in (store.data / "videos/canon/set01/v-0123456789/frames").rglob("*") if p.is_file()
-                and p.name != "zarr.json"]) == 3
+    shards = sorted(p for p in path.rglob("*") if p.is_file() and p.name != "zarr.json")
+    assert len(shards) == 3
+    lines = "".join(f"{p.relative_to(path).as_posix()} {hashlib.sha256(p.read_bytes()).hexdigest()}\n"
+                    for p in shards)
+    assert info.sha256 == hashlib.sha256(lines.encode()).hexdigest(), "the definition in the arrays schema"
+    data = bytearray(shards[1].read_bytes())
+    data[-1] ^= 1
+    shards[1].write_bytes(bytes(data))
+    assert stored_files_sha256(path) != info.sha256
