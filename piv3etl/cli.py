@@ -296,11 +296,18 @@ def register(
                                     "repeatable (default: p20:canon, zed:canon, zed:p20)."),
     config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
                                                help="JSON with RegisterConfig fields."),
+    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
+    dask_address: Optional[str] = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
     wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
 ) -> None:
-    """Register photo pairs and sampled aligned video frames across cameras into the `registration` table."""
+    """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
+    (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""
+    if not verbose:
+        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
     from piv3etl.config import RegisterConfig
-    from piv3etl.register.run import run_register
     from piv3etl.store.lock import StoreLockedError
 
     try:
@@ -312,16 +319,24 @@ def register(
         cfg = RegisterConfig.from_dict(overrides)
     except (ValueError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    with Progress(TextColumn("registering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console) as bar:
-        task = bar.add_task("", total=None)
-        try:
-            summary = run_register(store, cfg, wait_for_lock_s=wait,
-                                   progress=lambda n, total: bar.update(task, completed=n, total=total))
-        except StoreLockedError as exc:
-            _fail(str(exc), EXIT_LOCKED)
-        except Piv3Error as exc:
-            _fail(str(exc))
+    try:
+        if serial:
+            from piv3etl.register.run import run_register
+
+            with Progress(TextColumn("registering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                          console=console) as bar:
+                task = bar.add_task("", total=None)
+                summary = run_register(store, cfg, wait_for_lock_s=wait,
+                                       progress=lambda n, total: bar.update(task, completed=n, total=total))
+        else:
+            from flows.register import run_register_flow
+
+            summary = run_register_flow(store, config=cfg, workers=workers, dask_address=dask_address,
+                                        wait_for_lock_s=wait)
+    except StoreLockedError as exc:
+        _fail(str(exc), EXIT_LOCKED)
+    except Piv3Error as exc:
+        _fail(str(exc))
     counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
     out.print(_counts_table(f"registration {summary['run_id']}", counts))
 

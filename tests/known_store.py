@@ -1,5 +1,6 @@
 """Build a store whose content is known exactly (colours, capture times, depth validity, flags), written through
-the same ArrayStore/Manifests write path ingest uses, so statistics can be checked to the pixel."""
+the same ArrayStore/Manifests write path ingest uses, so statistics can be checked to the pixel; and a store of
+two photo pairs with a known homography (one pair mismatched) for registration."""
 
 from __future__ import annotations
 
@@ -8,10 +9,12 @@ from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from piv3etl.config import StoreConfig
 from piv3etl.records import new_run_id
+from piv3etl.sample.views import photo
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.zarr_store import ArrayStore
 
@@ -121,3 +124,18 @@ def build_store(root: Path, images: list[KnownImage], videos: list[KnownVideo] =
     store.consolidate()
     manifests.commit_pending(run_id)
     return run_id
+
+
+def registration_store(root: Path) -> tuple[np.ndarray, np.ndarray]:
+    """A 'canon' photo and a 'zed' view of it at half the resolution, shifted and slightly rotated."""
+    high = cv2.resize(photo("astronaut"), (1024, 1024), interpolation=cv2.INTER_CUBIC)
+    A = cv2.getRotationMatrix2D((512, 512), 2.0, 0.5)  # canon → zed pixels
+    A[:, 2] += (180 - 512 + 7, 180 - 512 - 5)  # the canon centre lands near the zed centre
+    H_to_zed = np.vstack([A, [0, 0, 1]])
+    low = cv2.warpPerspective(high, H_to_zed, (360, 360), flags=cv2.INTER_AREA)
+    low = np.clip(low * np.array([0.8, 1.0, 1.1]) + np.array([10, 0, -5]), 0, 255).astype(np.uint8)  # its colours
+    build_store(root, [KnownImage("000001", "canon", high, datetime(2019, 7, 12, 10)),
+                       KnownImage("000001", "zed", low, datetime(2019, 7, 12, 10)),
+                       KnownImage("000002", "canon", photo("coffee"), datetime(2019, 7, 12, 11)),
+                       KnownImage("000002", "zed", photo("chelsea"), datetime(2019, 7, 12, 11))])  # mismatched
+    return np.linalg.inv(H_to_zed), high

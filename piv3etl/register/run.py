@@ -21,7 +21,7 @@ from piv3etl.register.homography import Registration, register_pair
 from piv3etl.stats.run import current_rows
 from piv3etl.store.manifest import Manifests, require_store
 from piv3etl.store.recovery import prepare_store
-from piv3etl.store.zarr_store import ArrayStore
+from piv3etl.store.zarr_store import ArrayStore, read_window
 
 log = logging.getLogger(__name__)
 REGISTER_VERSION = "register-1"
@@ -81,11 +81,6 @@ def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[Reg
     return pending, len(jobs) - len(pending)
 
 
-def _image(store: ArrayStore, array: str, frame: int | None) -> np.ndarray:
-    arr = store.open_array(array)
-    return np.asarray(arr[...] if frame is None else arr[frame])
-
-
 def registration_row(job: RegisterJob, reg: Registration, a: np.ndarray, b: np.ndarray, run_id: str) -> dict:
     return {**{k: v for k, v in asdict(job).items() if k != "key"}, "width_from": a.shape[1],
             "height_from": a.shape[0], "width_to": b.shape[1], "height_to": b.shape[0],
@@ -97,9 +92,30 @@ def registration_row(job: RegisterJob, reg: Registration, a: np.ndarray, b: np.n
             "run_id": run_id}
 
 
+def register_job(job: RegisterJob, store: ArrayStore, cfg: RegisterConfig, run_id: str) -> dict[str, list[dict]]:
+    """The rows of one pair: its ``registration`` row, or a ``failures`` row when its arrays cannot be read."""
+    try:
+        a, b = read_window(store.open_array(job.array_from), job.frame_from), \
+            read_window(store.open_array(job.array_to), job.frame_to)
+        return {"registration": [registration_row(job, register_pair(a, b, cfg), a, b, run_id)]}
+    except (OSError, ValueError, RuntimeError) as exc:  # a damaged chunk: record it, go on
+        log.error("registration of %s → %s failed: %s", job.array_from, job.array_to, exc)
+        return {"failures": [failure_row(job.array_from, None, "register", exc, job.key, run_id)]}
+
+
+def stage_result(manifests: Manifests, run_id: str, job: RegisterJob, rows: dict[str, list[dict]],
+                 counts: dict[str, int]) -> None:
+    """Stage one pair's rows (committed with the run, recovered by the next run after a crash); count them."""
+    manifests.stage_unit(run_id, f"register-{job.key[:20]}", rows)
+    for row in rows.get("registration", []):
+        counts[row["status"]] += 1
+    counts["errors"] += len(rows.get("failures", []))
+
+
 def run_register(store_root: str | Path, cfg: RegisterConfig | None = None, *, run_id: str | None = None,
                  wait_for_lock_s: float = 0.0, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Register every pending pair (holding the store lock); returns counts per status."""
+    """Register every pending pair in this process (holding the store lock); returns counts per status.
+    ``flows.register`` runs the same jobs as one Prefect task per scene × camera pair on Dask."""
     from piv3etl.store.lock import StoreLock
 
     cfg = cfg or RegisterConfig()
@@ -112,17 +128,14 @@ def run_register(store_root: str | Path, cfg: RegisterConfig | None = None, *, r
         prepare_store(root, run_id)
         jobs, done = plan_register(root, cfg)
         for n, job in enumerate(jobs, 1):
-            try:
-                a, b = _image(store, job.array_from, job.frame_from), _image(store, job.array_to, job.frame_to)
-                row = registration_row(job, register_pair(a, b, cfg), a, b, run_id)
-                manifests.stage_unit(run_id, f"register-{job.key[:20]}", {"registration": [row]})
-                counts[row["status"]] += 1
-            except (OSError, ValueError, RuntimeError) as exc:  # a damaged chunk: record it, go on
-                log.error("registration of %s → %s failed: %s", job.array_from, job.array_to, exc)
-                manifests.stage_unit(run_id, f"register-{job.key[:20]}", {"failures": [
-                    failure_row(job.array_from, None, "register", exc, job.key, run_id)]})
-                counts["errors"] += 1
+            stage_result(manifests, run_id, job, register_job(job, store, cfg, run_id), counts)
             if progress:
                 progress(n, len(jobs))
         committed = manifests.commit_pending(run_id)
-    return {"run_id": run_id, "pairs": len(jobs), "skipped_done": done, **counts, "committed_rows": committed}
+    return register_summary(run_id, jobs, done, counts, committed)
+
+
+def register_summary(run_id: str, jobs: list[RegisterJob], done: int, counts: dict[str, int],
+                     committed: dict[str, int]) -> dict[str, Any]:
+    return {"run_id": run_id, "pairs": len(jobs), "skipped_done": done, **{k: v for k, v in counts.items() if v},
+            "committed_rows": committed}

@@ -7,7 +7,6 @@ import html
 import re
 import subprocess
 import sys
-from datetime import datetime
 from pathlib import Path
 
 import cv2
@@ -24,7 +23,7 @@ from piv3etl.register.run import run_register
 from piv3etl.report import render_report
 from piv3etl.sample.views import PHOTOS, other_camera, photo, random_homography
 from piv3etl.store.manifest import Manifests
-from tests.known_store import KnownImage, build_store
+from tests.known_store import registration_store
 
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
 def test_corner_error_on_real_photos_warped_by_known_homographies():
@@ -56,24 +55,9 @@ def test_unrelated_and_textureless_pairs_fail_with_a_reason():
     assert register_pair(photo("coffee"), blurred).status == "failed"
 
 
-def _sr_store(root: Path) -> tuple[np.ndarray, np.ndarray]:
-    """A 'canon' photo and a 'zed' view of it at half the resolution, shifted and slightly rotated."""
-    high = cv2.resize(photo("astronaut"), (1024, 1024), interpolation=cv2.INTER_CUBIC)
-    A = cv2.getRotationMatrix2D((512, 512), 2.0, 0.5)  # canon → zed pixels
-    A[:, 2] += (180 - 512 + 7, 180 - 512 - 5)  # the canon centre lands near the zed centre
-    H_to_zed = np.vstack([A, [0, 0, 1]])
-    low = cv2.warpPerspective(high, H_to_zed, (360, 360), flags=cv2.INTER_AREA)
-    low = np.clip(low * np.array([0.8, 1.0, 1.1]) + np.array([10, 0, -5]), 0, 255).astype(np.uint8)  # its colours
-    build_store(root, [KnownImage("000001", "canon", high, datetime(2019, 7, 12, 10)),
-                       KnownImage("000001", "zed", low, datetime(2019, 7, 12, 10)),
-                       KnownImage("000002", "canon", photo("coffee"), datetime(2019, 7, 12, 11)),
-                       KnownImage("000002", "zed", photo("chelsea"), datetime(2019, 7, 12, 11))])  # mismatched
-    return np.linalg.inv(H_to_zed), high
-
-
 def test_store_run_pairs_and_export(tmp_path):
     root = tmp_path / "store"
-    H_true, high = _sr_store(root)
+    H_true, high = registration_store(root)
     summary = run_register(root, RegisterConfig(pairs=(("zed", "canon"),)))
     assert (summary["pairs"], summary.get("ok", 0), summary.get("failed", 0)) == (2, 1, 1)
     rows = {r["scene"]: r for r in Manifests(root / "manifests").read("registration").to_pylist()}
