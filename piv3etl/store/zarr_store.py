@@ -50,6 +50,10 @@ LAYOUT_VERSION = 1
 DATA_DIR = "data.zarr"
 STAGING_DIR = ".staging"
 MANIFEST_DIR = "manifests"
+# zarr would otherwise compare every chunk with the fill value before writing it — as much CPU as compressing it
+# (measured: a 30 MP RGB image writes in 0.15 s instead of 0.27 s). An all-fill chunk (an invalid depth tile)
+# is then stored, compressed to a few bytes.
+ARRAY_CONFIG = {"write_empty_chunks": True}
 
 
 @dataclass(frozen=True)
@@ -227,7 +231,7 @@ class StagedGroup:
         arr = zarr.create_array(
             store=self._local, name=name, shape=data.shape, dtype=data.dtype, chunks=chunks, shards=shards,
             **codecs.kwargs, fill_value=0, dimension_names=dims,
-            attributes={"kind": kind, **(attributes or {})},
+            attributes={"kind": kind, **(attributes or {})}, config=ARRAY_CONFIG,
         )
         arr[...] = data
         info = ArrayInfo(
@@ -347,10 +351,7 @@ class FrameStream:
             self._array = zarr.create_array(
                 store=self._staged._local, name=self.name, shape=(self._capacity, *self.frame_shape),
                 dtype=self.dtype, chunks=self.chunks, shards=self.shards, **self._codecs.kwargs, fill_value=0,
-                dimension_names=self.dims, attributes=self._attributes,
-                # zarr would compare every chunk with the fill value first, which costs as much as compressing it;
-                # an all-fill chunk of a frame stream is rare and compresses to a few bytes anyway.
-                config={"write_empty_chunks": True})
+                dimension_names=self.dims, attributes=self._attributes, config=ARRAY_CONFIG)
         elif end > self._capacity:
             self._drain()
             self._capacity = max(end, 2 * self._capacity)
