@@ -144,30 +144,3 @@ def test_unreadable_time_txt_is_a_failed_input_and_images_keep_exif_times(sample
     images = [r for r in m.read("images").to_pylist() if r["camera"] != "zed"]  # ZED PNGs carry no EXIF
     assert len(images) == len(truth["images"]) and all(r["capture_time_source"] == "exif" for r in images)
 
-
-def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(ingested):
-    """Stores written before ``stored_files`` carry ``checksum_of = stored_bytes``: verify keeps checking them."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from piv3etl.store.zarr_store import stored_sha256
-
-    _, _, store, _ = ingested
-    manifests = Manifests(store / "manifests")
-    frames = [r["path"] for r in manifests.read("arrays").to_pylist() if r["kind"] == "frames"]
-    assert frames, "the sample capture has videos"
-    for part in manifests.part_files("arrays"):
-        table = pq.read_table(part)
-        rows = table.to_pylist()
-        for r in rows:
-            if r["path"] in frames:
-                assert r["checksum_of"] == "stored_files"
-                r["checksum_of"], r["sha256"] = "stored_bytes", stored_sha256(store / "data.zarr" / r["path"])
-        pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), part)
-    assert verify_store(store).ok
-    shard = next(p for p in (store / "data.zarr" / frames[0] / "c").rglob("*") if p.is_file())
-    blob = bytearray(shard.read_bytes())
-    blob[len(blob) // 2] ^= 0x01
-    shard.write_bytes(bytes(blob))
-    problems = verify_store(store).problems
-    assert [p for p in problems if frames[0] in p] and len(problems) == 1, problems

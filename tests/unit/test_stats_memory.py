@@ -1,4 +1,4 @@
-"""Statistics stream by chunks: the peak memory of a statistics run stays a small fraction of the data it reads."""
+"""Statistics and verify stream by chunks: their peak memory stays a small fraction of the data they read."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 from piv3etl.config import DetectConfig, StatsConfig
 from piv3etl.stats.run import run_stats_serial
 from piv3etl.stats.summary import read_summary
+from piv3etl.store.verify import verify_store
 from tests.known_store import KnownImage, KnownVideo, build_store
 
 T, H, W = 90, 720, 1280
@@ -60,3 +61,13 @@ def test_peak_memory_is_bounded_by_chunks_not_by_the_store(tmp_path):
     red = {r["bin"]: r["count"] for r in read_summary(root, "colour").to_pylist()
            if (r["camera"], r["media"], r["statistic"]) == ("canon", "image", "red")}
     assert red[255] == red[0] == 1500 * 2000
+
+    tracemalloc.start()  # verify decodes and hashes every array shard by shard, not whole arrays
+    try:
+        report = verify_store(root)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert report.ok and report.checked["checksums"] == 3, report.problems
+    # a few shards of 8 frames (22 MiB each) in flight inside zarr, never the 237 MiB frames array at once
+    assert peak < T * H * W * 3 / 2, f"verify peak {peak / 2**20:.0f} MiB for {data_bytes / 2**20:.0f} MiB"

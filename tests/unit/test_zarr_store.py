@@ -112,3 +112,36 @@ def test_frame_stream_writes_whole_shards_and_round_trips(tmp_path):
     data[-1] ^= 1
     shards[1].write_bytes(bytes(data))
     assert stored_files_sha256(path) != info.sha256
+
+
+def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(tmp_path):
+    """Stores written before ``stored_files`` carry ``checksum_of = stored_bytes``: verify keeps checking them."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from piv3etl.store.manifest import Manifests
+    from piv3etl.store.verify import verify_store
+    from piv3etl.store.zarr_store import stored_sha256
+    from tests.known_store import KnownVideo, build_store
+
+    root = tmp_path / "store"
+    frames = np.random.default_rng(5).integers(0, 256, (20, 48, 64, 3), dtype=np.uint8)
+    build_store(root, [], [KnownVideo("set01", "canon", frames)])
+    manifests = Manifests(root / "manifests")
+    (path,) = [r["path"] for r in manifests.read("arrays").to_pylist() if r["kind"] == "frames"]
+    for part in manifests.part_files("arrays"):
+        table = pq.read_table(part)
+        rows = table.to_pylist()
+        for r in rows:
+            if r["path"] == path:
+                assert r["checksum_of"] == "stored_files"
+                r["checksum_of"], r["sha256"] = "stored_bytes", stored_sha256(root / "data.zarr" / path)
+        pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), part)
+    assert verify_store(root).ok
+    shard = next(p for p in (root / "data.zarr" / path / "c").rglob("*") if p.is_file())
+    blob = bytearray(shard.read_bytes())
+    blob[len(blob) // 2] ^= 0x01
+    shard.write_bytes(bytes(blob))
+    problems = verify_store(root).problems
+    assert len(problems) == 1 and path in problems[0], problems
+
