@@ -130,17 +130,21 @@ def task_runner(workers: int = 2, dask_address: str | None = None) -> DaskTaskRu
                                           "host": "127.0.0.1", "dashboard_address": None})
 
 
+def run_on_dask(flow_fn, workers: int, dask_address: str | None, /, **params: Any) -> Any:
+    """Call a flow with a Dask task runner (``task_runner``) against the configured Prefect API. Blocking.
+    (Positional-only: a flow may take ``workers``/``dask_address`` parameters of its own.)"""
+    with prefect_api():
+        return flow_fn.with_options(task_runner=task_runner(workers, dask_address))(**params)
+
+
 def run_ingest(input_root: str | Path, store: str | Path, *, config: IngestConfig | None = None,
                workers: int = 2, dask_address: str | None = None, run_id: str | None = None,
                wait_for_lock_s: float = 0.0) -> dict[str, Any]:
     """Run the ingest flow on a Dask cluster (local by default). Blocking; returns the summary."""
-    with prefect_api():
-        runner = task_runner(workers, dask_address)
-        return ingest_flow.with_options(task_runner=runner)(
-            input_root=str(Path(input_root).resolve()), store=str(Path(store).resolve()),
-            config=(config or IngestConfig()).to_dict(), run_id=run_id or new_run_id(),
-            workers=None if dask_address else workers, dask_address=dask_address, wait_for_lock_s=wait_for_lock_s,
-        )
+    return run_on_dask(
+        ingest_flow, workers, dask_address, input_root=str(Path(input_root).resolve()),
+        store=str(Path(store).resolve()), config=(config or IngestConfig()).to_dict(), run_id=run_id or new_run_id(),
+        workers=None if dask_address else workers, dask_address=dask_address, wait_for_lock_s=wait_for_lock_s)
 
 
 @flow(name="piv3etl-ingest-job")

@@ -20,8 +20,7 @@ from prefect import flow, get_run_logger, task
 from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 
-from flows._server import prefect_api
-from flows.ingest import retry_on_io, task_runner
+from flows.ingest import retry_on_io, run_on_dask
 from piv3etl.config import RegisterConfig
 from piv3etl.records import new_run_id
 from piv3etl.register.run import RegisterJob, plan_register, register_job, register_summary, stage_result
@@ -73,7 +72,6 @@ def run_register_flow(store: str | Path, *, config: RegisterConfig | None = None
                       dask_address: str | None = None, run_id: str | None = None,
                       wait_for_lock_s: float = 0.0) -> dict[str, Any]:
     """Run the registration flow on a Dask cluster (local by default). Blocking; returns the counts."""
-    with prefect_api():
-        return register_flow.with_options(task_runner=task_runner(workers, dask_address))(
-            store=str(Path(store).resolve()), config=(config or RegisterConfig()).to_dict(),
-            run_id=run_id or new_run_id(), wait_for_lock_s=wait_for_lock_s)
+    return run_on_dask(register_flow, workers, dask_address, store=str(Path(store).resolve()),
+                       config=(config or RegisterConfig()).to_dict(), run_id=run_id or new_run_id(),
+                       wait_for_lock_s=wait_for_lock_s)

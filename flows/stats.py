@@ -20,8 +20,7 @@ from prefect.artifacts import create_markdown_artifact
 from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 
-from flows._server import prefect_api
-from flows.ingest import retry_on_io, task_runner
+from flows.ingest import retry_on_io, run_on_dask
 from piv3etl.config import StatsConfig
 from piv3etl.records import new_run_id
 from piv3etl.stats.run import ModelInfo, StatsJob, StatsPlan, finish_stats, plan_stats, run_stats_job
@@ -87,10 +86,9 @@ def run_stats(store: str | Path, *, config: StatsConfig | None = None, workers: 
               dask_address: str | None = None, run_id: str | None = None,
               wait_for_lock_s: float = 0.0) -> dict[str, Any]:
     """Run the statistics flow on a Dask cluster (local by default). Blocking; returns the summary."""
-    with prefect_api():
-        return stats_flow.with_options(task_runner=task_runner(workers, dask_address))(
-            store=str(Path(store).resolve()), config=(config or StatsConfig()).to_dict(),
-            run_id=run_id or new_run_id(), wait_for_lock_s=wait_for_lock_s)
+    return run_on_dask(stats_flow, workers, dask_address, store=str(Path(store).resolve()),
+                       config=(config or StatsConfig()).to_dict(), run_id=run_id or new_run_id(),
+                       wait_for_lock_s=wait_for_lock_s)
 
 
 @flow(name="piv3etl-stats-job")

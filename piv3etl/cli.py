@@ -7,12 +7,13 @@ but some inputs failed (see the ``failures`` table); 4 the store is locked by an
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
 import threading
 from pathlib import Path
-from typing import Optional
+from typing import Iterator, Optional
 
 import typer
 from rich.console import Console
@@ -36,6 +37,34 @@ EXIT_LOCKED = 4
 def _fail(message: str, code: int = 1) -> None:
     console.print(f"[bold red]error:[/] {message}")
     raise typer.Exit(code)
+
+
+def _quiet_orchestration(verbose: bool) -> None:
+    """Prefect and Dask log only warnings and errors unless ``--verbose``."""
+    if not verbose:
+        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+        # Worker heartbeats racing the scheduler at cluster shutdown log benign tracebacks at WARNING.
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+
+
+@contextlib.contextmanager
+def _reported(what: str, verbose: bool) -> Iterator[None]:
+    """Known failures become one line and their exit code; anything else too, without a traceback unless
+    ``--verbose``."""
+    from piv3etl.store.lock import StoreLockedError
+
+    try:
+        yield
+    except typer.Exit:
+        raise
+    except StoreLockedError as exc:
+        _fail(str(exc), EXIT_LOCKED)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    except Exception as exc:
+        if verbose:
+            raise
+        _fail(f"{what} stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")
 
 
 def _version(value: bool) -> None:
@@ -129,13 +158,9 @@ def ingest(
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
 ) -> None:
     """Ingest every capture file under INPUT_ROOT into STORE (Zarr v3 + Parquet manifests)."""
-    if not verbose:
-        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
-        # Worker heartbeats racing the scheduler at cluster shutdown log benign tracebacks at WARNING.
-        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    _quiet_orchestration(verbose)
     from piv3etl.config import IngestConfig
     from piv3etl.records import new_run_id
-    from piv3etl.store.lock import StoreLockedError
 
     try:
         overrides = json.loads(config_file.read_text()) if config_file else {}
@@ -162,16 +187,9 @@ def ingest(
     watcher = threading.Thread(target=_watch_progress, args=(store.resolve(), run_id, stop), daemon=True)
     watcher.start()
     try:
-        summary = run_ingest(input_root, store, config=config, workers=workers, dask_address=dask_address,
-                             run_id=run_id, wait_for_lock_s=wait)
-    except StoreLockedError as exc:
-        _fail(str(exc), EXIT_LOCKED)
-    except Piv3Error as exc:
-        _fail(str(exc))
-    except Exception as exc:  # no traceback for users unless asked
-        if verbose:
-            raise
-        _fail(f"ingest stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")
+        with _reported("ingest", verbose):
+            summary = run_ingest(input_root, store, config=config, workers=workers, dask_address=dask_address,
+                                 run_id=run_id, wait_for_lock_s=wait)
     finally:
         stop.set()
         watcher.join()
@@ -232,11 +250,8 @@ def stats(
 ) -> None:
     """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
     STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
-    if not verbose:
-        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
-        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    _quiet_orchestration(verbose)
     from piv3etl.config import StatsConfig
-    from piv3etl.store.lock import StoreLockedError
 
     try:
         overrides = json.loads(config_file.read_text()) if config_file else {}
@@ -249,7 +264,7 @@ def stats(
         config = StatsConfig.from_dict(overrides)
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    try:
+    with _reported("statistics", verbose):
         if serial:
             from piv3etl.stats.run import run_stats_serial
 
@@ -259,14 +274,6 @@ def stats(
 
             summary = run_stats(store, config=config, workers=workers, dask_address=dask_address,
                                 wait_for_lock_s=wait)
-    except StoreLockedError as exc:
-        _fail(str(exc), EXIT_LOCKED)
-    except Piv3Error as exc:
-        _fail(str(exc))
-    except Exception as exc:
-        if verbose:
-            raise
-        _fail(f"statistics stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")
     out.print(_counts_table(f"statistics {summary['run_id']}", summary["counts"]))
     if summary["objects_skipped"]:
         console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
@@ -304,11 +311,8 @@ def register(
 ) -> None:
     """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
     (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""
-    if not verbose:
-        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
-        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+    _quiet_orchestration(verbose)
     from piv3etl.config import RegisterConfig
-    from piv3etl.store.lock import StoreLockedError
 
     try:
         overrides = json.loads(config_file.read_text()) if config_file else {}
@@ -319,7 +323,7 @@ def register(
         cfg = RegisterConfig.from_dict(overrides)
     except (ValueError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    try:
+    with _reported("registration", verbose):
         if serial:
             from piv3etl.register.run import run_register
 
@@ -333,10 +337,6 @@ def register(
 
             summary = run_register_flow(store, config=cfg, workers=workers, dask_address=dask_address,
                                         wait_for_lock_s=wait)
-    except StoreLockedError as exc:
-        _fail(str(exc), EXIT_LOCKED)
-    except Piv3Error as exc:
-        _fail(str(exc))
     counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
     out.print(_counts_table(f"registration {summary['run_id']}", counts))
 

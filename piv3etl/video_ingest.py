@@ -25,6 +25,18 @@ def _expected_frames(info) -> int | None:
     return None
 
 
+def frame_rows(common: dict[str, Any], pts: list[float], checksums: list[str],
+               shifts: list[tuple[float, float] | None], fps: float | None, array: str, key: str,
+               run_id: str) -> list[dict[str, Any]]:
+    """The ``frames`` rows of one recording: stamps, timing-fault flags, content checksums and the ego-motion cue.
+    ``aligned_index`` is filled in by the set's alignment (``piv3etl.video_align``), which rewrites these rows."""
+    flags, lost = timing_flags(pts, checksums, fps), dropped_before(pts, fps)
+    return [{**common, "frame_index": i, "pts_s": t, "array": array, "array_index": i, "aligned_index": None,
+             "flags": f, "dropped_before": d, "checksum": c, "motion_x": m[0] if m else None,
+             "motion_y": m[1] if m else None, "cache_key": key, "run_id": run_id}
+            for i, (t, f, d, c, m) in enumerate(zip(pts, flags, lost, checksums, shifts))]
+
+
 def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
                  run_id: str) -> dict[str, list[dict[str, Any]]]:
     """Decode, store and describe one video. Input problems become failure rows; store IO errors propagate."""
@@ -61,8 +73,6 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
         staged.commit()
     if reader.error is not None:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", reader.error, unit.key, run_id))
-    flags = timing_flags(pts, checksums, info.fps)
-    lost = dropped_before(pts, info.fps)
     common = {"scene": group.scene, "camera": group.camera, "source_path": p.path}
     rows["videos"].append({
         **common, "source_sha256": p.sha256, "codec": info.codec, "width": width, "height": height,
@@ -73,12 +83,6 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
         "decoder_warnings": list(reader.warnings), "recorded_at": info.creation_time,
         "recorded_at_source": "container" if info.creation_time else None, "cache_key": unit.key, "run_id": run_id,
     })
-    # aligned_index is filled in by the set's alignment (piv3etl.video_align), which rewrites these rows.
-    rows["frames"] = [
-        {**common, "frame_index": i, "pts_s": t, "array": array.path, "array_index": i, "aligned_index": None,
-         "flags": f, "dropped_before": d, "checksum": c, "motion_x": m[0] if m else None,
-         "motion_y": m[1] if m else None, "cache_key": unit.key, "run_id": run_id}
-        for i, (t, f, d, c, m) in enumerate(zip(pts, flags, lost, checksums, shifts))
-    ]
+    rows["frames"] = frame_rows(common, pts, checksums, shifts, info.fps, array.path, unit.key, run_id)
     rows["arrays"] = array_rows([array], unit, run_id)
     return rows

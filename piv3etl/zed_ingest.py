@@ -20,15 +20,13 @@ from piv3etl.decode.svo1 import Svo1Reader, pyzed_available
 from piv3etl.decode.svo2 import SideBySideReader, Svo2Reader, svo_v1_error
 from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
 from piv3etl.derive.align import MotionTracker
-from piv3etl.derive.frame_timing import dropped_before, timing_flags
 from piv3etl.derive.odometry import Odometry
 from piv3etl.derive.stereo import compute_depth, num_disparities_for, rectification, rectify_pair
 from piv3etl.errors import InputError
 from piv3etl.hashing import stable_json
 from piv3etl.records import Group, Unit, array_rows, failure_row, group_attrs, group_path
 from piv3etl.store.zarr_store import ArrayStore
-
-FRAME_DIMS = ("t", "y", "x", "c")
+from piv3etl.video_ingest import FRAME_DIMS, frame_rows
 
 
 def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
@@ -107,7 +105,6 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", reader.error, unit.key, run_id))
     pts = [(ns - stamps[0]) / 1e9 for ns in stamps]  # seconds from the first frame, like a container's pts
     recorded = _utc_naive(stamps[0]) if p.role == "zed_video" else None  # side-by-side files stamp from 0
-    flags, lost = timing_flags(pts, checksums, info.fps), dropped_before(pts, info.fps)
     common = {"scene": group.scene, "camera": group.camera, "source_path": p.path}
     rows["videos"].append({
         **common, "source_sha256": p.sha256, "codec": info.codec, "width": info.width, "height": info.height,
@@ -118,12 +115,7 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
         "decoder_warnings": warnings, "recorded_at": recorded, "recorded_at_source": (p.format if recorded else None),
         "cache_key": unit.key, "run_id": run_id,
     })
-    rows["frames"] = [
-        {**common, "frame_index": i, "pts_s": t, "array": arrays[0].path, "array_index": i, "aligned_index": None,
-         "flags": f, "dropped_before": d, "checksum": c, "motion_x": m[0] if m else None,
-         "motion_y": m[1] if m else None, "cache_key": unit.key, "run_id": run_id}
-        for i, (t, f, d, c, m) in enumerate(zip(pts, flags, lost, checksums, shifts))
-    ]
+    rows["frames"] = frame_rows(common, pts, checksums, shifts, info.fps, arrays[0].path, unit.key, run_id)
     rows["arrays"] = array_rows(arrays, unit, run_id)
     if with_depth:
         common_depth = {"scene": group.scene, "camera": group.camera, "index": None, "source_left": p.path,

@@ -13,11 +13,21 @@ from tests.ground_truth import assert_store_matches_truth
 from tests.helpers import tiny_dng
 
 
+@pytest.fixture(scope="module")
+def ingested_once(sample_capture, tmp_path_factory):
+    capture, truth = sample_capture
+    store = tmp_path_factory.mktemp("pipeline") / "store"
+    return truth, store, run_serial(capture, store)
+
+
 @pytest.fixture
-def ingested(sample_copy, tmp_path):
-    capture, truth = sample_copy
+def ingested(ingested_once, sample_copy, tmp_path):
+    """A private copy of the sample capture and of the store ingested from it once for this module (the store
+    keeps input paths relative to the input root, so the copy is the same capture to it)."""
+    truth, src, summary = ingested_once
+    capture, _ = sample_copy
     store = tmp_path / "store"
-    summary = run_serial(capture, store)
+    shutil.copytree(src, store)
     return capture, truth, store, summary
 
 
