@@ -1,6 +1,9 @@
-"""Video ingest throughput on one 1080p H.264 clip, in one run:
+"""Video ingest throughput on one clip as the rig's cameras record it, in one run:
 
-    python bench/video_ingest.py [--seconds 10] [--codecs zstd,jpegxl,jpegxl-lossless] [--repeat 3]
+    python bench/video_ingest.py [--camera canon|p20] [--seconds 10] [--codecs zstd,jpegxl,lz4,jpegxl-lossless]
+                                 [--repeat 3]
+
+``--camera canon`` (default): 1920×1080 H.264 at 29.97 fps; ``--camera p20``: 3840×2160 H.265 at 29.76 fps.
 
 - ours: ``piv3etl.pipeline.run_serial`` on a folder holding only the clip (decode → shard-aligned Zarr frames,
   timestamps, timing flags, ego-motion for alignment, manifests), in a subprocess so its peak RSS can be read;
@@ -83,14 +86,23 @@ print(time.perf_counter() - t)
 """
 
 
-def make_clip(path: Path, seconds: float) -> None:
+CAMERAS = {  # size, encoder, frame rate, container suffix: what each camera of the rig writes
+    "canon": ((1920, 1080), "libx264", "30000/1001", "MOV"),
+    "p20": ((3840, 2160), "libx265", "2976/100", "mp4"),
+}
+
+
+def make_clip(path: Path, seconds: float, camera: str) -> None:
+    from fractions import Fraction
+
     from piv3etl.sample.rig import Rig
     from piv3etl.sample.video import encode_video
 
+    size, codec, rate, _ = CAMERAS[camera]
     rig = Rig.make(11, duration_s=seconds + 2)
-    fps = 30000 / 1001
-    frames = (rig.view(1.0 + j / fps, (1920, 1080)) for j in range(int(seconds * fps)))
-    encode_video(frames, path, size=(1920, 1080), fps="30000/1001", extra=["-preset", "veryfast"])
+    fps = float(Fraction(rate))
+    frames = (rig.view(1.0 + j / fps, size) for j in range(int(seconds * fps)))
+    encode_video(frames, path, size=size, fps=rate, codec=codec, extra=["-preset", "veryfast"])
 
 
 def timed(args: list[str]) -> float:
@@ -99,16 +111,16 @@ def timed(args: list[str]) -> float:
     return time.perf_counter() - t
 
 
-def ours(clip: Path, work: Path, config: dict) -> dict:
+def ours(clip: Path, work: Path, config: dict, name: str) -> dict:
     inputs, store = work / "in", work / "store"
     shutil.rmtree(inputs, ignore_errors=True)
     shutil.rmtree(store, ignore_errors=True)
     inputs.mkdir(parents=True)
     # a hard link, not a symlink: discovery (rightly) ignores symlinks that leave the input root
     try:
-        os.link(clip, inputs / "Canon_01.MOV")
+        os.link(clip, inputs / name)
     except OSError:
-        shutil.copy(clip, inputs / "Canon_01.MOV")
+        shutil.copy(clip, inputs / name)
     res = subprocess.run([sys.executable, "-c", OURS, str(inputs), str(store), json.dumps(config)],
                          capture_output=True, text=True, check=True, env=ENV)
     info = json.loads(res.stdout.strip().splitlines()[-1])
@@ -116,9 +128,10 @@ def ours(clip: Path, work: Path, config: dict) -> dict:
     return info
 
 
-def bare_zarr(clip: Path, out: Path, config: dict, write_empty_chunks: bool) -> float:
+def bare_zarr(clip: Path, out: Path, config: dict, write_empty_chunks: bool, size: tuple[int, int]) -> float:
     shutil.rmtree(out, ignore_errors=True)
-    res = subprocess.run([sys.executable, "-c", BARE_ZARR, str(clip), str(out), "1920", "1080", json.dumps(config),
+    res = subprocess.run([sys.executable, "-c", BARE_ZARR, str(clip), str(out), str(size[0]), str(size[1]),
+                          json.dumps(config),
                           "1" if write_empty_chunks else "0"],
                          capture_output=True, text=True, check=True, env=ENV)
     return float(res.stdout.strip().splitlines()[-1])
@@ -135,6 +148,7 @@ CODECS = {
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--camera", choices=sorted(CAMERAS), default="canon")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--codecs", default="zstd,jpegxl", help="comma-separated: zstd, lz4, jpegxl, jpegxl-lossless")
     ap.add_argument("--repeat", type=int, default=1, help="best of N runs of (b) and ours (this VM is noisy)")
@@ -143,10 +157,14 @@ def main() -> None:
     from piv3etl.decode.video import ffmpeg_exe
 
     args.workdir.mkdir(parents=True, exist_ok=True)
-    short, long = args.workdir / f"short-{args.seconds:g}.MOV", args.workdir / f"long-{4 * args.seconds:g}.MOV"
+    size, codec, _, suffix = CAMERAS[args.camera]
+    prefix = "" if args.camera == "canon" else f"{args.camera}-"
+    short = args.workdir / f"{prefix}short-{args.seconds:g}.{suffix}"
+    long = args.workdir / f"{prefix}long-{4 * args.seconds:g}.{suffix}"
     for clip, seconds in ((short, args.seconds), (long, 4 * args.seconds)):
         if not clip.exists():
-            make_clip(clip, seconds)
+            make_clip(clip, seconds, args.camera)
+    name = f"{'Canon' if args.camera == 'canon' else 'P20'}_01.{suffix}"  # named as the camera names its files
     ff = ffmpeg_exe()
     bare_decode = timed([ff, "-v", "error", "-i", str(short), "-f", "rawvideo", "-pix_fmt", "rgb24", "-y", "/dev/null"])
     png_dir = args.workdir / "png"
@@ -159,21 +177,23 @@ def main() -> None:
     png = png_export()
     png_bytes = sum(p.stat().st_size for p in png_dir.iterdir())
     n_png = len(list(png_dir.iterdir()))
-    print(f"{n_png} frames of 1920×1080 H.264 ({short.stat().st_size / n_png / 1024:.0f} KiB/frame in the source); "
-          f"raw RGB {1920 * 1080 * 3 / 1024:.0f} KiB/frame, PNG export {png_bytes / n_png / 1024:.0f} KiB/frame")
+    print(f"{n_png} frames of {size[0]}×{size[1]} {'H.264' if codec == 'libx264' else 'H.265'} "
+          f"({short.stat().st_size / n_png / 1024:.0f} KiB/frame in the source); raw RGB "
+          f"{size[0] * size[1] * 3 / 1024:.0f} KiB/frame, PNG export {png_bytes / n_png / 1024:.0f} KiB/frame")
     print(f"(a) bare ffmpeg decode → /dev/null: {bare_decode:.2f} s ({n_png / bare_decode:.0f} fps); "
           f"(c) ffmpeg → one PNG per frame: {png:.2f} s ({n_png / png:.1f} fps)")
-    for name in args.codecs.split(","):
-        label, config = CODECS[name]
+    for codec_name in args.codecs.split(","):
+        label, config = CODECS[codec_name]
         # Interleaved, best of N each: this VM's speed drifts by tens of percent within minutes.
-        runs = [(bare_zarr(short, args.workdir / f"bare-{name}.zarr", config, False),
-                 bare_zarr(short, args.workdir / f"bare-{name}.zarr", config, True),
-                 ours(short, args.workdir / f"ours-{name}", config), png_export()) for _ in range(args.repeat)]
+        runs = [(bare_zarr(short, args.workdir / f"bare-{codec_name}.zarr", config, False, size),
+                 bare_zarr(short, args.workdir / f"bare-{codec_name}.zarr", config, True, size),
+                 ours(short, args.workdir / f"ours-{codec_name}", config, name), png_export())
+                for _ in range(args.repeat)]
         b_default = min(r[0] for r in runs)
         b = min(r[1] for r in runs)
         mine = min((r[2] for r in runs), key=lambda r: r["seconds"])
         png = min([png, *(r[3] for r in runs)])
-        mine_long = ours(long, args.workdir / f"ours-{name}-long", config)
+        mine_long = ours(long, args.workdir / f"ours-{codec_name}-long", config, name)
         frames, sec = mine["frames"], mine["seconds"]
         print(f"\n[{label}]")
         print(f"  (b) bare decode + bare Zarr write, same chunks/codec, zarr's default array config: "
