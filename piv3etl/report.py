@@ -1,8 +1,8 @@
 """``piv3etl report``: one self-contained HTML page about a store (no external files, scripts or fonts).
 
 Sections (each an ``<section id=…>``): run summary, outputs per camera, failures, quality-flagged shots with
-thumbnails, alignment per video set, cross-camera registration, statistics (headline figures, plots, top classes, depth density). Images are
-inlined as data URIs; every text from the store is HTML-escaped.
+thumbnails, alignment per video set, cross-camera registration, statistics (headline figures, plots, top classes,
+depth density). Images are inlined as data URIs; every text from the store is HTML-escaped.
 """
 
 from __future__ import annotations

@@ -91,7 +91,7 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
                 poses.append(odometry.update(left, result.depth_left))
             stamps.append(frame.timestamp_ns)
             t = (frame.timestamp_ns - stamps[0]) / 1e9  # from integer ns: float seconds since 1970 lose µs
-            checksums.append(f"{zlib.adler32(left.tobytes()):08x}")
+            checksums.append(f"{zlib.adler32(np.ascontiguousarray(left).data):08x}")  # no copy of the frame
             shifts.append(tracker.update(t, left))
         if left_stream.count == 0:
             rows["failures"].append(failure_row(p.path, p.sha256, "decode_video",
