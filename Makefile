@@ -26,11 +26,13 @@ demo: install
 	$(BIN)/piv3etl verify $(DEMO)/store
 	$(BIN)/piv3etl export $(DEMO)/store $(DEMO)/piv3cams --layout piv3cams
 	$(BIN)/piv3etl stats $(DEMO)/store --workers 2
+	$(BIN)/piv3etl register $(DEMO)/store --workers 2
 	$(BIN)/piv3etl report $(DEMO)/store
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT index, kind, round(valid_fraction, 3) AS valid, median_depth_mm, round(focal_px) AS f_px, baseline_mm FROM depth WHERE kind LIKE 'depth%' ORDER BY index, kind"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT scene, camera, round(offset_frames, 2) AS offset_frames, method, round(confidence, 2) AS confidence, status, grid_frames FROM alignment ORDER BY scene, camera"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT camera, count(*) AS images, count(*) FILTER (WHERE len(flags) > 0) AS flagged, array_to_string(list_sort(list_distinct(flatten(list(flags)))), ', ') AS flags_seen FROM images GROUP BY camera ORDER BY camera"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, scenes, images_analysed, instances, round(instances_per_scene, 3) AS per_scene, model FROM summary"
+	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, camera_from, camera_to, count(*) AS pairs, count(*) FILTER (WHERE status = 'ok') AS ok, round(median(reprojection_px), 3) AS median_px FROM registration GROUP BY ALL ORDER BY ALL"
 	@echo "report: $(DEMO)/store/report.html"
 
 test: install
