@@ -132,18 +132,20 @@ class PatchPairs(Dataset):
         w, h = round(row["width_to"] * frame_scale), round(row["height_to"] * frame_scale)
         ones = np.full((row["height_from"], row["width_from"]), 255, np.uint8)
         valid = cv2.warpPerspective(ones, S @ H, (w, h), flags=cv2.INTER_NEAREST) == 255
-        if exclude_parallax and row["parallax_fraction"]:
-            valid &= ~self._parallax(row, S @ H, (h, w))
+        parallax = exclude_parallax and row["parallax_fraction"]
+        images = self._whole_images(row) if parallax or self.colour_normalise else None  # read once for both
+        if parallax:
+            valid &= ~self._parallax(*images, S @ H, (h, w))
         origins = _valid_origins(valid, self.patch, self.stride)
         if not origins:
             return None
-        colour = self._colour(row, S @ H, (h, w), valid) if self.colour_normalise else None
+        colour = self._colour(*images, S @ H, (h, w), valid) if self.colour_normalise else None
         return PairGeometry(row, H, frame_scale, low, tuple(origins), colour)
 
-    def _colour(self, row: dict[str, Any], M: np.ndarray, shape: tuple[int, int],
+    @staticmethod
+    def _colour(a: np.ndarray, b: np.ndarray, M: np.ndarray, shape: tuple[int, int],
                 valid: np.ndarray) -> tuple[tuple[float, float], ...]:
         """Per-channel (gain, offset) taking the warped from image's mean and std over the overlap to the to's."""
-        a, b = self._whole_images(row)
         warped = cv2.warpPerspective(a, M, shape[::-1]).astype(np.float64)
         target = cv2.resize(b, shape[::-1], interpolation=cv2.INTER_AREA).astype(np.float64)
         inside = cv2.erode(valid.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
@@ -158,9 +160,8 @@ class PatchPairs(Dataset):
         return (read_window(self.store.open_array(row["array_from"]), row["frame_from"]),
                 read_window(self.store.open_array(row["array_to"]), row["frame_to"]))
 
-    def _parallax(self, row: dict[str, Any], M: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    def _parallax(self, a: np.ndarray, b: np.ndarray, M: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """Pixels of the common frame where residual flow after warping exceeds parallax_px (dilated a little)."""
-        a, b = self._whole_images(row)
         grey_a = cv2.warpPerspective(cv2.cvtColor(a, cv2.COLOR_RGB2GRAY), M, shape[::-1])
         grey_b = cv2.resize(cv2.cvtColor(b, cv2.COLOR_RGB2GRAY), shape[::-1], interpolation=cv2.INTER_AREA)
         bad = (residual_flow_px(grey_a, grey_b) > self.cfg.parallax_px).astype(np.uint8)  # common-frame pixels
