@@ -26,9 +26,8 @@ from flows._server import prefect_api
 from piv3etl.config import IngestConfig
 from piv3etl.pipeline import RunPlan, align_scene, finish_run, group_failure_rows, ingest_group, plan_run
 from piv3etl.records import Group, new_run_id
-from piv3etl.store.lock import StoreLock
 from piv3etl.store.manifest import PENDING
-from piv3etl.store.recovery import prepare_store
+from piv3etl.store.session import StoreSession
 
 PLAN_FILE = ".plan.json"
 
@@ -89,8 +88,8 @@ def ingest_flow(input_root: str, store: str, config: dict[str, Any] | None = Non
     logger = get_run_logger()
     run_id = run_id or new_run_id()
     config = IngestConfig.from_dict(config).to_dict()
-    with StoreLock(store, run_id, wait_s=wait_for_lock_s):
-        recovered = prepare_store(store, run_id)
+    with StoreSession(store, run_id, wait_s=wait_for_lock_s) as session:
+        recovered = session.recovered
         if recovered:
             logger.warning("committed rows left pending by interrupted runs %s", recovered)
         plan = plan_task(input_root, store, config, run_id)

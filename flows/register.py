@@ -24,9 +24,8 @@ from flows.ingest import retry_on_io, run_on_dask
 from piv3etl.config import RegisterConfig
 from piv3etl.records import new_run_id
 from piv3etl.register.run import RegisterJob, plan_register, register_job, register_summary, stage_result
-from piv3etl.store.lock import StoreLock
 from piv3etl.store.manifest import Manifests
-from piv3etl.store.recovery import prepare_store
+from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore
 
 
@@ -52,8 +51,7 @@ def register_flow(store: str, config: dict[str, Any] | None = None, run_id: str 
     config = RegisterConfig.from_dict(config).to_dict()
     manifests = Manifests(Path(store) / "manifests")
     counts: dict[str, int] = defaultdict(int)
-    with StoreLock(store, run_id, wait_s=wait_for_lock_s):
-        prepare_store(store, run_id)
+    with StoreSession(store, run_id, wait_s=wait_for_lock_s):
         jobs, done = plan_task(store, config)
         groups: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
         for job in jobs:

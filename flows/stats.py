@@ -24,8 +24,7 @@ from flows.ingest import retry_on_io, run_on_dask
 from piv3etl.config import StatsConfig
 from piv3etl.records import new_run_id
 from piv3etl.stats.run import ModelInfo, StatsJob, StatsPlan, finish_stats, plan_stats, run_stats_job
-from piv3etl.store.lock import StoreLock
-from piv3etl.store.recovery import prepare_store
+from piv3etl.store.session import StoreSession
 
 
 @task(name="stats-plan", retries=2, retry_delay_seconds=2, cache_policy=NO_CACHE, retry_condition_fn=retry_on_io)
@@ -61,8 +60,7 @@ def stats_flow(store: str, config: dict[str, Any] | None = None, run_id: str | N
     logger = get_run_logger()
     run_id = run_id or new_run_id()
     config = StatsConfig.from_dict(config).to_dict()
-    with StoreLock(store, run_id, wait_s=wait_for_lock_s):
-        prepare_store(store, run_id)
+    with StoreSession(store, run_id, wait_s=wait_for_lock_s):
         plan = plan_task(store, config, run_id)
         if plan.model_message:
             logger.warning("objects skipped: %s", plan.model_message)

@@ -23,50 +23,12 @@ from rich.table import Table
 
 from piv3etl import __version__
 from piv3etl.cli_nvs import nvs_app
+from piv3etl.cli_common import EXIT_FAILED_INPUTS, _fail, _quiet_orchestration, _reported, console, out
+from piv3etl.cli_store import register_store_commands
 from piv3etl.errors import Piv3Error
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.split("\n")[0])
 app.add_typer(nvs_app, name="nvs")
-console = Console(stderr=True)
-out = Console()
-
-EXIT_FAILED_INPUTS = 3
-EXIT_LOCKED = 4
-
-
-def _fail(message: str, code: int = 1) -> None:
-    console.print(f"[bold red]error:[/] {message}")
-    raise typer.Exit(code)
-
-
-def _quiet_orchestration(verbose: bool) -> None:
-    """Prefect and Dask log only warnings and errors unless ``--verbose``."""
-    if not verbose:
-        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
-        # Worker heartbeats racing the scheduler at cluster shutdown log benign tracebacks at WARNING.
-        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
-
-
-@contextlib.contextmanager
-def _reported(what: str, verbose: bool) -> Iterator[None]:
-    """Known failures become one line and their exit code; anything else too, without a traceback unless
-    ``--verbose``."""
-    from piv3etl.store.lock import StoreLockedError
-
-    try:
-        yield
-    except typer.Exit:
-        raise
-    except StoreLockedError as exc:
-        _fail(str(exc), EXIT_LOCKED)
-    except Piv3Error as exc:
-        _fail(str(exc))
-    except Exception as exc:
-        if verbose:
-            raise
-        _fail(f"{what} stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")
-
-
 def _version(value: bool) -> None:
     if value:
         out.print(f"piv3etl {__version__}")
@@ -430,28 +392,6 @@ def calib(
 
 
 @app.command()
-def verify(
-    store: Path = typer.Argument(..., help="Store to check."),
-    quick: bool = typer.Option(False, "--quick", help="Skip content checksums (shape/dtype/schema only)."),
-) -> None:
-    """Check every manifest row against the arrays (exists, shape, dtype, checksum) and the layout schema."""
-    from piv3etl.store.verify import verify_store
-
-    with console.status("verifying"):
-        report = verify_store(store, checksums=not quick)
-    for warning in report.warnings:
-        console.print(f"[yellow]warning:[/] {warning}")
-    for problem in report.problems:
-        console.print(f"[red]problem:[/] {problem}")
-    checked = ", ".join(f"{v} {k}" for k, v in sorted(report.checked.items()))
-    if report.ok:
-        out.print(f"store OK ({checked})")
-    else:
-        out.print(f"store has {len(report.problems)} problem(s) ({checked})")
-        raise typer.Exit(1)
-
-
-@app.command()
 def export(
     store: Path = typer.Argument(..., help="Store to export."),
     out_dir: Path = typer.Argument(..., help="Folder to write the layout into (created if missing)."),
@@ -490,78 +430,7 @@ def export(
         out.print(f"{len(report.skipped_existing)} folder(s)/file(s) already exported, kept")
 
 
-@app.command()
-def status(
-    store: Path = typer.Argument(..., help="Store to describe."),
-    input_root: Optional[Path] = typer.Argument(None, exists=True, file_okay=False,
-                                                help="Capture folder: also say what a run would do now."),
-    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
-) -> None:
-    """What the store holds and, with INPUT_ROOT, what is done, pending and failed (writes nothing)."""
-    from piv3etl.pipeline import store_status
-    from piv3etl.store.manifest import require_store
-
-    try:
-        require_store(store)
-        info = store_status(store, input_root)
-    except Piv3Error as exc:
-        _fail(str(exc))
-    if as_json:
-        out.print_json(json.dumps(info, default=str))
-        return
-    table = Table(title=f"store {info['store']}")
-    table.add_column("what")
-    table.add_column("value", justify="right")
-    for name, n in info["rows"].items():
-        table.add_row(f"{name} rows", str(n))
-    for key in ("files", "new_files", "done", "pending", "failed", "ignored"):
-        if key in info:
-            table.add_row(key, str(info[key]))
-    if info["interrupted_runs"]:
-        table.add_row("interrupted runs (committed by the next ingest)", ", ".join(info["interrupted_runs"]))
-    out.print(table)
-
-
-@app.command()
-def sql(
-    store: Path = typer.Argument(..., help="Store whose manifests to query."),
-    query: str = typer.Argument(..., help="SQL; tables: inputs, images, videos, frames, arrays, failures, runs."),
-    fmt: str = typer.Option("table", "--format", help="table, csv or json."),
-    max_rows: int = typer.Option(1000, "--max-rows", min=1, help="Rows to print at most (table format)."),
-) -> None:
-    """Run DuckDB SQL over the store's Parquet manifests."""
-    import duckdb
-
-    from piv3etl.store.query import connect
-
-    if fmt not in ("table", "csv", "json"):
-        _fail(f"--format {fmt!r}: use table, csv or json", 2)
-    try:
-        con = connect(store)
-        result = con.execute(query)
-    except Piv3Error as exc:
-        _fail(str(exc))
-    except duckdb.Error as exc:
-        _fail(f"query failed: {exc}")
-    columns = [d[0] for d in result.description]
-    rows = result.fetchall()
-    if fmt == "json":
-        out.print_json(json.dumps([dict(zip(columns, r)) for r in rows], default=str))
-    elif fmt == "csv":
-        import csv
-
-        writer = csv.writer(sys.stdout)
-        writer.writerow(columns)
-        writer.writerows(rows)
-    else:
-        table = Table(show_lines=False)
-        for c in columns:
-            table.add_column(c, overflow="fold")
-        for r in rows[:max_rows]:
-            table.add_row(*("" if v is None else str(v) for v in r))
-        out.print(table)
-        if len(rows) > max_rows:
-            console.print(f"({len(rows) - max_rows} more rows; use --max-rows or --format csv)")
+register_store_commands(app)
 
 
 if __name__ == "__main__":  # pragma: no cover

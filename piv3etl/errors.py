@@ -67,3 +67,11 @@ def describe(exc: BaseException) -> tuple[str, str]:
 
 class ModelNotFoundError(Piv3Error, FileNotFoundError):
     """No model file where the configuration (or the optional extra) says one should be."""
+
+
+class MigrationRequiredError(StoreLayoutError):
+    """The store's manifests are in an older layout; ``piv3etl migrate STORE`` converts them in place."""
+
+
+class TableCommitError(StoreError):
+    """A manifest table could not be committed (a conflicting writer that retries did not resolve, a bad table)."""

@@ -40,7 +40,7 @@ from piv3etl.hashing import stable_json
 from piv3etl.records import (Group, Unit, array_rows, failure_row, group_attrs, group_path, new_run_id,
                               safe_name, unit_key, utcnow)
 from piv3etl.store.manifest import Manifests
-from piv3etl.store.recovery import prepare_store
+from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayInfo, ArrayStore
 from piv3etl.video_align import AUDIO_RATE_HZ, align_set, alignment_key
 from piv3etl.video_ingest import ingest_video
@@ -596,7 +596,7 @@ def finish_run(plan: RunPlan, group_counts: list[dict[str, int]], *, workers: in
     if status == "completed" and counts["videos_not_aligned"]:
         status = "completed_with_warnings"
     run_row = {
-        "run_id": plan.run_id, "started_at": plan.started_at, "finished_at": finished,
+        "run_id": plan.run_id, "kind": "ingest", "started_at": plan.started_at, "finished_at": finished,
         "code_version": __version__, "pipeline_version": PIPELINE_VERSION, "params": plan.config.to_json(),
         "counts": stable_json(counts), "input_root": plan.input_root, "store": plan.store_root, "status": status,
         "workers": workers, "dask_address": dask_address,
@@ -607,7 +607,7 @@ def finish_run(plan: RunPlan, group_counts: list[dict[str, int]], *, workers: in
     store.consolidate()
     committed = manifests.commit_pending(plan.run_id, extra={
         "inputs": plan.new_input_rows, "calibration": plan.calibration_rows,
-        "failures": plan.failure_rows + extra_failures, "runs": [run_row]})
+        "failures": plan.failure_rows + extra_failures}, run_row=run_row)
     return {"run_id": plan.run_id, "status": status, "counts": counts, "committed_rows": committed,
             "host": socket.gethostname()}
 
@@ -615,13 +615,9 @@ def finish_run(plan: RunPlan, group_counts: list[dict[str, int]], *, workers: in
 def run_serial(input_root: str | Path, store_root: str | Path, cfg: IngestConfig | None = None, *,
                run_id: str | None = None, wait_for_lock_s: float = 0.0) -> dict[str, Any]:
     """The whole ingest in this process, one group after another (what the flow distributes over Dask)."""
-    from piv3etl.store.lock import StoreLock
-
     cfg = cfg or IngestConfig()
     run_id = run_id or new_run_id()
-    ArrayStore.open(store_root)
-    with StoreLock(store_root, run_id, wait_s=wait_for_lock_s):
-        prepare_store(store_root, run_id)
+    with StoreSession(store_root, run_id, wait_s=wait_for_lock_s):
         plan = plan_run(input_root, store_root, cfg, run_id=run_id)
         counts = [ingest_group(g, plan.input_root, plan.store_root, cfg, run_id) for g in plan.groups]
         aligned = [align_scene(job, plan.input_root, plan.store_root, cfg, run_id) for job in plan.align_jobs]
@@ -641,6 +637,7 @@ def store_status(store_root: str | Path, input_root: str | Path | None = None,
         "store": str(root.resolve()),
         "rows": {t: manifests.read(t).num_rows for t in ("inputs", "images", "arrays", "failures", "runs")},
         "interrupted_runs": [r for r in manifests.pending_runs()],
+        "table_versions": manifests.versions(),
     }
     if input_root is not None:
         plan = plan_run(input_root, root, cfg or IngestConfig(), run_id="status-dry-run")

@@ -20,7 +20,7 @@ from piv3etl.records import failure_row, new_run_id
 from piv3etl.register.homography import Registration, register_pair
 from piv3etl.stats.run import current_rows
 from piv3etl.store.manifest import Manifests, require_store
-from piv3etl.store.recovery import prepare_store
+from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore, read_window
 
 log = logging.getLogger(__name__)
@@ -116,16 +116,13 @@ def run_register(store_root: str | Path, cfg: RegisterConfig | None = None, *, r
                  wait_for_lock_s: float = 0.0, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Register every pending pair in this process (holding the store lock); returns counts per status.
     ``flows.register`` runs the same jobs as one Prefect task per scene × camera pair on Dask."""
-    from piv3etl.store.lock import StoreLock
-
     cfg = cfg or RegisterConfig()
     root = require_store(store_root)
     run_id = run_id or new_run_id()
     manifests = Manifests(Path(root) / "manifests")
     store = ArrayStore(root)
     counts: dict[str, int] = defaultdict(int)
-    with StoreLock(root, run_id, wait_s=wait_for_lock_s):
-        prepare_store(root, run_id)
+    with StoreSession(root, run_id, wait_s=wait_for_lock_s):
         jobs, done = plan_register(root, cfg)
         for n, job in enumerate(jobs, 1):
             stage_result(manifests, run_id, job, register_job(job, store, cfg, run_id), counts)

@@ -27,7 +27,7 @@ from piv3etl.records import failure_row, new_run_id, utcnow
 from piv3etl.stats import measure
 from piv3etl.stats.partials import merge
 from piv3etl.store.manifest import Manifests, newest_rows, require_store
-from piv3etl.store.recovery import prepare_store
+from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore
 
 log = logging.getLogger(__name__)
@@ -255,13 +255,10 @@ def finish_stats(plan: StatsPlan, results: list[dict[str, Any]]) -> dict[str, An
 def run_stats_serial(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id: str | None = None,
                      wait_for_lock_s: float = 0.0, progress: Any = None) -> dict[str, Any]:
     """The whole statistics run in this process (what the flow distributes over Dask)."""
-    from piv3etl.store.lock import StoreLock
-
     cfg = cfg or StatsConfig()
     root = require_store(store_root)
     run_id = run_id or new_run_id()
-    with StoreLock(root, run_id, wait_s=wait_for_lock_s):
-        prepare_store(root, run_id)
+    with StoreSession(root, run_id, wait_s=wait_for_lock_s):
         plan = plan_stats(root, cfg, run_id=run_id)
         if plan.model_message:
             log.warning("objects skipped: %s", plan.model_message)

@@ -1,17 +1,16 @@
-"""The table half of the output store: ``STORE/manifests/<table>/part-*.parquet``.
+"""The table half of the output store: one Delta Lake table per manifest table (``store.delta``).
 
 Write path, in the order that keeps the store consistent at every instant:
 
 1. a unit of work commits its arrays (``zarr_store``), then
 2. its rows go to ``manifests/_pending/<run_id>/<unit>/<table>.parquet`` (written to a temporary directory and
-   renamed, so a pending unit is complete or absent), then
-3. at the end of the run (or at the start of the next one, after a crash) ``commit_pending`` compacts each run's
-   pending rows into one ``part-<run_id>.parquet`` per table (temp file + rename), in ``COMMIT_ORDER``, and only
-   then deletes the pending files. A part that already exists is never rewritten, so a crash during clean-up
-   cannot duplicate rows.
+   renamed, so a pending unit is complete or absent); no reader looks there, so staged rows stay invisible, then
+3. at the end of the run (or at the start of the next one, after a crash) ``commit_pending`` commits each table's
+   pending rows in one Delta transaction per table, in ``COMMIT_ORDER`` (referenced tables first, ``runs`` last),
+   and only then deletes the pending files. Each commit is tagged with the run's transaction id, so committing a
+   run again after a crash skips the tables it had committed: a unit is never committed twice.
 
-Readers (``read``, DuckDB via ``piv3etl sql``) only look at ``part-*.parquet``: they never see pending rows, and
-every row they see points at arrays that were committed before it.
+Readers see a table's current Delta version: every row there points at arrays that were committed before it.
 """
 
 from __future__ import annotations
@@ -19,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import shutil
 import uuid
 from pathlib import Path
@@ -28,61 +28,121 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from piv3etl.errors import SchemaError, StoreError
+from piv3etl.errors import MigrationRequiredError, SchemaError, StoreError, StoreLayoutError
+from piv3etl.store.delta import DeltaTables
 from piv3etl.store.durable import fsync_dir, fsync_tree
-from piv3etl.store.schema import TABLES, arrow_schema, empty_table, replace_key, to_table
+from piv3etl.store.schema import MANIFEST_LAYOUT, TABLES, arrow_schema, empty_table, replace_key, to_table
 
 log = logging.getLogger(__name__)
 
 PENDING = "_pending"
-ROW_GROUP_ROWS = 65_536
-# Tables are committed one file at a time, referenced tables first (images rows point at arrays rows), and the
-# runs row last: it marks the run complete. A crash between two files leaves a consistent prefix.
+LAYOUT_FILE = "_layout.json"
+# Tables are committed one transaction each, referenced tables first (images rows point at arrays rows), and
+# the runs row last: it marks the run complete. A crash between two commits leaves a consistent prefix, which
+# the next run completes (``recover``).
 COMMIT_ORDER = ("arrays", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "inputs",
                 "failures", "stats_histograms", "depth_density", "detections", "stats_units", "registration", "runs")
 SUPERSEDES = "_supersedes.json"
 assert sorted(COMMIT_ORDER) == sorted(TABLES)
+# delta-rs names its data files part-<5 digits>-<uuid>-c<3 digits>[.codec].parquet; layout 1 used part-<run_id>.
+_DELTA_DATA_FILE = re.compile(r"^part-\d{5}-[0-9a-f-]{36}-c\d{3}(\.\w+)?\.parquet$")
 
 
-def write_parquet_atomic(table: pa.Table, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    pq.write_table(table, tmp, row_group_size=ROW_GROUP_ROWS, compression="zstd")
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
+def old_layout_parts(manifests_dir: Path) -> list[Path]:
+    """Part files of the layout-1 store (``<table>/part-<run_id>.parquet``, written before the Delta tables)."""
+    found = []
+    for table in TABLES:
+        d = manifests_dir / table
+        if d.is_dir():
+            found += [p for p in sorted(d.glob("part-*.parquet")) if not _DELTA_DATA_FILE.match(p.name)]
+    return found
 
 
 class Manifests:
-    """Parquet manifests of one store."""
+    """The manifests of one store: staged rows of running jobs and the committed Delta tables."""
 
-    def __init__(self, root: str | os.PathLike):
+    def __init__(self, root: str | os.PathLike, *, check_layout: bool = True):
         self.dir = Path(root)
+        self.tables = DeltaTables(self.dir)
+        if check_layout:
+            self.check_layout()
+
+    # -- layout -------------------------------------------------------------------------------------------------
+
+    def layout(self) -> int | None:
+        """The manifest layout recorded in ``_layout.json``: 2 (Delta); 1 for a store of Parquet part files;
+        None for a store with no manifests yet."""
+        try:
+            return int(json.loads((self.dir / LAYOUT_FILE).read_text())["manifest_layout"])
+        except FileNotFoundError:
+            if old_layout_parts(self.dir):
+                return 1
+            # Delta tables whose layout file is not written yet (a store created by hand or by a test)
+            return MANIFEST_LAYOUT if any(self.tables.exists(t) for t in TABLES) else None
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise StoreLayoutError(f"{self.dir / LAYOUT_FILE}: unreadable ({exc})") from exc
+
+    def check_layout(self) -> None:
+        layout = self.layout()
+        store = self.dir.parent
+        if layout == 1:
+            raise MigrationRequiredError(
+                f"{store}: its manifests are Parquet part files written by an older piv3etl (manifest layout 1); "
+                f"this piv3etl reads Delta tables (layout {MANIFEST_LAYOUT}). Run `piv3etl migrate {store}` once "
+                "to convert them in place (idempotent; the arrays are not touched)")
+        if layout is not None and layout != MANIFEST_LAYOUT:
+            raise StoreLayoutError(f"{store}: manifest layout {layout}, this piv3etl reads layout "
+                                   f"{MANIFEST_LAYOUT}; use the piv3etl release that wrote it")
+
+    def create(self) -> None:
+        """Record the layout, then create every table (empty); idempotent. Called by the store session.
+
+        The layout file comes first: a crash between two tables must not leave a store that looks like layout 1
+        (tables without a layout file). A missing table reads as empty and is created by the next job."""
+        self.check_layout()
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.write_layout()
+        for table in TABLES:
+            self.tables.create(table)
+
+    def write_layout(self) -> None:
+        path = self.dir / LAYOUT_FILE
+        if not path.exists():
+            self.dir.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+            tmp.write_text(json.dumps({"manifest_layout": MANIFEST_LAYOUT, "format": "delta"}) + "\n")
+            os.replace(tmp, path)
+            fsync_dir(self.dir)
+
+    # -- read path ----------------------------------------------------------------------------------------------
 
     def table_dir(self, table: str) -> Path:
         if table not in TABLES:
             raise SchemaError(f"unknown manifest table {table!r}; tables are {', '.join(TABLES)}")
         return self.dir / table
 
-    def part_files(self, table: str) -> list[Path]:
-        d = self.table_dir(table)
-        return sorted(d.glob("part-*.parquet")) if d.exists() else []
+    def read(self, table: str, columns: list[str] | None = None, *, version: int | None = None) -> pa.Table:
+        """The live rows of ``table`` (at Delta ``version``; default the current one). Empty, with the right
+        schema, when there are none."""
+        self.table_dir(table)
+        return self.tables.read(table, columns, version)
 
-    def read(self, table: str, columns: list[str] | None = None) -> pa.Table:
-        """All committed rows of ``table`` (an empty table of the right schema when there are none)."""
-        files = self.part_files(table)
-        schema = arrow_schema(table)
-        if not files:
-            empty = empty_table(table)
-            return empty.select(columns) if columns else empty
-        key = replace_key(table)
-        wanted = None if columns is None else list(dict.fromkeys([*columns, *(key or ())]))
-        parts = [pq.read_table(f, columns=wanted, schema=schema) for f in files]
-        combined = pa.concat_tables(parts)
-        if key and len(parts) > 1:
-            combined = newest_rows(combined, key)
-        return combined.select(columns) if columns else combined
+    def versions(self) -> dict[str, int]:
+        """The current Delta version of every manifest table (what a reader sees now): lineage for consumers."""
+        return {t: v for t in TABLES if (v := self.tables.version(t)) is not None}
+
+    def versions_as_of(self, run_id: str) -> dict[str, int]:
+        """The table versions recorded by run ``run_id`` (``runs.table_versions``). Raises ``StoreError`` naming
+        the run when it is unknown or predates lineage."""
+        runs = self.read("runs", ["run_id", "table_versions"]).to_pylist()
+        row = next((r for r in runs if r["run_id"] == run_id), None)
+        if row is None:
+            known = ", ".join(sorted(r["run_id"] for r in runs)[-5:]) or "none"
+            raise StoreError(f"{self.dir.parent}: no run {run_id!r} in the runs table (latest: {known})")
+        if not row["table_versions"]:
+            raise StoreError(f"run {run_id} was migrated from the part-file layout and has no table versions; "
+                             "--as-of works for runs committed since")
+        return {t: int(v) for t, v in json.loads(row["table_versions"]).items()}
 
     # -- write path ---------------------------------------------------------------------------------------------
 
@@ -119,27 +179,37 @@ class Manifests:
             return []
         return sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / "_complete").exists())
 
-    def commit_pending(self, run_id: str, extra: dict[str, list[dict[str, Any]]] | None = None) -> dict[str, int]:
-        """Compact the pending rows of ``run_id`` (plus ``extra`` rows) into one part file per table.
+    def commit_pending(self, run_id: str, extra: dict[str, list[dict[str, Any]]] | None = None,
+                       run_row: dict[str, Any] | None = None) -> dict[str, int]:
+        """Commit the pending rows of ``run_id`` (plus ``extra`` rows): one Delta transaction per table.
 
-        Returns rows committed per table. Safe to call again after a crash at any point.
+        ``run_row`` (the run's ``runs`` row) is committed last, with ``table_versions`` filled in. Returns rows
+        committed per table. Safe to call again after a crash at any point: tables the run committed already are
+        skipped by their transaction id.
         """
+        self.write_layout()
         units = self.pending_units(run_id)
         replaced = self._superseded(units)
+        extra = dict(extra or {})
         counts: dict[str, int] = {}
         for table in COMMIT_ORDER:
-            target = self.table_dir(table) / f"part-{run_id}.parquet"
-            if target.exists():
-                continue  # committed before a crash interrupted the clean-up
             pieces = [pq.read_table(u / f"{table}.parquet", schema=arrow_schema(table))
                       for u in units if (u / f"{table}.parquet").exists() and (u.name, table) not in replaced]
-            if extra and extra.get(table):
+            if table == "runs" and run_row is not None:
+                versions = self.versions()
+                versions["runs"] = (versions.get("runs", -1)) + 1  # under the store lock: the next commit's
+                extra["runs"] = [*extra.get("runs", []), {**run_row, "table_versions": json.dumps(versions,
+                                                                                                  sort_keys=True)}]
+            if extra.get(table):
                 pieces.append(to_table(table, extra[table]))
             if not pieces:
                 continue
             combined = pa.concat_tables(pieces)
-            write_parquet_atomic(combined, target)
-            counts[table] = combined.num_rows
+            key = replace_key(table)
+            if key:  # one source row per key: a MERGE refuses several, and the last staged one is the newest
+                combined = newest_rows(combined, key)
+            if self.tables.commit(table, combined, run_id) is not None:
+                counts[table] = combined.num_rows
         shutil.rmtree(self.dir / PENDING / run_id, ignore_errors=True)
         return counts
 
@@ -178,7 +248,8 @@ class Manifests:
 
     def clean_temporaries(self) -> int:
         removed = 0
-        for tmp in self.dir.rglob(".*.tmp"):
+        pending = self.dir / PENDING
+        for tmp in [*pending.rglob(".*.tmp"), *self.dir.glob(".*.tmp")] if self.dir.exists() else []:
             if tmp.is_dir():
                 shutil.rmtree(tmp, ignore_errors=True)
             else:
@@ -188,7 +259,7 @@ class Manifests:
 
 
 def newest_rows(table: pa.Table, key: tuple[str, ...]) -> pa.Table:
-    """Keep, per ``key``, the row of the newest run (rows are in run order: part files sort by run id)."""
+    """Keep, per ``key``, the last row (rows are in staging order: a later row replaces an earlier one)."""
     indexed = table.append_column("_row", pa.array(range(table.num_rows), pa.int64()))
     last = indexed.group_by(list(key), use_threads=False).aggregate([("_row", "max")]).column("_row_max")
     keep = pc.is_in(indexed.column("_row"), value_set=last)
@@ -196,7 +267,10 @@ def newest_rows(table: pa.Table, key: tuple[str, ...]) -> pa.Table:
 
 
 def require_store(root: str | os.PathLike) -> Path:
+    """The store root, checked: a piv3etl store whose manifests this piv3etl reads (else a ``StoreError`` that
+    says what to do)."""
     root = Path(root)
     if not (root / "data.zarr" / "zarr.json").exists():
         raise StoreError(f"{root}: not a piv3etl store (no data.zarr/zarr.json); create one with `piv3etl ingest`")
+    Manifests(root / "manifests")
     return root

@@ -1,43 +1,72 @@
-"""DuckDB over the manifests: every table is a view by its own name (empty tables keep their schema)."""
+"""DuckDB over the manifests: every table is a view by its own name over ``delta_scan`` of its Delta table.
+
+DuckDB's ``delta`` extension is loaded from the ``duckdb-extension-delta`` package's own file, never downloaded
+(``INSTALL delta`` would try the network). The views read a table's current version, or — ``as_of`` a run — the
+versions that run recorded in ``runs.table_versions``: the store exactly as that run left it.
+"""
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
 import duckdb
 
+from piv3etl.errors import StoreError
 from piv3etl.store.manifest import Manifests, require_store
-from piv3etl.store.schema import SUMMARY_TABLES, TABLES, empty_table, replace_key
+from piv3etl.store.schema import SUMMARY_TABLES, TABLES, empty_table
 
 
-def connect(store: str | os.PathLike) -> duckdb.DuckDBPyConnection:
+@functools.cache
+def extension_file(name: str) -> Path:
+    """The extension binary shipped in the ``duckdb-extension-<name>`` package for this DuckDB version."""
+    try:
+        module = __import__(f"duckdb_extension_{name}")
+    except ImportError as exc:
+        raise StoreError(f"the DuckDB {name} extension is not installed; pip install "
+                         f"duckdb-extension-{name}=={duckdb.__version__}") from exc
+    found = sorted(Path(module.__file__).parent.glob(f"extensions/v{duckdb.__version__}/{name}.duckdb_extension"))
+    if not found:
+        raise StoreError(f"duckdb-extension-{name} has no build for DuckDB {duckdb.__version__}; install the "
+                         f"matching version (pip install duckdb-extension-{name}=={duckdb.__version__})")
+    return found[0]
+
+
+def load_extension(con: duckdb.DuckDBPyConnection, name: str) -> None:
+    con.execute(f"LOAD '{_quote(str(extension_file(name)))}'")
+
+
+def _quote(text: str) -> str:
+    return text.replace("'", "''")  # DDL takes no parameters
+
+
+def connect(store: str | os.PathLike, *, as_of: str | None = None) -> duckdb.DuckDBPyConnection:
     """An in-memory DuckDB connection with one view per manifest table (``schema.TABLES``) and per statistics
-    summary of the last ``piv3etl stats`` run (``schema.SUMMARY_TABLES``, empty before the first)."""
+    summary of the last ``piv3etl stats`` run (``schema.SUMMARY_TABLES``, empty before the first).
+
+    ``as_of``: a run id; the manifest views then read the table versions that run recorded."""
     root = require_store(store)
     manifests = Manifests(Path(root) / "manifests")
+    versions = manifests.versions_as_of(as_of) if as_of else {}
     con = duckdb.connect(":memory:")
+    load_extension(con, "delta")
     for table in TABLES:
-        files = [str(p) for p in manifests.part_files(table)]
-        if files:
-            listed = ", ".join("'" + f.replace("'", "''") + "'" for f in files)  # DDL takes no parameters
-            source = f"read_parquet([{listed}], union_by_name = true, filename = '_part')"
-            key = replace_key(table)
-            if key:  # rewritten rows: the newest run's row per key (part files are named by run id)
-                keys = ", ".join(key)
-                con.execute(f"CREATE VIEW {table} AS SELECT * EXCLUDE (_part) FROM {source} "
-                            f"QUALIFY row_number() OVER (PARTITION BY {keys} ORDER BY _part DESC) = 1")
-            else:
-                con.execute(f"CREATE VIEW {table} AS SELECT * EXCLUDE (_part) FROM {source}")
+        if manifests.tables.exists(table) and (not as_of or table in versions):
+            version = f", version => {int(versions[table])}" if as_of else ""
+            path = _quote(str(manifests.tables.path(table).resolve()))
+            con.execute(f"CREATE VIEW {table} AS SELECT * FROM delta_scan('{path}'{version})")
         else:
-            con.register(f"_{table}_empty", empty_table(table))
-            con.execute(f"CREATE VIEW {table} AS SELECT * FROM _{table}_empty")
+            _empty_view(con, table)
     for table in SUMMARY_TABLES:
         path = Path(root) / "stats" / f"{table}.parquet"
-        if path.exists():
-            quoted = str(path).replace("'", "''")
-            con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet('{quoted}')")
-        else:
-            con.register(f"_{table}_empty", empty_table(table))
-            con.execute(f"CREATE VIEW {table} AS SELECT * FROM _{table}_empty")
+        if path.exists() and not as_of:
+            con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet('{_quote(str(path))}')")
+        else:  # summaries are rebuilt whole by each stats run and have no history: empty as of an older run
+            _empty_view(con, table)
     return con
+
+
+def _empty_view(con: duckdb.DuckDBPyConnection, table: str) -> None:
+    con.register(f"_{table}_empty", empty_table(table))
+    con.execute(f"CREATE VIEW {table} AS SELECT * FROM _{table}_empty")

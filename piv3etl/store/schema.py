@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import json
+import re
 from datetime import datetime, timezone
 from importlib import resources
 from typing import Any
@@ -19,19 +20,34 @@ TABLES = ("inputs", "images", "videos", "frames", "alignment", "depth", "poses",
 # partial tables above (schemas in schemas/stats/).
 SUMMARY_TABLES = ("summary", "time_of_day", "scene_times", "colour", "depth_histogram", "depth_density_scene",
                   "flag_counts", "objects_per_scene", "class_counts")
-MANIFEST_VERSION = 1
+# The manifest layout: 1 = Parquet part files (until piv3etl 0.1), 2 = one Delta Lake table per manifest table.
+MANIFEST_LAYOUT = 2
+
+
+def _package(table: str) -> str:
+    if table in TABLES:
+        return "piv3etl.schemas.manifest"
+    if table in SUMMARY_TABLES:
+        return "piv3etl.schemas.stats"
+    raise SchemaError(f"unknown table {table!r}; manifest tables are {', '.join(TABLES)}; statistics tables "
+                      f"are {', '.join(SUMMARY_TABLES)}")
 
 
 @functools.cache
-def json_schema(table: str, version: int = MANIFEST_VERSION) -> dict[str, Any]:
-    if table in TABLES:
-        package = "piv3etl.schemas.manifest"
-    elif table in SUMMARY_TABLES:
-        package = "piv3etl.schemas.stats"
-    else:
-        raise SchemaError(f"unknown table {table!r}; manifest tables are {', '.join(TABLES)}; statistics tables "
-                          f"are {', '.join(SUMMARY_TABLES)}")
-    text = resources.files(package).joinpath(f"{table}.v{version}.json").read_text()
+def schema_version(table: str) -> int:
+    """The newest schema version of ``table`` shipped in ``schemas/`` (``<table>.v<N>.json``): what is written."""
+    pattern = re.compile(rf"^{re.escape(table)}\.v(\d+)\.json$")
+    found = [int(m.group(1)) for f in resources.files(_package(table)).iterdir() if (m := pattern.match(f.name))]
+    if not found:
+        raise SchemaError(f"no JSON schema for table {table!r} in {_package(table)}")
+    return max(found)
+
+
+@functools.cache
+def json_schema(table: str, version: int | None = None) -> dict[str, Any]:
+    """The JSON schema of ``table`` at ``version`` (default: the newest, which is what piv3etl writes)."""
+    version = schema_version(table) if version is None else version
+    text = resources.files(_package(table)).joinpath(f"{table}.v{version}.json").read_text()
     return json.loads(text)
 
 
@@ -73,8 +89,8 @@ def _arrow_type(prop: dict[str, Any]) -> tuple[pa.DataType, bool]:
 
 
 @functools.cache
-def arrow_schema(table: str) -> pa.Schema:
-    doc = json_schema(table)
+def arrow_schema(table: str, version: int | None = None) -> pa.Schema:
+    doc = json_schema(table, version)
     fields = []
     for name, prop in doc["properties"].items():
         typ, nullable = _arrow_type(prop)

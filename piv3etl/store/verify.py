@@ -12,11 +12,11 @@ from typing import Callable, Iterator
 
 import jsonschema
 import numpy as np
-import pyarrow.parquet as pq
+import pyarrow.compute as pc
 
 from piv3etl.errors import StoreError
 from piv3etl.store.manifest import PENDING, Manifests
-from piv3etl.store.schema import MANIFEST_VERSION, TABLES, layout_schema
+from piv3etl.store.schema import TABLES, layout_schema, replace_key
 from piv3etl.store.zarr_store import ArrayStore, stored_files_sha256, stored_sha256
 
 IMAGE_ARRAY_COLUMNS = ("array", "mosaic_array", "linear16_array", "companion_array")
@@ -61,12 +61,17 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
     except StoreError as exc:
         report.problems.append(str(exc))
         return report
-    manifests = Manifests(root / "manifests")
-    for table in TABLES:
-        for part in manifests.part_files(table):
-            version = (pq.read_schema(part).metadata or {}).get(b"piv3etl_schema_version", b"?").decode()
-            if version != str(MANIFEST_VERSION):
-                report.problems.append(f"{part}: schema version {version}, expected {MANIFEST_VERSION}")
+    try:
+        manifests = Manifests(root / "manifests")
+        for table in TABLES:
+            report.problems += manifests.tables.schema_problems(table)
+    except StoreError as exc:  # an old layout (run migrate) or a folder that is not a Delta table
+        report.problems.append(str(exc))
+        return report
+    if report.problems:
+        return report
+    report.checked["tables"] = len(TABLES)
+    _check_replace_keys(manifests, report)
     for run in manifests.pending_runs():
         report.warnings.append(f"rows of interrupted run {run} are pending; the next ingest commits them")
 
@@ -142,6 +147,7 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
             report.problems.append(f"videos: {row['source_path']} says {row['frame_count']} frames; the array has "
                                    f"{array['shape'][0]}, the frames table {frames_per_video[row['array']]}")
     _check_alignment(manifests, report)
+    _check_frames_reference_videos(manifests, report)
     inputs = manifests.read("inputs", columns=["path", "sha256"]).to_pylist()
     for key, n in Counter((r["path"], r["sha256"]) for r in inputs).items():
         if n > 1:
@@ -150,7 +156,7 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
     report.checked["runs"] = manifests.read("runs", columns=["run_id"]).num_rows
 
     referenced = {p.rsplit("/", 1)[0] for p in known_paths}
-    for group in _image_groups(store):
+    for group in store.committed_groups():
         if group not in referenced:
             report.warnings.append(f"{group}: array group with no manifest rows (left by an interrupted run)")
     if (root / PENDING).exists():
@@ -175,15 +181,29 @@ def _check_alignment(manifests: Manifests, report: VerifyReport) -> None:
                                    f"({grid.get(key, 0)} points) or used {n} times")
 
 
+def _check_replace_keys(manifests: Manifests, report: VerifyReport) -> None:
+    """A replace-keyed table's current version holds one live row per key (superseded rows were merged away)."""
+    for table in TABLES:
+        key = replace_key(table)
+        if not key:
+            continue
+        rows = manifests.read(table, list(key))
+        counts = rows.group_by(list(key)).aggregate([([], "count_all")])
+        duplicated = counts.filter(pc.greater(counts.column("count_all"), 1)).num_rows
+        if duplicated:
+            report.problems.append(f"{table}: {duplicated} keys ({', '.join(key)}) have more than one row")
+
+
+def _check_frames_reference_videos(manifests: Manifests, report: VerifyReport) -> None:
+    videos = set(manifests.read("videos", ["cache_key"]).column("cache_key").to_pylist())
+    orphans = set(manifests.read("frames", ["cache_key"]).column("cache_key").to_pylist()) - videos
+    for key in sorted(orphans):
+        report.problems.append(f"frames: rows of video {key[:12]}… but no videos row (an incomplete commit)")
+
+
 def _consolidated_paths(store: ArrayStore) -> set[str] | None:
     meta = json.loads((store.data / "zarr.json").read_text())
     consolidated = meta.get("consolidated_metadata")
     if not consolidated:
         return None
     return {k for k, v in consolidated.get("metadata", {}).items() if v.get("node_type") == "array"}
-
-
-def _image_groups(store: ArrayStore) -> list[str]:
-    # images|videos/<camera>/<scene>/<group>/zarr.json
-    return sorted(p.parent.relative_to(store.data).as_posix()
-                  for kind in ("images", "videos") for p in (store.data / kind).glob("*/*/*/zarr.json"))

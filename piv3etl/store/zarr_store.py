@@ -460,6 +460,11 @@ class ArrayStore:
     def open_array(self, path: str) -> zarr.Array:
         return zarr.open_array(store=LocalStore(self.data, read_only=True), path=path, mode="r")
 
+    def committed_groups(self) -> list[str]:
+        """Every committed array group: ``images|videos/<camera>/<scene>/<stem>-<key10>``."""
+        return sorted(p.parent.relative_to(self.data).as_posix()
+                      for kind in ("images", "videos") for p in (self.data / kind).glob("*/*/*/zarr.json"))
+
     def consolidate(self) -> None:
         """Rewrite the consolidated metadata of the root group (LocalStore writes each file atomically)."""
         with warnings.catch_warnings():

@@ -21,17 +21,18 @@ def test_pending_rows_are_invisible_until_committed(tmp_path):
     assert counts == {"failures": 2}
     assert sorted(m.read("failures").column("path").to_pylist()) == ["a", "b"]
     assert not (tmp_path / PENDING / "r1").exists()
-    assert len(m.part_files("failures")) == 1
+    assert m.tables.version("failures") == 1, "created (version 0), then one commit for the whole run"
 
 
 def test_commit_is_idempotent_after_a_crash_during_cleanup(tmp_path):
     m = Manifests(tmp_path)
     m.stage_unit("r1", "g1", {"failures": [failure("a")]})
     m.commit_pending("r1")
-    # Simulate a crash after the part file was written but before the pending rows were deleted.
+    # Simulate a crash after the table was committed but before the pending rows were deleted.
     m.stage_unit("r1", "g1", {"failures": [failure("a")]})
-    m.commit_pending("r1")
+    assert m.commit_pending("r1") == {}, "the run's transaction is in the table already"
     assert m.read("failures").num_rows == 1
+    assert m.tables.version("failures") == 1
 
 
 def test_recover_commits_other_runs_only(tmp_path):

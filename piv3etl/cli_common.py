@@ -1,0 +1,51 @@
+"""What every ``piv3etl`` command shares: the two consoles, exit codes and how errors become one line."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from typing import Iterator
+
+import typer
+from rich.console import Console
+
+from piv3etl.errors import Piv3Error
+
+console = Console(stderr=True)
+out = Console()
+
+EXIT_FAILED_INPUTS = 3
+EXIT_LOCKED = 4
+
+
+def _fail(message: str, code: int = 1) -> None:
+    console.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(code)
+
+
+def _quiet_orchestration(verbose: bool) -> None:
+    """Prefect and Dask log only warnings and errors unless ``--verbose``."""
+    if not verbose:
+        os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+        # Worker heartbeats racing the scheduler at cluster shutdown log benign tracebacks at WARNING.
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+
+
+@contextlib.contextmanager
+def _reported(what: str, verbose: bool) -> Iterator[None]:
+    """Known failures become one line and their exit code; anything else too, without a traceback unless
+    ``--verbose``."""
+    from piv3etl.store.lock import StoreLockedError
+
+    try:
+        yield
+    except typer.Exit:
+        raise
+    except StoreLockedError as exc:
+        _fail(str(exc), EXIT_LOCKED)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    except Exception as exc:
+        if verbose:
+            raise
+        _fail(f"{what} stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")

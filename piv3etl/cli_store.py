@@ -1,0 +1,152 @@
+"""``piv3etl verify | status | sql | migrate | maintain``: commands that read or look after a store."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.table import Table
+
+from piv3etl.cli_common import _fail, _reported, console, out
+from piv3etl.errors import Piv3Error
+
+
+def register_store_commands(app: typer.Typer) -> None:
+    for command in (verify, status, sql, migrate, maintain):
+        app.command()(command)
+
+
+def verify(
+    store: Path = typer.Argument(..., help="Store to check."),
+    quick: bool = typer.Option(False, "--quick", help="Skip content checksums (shape/dtype/schema only)."),
+) -> None:
+    """Check every Delta table (layout, schema, one live row per key) and every row against the arrays it
+    points to (exists, shape, dtype, checksum)."""
+    from piv3etl.store.verify import verify_store
+
+    with console.status("verifying"), _reported("verify", False):
+        report = verify_store(store, checksums=not quick)
+    for warning in report.warnings:
+        console.print(f"[yellow]warning:[/] {warning}")
+    for problem in report.problems:
+        console.print(f"[red]problem:[/] {problem}")
+    checked = ", ".join(f"{v} {k}" for k, v in sorted(report.checked.items()))
+    if report.ok:
+        out.print(f"store OK ({checked})")
+    else:
+        out.print(f"store has {len(report.problems)} problem(s) ({checked})")
+        raise typer.Exit(1)
+
+
+def status(
+    store: Path = typer.Argument(..., help="Store to describe."),
+    input_root: Optional[Path] = typer.Argument(None, exists=True, file_okay=False,
+                                                help="Capture folder: also say what a run would do now."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+) -> None:
+    """What the store holds and, with INPUT_ROOT, what is done, pending and failed (writes nothing)."""
+    from piv3etl.pipeline import store_status
+    from piv3etl.store.manifest import require_store
+
+    try:
+        require_store(store)
+        info = store_status(store, input_root)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    if as_json:
+        out.print_json(json.dumps(info, default=str))
+        return
+    table = Table(title=f"store {info['store']}")
+    table.add_column("what")
+    table.add_column("value", justify="right")
+    for name, n in info["rows"].items():
+        table.add_row(f"{name} rows", str(n))
+    for key in ("files", "new_files", "done", "pending", "failed", "ignored"):
+        if key in info:
+            table.add_row(key, str(info[key]))
+    table.add_row("Delta versions", ", ".join(f"{t} {v}" for t, v in info["table_versions"].items()))
+    if info["interrupted_runs"]:
+        table.add_row("interrupted runs (committed by the next ingest)", ", ".join(info["interrupted_runs"]))
+    out.print(table)
+
+
+def sql(
+    store: Path = typer.Argument(..., help="Store whose manifests to query."),
+    query: str = typer.Argument(..., help="SQL over one view per manifest table (inputs, images, videos, frames, "
+                                          "alignment, depth, poses, registration, runs, ...; SHOW TABLES lists "
+                                          "them) and per statistics summary."),
+    fmt: str = typer.Option("table", "--format", help="table, csv or json."),
+    max_rows: int = typer.Option(1000, "--max-rows", min=1, help="Rows to print at most (table format)."),
+    as_of: Optional[str] = typer.Option(None, "--as-of", metavar="RUN_ID",
+                                        help="Query the manifests as run RUN_ID left them (its recorded Delta "
+                                             "versions)."),
+) -> None:
+    """Run DuckDB SQL over the store's Delta manifest tables (each a view over delta_scan)."""
+    import duckdb
+
+    from piv3etl.store.query import connect
+
+    if fmt not in ("table", "csv", "json"):
+        _fail(f"--format {fmt!r}: use table, csv or json", 2)
+    try:
+        con = connect(store, as_of=as_of)
+        result = con.execute(query)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    except duckdb.Error as exc:
+        _fail(f"query failed: {exc}")
+    columns = [d[0] for d in result.description]
+    rows = result.fetchall()
+    if fmt == "json":
+        out.print_json(json.dumps([dict(zip(columns, r)) for r in rows], default=str))
+    elif fmt == "csv":
+        import csv
+
+        writer = csv.writer(sys.stdout)
+        writer.writerow(columns)
+        writer.writerows(rows)
+    else:
+        table = Table(show_lines=False)
+        for c in columns:
+            table.add_column(c, overflow="fold")
+        for r in rows[:max_rows]:
+            table.add_row(*("" if v is None else str(v) for v in r))
+        out.print(table)
+        if len(rows) > max_rows:
+            console.print(f"({len(rows) - max_rows} more rows; use --max-rows or --format csv)")
+
+
+def migrate(store: Path = typer.Argument(..., help="Store written by an older piv3etl (Parquet part files).")) -> None:
+    """Convert the store's manifests into Delta tables in place (idempotent; rerun it after any interruption)."""
+    from piv3etl.store.migrate import migrate_store
+
+    with console.status("migrating"), _reported("migrate", False):
+        report = migrate_store(store)
+    if report.already:
+        out.print(f"{report.store}: manifests are Delta tables already; nothing to do")
+        return
+    rows = ", ".join(f"{n} {t}" for t, n in report.rows.items() if n)
+    out.print(f"{report.store}: migrated ({rows or 'tables already converted'}); "
+              f"{report.removed_parts} old part file(s) removed")
+
+
+def maintain(
+    store: Path = typer.Argument(..., help="Store to maintain."),
+    vacuum_hours: float = typer.Option(168.0, "--vacuum-hours", min=0,
+                                       help="Keep data files that versions of the last H hours need (time travel "
+                                            "to older versions is given up)."),
+    grace_hours: float = typer.Option(24.0, "--grace-hours", min=0,
+                                      help="Remove unreferenced array groups only when older than this."),
+    wait: float = typer.Option(0.0, "--wait", min=0, help="Seconds to wait for a store another run holds."),
+) -> None:
+    """Checkpoint, compact and vacuum every manifest table; remove orphaned array groups."""
+    from piv3etl.store.maintain import maintain_store
+
+    with console.status("maintaining"), _reported("maintain", False):
+        report = maintain_store(store, vacuum_hours=vacuum_hours, grace_hours=grace_hours, wait_s=wait)
+    out.print(f"compacted {sum(report.files_compacted.values())} file(s), vacuumed "
+              f"{sum(report.files_vacuumed.values())} file(s), removed {len(report.orphan_groups)} orphaned "
+              "array group(s)")

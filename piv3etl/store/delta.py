@@ -1,0 +1,187 @@
+"""One Delta Lake table per manifest table: ``STORE/manifests/<table>/`` with its ``_delta_log/``.
+
+Why Delta: every change is one commit in a transaction log, so any Delta reader (DuckDB ``delta_scan``,
+``deltalake``, polars) sees exactly the live rows of a version, rows that a later run replaces included, and
+each version stays readable for lineage (time travel) until it is vacuumed. Nothing here needs ``rename`` or
+``O_EXCL``, which object storage lacks.
+
+Idempotence: each commit carries a Delta application transaction ``(app_id = piv3etl-<run_id>, version 0)``. A
+commit whose transaction the table already holds is skipped, so a run that is committed again after a crash (or
+a commit retried after a conflict) never adds its rows twice.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+
+import pyarrow as pa
+from deltalake import CommitProperties, DeltaTable, Transaction, WriterProperties, write_deltalake
+from deltalake.exceptions import CommitFailedError, DeltaError, TableNotFoundError
+
+from piv3etl.errors import SchemaError, StoreLayoutError, TableCommitError
+from piv3etl.store.schema import arrow_schema, empty_table, replace_key
+
+log = logging.getLogger(__name__)
+
+# A checkpoint every 10 commits keeps opening a table (log replay) flat however many runs a store has seen.
+TABLE_CONFIGURATION = {"delta.checkpointInterval": "10"}
+# A table with more data files than this is compacted after a commit, so queries do not slow down with the
+# number of runs (each run adds one small file per table it touches).
+COMPACT_AFTER_FILES = 32
+COMMIT_ATTEMPTS = 5
+WRITER = WriterProperties(compression="ZSTD")
+
+
+def txn_id(run_id: str) -> str:
+    return f"piv3etl-{run_id}"
+
+
+def _merge_predicate(key: tuple[str, ...]) -> str:
+    return " AND ".join(f"t.{c} = s.{c}" for c in key)
+
+
+class DeltaTables:
+    """The manifest tables of one store (a local directory; the object-storage backend plugs in here)."""
+
+    def __init__(self, manifests_dir: str | os.PathLike):
+        self.dir = Path(manifests_dir)
+
+    def path(self, table: str) -> Path:
+        return self.dir / table
+
+    def exists(self, table: str) -> bool:
+        return (self.path(table) / "_delta_log").is_dir()
+
+    def open(self, table: str, version: int | None = None) -> DeltaTable | None:
+        """The table (at ``version``), or None when it was never created. Raises ``StoreLayoutError`` naming the
+        table when its folder is not a readable Delta table."""
+        if not self.exists(table):
+            return None
+        try:
+            return DeltaTable(str(self.path(table)), version=version)
+        except TableNotFoundError as exc:
+            raise StoreLayoutError(f"{self.path(table)}: not a Delta table ({exc}); restore it from a backup or "
+                                   "re-ingest into a new store") from exc
+        except DeltaError as exc:
+            if version is not None:
+                raise StoreLayoutError(f"{self.path(table)}: version {version} cannot be read ({exc}); it may "
+                                       "have been vacuumed by `piv3etl maintain`") from exc
+            raise StoreLayoutError(f"{self.path(table)}: unreadable Delta table ({exc})") from exc
+
+    def create(self, table: str) -> None:
+        """Create ``table`` empty with the schema of its newest JSON schema (no-op when it exists)."""
+        if self.exists(table):
+            return
+        try:
+            DeltaTable.create(str(self.path(table)), schema=arrow_schema(table), mode="ignore", name=table,
+                              description=f"piv3etl manifest table {table}", configuration=TABLE_CONFIGURATION)
+        except DeltaError as exc:
+            if not self.exists(table):  # another process creating it at the same moment is fine
+                raise TableCommitError(f"{self.path(table)}: cannot create the Delta table ({exc})") from exc
+
+    def version(self, table: str) -> int | None:
+        dt = self.open(table)
+        return None if dt is None else dt.version()
+
+    def read(self, table: str, columns: list[str] | None = None, version: int | None = None) -> pa.Table:
+        """Live rows of ``table`` (at ``version``), cast to the table's Arrow schema; empty when it does not exist."""
+        schema = arrow_schema(table)
+        dt = self.open(table, version)
+        if dt is None:
+            data = empty_table(table)
+            return data.select(columns) if columns else data
+        dataset = dt.to_pyarrow_dataset()
+        missing = [c for c in (columns or schema.names) if c not in dataset.schema.names]
+        if missing:
+            raise SchemaError(f"{self.path(table)}: columns {missing} missing from the Delta table; it was not "
+                              "written by this piv3etl layout (run `piv3etl verify`)")
+        data = dataset.to_table(columns=columns or schema.names)
+        target = pa.schema([schema.field(n) for n in data.column_names])
+        return data.cast(target)
+
+    def schema_problems(self, table: str) -> list[str]:
+        """Differences between the table's Delta schema and the one piv3etl writes (names, types, order)."""
+        dt = self.open(table)
+        if dt is None:
+            return [f"{self.path(table)}: missing (run any piv3etl job on the store to create it)"]
+        found = pa.schema(dt.schema().to_arrow())
+        expected = arrow_schema(table)
+        problems = []
+        for field in expected:
+            if field.name not in found.names:
+                problems.append(f"{table}: column {field.name!r} missing")
+                continue
+            have = found.field(field.name).type
+            if not _same_type(have, field.type):
+                problems.append(f"{table}: column {field.name!r} is {have}, expected {field.type}")
+        extra = [n for n in found.names if n not in expected.names]
+        if extra:
+            problems.append(f"{table}: columns not in schema {table}: {extra}")
+        return problems
+
+    def commit(self, table: str, data: pa.Table, run_id: str) -> int | None:
+        """Commit ``data`` as run ``run_id``'s change of ``table`` in one Delta transaction: an append, or — for a
+        table with an ``x-replace-key`` — a MERGE that replaces the rows with the same key, so the table's current
+        version holds only live rows. Returns the new version, or None when the run had committed it already.
+        Conflicts with another writer are retried with the same rows."""
+        self.create(table)
+        app_id = txn_id(run_id)
+        key = replace_key(table)
+        for attempt in range(1, COMMIT_ATTEMPTS + 1):
+            dt = self.open(table)
+            if dt.transaction_version(app_id) is not None:
+                return None
+            props = CommitProperties(custom_metadata={"piv3etl.run_id": run_id},
+                                     app_transactions=[Transaction(app_id=app_id, version=0)])
+            try:
+                if key:
+                    (dt.merge(data, predicate=_merge_predicate(key), source_alias="s", target_alias="t",
+                              commit_properties=props, writer_properties=WRITER)
+                     .when_matched_update_all().when_not_matched_insert_all().execute())
+                else:
+                    write_deltalake(dt, data, mode="append", commit_properties=props, writer_properties=WRITER)
+            except CommitFailedError as exc:
+                if attempt == COMMIT_ATTEMPTS:
+                    raise TableCommitError(f"{self.path(table)}: commit of run {run_id} kept conflicting with "
+                                           f"another writer ({exc}); rerun the job") from exc
+                log.warning("%s: commit conflicted (%s); retrying with the same rows", table, exc)
+                time.sleep(0.05 * attempt)
+                continue
+            except DeltaError as exc:
+                raise TableCommitError(f"{self.path(table)}: commit of run {run_id} failed ({exc})") from exc
+            dt.update_incremental()
+            self._compact_if_fragmented(table, dt)
+            return dt.version()
+        return None  # unreachable: the loop returns or raises
+
+    def _compact_if_fragmented(self, table: str, dt: DeltaTable) -> None:
+        if len(dt.file_uris()) > COMPACT_AFTER_FILES:
+            dt.optimize.compact(writer_properties=WRITER)
+
+    def compact(self, table: str) -> dict:
+        dt = self.open(table)
+        return {} if dt is None else dt.optimize.compact(writer_properties=WRITER)
+
+    def checkpoint(self, table: str) -> None:
+        dt = self.open(table)
+        if dt is not None:
+            dt.create_checkpoint()
+
+    def vacuum(self, table: str, retention_hours: float) -> list[str]:
+        dt = self.open(table)
+        if dt is None:
+            return []
+        return dt.vacuum(retention_hours=int(retention_hours), enforce_retention_duration=False, dry_run=False)
+
+
+def _same_type(found: pa.DataType, expected: pa.DataType) -> bool:
+    """Equal up to the list item's field name and string/large-string width (readers differ there)."""
+    if pa.types.is_list(expected) or pa.types.is_large_list(expected):
+        return (pa.types.is_list(found) or pa.types.is_large_list(found)) and _same_type(found.value_type,
+                                                                                        expected.value_type)
+    if pa.types.is_string(expected):
+        return pa.types.is_string(found) or pa.types.is_large_string(found) or pa.types.is_string_view(found)
+    return found.equals(expected)

@@ -1,0 +1,74 @@
+"""The one door to a store for a job that writes it: lock, recovery, staging and the commit.
+
+``with StoreSession(root, run_id) as session:`` takes the single-writer lock, creates the store (arrays root,
+every manifest table) if it is new, and tidies what an interrupted run left: its staged rows are committed
+(their arrays were committed before them) and abandoned staging data is removed. Inside, units stage their rows
+with ``stage``; ``commit`` makes the run's rows visible, one Delta transaction per table. Ingest, statistics and
+registration all go through here (``piv3etl.lifecycle``), so the storage backend is chosen in this one place.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from piv3etl.store.lock import StoreLock
+from piv3etl.store.manifest import Manifests
+from piv3etl.store.zarr_store import ArrayStore
+
+log = logging.getLogger(__name__)
+
+
+class StoreSession:
+    """A job's exclusive, recovered view of one store (see module doc)."""
+
+    def __init__(self, root: str | os.PathLike, run_id: str, *, wait_s: float = 0.0):
+        self.root = Path(root)
+        self.run_id = run_id
+        self._lock = StoreLock(self.root, run_id, wait_s=wait_s)
+        self.recovered: list[str] = []
+
+    def __enter__(self) -> "StoreSession":
+        # The layout checks come before the lock: an old or foreign store is refused without touching it.
+        self.arrays = ArrayStore.open(self.root)
+        self.manifests = Manifests(self.root / "manifests")
+        self._lock.acquire()
+        try:
+            self.manifests.create()
+            self.recovered = self._recover()
+        except BaseException:
+            self._lock.release()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._lock.release()
+
+    def _recover(self) -> list[str]:
+        if any(run != self.run_id for run in self.manifests.pending_runs()):
+            self.arrays.consolidate()  # the interrupted run's arrays are committed; make them visible first
+        recovered = self.manifests.recover(self.run_id)
+        if recovered:
+            log.warning("committed rows left pending by interrupted runs %s", recovered)
+        self.arrays.clean_staging()
+        self.manifests.clean_temporaries()
+        return recovered
+
+    @property
+    def store_root(self) -> str:
+        return str(self.root.resolve())
+
+    def stage(self, unit: str, rows: dict[str, list[dict[str, Any]]], *,
+              supersedes: dict[str, list[str]] | None = None) -> None:
+        """Stage one finished unit's rows (invisible to readers until ``commit``; recovered after a crash)."""
+        self.manifests.stage_unit(self.run_id, unit, rows, supersedes=supersedes)
+
+    def commit(self, run_row: dict[str, Any] | None = None,
+               extra: dict[str, list[dict[str, Any]]] | None = None) -> dict[str, int]:
+        """Make the run's staged rows (plus ``extra``, then ``run_row``) visible. Returns rows per table."""
+        # Arrays first (already committed), their consolidated metadata next, rows last: a crash between any two
+        # steps leaves no row pointing at an array readers cannot see.
+        self.arrays.consolidate()
+        return self.manifests.commit_pending(self.run_id, extra=extra, run_row=run_row)
