@@ -120,13 +120,13 @@ class RssSampler:
 
 
 def ours(files_root: Path, store: Path, workers: int) -> tuple[float, float, list[float]]:
-    from flows.ingest import run_ingest
+    from flows.ingest import ingest_on_dask
     from piv3etl.store.manifest import Manifests
 
     shutil.rmtree(store, ignore_errors=True)
     with RssSampler() as rss:
         t = time.perf_counter()
-        summary = run_ingest(files_root, store, workers=workers)
+        summary = ingest_on_dask(files_root, store, workers=workers)
         wall = time.perf_counter() - t
     assert summary["counts"]["images_written"] == len(list(files_root.rglob("*.dng"))), summary
     run = Manifests(store / "manifests").read("runs").to_pylist()[-1]

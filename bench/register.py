@@ -83,7 +83,7 @@ def patches(case) -> None:
     from datetime import datetime
 
     from piv3etl.register.pairs import PatchPairs
-    from piv3etl.register.run import run_register
+    from piv3etl.register.run import register_in_process
     from tests.known_store import KnownImage, build_store
 
     a, b, _ = case
@@ -91,7 +91,7 @@ def patches(case) -> None:
     try:
         when = datetime(2019, 7, 12, 10)
         build_store(work / "store", [KnownImage("000001", "p20", a, when), KnownImage("000001", "canon", b, when)])
-        run_register(work / "store", RegisterConfig(pairs=(("p20", "canon"),)))
+        register_in_process(work / "store", RegisterConfig(pairs=(("p20", "canon"),)))
         ds = PatchPairs(work / "store", "p20", "canon", patch=256, min_status="weak", exclude_parallax=False)
         t0 = time.perf_counter()
         for i in range(len(ds)):

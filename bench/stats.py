@@ -2,7 +2,7 @@
 
     python bench/stats.py [--photos 4] [--frames 150] [--repeat 3]
 
-- ours: ``run_stats_serial`` (measure units only: no detector, no plots) — chunk-streamed reads, colour and HSV
+- ours: ``stats_in_process`` (measure units only: no detector, no plots) — chunk-streamed reads, colour and HSV
   histograms, depth validity and histograms, staged rows, commit, summary tables;
 - bare: the same numbers with plain zarr + numpy + OpenCV on whole arrays (``arr[...]``, ``np.bincount``,
   float HSV), as a user would write it in a notebook.
@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from piv3etl.config import DetectConfig, StatsConfig  # noqa: E402
 from piv3etl.detect import load_detector, packaged_model  # noqa: E402
-from piv3etl.stats.run import run_stats_serial  # noqa: E402
+from piv3etl.stats.run import stats_in_process  # noqa: E402
 from piv3etl.store.manifest import Manifests  # noqa: E402
 from piv3etl.store.zarr_store import ArrayStore  # noqa: E402
 from tests.known_store import KnownImage, KnownVideo, build_store  # noqa: E402
@@ -109,7 +109,7 @@ def main() -> None:
         for k in range(args.repeat):
             run = work / f"run{k}"
             shutil.copytree(source, run)
-            s, p = timed(lambda: run_stats_serial(run, cfg))
+            s, p = timed(lambda: stats_in_process(run, cfg))
             ours_t.append(s)
             ours_peak = max(ours_peak, p)
             s, p = timed(lambda: bare(source, cfg))

@@ -5,7 +5,7 @@
 
 ``--camera canon`` (default): 1920×1080 H.264 at 29.97 fps; ``--camera p20``: 3840×2160 H.265 at 29.76 fps.
 
-- ours: ``piv3etl.pipeline.run_serial`` on a folder holding only the clip (decode → shard-aligned Zarr frames,
+- ours: ``piv3etl.ingest.run.ingest_in_process`` on a folder holding only the clip (decode → shard-aligned Zarr frames,
   timestamps, timing flags, ego-motion for alignment, manifests), in a subprocess so its peak RSS can be read;
 - (a) bare ffmpeg decode to rawvideo → /dev/null;
 - (b) bare decode piped into a bare Zarr write with the same chunks, shards and codec, no overlap (per codec),
@@ -36,10 +36,10 @@ ENV = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}
 OURS = r"""
 import json, resource, sys, time
 from piv3etl.config import IngestConfig
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 cfg = IngestConfig.from_dict(json.loads(sys.argv[3]))
 t = time.perf_counter()
-summary = run_serial(sys.argv[1], sys.argv[2], cfg)
+summary = ingest_in_process(sys.argv[1], sys.argv[2], cfg)
 print(json.dumps({"seconds": time.perf_counter() - t, "frames": summary["counts"]["frames_written"],
                   "rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
@@ -199,7 +199,7 @@ def main() -> None:
         print(f"  (b) bare decode + bare Zarr write, same chunks/codec, zarr's default array config: "
               f"{b_default:.2f} s ({frames / b_default:.1f} fps)")
         print(f"  (b) the same with write_empty_chunks=True, as ours: {b:.2f} s ({frames / b:.1f} fps)")
-        print(f"  ours (run_serial: decode+store+timestamps+motion+manifests): {sec:.2f} s ({frames / sec:.1f} fps)")
+        print(f"  ours (ingest_in_process: decode+store+timestamps+motion+manifests): {sec:.2f} s ({frames / sec:.1f} fps)")
         print(f"  ours vs (b): {b / sec:.2f}× (goal ≥ 1.0; vs zarr's default config {b_default / sec:.2f}×)")
         print(f"  ours vs (c) PNG export: {png / sec:.2f}× (goal ≥ 3)")
         print(f"  peak RSS: {mine['rss_mib']:.0f} MiB for {frames} frames, {mine_long['rss_mib']:.0f} MiB for "

@@ -7,16 +7,13 @@ but some inputs failed (see the ``failures`` table); 4 the store is locked by an
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import sys
 import threading
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Optional
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -64,6 +61,7 @@ def sample(
 
 def _watch_progress(store: Path, run_id: str, stop: threading.Event) -> None:
     from piv3etl.store.manifest import PENDING
+    from piv3etl.store.session import PLAN_FILE
 
     pending = store / "manifests" / PENDING / run_id
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
@@ -71,15 +69,15 @@ def _watch_progress(store: Path, run_id: str, stop: threading.Event) -> None:
         bar = progress.add_task("discovering inputs", total=None)
         total = None
         while not stop.is_set():
-            plan = pending / ".plan.json"
+            plan = pending / PLAN_FILE
             if total is None and plan.exists():
                 try:
                     info = json.loads(plan.read_text())
                 except ValueError:
                     info = None
                 if info:
-                    total = info["groups"]
-                    progress.update(bar, total=total, description=f"ingesting ({info['inputs']} inputs)")
+                    total = info["units"]
+                    progress.update(bar, total=total, description=f"ingesting ({total} units)")
             if total is not None and pending.exists():
                 done = sum(1 for p in pending.iterdir() if p.is_dir() and not p.name.startswith("."))
                 progress.update(bar, completed=done)
@@ -142,7 +140,7 @@ def ingest(
         config = IngestConfig.from_dict(overrides)
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    from flows.ingest import run_ingest
+    from flows.ingest import ingest_on_dask
 
     run_id = new_run_id()
     stop = threading.Event()
@@ -150,7 +148,7 @@ def ingest(
     watcher.start()
     try:
         with _reported("ingest", verbose):
-            summary = run_ingest(input_root, store, config=config, workers=workers, dask_address=dask_address,
+            summary = ingest_on_dask(input_root, store, config=config, workers=workers, dask_address=dask_address,
                                  run_id=run_id, wait_for_lock_s=wait)
     finally:
         stop.set()
@@ -228,13 +226,13 @@ def stats(
         _fail(f"bad configuration: {exc}", 2)
     with _reported("statistics", verbose):
         if serial:
-            from piv3etl.stats.run import run_stats_serial
+            from piv3etl.stats.run import stats_in_process
 
-            summary = run_stats_serial(store, config, wait_for_lock_s=wait)
+            summary = stats_in_process(store, config, wait_for_lock_s=wait)
         else:
-            from flows.stats import run_stats
+            from flows.stats import stats_on_dask
 
-            summary = run_stats(store, config=config, workers=workers, dask_address=dask_address,
+            summary = stats_on_dask(store, config=config, workers=workers, dask_address=dask_address,
                                 wait_for_lock_s=wait)
     out.print(_counts_table(f"statistics {summary['run_id']}", summary["counts"]))
     if summary["objects_skipped"]:
@@ -287,17 +285,17 @@ def register(
         _fail(f"bad configuration: {exc}", 2)
     with _reported("registration", verbose):
         if serial:
-            from piv3etl.register.run import run_register
+            from piv3etl.register.run import register_in_process
 
             with Progress(TextColumn("registering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                           console=console) as bar:
                 task = bar.add_task("", total=None)
-                summary = run_register(store, cfg, wait_for_lock_s=wait,
+                summary = register_in_process(store, cfg, wait_for_lock_s=wait,
                                        progress=lambda n, total: bar.update(task, completed=n, total=total))
         else:
-            from flows.register import run_register_flow
+            from flows.register import register_on_dask
 
-            summary = run_register_flow(store, config=cfg, workers=workers, dask_address=dask_address,
+            summary = register_on_dask(store, config=cfg, workers=workers, dask_address=dask_address,
                                         wait_for_lock_s=wait)
     counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
     out.print(_counts_table(f"registration {summary['run_id']}", counts))

@@ -48,7 +48,7 @@ def status(
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
     """What the store holds and, with INPUT_ROOT, what is done, pending and failed (writes nothing)."""
-    from piv3etl.pipeline import store_status
+    from piv3etl.ingest.run import store_status
     from piv3etl.store.manifest import require_store
 
     try:

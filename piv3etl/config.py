@@ -187,7 +187,7 @@ CAMERA_ORDER = ("canon", "p20", "zed", "unknown")
 
 @dataclass(frozen=True)
 class AlignConfig:
-    """Start alignment and trimming of the videos of one set (``piv3etl.video_align``)."""
+    """Start alignment and trimming of the videos of one set (``piv3etl.ingest.alignment``)."""
 
     # The first of these cameras present in a set is its reference (offset 0).
     reference_cameras: tuple[str, ...] = CAMERA_ORDER

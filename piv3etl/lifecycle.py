@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any, Callable, Iterable, Iterator, Protocol
+from typing import Any, Callable, Iterator, Protocol
 
 from piv3etl import PIPELINE_VERSION, __version__
 from piv3etl.hashing import stable_json
@@ -45,6 +45,15 @@ class UnitResult:
 
 
 @dataclass
+class Planned:
+    """A job's plan: its phases in order, each a name and its units (units of one phase may run in parallel;
+    a phase starts when the one before has been staged), and the job's own plan ``state`` for ``finish``."""
+
+    phases: list[tuple[str, list[WorkUnit]]]
+    state: Any = None
+
+
+@dataclass
 class Commit:
     """What a job commits after its units: rows of its own (``extra``) and the fields of its ``runs`` row."""
 
@@ -58,22 +67,23 @@ class Job(Protocol):
     kind: str  # runs.kind: ingest | stats | register
     run_id: str
 
-    def plan(self, session: StoreSession) -> list[tuple[str, list[WorkUnit]]]:
-        """The run's phases in order, each a name and its units (units of one phase may run in parallel)."""
+    def plan(self, store_root: str) -> Planned:
+        """Read the store's manifests and decide what is still to do."""
 
     def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:
-        """Do one unit on a worker: read, compute, write arrays, return rows. Must not touch the manifests."""
+        """Do one unit on a worker: read, compute, write arrays, return rows. Never writes the manifests."""
 
     def unit_failed(self, phase: str, unit: WorkUnit, exc: BaseException) -> UnitResult | None:
         """Rows recording a unit that raised (e.g. its worker died), None to skip it; re-raise a bug."""
 
-    def finish(self, results: dict[str, list[UnitResult]]) -> Commit:
+    def finish(self, planned: Planned, results: dict[str, list[UnitResult]]) -> Commit:
         """The rows and the ``runs`` row to commit, from every unit's result."""
 
     def params(self) -> str:
         """The fully resolved configuration as JSON (``runs.params``)."""
 
-    def summary(self, session: StoreSession, commit: Commit, committed: dict[str, int]) -> dict[str, Any]:
+    def summary(self, session: StoreSession, planned: Planned, commit: Commit,
+                committed: dict[str, int]) -> dict[str, Any]:
         """After the commit: derived outputs (e.g. statistics summaries) and the summary returned to the caller."""
 
 
@@ -115,14 +125,15 @@ def run_row(kind: str, run_id: str, started_at: datetime, params: str, commit: C
 
 
 def execute(job: Job, session: StoreSession, executor: Executor,
-            on_phase: Callable[[str, list[WorkUnit]], None] | None = None) -> dict[str, Any]:
+            on_plan: Callable[[Planned], None] | None = None) -> dict[str, Any]:
     """Plan, run every unit through ``executor``, stage each result as it arrives, commit, summarise."""
     started = utcnow()
-    phases = executor.step(f"{job.kind}-plan", job.plan, session)
+    planned = executor.step("plan", job.plan, session.store_root)
+    session.record_plan(sum(len(units) for _, units in planned.phases))
+    if on_plan:
+        on_plan(planned)
     results: dict[str, list[UnitResult]] = {}
-    for phase, units in phases:
-        if on_phase:
-            on_phase(phase, units)
+    for phase, units in planned.phases:
         got = results.setdefault(phase, [])
         for unit, outcome in executor.map(job, phase, units):
             if isinstance(outcome, BaseException):
@@ -132,10 +143,6 @@ def execute(job: Job, session: StoreSession, executor: Executor,
             if any(outcome.rows.values()):
                 session.stage(unit.name, outcome.rows, supersedes=outcome.supersedes)
             got.append(outcome)
-    commit = executor.step(f"{job.kind}-finish", job.finish, results)
+    commit = executor.step("finish", job.finish, planned, results)
     committed = session.commit(run_row(job.kind, job.run_id, started, job.params(), commit), commit.extra)
-    return job.summary(session, commit, committed)
-
-
-def units_of(items: Iterable[tuple[str, Any]]) -> list[WorkUnit]:
-    return [WorkUnit(name, payload) for name, payload in items]
+    return job.summary(session, planned, commit, committed)

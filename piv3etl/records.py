@@ -1,19 +1,13 @@
-"""Records passed between planning, workers and the manifests: units of work, groups, failure rows."""
+"""Records shared by every job: run ids, UTC clock, safe names and ``failures`` rows."""
 
 from __future__ import annotations
 
 import re
 import uuid
-from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
-from pathlib import PurePosixPath
-from typing import Any, Iterable
+from typing import Any
 
-from piv3etl import __version__
-from piv3etl.config import IngestConfig
-from piv3etl.discover import InputFile
 from piv3etl.errors import describe
-from piv3etl.hashing import cache_key
 
 
 def utcnow() -> datetime:
@@ -24,67 +18,8 @@ def new_run_id() -> str:
     return utcnow().strftime("%Y%m%dT%H%M%SZ") + "-" + uuid.uuid4().hex[:8]
 
 
-@dataclass(frozen=True)
-class Unit:
-    """One image to ingest: a raw with its optional JPEG companion, or a JPEG/PNG on its own."""
-
-    primary: InputFile
-    companion: InputFile | None
-    key: str
-    time_txt_time: datetime | None = None
-    # A ZED stereo pair: primary = left, companion = right, with the calibration file found for it (if any).
-    stereo: bool = False
-    calibration: InputFile | None = None
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"primary": self.primary.to_dict(), "companion": self.companion.to_dict() if self.companion else None,
-                "key": self.key, "time_txt_time": self.time_txt_time, "stereo": self.stereo,
-                "calibration": self.calibration.to_dict() if self.calibration else None}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Unit":
-        return cls(primary=InputFile.from_dict(d["primary"]),
-                   companion=InputFile.from_dict(d["companion"]) if d["companion"] else None,
-                   key=d["key"], time_txt_time=d["time_txt_time"], stereo=d.get("stereo", False),
-                   calibration=InputFile.from_dict(d["calibration"]) if d.get("calibration") else None)
-
-
-@dataclass(frozen=True)
-class Group:
-    scene: str
-    camera: str
-    units: tuple[Unit, ...]
-
-    @property
-    def name(self) -> str:
-        return safe_name(f"{self.camera}-{self.scene}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"scene": self.scene, "camera": self.camera, "units": [u.to_dict() for u in self.units]}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Group":
-        return cls(scene=d["scene"], camera=d["camera"], units=tuple(Unit.from_dict(u) for u in d["units"]))
-
-
 def safe_name(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]", "_", text)[:120] or "_"
-
-
-def unit_key(primary: InputFile, companion: InputFile | None, cfg: IngestConfig, *,
-             calibration: InputFile | None = None, stereo: bool = False) -> str:
-    """Content + place: the same bytes under another path are another input (each path gets its own row).
-
-    The stage is the input's role, so a video and a photo never share a key; a stereo pair's key also covers its
-    calibration file and the stereo parameters (which no other unit depends on).
-    """
-    content = f"{primary.path}@{primary.sha256}" + (f":{companion.path}@{companion.sha256}" if companion else "")
-    params = cfg.output_params()
-    if stereo:
-        content += f"|calib:{calibration.path}@{calibration.sha256}" if calibration else "|calib:none"
-        params = {**params, "stereo": asdict(cfg.stereo)}
-    stage = "video" if primary.role in ("video", "zed_video") else "stereo" if stereo else "image"
-    return cache_key(content, params, stage)
 
 
 def failure_row(path: str, sha256: str | None, stage: str, exc: BaseException, key: str | None,
@@ -92,22 +27,3 @@ def failure_row(path: str, sha256: str | None, stage: str, exc: BaseException, k
     error_type, message = describe(exc)
     return {"path": path, "sha256": sha256, "stage": stage, "error_type": error_type, "message": message,
             "cache_key": key, "run_id": run_id, "failed_at": utcnow()}
-
-
-def group_path(kind: str, unit: Unit, group: Group) -> str:
-    """Where a unit's arrays live in data.zarr: ``<kind>/<camera>/<scene>/<stem>-<key10>``."""
-    stem = PurePosixPath(unit.primary.path).stem
-    return f"{kind}/{group.camera}/{safe_name(group.scene)}/{safe_name(stem)}-{unit.key[:10]}"
-
-
-def group_attrs(unit: Unit, group: Group, run_id: str) -> dict[str, Any]:
-    """Provenance stored as the attributes of a unit's array group."""
-    return {"camera": group.camera, "scene": group.scene, "source_path": unit.primary.path,
-            "source_sha256": unit.primary.sha256, "cache_key": unit.key, "run_id": run_id,
-            "piv3etl_version": __version__}
-
-
-def array_rows(infos: Iterable[Any], unit: Unit, run_id: str) -> list[dict[str, Any]]:
-    """``arrays`` manifest rows for the ``ArrayInfo`` records a unit wrote."""
-    return [{**asdict(info), "source_sha256": unit.primary.sha256, "cache_key": unit.key, "run_id": run_id}
-            for info in infos]

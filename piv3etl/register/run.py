@@ -7,7 +7,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections import defaultdict
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -16,7 +16,8 @@ import numpy as np
 from piv3etl import PIPELINE_VERSION
 from piv3etl.config import RegisterConfig
 from piv3etl.hashing import stable_json
-from piv3etl.records import failure_row, new_run_id
+from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
+from piv3etl.records import failure_row, new_run_id, safe_name
 from piv3etl.register.homography import Registration, register_pair
 from piv3etl.stats.run import current_rows
 from piv3etl.store.manifest import Manifests, require_store
@@ -28,7 +29,7 @@ REGISTER_VERSION = "register-1"
 
 
 @dataclass(frozen=True)
-class RegisterJob:
+class RegisterPair:
     scene: str
     index: int
     media: str  # image | video
@@ -48,7 +49,7 @@ def _key(sha: dict[str, str], job: dict[str, Any], cfg: RegisterConfig) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
-def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[RegisterJob], int]:
+def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[RegisterPair], int]:
     """(pending jobs, jobs already done)."""
     manifests = Manifests(Path(require_store(store_root)) / "manifests")
     sha = {r["path"]: r["sha256"] for r in manifests.read("arrays", columns=["path", "sha256"]).to_pylist()}
@@ -76,12 +77,12 @@ def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[Reg
                               "array_from": frames[g][0], "array_to": other[g][0], "frame_from": frames[g][1],
                               "frame_to": other[g][1]})
     done = set(manifests.read("registration", columns=["register_key"]).column("register_key").to_pylist())
-    jobs = [RegisterJob(**s, key=_key(sha, s, cfg)) for s in specs if s["array_from"] in sha and s["array_to"] in sha]
+    jobs = [RegisterPair(**s, key=_key(sha, s, cfg)) for s in specs if s["array_from"] in sha and s["array_to"] in sha]
     pending = [j for j in jobs if j.key not in done]
     return pending, len(jobs) - len(pending)
 
 
-def registration_row(job: RegisterJob, reg: Registration, a: np.ndarray, b: np.ndarray, run_id: str) -> dict:
+def registration_row(job: RegisterPair, reg: Registration, a: np.ndarray, b: np.ndarray, run_id: str) -> dict:
     return {**{k: v for k, v in asdict(job).items() if k != "key"}, "width_from": a.shape[1],
             "height_from": a.shape[0], "width_to": b.shape[1], "height_to": b.shape[0],
             "homography": None if reg.H is None else reg.H.ravel().tolist(), "matches": reg.matches,
@@ -92,7 +93,7 @@ def registration_row(job: RegisterJob, reg: Registration, a: np.ndarray, b: np.n
             "run_id": run_id}
 
 
-def register_job(job: RegisterJob, store: ArrayStore, cfg: RegisterConfig, run_id: str) -> dict[str, list[dict]]:
+def register_pair_rows(job: RegisterPair, store: ArrayStore, cfg: RegisterConfig, run_id: str) -> dict[str, list[dict]]:
     """The rows of one pair: its ``registration`` row, or a ``failures`` row when its arrays cannot be read."""
     try:
         a, b = read_window(store.open_array(job.array_from), job.frame_from), \
@@ -103,36 +104,75 @@ def register_job(job: RegisterJob, store: ArrayStore, cfg: RegisterConfig, run_i
         return {"failures": [failure_row(job.array_from, None, "register", exc, job.key, run_id)]}
 
 
-def stage_result(manifests: Manifests, run_id: str, job: RegisterJob, rows: dict[str, list[dict]],
-                 counts: dict[str, int]) -> None:
-    """Stage one pair's rows (committed with the run, recovered by the next run after a crash); count them."""
-    manifests.stage_unit(run_id, f"register-{job.key[:20]}", rows)
-    for row in rows.get("registration", []):
-        counts[row["status"]] += 1
-    counts["errors"] += len(rows.get("failures", []))
+@dataclass
+class RegisterJob:
+    """Registration as a lifecycle job (``piv3etl.lifecycle``): one unit per scene × camera pair, holding that
+    group's photo and video-frame pairs. Pairs record their own failures; a unit that raises is a bug."""
+
+    store_root: str
+    config: RegisterConfig = field(default_factory=RegisterConfig)
+    run_id: str = field(default_factory=new_run_id)
+    kind: str = "register"
+
+    def plan(self, store_root: str) -> Planned:
+        pairs, done = plan_register(store_root, self.config)
+        groups: dict[tuple[str, str, str], list[RegisterPair]] = defaultdict(list)
+        for pair in pairs:
+            groups[(pair.scene, pair.camera_from, pair.camera_to)].append(pair)
+        units = [WorkUnit(safe_name(f"register-{src}-{dst}-{scene}"), group)
+                 for (scene, src, dst), group in sorted(groups.items())]
+        return Planned(phases=[("register", units)], state=(pairs, done))
+
+    def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:
+        store = ArrayStore(self.store_root)
+        result = UnitResult(counts=defaultdict(int))
+        for pair in unit.payload:
+            for table, got in register_pair_rows(pair, store, self.config, self.run_id).items():
+                result.rows.setdefault(table, []).extend(got)
+        for row in result.rows.get("registration", []):
+            result.counts[row["status"]] += 1
+        result.counts["errors"] += len(result.rows.get("failures", []))
+        result.counts = dict(result.counts)
+        return result
+
+    def unit_failed(self, phase: str, unit: WorkUnit, exc: BaseException) -> UnitResult | None:
+        raise exc
+
+    def params(self) -> str:
+        return stable_json(self.config.params())
+
+    def finish(self, planned: Planned, results: dict[str, list[UnitResult]]) -> Commit:
+        pairs, done = planned.state
+        counts: dict[str, int] = defaultdict(int)
+        for result in results.get("register", []):
+            for key, n in result.counts.items():
+                counts[key] += n
+        counts = {"pairs": len(pairs), "skipped_done": done, **{k: v for k, v in sorted(counts.items()) if v}}
+        return Commit(counts=counts, status="completed_with_failures" if counts.get("errors") else "completed",
+                      run_fields={"store": self.store_root})
+
+    def summary(self, session: StoreSession, planned: Planned, commit: Commit,
+                committed: dict[str, int]) -> dict[str, Any]:
+        return {"run_id": self.run_id, **commit.counts, "committed_rows": committed}
 
 
-def run_register(store_root: str | Path, cfg: RegisterConfig | None = None, *, run_id: str | None = None,
-                 wait_for_lock_s: float = 0.0, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Register every pending pair in this process (holding the store lock); returns counts per status.
-    ``flows.register`` runs the same jobs as one Prefect task per scene × camera pair on Dask."""
-    cfg = cfg or RegisterConfig()
+def register_in_process(store_root: str | Path, cfg: RegisterConfig | None = None, *, run_id: str | None = None,
+                        wait_for_lock_s: float = 0.0,
+                        progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Register every pending pair in this process; returns counts per status (``flows.register`` runs the same
+    job as one Prefect task per scene × camera pair on Dask). ``progress(units_done, units)``."""
     root = require_store(store_root)
-    run_id = run_id or new_run_id()
-    manifests = Manifests(Path(root) / "manifests")
-    store = ArrayStore(root)
-    counts: dict[str, int] = defaultdict(int)
-    with StoreSession(root, run_id, wait_s=wait_for_lock_s):
-        jobs, done = plan_register(root, cfg)
-        for n, job in enumerate(jobs, 1):
-            stage_result(manifests, run_id, job, register_job(job, store, cfg, run_id), counts)
-            if progress:
-                progress(n, len(jobs))
-        committed = manifests.commit_pending(run_id)
-    return register_summary(run_id, jobs, done, counts, committed)
+    job = RegisterJob(str(Path(root).resolve()), cfg or RegisterConfig(), run_id or new_run_id())
+    done: list[WorkUnit] = []
+    total: list[int] = [0]
 
+    def count(planned: Planned) -> None:
+        total[0] = sum(len(units) for _, units in planned.phases)
 
-def register_summary(run_id: str, jobs: list[RegisterJob], done: int, counts: dict[str, int],
-                     committed: dict[str, int]) -> dict[str, Any]:
-    return {"run_id": run_id, "pairs": len(jobs), "skipped_done": done, **{k: v for k, v in counts.items() if v},
-            "committed_rows": committed}
+    def step(unit: WorkUnit) -> None:
+        done.append(unit)
+        if progress:
+            progress(len(done), total[0])
+
+    with StoreSession(root, job.run_id, wait_s=wait_for_lock_s) as session:
+        return execute(job, session, SerialExecutor(step), on_plan=count)

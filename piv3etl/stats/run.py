@@ -13,6 +13,7 @@ import hashlib
 import logging
 import os
 import time
+from collections import defaultdict
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,8 @@ from piv3etl.detect.base import Detector
 from piv3etl.detect.opencv_dnn import ModelFiles, load_detector, resolve_model
 from piv3etl.errors import ModelNotFoundError
 from piv3etl.hashing import sha256_file, stable_json
-from piv3etl.records import failure_row, new_run_id, utcnow
+from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
+from piv3etl.records import failure_row, new_run_id, safe_name, utcnow
 from piv3etl.stats import measure
 from piv3etl.stats.partials import merge
 from piv3etl.store.manifest import Manifests, newest_rows, require_store
@@ -37,7 +39,7 @@ PARTS = ("measure", "detect")
 
 
 @dataclass(frozen=True)
-class StatsJob:
+class StatsUnit:
     part: str
     media: str  # image | video
     scene: str
@@ -58,7 +60,7 @@ class StatsJob:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "StatsJob":
+    def from_dict(cls, d: dict[str, Any]) -> "StatsUnit":
         return cls(**{**d, "depth": tuple(tuple(x) for x in d["depth"])})
 
 
@@ -74,7 +76,7 @@ class StatsPlan:
     run_id: str
     store_root: str
     config: StatsConfig
-    jobs: list[StatsJob]
+    jobs: list[StatsUnit]
     keys: dict[str, set[str]]  # part → keys of every current unit (done or pending): the summaries use these
     skipped_done: int
     model: ModelInfo | None
@@ -127,7 +129,7 @@ def plan_stats(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id
     detect_params = {k: v for k, v in asdict(cfg.detect).items() if k in ("input_size", "score_threshold", "nms_iou",
                                                                          "max_detections", "labels_path")}
     measure_params = cfg.measure_params()
-    candidates: list[StatsJob] = []
+    candidates: list[StatsUnit] = []
     for media, table in (("image", "images"), ("video", "videos")):
         for r in current_rows(manifests, table):
             if r["array"] not in sha:
@@ -137,10 +139,10 @@ def plan_stats(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id
                           array=r["array"], array_sha256=sha[r["array"]],
                           frames_total=r["frame_count"] if media == "video" else 1)
             depth_shas = [sha[p] for _, p in depth]
-            candidates.append(StatsJob(part="measure", depth=depth, **common, stats_key=_key(
+            candidates.append(StatsUnit(part="measure", depth=depth, **common, stats_key=_key(
                 "measure", sha[r["array"]], {"depth": depth_shas, "params": measure_params})))
             if model is not None:
-                candidates.append(StatsJob(part="detect", depth=(), **common, stats_key=_key(
+                candidates.append(StatsUnit(part="detect", depth=(), **common, stats_key=_key(
                     "detect", sha[r["array"]], {"model": model.sha256, "params": detect_params,
                                                 "every": cfg.video_every if media == "video" else 1})))
     done = set(manifests.read("stats_units", columns=["stats_key"]).column("stats_key").to_pylist())
@@ -156,7 +158,7 @@ def cached_detector(cfg: DetectConfig) -> Detector:
     return load_detector(cfg)
 
 
-def _measure_rows(job: StatsJob, store: ArrayStore, cfg: StatsConfig, run_id: str) -> tuple[dict, int]:
+def _measure_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str) -> tuple[dict, int]:
     common = {"stats_key": job.stats_key, "scene": job.scene, "camera": job.camera, "media": job.media}
     arr = store.open_array(job.array)
     if job.media == "video":
@@ -181,7 +183,7 @@ def _measure_rows(job: StatsJob, store: ArrayStore, cfg: StatsConfig, run_id: st
     return {"stats_histograms": hist_rows, "depth_density": density}, analysed
 
 
-def _detect_rows(job: StatsJob, store: ArrayStore, cfg: StatsConfig, run_id: str,
+def _detect_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str,
                  model: ModelInfo) -> tuple[dict, int]:
     detector = cached_detector(cfg.detect)
     arr = store.open_array(job.array)
@@ -196,12 +198,9 @@ def _detect_rows(job: StatsJob, store: ArrayStore, cfg: StatsConfig, run_id: str
     return {"detections": rows}, analysed
 
 
-def run_stats_job(job: StatsJob | dict[str, Any], store_root: str | Path, cfg: StatsConfig, run_id: str,
-                  model: ModelInfo | None = None) -> dict[str, Any]:
-    """Compute one unit and stage its rows (committed by ``finish_stats``). A bad array becomes a failures row."""
-    job = job if isinstance(job, StatsJob) else StatsJob.from_dict(job)
-    store = ArrayStore(store_root)
-    manifests = Manifests(Path(store_root) / "manifests")
+def stats_unit_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str,
+                    model: ModelInfo | None) -> tuple[dict[str, list[dict]], dict[str, Any]]:
+    """Compute one unit: its rows and counts. A bad array becomes a failures row."""
     t0 = time.perf_counter()
     try:
         if job.part == "measure":
@@ -212,9 +211,9 @@ def run_stats_job(job: StatsJob | dict[str, Any], store_root: str | Path, cfg: S
             rows, analysed = _detect_rows(job, store, cfg, run_id, model)
     except (OSError, ValueError, RuntimeError) as exc:  # a damaged chunk, an unreadable model: record, go on
         log.error("statistics of %s (%s) failed: %s: %s", job.array, job.part, type(exc).__name__, exc)
-        manifests.stage_unit(run_id, job.unit_name, {"failures": [
-            failure_row(job.array, job.array_sha256, f"stats_{job.part}", exc, job.stats_key, run_id)]})
-        return {"part": job.part, "failures": 1, "seconds": time.perf_counter() - t0}
+        return {"failures": [failure_row(job.array, job.array_sha256, f"stats_{job.part}", exc, job.stats_key,
+                                         run_id)]}, {"part": job.part, "failures": 1,
+                                                     "seconds": time.perf_counter() - t0}
     params = cfg.measure_params() if job.part == "measure" else asdict(cfg.detect)
     rows["stats_units"] = [{
         "stats_key": job.stats_key, "part": job.part, "scene": job.scene, "camera": job.camera, "media": job.media,
@@ -223,49 +222,83 @@ def run_stats_job(job: StatsJob | dict[str, Any], store_root: str | Path, cfg: S
         "model": model.name if job.part == "detect" and model else None,
         "model_sha256": model.sha256 if job.part == "detect" and model else None,
         "params": stable_json(params), "run_id": run_id, "computed_at": utcnow()}]
-    manifests.stage_unit(run_id, job.unit_name, rows)
-    return {"part": job.part, "failures": 0, "detections": len(rows.get("detections", [])),
-            "seconds": time.perf_counter() - t0}
+    return rows, {"part": job.part, "failures": 0, "detections": len(rows.get("detections", [])),
+                  "seconds": time.perf_counter() - t0}
 
 
-def finish_stats(plan: StatsPlan, results: list[dict[str, Any]]) -> dict[str, Any]:
-    """Commit the run's rows, then rebuild the summary tables and plots from every current partial."""
-    from piv3etl.stats.plots import write_plots
-    from piv3etl.stats.summary import build_summaries, current_density, write_summaries
+@dataclass
+class StatsJob:
+    """The statistics run as a lifecycle job (``piv3etl.lifecycle``): one unit per scene × camera, holding that
+    group's measure and detect units."""
 
-    manifests = Manifests(Path(plan.store_root) / "manifests")
-    committed = manifests.commit_pending(plan.run_id)
-    tables = build_summaries(manifests, plan.keys, plan.config, plan.model_message)
-    out_dir = Path(plan.store_root) / "stats"
-    write_summaries(tables, out_dir)
-    plots = write_plots(tables, current_density(manifests, plan.keys), out_dir / "plots") if plan.config.plots else []
-    counts = {
-        "units_planned": len(plan.jobs), "units_skipped_done": plan.skipped_done,
-        "measure_units": sum(1 for r in results if r["part"] == "measure" and not r["failures"]),
-        "detect_units": sum(1 for r in results if r["part"] == "detect" and not r["failures"]),
-        "detections": sum(r.get("detections", 0) for r in results),
-        "failures": sum(r["failures"] for r in results),
-        "seconds": round(sum(r["seconds"] for r in results), 3),
-    }
-    return {"run_id": plan.run_id, "counts": counts, "committed_rows": committed,
-            "model": plan.model.name if plan.model else None, "objects_skipped": plan.model_message,
-            "tables": {name: t.num_rows for name, t in tables.items()}, "plots": [str(p) for p in plots]}
+    store_root: str
+    config: StatsConfig = field(default_factory=StatsConfig)
+    run_id: str = field(default_factory=new_run_id)
+    kind: str = "stats"
 
-
-def run_stats_serial(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id: str | None = None,
-                     wait_for_lock_s: float = 0.0, progress: Any = None) -> dict[str, Any]:
-    """The whole statistics run in this process (what the flow distributes over Dask)."""
-    cfg = cfg or StatsConfig()
-    root = require_store(store_root)
-    run_id = run_id or new_run_id()
-    with StoreSession(root, run_id, wait_s=wait_for_lock_s):
-        plan = plan_stats(root, cfg, run_id=run_id)
+    def plan(self, store_root: str) -> Planned:
+        plan = plan_stats(store_root, self.config, run_id=self.run_id)
         if plan.model_message:
             log.warning("objects skipped: %s", plan.model_message)
-        results = []
-        for job in plan.jobs:
-            results.append(run_stats_job(job, root, cfg, run_id, plan.model))
-            if progress:
-                progress(job)
-        return finish_stats(plan, results)
+        groups: dict[tuple[str, str], list[StatsUnit]] = defaultdict(list)
+        for unit in plan.jobs:
+            groups[(unit.scene, unit.camera)].append(unit)
+        units = [WorkUnit(safe_name(f"stats-{camera}-{scene}"), (group, plan.model))
+                 for (scene, camera), group in sorted(groups.items())]
+        return Planned(phases=[("stats", units)], state=plan)
 
+    def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:
+        group, model = unit.payload
+        store = ArrayStore(self.store_root)
+        result = UnitResult(counts={"results": []})
+        for job in group:
+            rows, counts = stats_unit_rows(job, store, self.config, self.run_id, model)
+            for table, got in rows.items():
+                result.rows.setdefault(table, []).extend(got)
+            result.counts["results"].append(counts)
+        return result
+
+    def unit_failed(self, phase: str, unit: WorkUnit, exc: BaseException) -> UnitResult | None:
+        raise exc  # units record their own failures; a raise here is a bug
+
+    def params(self) -> str:
+        return stable_json(asdict(self.config))
+
+    def finish(self, planned: Planned, results: dict[str, list[UnitResult]]) -> Commit:
+        plan: StatsPlan = planned.state
+        done = [c for r in results.get("stats", []) for c in r.counts["results"]]
+        counts = {
+            "units_planned": len(plan.jobs), "units_skipped_done": plan.skipped_done,
+            "measure_units": sum(1 for r in done if r["part"] == "measure" and not r["failures"]),
+            "detect_units": sum(1 for r in done if r["part"] == "detect" and not r["failures"]),
+            "detections": sum(r.get("detections", 0) for r in done),
+            "failures": sum(r["failures"] for r in done),
+            "seconds": round(sum(r["seconds"] for r in done), 3),
+        }
+        return Commit(counts=counts, status="completed_with_failures" if counts["failures"] else "completed",
+                      run_fields={"store": plan.store_root})
+
+    def summary(self, session: StoreSession, planned: Planned, commit: Commit,
+                committed: dict[str, int]) -> dict[str, Any]:
+        """Rebuild the summary tables and plots from every current partial (after the commit)."""
+        from piv3etl.stats.plots import write_plots
+        from piv3etl.stats.summary import build_summaries, current_density, write_summaries
+
+        plan: StatsPlan = planned.state
+        tables = build_summaries(session.manifests, plan.keys, plan.config, plan.model_message)
+        out_dir = Path(plan.store_root) / "stats"
+        write_summaries(tables, out_dir)
+        plots = (write_plots(tables, current_density(session.manifests, plan.keys), out_dir / "plots")
+                 if plan.config.plots else [])
+        return {"run_id": plan.run_id, "counts": commit.counts, "committed_rows": committed,
+                "model": plan.model.name if plan.model else None, "objects_skipped": plan.model_message,
+                "tables": {name: t.num_rows for name, t in tables.items()}, "plots": [str(p) for p in plots]}
+
+
+def stats_in_process(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id: str | None = None,
+                     wait_for_lock_s: float = 0.0, progress: Any = None) -> dict[str, Any]:
+    """The whole statistics run in this process (``flows.stats`` spreads it over Dask)."""
+    root = require_store(store_root)
+    job = StatsJob(str(Path(root).resolve()), cfg or StatsConfig(), run_id or new_run_id())
+    with StoreSession(root, job.run_id, wait_s=wait_for_lock_s) as session:
+        return execute(job, session, SerialExecutor(progress))

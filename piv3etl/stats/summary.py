@@ -19,7 +19,8 @@ import pyarrow.parquet as pq
 from piv3etl.config import StatsConfig
 from piv3etl.stats.partials import COLOUR_STATISTICS, bin_edges
 from piv3etl.stats.run import current_rows
-from piv3etl.store.manifest import Manifests, write_parquet_atomic
+from piv3etl.store.durable import write_parquet_atomic
+from piv3etl.store.manifest import Manifests
 from piv3etl.store.schema import SUMMARY_TABLES, empty_table, to_table
 
 MEDIA = ("image", "video")

@@ -9,16 +9,18 @@ registration all go through here (``piv3etl.lifecycle``), so the storage backend
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from pathlib import Path
 from typing import Any
 
 from piv3etl.store.lock import StoreLock
-from piv3etl.store.manifest import Manifests
+from piv3etl.store.manifest import PENDING, Manifests
 from piv3etl.store.zarr_store import ArrayStore
 
 log = logging.getLogger(__name__)
+PLAN_FILE = ".plan.json"
 
 
 class StoreSession:
@@ -59,6 +61,12 @@ class StoreSession:
     @property
     def store_root(self) -> str:
         return str(self.root.resolve())
+
+    def record_plan(self, units: int) -> None:
+        """Say how many units the run planned (``_pending/<run_id>/.plan.json``), for progress displays."""
+        path = self.manifests.dir / PENDING / self.run_id / PLAN_FILE
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"units": units}))
 
     def stage(self, unit: str, rows: dict[str, list[dict[str, Any]]], *,
               supersedes: dict[str, list[str]] | None = None) -> None:

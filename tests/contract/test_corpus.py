@@ -9,9 +9,9 @@ import rawpy
 from piv3etl.config import IngestConfig, RawConfig, StoreConfig
 from piv3etl.decode.image import decode_image
 from piv3etl.decode.raw import decode_raw, develop_params, postprocess_kwargs
-from piv3etl.discover import describe_file
+from piv3etl.ingest.discovery import describe_file
 from piv3etl.errors import NoRawDataError
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
 from piv3etl.store.zarr_store import ArrayStore
@@ -95,7 +95,7 @@ def test_ingest_of_the_raw_corpus_folders(corpus, tmp_path):
     for sub in ("dng", "raw_cr2", "raw_other"):
         shutil.copytree(corpus / sub, root / sub)  # a temp copy; the corpus never enters the repo
     store = tmp_path / "store"
-    summary = run_serial(root, store, IngestConfig())
+    summary = ingest_in_process(root, store, IngestConfig())
     m = Manifests(store / "manifests")
     images = {r["source_path"] for r in m.read("images").to_pylist()}
     assert images == {"dng/Blackmagic.dng", "dng/canon_eos_6d.dng", "dng/colorchart.dng",

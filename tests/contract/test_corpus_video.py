@@ -37,14 +37,14 @@ def test_corpus_videos_through_the_pipeline(corpus, tmp_path):
     import shutil
 
     from piv3etl.config import IngestConfig
-    from piv3etl.pipeline import run_serial
+    from piv3etl.ingest.run import ingest_in_process
     from piv3etl.store.manifest import Manifests
     from piv3etl.store.verify import verify_store
 
     root = tmp_path / "in"
     shutil.copytree(corpus / "video", root / "video")  # a temp copy; the corpus never enters the repo
     store = tmp_path / "store"
-    summary = run_serial(root, store, IngestConfig.from_dict({"video": {"max_side": 160}}))
+    summary = ingest_in_process(root, store, IngestConfig.from_dict({"video": {"max_side": 160}}))
     videos = Manifests(store / "manifests").read("videos").to_pylist()
     assert len(videos) == len(videos_in := sorted((root / "video").iterdir())) == summary["counts"]["videos_written"]
     assert all(v["frame_count"] > 0 and v["decode_error"] is None for v in videos), videos_in

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample import make_sample
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
@@ -22,9 +22,9 @@ TRIALS = int(os.environ.get("PIV3ETL_CRASH_TRIALS", "20"))
 VIDEO_TRIALS = int(os.environ.get("PIV3ETL_CRASH_VIDEO_TRIALS", "5"))
 CHILD = """
 import sys
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 print("start", flush=True)
-run_serial(sys.argv[1], sys.argv[2])
+ingest_in_process(sys.argv[1], sys.argv[2])
 print("done", flush=True)
 """
 
@@ -73,7 +73,7 @@ def test_sigkill_at_random_points_then_verify_and_rerun(tmp_path, video_sets, tr
         if store.exists() and (store / "data.zarr" / "zarr.json").exists():
             report = verify_store(store)
             assert report.ok, (trial, report.problems)
-        run_serial(capture, store)
+        ingest_in_process(capture, store)
         report = verify_store(store)
         assert report.ok, (trial, report.problems)
         assert fingerprint(store) == expected, f"trial {trial} diverged from the uninterrupted run"

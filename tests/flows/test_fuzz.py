@@ -36,7 +36,7 @@ def test_fuzzed_inputs_become_failures_never_crashes_or_partial_outputs(tmp_path
     assert len(made) >= MIN_MUTANTS
 
     store = tmp_path / "store"
-    code = "import sys, json; from piv3etl.pipeline import run_serial; print(json.dumps(run_serial(*sys.argv[1:])['counts']))"
+    code = "import sys, json; from piv3etl.ingest.run import ingest_in_process; print(json.dumps(ingest_in_process(*sys.argv[1:])['counts']))"
     proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "in"), str(store)], capture_output=True,
                           text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -49,14 +49,14 @@ def _store_fingerprint(store):
 
 
 def test_flow_on_local_cluster_matches_truth_and_reports_to_the_server(prefect_api_url, sample_copy, tmp_path):
-    from flows.ingest import run_ingest
+    from flows.ingest import ingest_on_dask
 
     from piv3etl.config import IngestConfig
 
     capture, truth = sample_copy
     store = tmp_path / "store"
     config = IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}})
-    summary = run_ingest(capture, store, workers=2, config=config)
+    summary = ingest_on_dask(capture, store, workers=2, config=config)
     assert summary["counts"]["groups"] == truth["counts"]["images"] + truth["counts"]["videos"]
     assert summary["counts"]["sets_aligned"] == len(truth["videos"])
     assert_store_matches_truth(store, truth, aligned=True)
@@ -76,22 +76,22 @@ def test_flow_on_local_cluster_matches_truth_and_reports_to_the_server(prefect_a
 @pytest.fixture(scope="module")
 def local_fingerprint(prefect_api_url, sample_capture, tmp_path_factory):
     """What a plain local run (1 worker) writes for the sample capture: the reference for the cluster tests."""
-    from flows.ingest import run_ingest
+    from flows.ingest import ingest_on_dask
 
     capture, _ = sample_capture
     store = tmp_path_factory.mktemp("local-reference") / "store"
-    run_ingest(capture, store, workers=1)
+    ingest_on_dask(capture, store, workers=1)
     return _store_fingerprint(store)
 
 
 def test_flow_joins_a_real_dask_scheduler_with_identical_results(local_fingerprint, sample_copy, tmp_path):
-    from flows.ingest import run_ingest
+    from flows.ingest import ingest_on_dask
 
     capture, truth = sample_copy
     remote = tmp_path / "remote"
     (tmp_path / "dask").mkdir()
     with dask_cluster(tmp_path / "dask", n_workers=2) as address:
-        summary = run_ingest(capture, remote, dask_address=address)
+        summary = ingest_on_dask(capture, remote, dask_address=address)
     assert summary["counts"]["images_written"] == truth["counts"]["images"]
     assert _store_fingerprint(remote) == local_fingerprint
     runs = Manifests(remote / "manifests").read("runs").to_pylist()
@@ -142,14 +142,14 @@ def test_a_worker_killed_mid_run_does_not_change_the_result(local_fingerprint, s
 
     from distributed import Client
 
-    from flows.ingest import run_ingest
+    from flows.ingest import ingest_on_dask
 
     capture, truth = sample_copy
     store = tmp_path / "store"
     (tmp_path / "dask").mkdir()
     with dask_cluster(tmp_path / "dask", n_workers=2) as address:
         outcome = {}
-        runner = threading.Thread(target=lambda: outcome.update(run_ingest(capture, store, dask_address=address)))
+        runner = threading.Thread(target=lambda: outcome.update(ingest_on_dask(capture, store, dask_address=address)))
         runner.start()
         with Client(address) as client:
             def busy_worker():

@@ -13,7 +13,7 @@ import pytest
 
 from piv3etl.config import RegisterConfig
 from piv3etl.register.homography import corners_error
-from piv3etl.register.run import run_register
+from piv3etl.register.run import register_in_process
 from piv3etl.store.manifest import Manifests
 from tests.known_store import registration_store
 from tests.services import dask_cluster
@@ -31,16 +31,16 @@ def _rows(root: Path) -> dict[tuple, dict]:
 def test_flow_on_dask_equals_the_serial_run(prefect_api_url, tmp_path):
     from prefect.client.orchestration import get_client
 
-    from flows.register import run_register_flow
+    from flows.register import register_on_dask
 
     root, serial = tmp_path / "store", tmp_path / "serial"
     H_true, _ = registration_store(root)
     shutil.copytree(root, serial)
     (tmp_path / "dask").mkdir()
     with dask_cluster(tmp_path / "dask", n_workers=2) as address:
-        summary = run_register_flow(root, config=PAIRS, dask_address=address)
+        summary = register_on_dask(root, config=PAIRS, dask_address=address)
     assert (summary["pairs"], summary.get("ok", 0), summary.get("failed", 0)) == (4, 2, 2), summary
-    expected = run_register(serial, PAIRS)
+    expected = register_in_process(serial, PAIRS)
     assert {k: v for k, v in summary.items() if k != "run_id"} == {k: v for k, v in expected.items() if k != "run_id"}
     flow_rows, serial_rows = _rows(root), _rows(serial)
     assert flow_rows.keys() == serial_rows.keys() and len(flow_rows) == 4

@@ -19,7 +19,7 @@ import pytest
 
 from piv3etl.config import DetectConfig, StatsConfig
 from piv3etl.report import SECTIONS, write_report
-from piv3etl.stats.run import run_stats_serial
+from piv3etl.stats.run import stats_in_process
 from piv3etl.stats.summary import read_summary
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.schema import SUMMARY_TABLES
@@ -36,11 +36,11 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
 def ingested(sample_capture, tmp_path_factory):
     """The sample capture ingested once (serially); tests copy the store before writing statistics into it."""
     from piv3etl.config import IngestConfig
-    from piv3etl.pipeline import run_serial
+    from piv3etl.ingest.run import ingest_in_process
 
     capture, truth = sample_capture
     store = tmp_path_factory.mktemp("stats-source") / "store"
-    run_serial(capture, store, IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    ingest_in_process(capture, store, IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
     return store, truth
 
 
@@ -57,7 +57,7 @@ def _tables(root):
 
 
 def test_flow_on_dask_equals_a_serial_run_and_matches_the_capture(prefect_api_url, store, tmp_path):
-    from flows.stats import run_stats
+    from flows.stats import stats_on_dask
 
     root, truth = store
     serial_root = tmp_path / "serial"
@@ -65,9 +65,9 @@ def test_flow_on_dask_equals_a_serial_run_and_matches_the_capture(prefect_api_ur
     cfg = StatsConfig(plots=False)
     (tmp_path / "dask").mkdir()
     with dask_cluster(tmp_path / "dask", n_workers=2) as address:
-        summary = run_stats(root, config=cfg, dask_address=address)
+        summary = stats_on_dask(root, config=cfg, dask_address=address)
     assert summary["counts"]["failures"] == 0 and summary["counts"]["measure_units"] > 0
-    run_stats_serial(serial_root, cfg)
+    stats_in_process(serial_root, cfg)
     assert _tables(root) == _tables(serial_root)
 
     manifests = Manifests(root / "manifests")
@@ -99,7 +99,7 @@ def test_flow_on_dask_equals_a_serial_run_and_matches_the_capture(prefect_api_ur
               if r["media"] == "image" and r["statistic"] == "red")
     assert red == pixels
 
-    again = run_stats(root, config=cfg)  # local cluster this time: nothing left to do
+    again = stats_on_dask(root, config=cfg)  # local cluster this time: nothing left to do
     assert again["counts"]["units_planned"] == 0
 
 
@@ -147,7 +147,7 @@ class StrictHTML(HTMLParser):
 
 def test_report_is_valid_self_contained_html_with_every_section(store, tmp_path):
     root, _ = store
-    run_stats_serial(root, StatsConfig(detect=DetectConfig(enabled=False)))
+    stats_in_process(root, StatsConfig(detect=DetectConfig(enabled=False)))
     path = write_report(root, tmp_path / "report.html")
     text = path.read_text()
     assert text.startswith("<!DOCTYPE html>")
@@ -184,7 +184,7 @@ def test_report_renders_in_headless_chromium(store, tmp_path):
             pytest.fail("Chromium is missing in CI: .ci/run installs Debian's chromium package")
         pytest.skip("headless Chromium not installed (apt-get install chromium)")
     root, _ = store
-    run_stats_serial(root, StatsConfig(detect=DetectConfig(enabled=False)))
+    stats_in_process(root, StatsConfig(detect=DetectConfig(enabled=False)))
     page = write_report(root, tmp_path / "report.html")
     flags = [*CHROMIUM_FLAGS, f"--user-data-dir={tmp_path / 'profile'}"]
     dom = subprocess.run([browser, *flags, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120)
@@ -209,10 +209,10 @@ def test_registration_of_sampled_video_frames_is_stable_over_time(store):
     """The rig is rigid, so the homography between two cameras should hardly change over a set's aligned frames
     (it changes a little: the scene is 3D and the plane a homography fits shifts as the rig moves)."""
     from piv3etl.config import RegisterConfig
-    from piv3etl.register.run import run_register
+    from piv3etl.register.run import register_in_process
 
     root, _ = store
-    summary = run_register(root, RegisterConfig(pairs=(("zed", "canon"), ("p20", "canon"))))
+    summary = register_in_process(root, RegisterConfig(pairs=(("zed", "canon"), ("p20", "canon"))))
     assert summary["pairs"] > 0
     rows = [r for r in Manifests(root / "manifests").read("registration").to_pylist() if r["media"] == "video"]
     for pair in (("zed", "canon"), ("p20", "canon")):

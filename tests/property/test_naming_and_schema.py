@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from piv3etl.config import StoreConfig
 from piv3etl.decode.sniff import EXTENSION_FORMATS, sniff
 from piv3etl.decode.timestamps import parse_exif_datetime
-from piv3etl.discover import camera_from_path, pair_index_of, scene_of
+from piv3etl.ingest.discovery import camera_from_path, pair_index_of, scene_of
 from piv3etl.store.schema import arrow_schema, to_table
 from piv3etl.store.zarr_store import chunk_layout
 

@@ -5,7 +5,7 @@ generated video sets with exact offsets: every offset −15…+15 Canon frames f
 import numpy as np
 
 from piv3etl.config import IngestConfig
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample.rig import Rig
 from piv3etl.sample.video import encode_video
 from piv3etl.store.manifest import Manifests
@@ -50,7 +50,7 @@ def test_every_offset_recovered_within_one_frame_end_to_end(tmp_path):
 
     store = tmp_path / "store"
     cfg = IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}})
-    summary = run_serial(tmp_path / "capture", store, cfg)
+    summary = ingest_in_process(tmp_path / "capture", store, cfg)
     assert summary["status"] == "completed_with_warnings" and summary["counts"]["sets_aligned"] == 32
     assert summary["counts"]["videos_not_aligned"] == 1
     rows = Manifests(store / "manifests").read("alignment").to_pylist()

@@ -5,7 +5,7 @@ import json
 from typer.testing import CliRunner
 
 from piv3etl.cli import app
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 
 runner = CliRunner()
 
@@ -23,7 +23,7 @@ def test_bad_config_file_is_a_usage_error(tmp_path):
 def test_sql_and_verify(sample_capture, tmp_path):
     capture, truth = sample_capture
     store = tmp_path / "store"
-    run_serial(capture, store)
+    ingest_in_process(capture, store)
     res = runner.invoke(app, ["sql", str(store), "SELECT count(*) AS n FROM failures", "--format", "json"])
     assert res.exit_code == 0 and json.loads(res.output) == [{"n": truth["counts"]["failures"]}]
     res = runner.invoke(app, ["sql", str(store), "SELECT * FROM nowhere"])
@@ -46,7 +46,7 @@ def test_export_command(sample_capture, tmp_path):
 
     capture, truth = sample_capture
     store = tmp_path / "store"
-    run_serial(capture, store, IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    ingest_in_process(capture, store, IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
     res = runner.invoke(app, ["export", str(store), str(tmp_path / "out"), "--layout", "piv3cams"])
     assert res.exit_code == 0, res.output
     assert "VIDEO_DATA/Frames/set01/canon_frames" in res.output and "IMAGE_DATA/Compressed/Canon" in res.output

@@ -11,7 +11,7 @@ import zarr
 
 from piv3etl.config import IngestConfig, StoreConfig
 from piv3etl.errors import ConfigError
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample.rig import Rig
 from piv3etl.store.codecs import JpegXLCodec
 from piv3etl.store.manifest import Manifests
@@ -79,7 +79,7 @@ def test_codec_choice_applies_to_8_bit_rgb_only():
 def test_ingest_with_jpegxl_is_recorded_and_verified(sample_capture, tmp_path):
     capture, _ = sample_capture
     store = tmp_path / "store"
-    run_serial(capture, store, IngestConfig.from_dict({"store": {"rgb_codec": "jpegxl"}}))
+    ingest_in_process(capture, store, IngestConfig.from_dict({"store": {"rgb_codec": "jpegxl"}}))
     arrays = {r["kind"]: r for r in Manifests(store / "manifests").read("arrays").to_pylist()}
     assert arrays["frames"]["lossy"] and arrays["frames"]["checksum_of"] == "stored_files"
     assert json.loads(arrays["frames"]["codec"])[0]["name"] == "piv3etl.jpegxl"

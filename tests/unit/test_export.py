@@ -11,7 +11,7 @@ import zarr
 from piv3etl.config import IngestConfig
 from piv3etl.errors import StoreError
 from piv3etl.export.piv3cams import export_piv3cams, grid_choice
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.query import connect
 from piv3etl.store.verify import verify_store
@@ -25,7 +25,7 @@ def aligned_store(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("export")
     truth = make_sample(root / "capture", scenes=2, seed=3, video_sets=2)
-    run_serial(root / "capture", root / "store", IngestConfig.from_dict({"align": NO_LIMITS}))
+    ingest_in_process(root / "capture", root / "store", IngestConfig.from_dict({"align": NO_LIMITS}))
     return root, truth
 
 
@@ -91,7 +91,7 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
     before = Manifests(store / "manifests").read("frames").to_pylist()
     first = truth["videos"][0]["set"]
     cfg = IngestConfig.from_dict({"align": {**NO_LIMITS, "offsets": {first: {"p20": 0.1}}}})
-    summary = run_serial(root / "capture", store, cfg)
+    summary = ingest_in_process(root / "capture", store, cfg)
     assert summary["counts"]["videos_written"] == 0 and summary["counts"]["sets_aligned"] == 1
     m = Manifests(store / "manifests")
     after = m.read("frames").to_pylist()
@@ -107,7 +107,7 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
         sorted(before, key=lambda f: (f["cache_key"], f["frame_index"])),
         sorted(after, key=lambda f: (f["cache_key"], f["frame_index"]))) if f["aligned_index"] != g["aligned_index"]}
     assert changed and {scene for scene, _ in changed} == {first}
-    assert run_serial(root / "capture", store, cfg)["counts"]["sets_aligned"] == 0, "nothing left to do"
+    assert ingest_in_process(root / "capture", store, cfg)["counts"]["sets_aligned"] == 0, "nothing left to do"
     report = export_piv3cams(store, out)
     assert set(report.written) == {f"VIDEO_DATA/Frames/{first}/{folder}" for folder in (
         "canon_frames", "p20_frames", "zed_frames/left", "zed_frames/depth", "zed_frames/pose.txt")}

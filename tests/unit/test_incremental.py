@@ -5,7 +5,7 @@ import json
 from typer.testing import CliRunner
 
 from piv3etl.cli import app
-from piv3etl.pipeline import run_serial, store_status
+from piv3etl.ingest.run import ingest_in_process, store_status
 from piv3etl.sample import make_sample
 from piv3etl.store.manifest import Manifests
 
@@ -16,13 +16,13 @@ def test_rerun_of_a_50_input_capture_recomputes_nothing(tmp_path):
     files = sum(1 for p in capture.rglob("*") if p.is_file())
     assert files >= 50
     store = tmp_path / "store"
-    first = run_serial(capture, store)
+    first = ingest_in_process(capture, store)
     assert first["counts"]["images_written"] == truth["counts"]["images"]
     before = store_status(store, capture)
     assert (before["pending"], before["done"]) == (0, truth["counts"]["images"] + truth["counts"]["videos"])
     assert before["failed"] == truth["counts"]["failures"]
     rows = {t: Manifests(store / "manifests").read(t).num_rows for t in ("inputs", "images", "arrays", "failures")}
-    again = run_serial(capture, store)
+    again = ingest_in_process(capture, store)
     c = again["counts"]
     assert (c["units"], c["images_written"], c["arrays_written"], c["failures_new"], c["new_inputs"]) == (0,) * 5
     assert {t: Manifests(store / "manifests").read(t).num_rows for t in rows} == rows
@@ -32,7 +32,7 @@ def test_status_cli_reports_pending_after_new_files(tmp_path):
     capture = tmp_path / "capture"
     make_sample(capture, scenes=2, seed=5)
     store = tmp_path / "store"
-    run_serial(capture, store)
+    ingest_in_process(capture, store)
     extra = capture / "IMAGE_DATA" / "Compressed" / "P20" / "P20_000010.jpg"
     extra.write_bytes((capture / "IMAGE_DATA" / "Compressed" / "P20" / "P20_000001.jpg").read_bytes()[:-1] + b"\xd9")
     result = CliRunner().invoke(app, ["status", str(store), str(capture), "--json"])

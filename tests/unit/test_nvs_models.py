@@ -128,12 +128,12 @@ def test_folder_pairs_split_crop_and_intrinsics(rgbd):
 def test_store_pairs_in_multi_worker_loader(rgbd, tmp_path):
     """The sample's ZED recording through the store, with 2 DataLoader workers (arrays opened per worker)."""
     from piv3etl.nvs.data import store_sequences
-    from piv3etl.pipeline import run_serial
+    from piv3etl.ingest.run import ingest_in_process
     from piv3etl.sample import make_sample
 
     capture = tmp_path / "cap"
     make_sample(capture, scenes=1, seed=2, zed_pairs=0)
-    run_serial(capture, tmp_path / "store")
+    ingest_in_process(capture, tmp_path / "store")
     seqs = store_sequences(tmp_path / "store")
     assert len(seqs) == 1 and seqs[0].length > 100
     ds = RGBDPairs(functools.partial(store_sequences, tmp_path / "store"), size=64, max_gap=2)

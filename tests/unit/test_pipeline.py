@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from piv3etl.config import IngestConfig
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
 from tests.ground_truth import assert_store_matches_truth
@@ -17,7 +17,7 @@ from tests.helpers import tiny_dng
 def ingested_once(sample_capture, tmp_path_factory):
     capture, truth = sample_capture
     store = tmp_path_factory.mktemp("pipeline") / "store"
-    return truth, store, run_serial(capture, store)
+    return truth, store, ingest_in_process(capture, store)
 
 
 @pytest.fixture
@@ -42,7 +42,7 @@ def test_rerun_recomputes_nothing_and_adds_no_rows(ingested):
     capture, truth, store, _ = ingested
     m = Manifests(store / "manifests")
     before = {t: m.read(t).num_rows for t in ("inputs", "images", "arrays", "failures")}
-    again = run_serial(capture, store)
+    again = ingest_in_process(capture, store)
     assert again["counts"]["units"] == 0 and again["counts"]["images_written"] == 0
     assert again["counts"]["skipped_done"] == truth["counts"]["images"] + truth["counts"]["videos"]
     assert again["counts"]["skipped_failed_before"] == 0 and again["counts"]["failures_new"] == 0
@@ -53,9 +53,9 @@ def test_rerun_recomputes_nothing_and_adds_no_rows(ingested):
 def test_new_file_is_the_only_work_and_changed_param_redoes_all(ingested):
     capture, truth, store, _ = ingested
     tiny_dng(capture / "IMAGE_DATA" / "RAW" / "Canon" / "Canon_000050.dng")
-    added = run_serial(capture, store)
+    added = ingest_in_process(capture, store)
     assert added["counts"]["images_written"] == 1 and added["counts"]["new_inputs"] == 1
-    changed = run_serial(capture, store, IngestConfig.from_dict({"raw": {"linear16": True}}))
+    changed = ingest_in_process(capture, store, IngestConfig.from_dict({"raw": {"linear16": True}}))
     assert changed["counts"]["images_written"] == truth["counts"]["images"] + 1
     rows = Manifests(store / "manifests").read("images").to_pylist()
     assert sum(1 for r in rows if r["linear16_array"]) == len(truth["images"])  # the raws (+ the new one)
@@ -69,12 +69,12 @@ def test_corrupt_raw_keeps_its_jpeg_companion(sample_copy, tmp_path):
     data[len(data) // 2 :] = bytes(len(data) - len(data) // 2)  # zeroed image data: LibRaw still reads it
     raw.write_bytes(bytes(data))
     store = tmp_path / "store"
-    run_serial(capture, store)
+    ingest_in_process(capture, store)
     rows = {r["source_path"]: r for r in Manifests(store / "manifests").read("images").to_pylist()}
     assert "IMAGE_DATA/RAW/Canon/Canon_000001.dng" in rows  # damaged content, structurally valid: ingested
     shutil.copy(capture / "IMAGE_DATA" / "Compressed" / "Canon" / "Canon_000002.JPG",
                 capture / "IMAGE_DATA" / "RAW" / "Canon" / "Canon_000002.dng")
-    again = run_serial(capture, store)
+    again = ingest_in_process(capture, store)
     assert again["counts"]["failures_new"] == 1
     failures = Manifests(store / "manifests").read("failures").to_pylist()
     assert any(f["path"].endswith("Canon_000002.dng") and f["error_type"] == "ExtensionMismatchError"
@@ -111,7 +111,8 @@ def test_store_arrays_read_back_with_plain_zarr(ingested):
 
 
 def test_a_failed_group_becomes_failure_rows_that_fit_the_schema(sample_capture):
-    from piv3etl.pipeline import group_failure_rows, plan_run
+    from piv3etl.ingest.plan import plan_run
+    from piv3etl.ingest.run import group_failure_rows
     from piv3etl.store.schema import to_table
 
     capture, _ = sample_capture
@@ -126,7 +127,7 @@ def test_a_failed_group_becomes_failure_rows_that_fit_the_schema(sample_capture)
 
 
 def test_symlinks_out_of_the_input_root_are_not_followed(sample_copy, tmp_path):
-    from piv3etl.discover import discover
+    from piv3etl.ingest.discovery import discover
 
     capture, truth = sample_copy
     outside = tmp_path / "outside"
@@ -145,7 +146,7 @@ def test_unreadable_time_txt_is_a_failed_input_and_images_keep_exif_times(sample
     capture, truth = sample_copy
     (capture / "IMAGE_DATA" / "time.txt").write_text("this is not a time table\n")
     store = tmp_path / "store"
-    run_serial(capture, store)
+    ingest_in_process(capture, store)
     m = Manifests(store / "manifests")
     inputs = {r["path"]: r for r in m.read("inputs").to_pylist()}
     assert inputs["IMAGE_DATA/time.txt"]["status"] == "failed"

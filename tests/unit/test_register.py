@@ -19,7 +19,7 @@ from piv3etl.config import RegisterConfig
 from piv3etl.errors import ConfigError
 from piv3etl.register.homography import corners_error, register_pair
 from piv3etl.register.pairs import PatchPairs, export_pairs
-from piv3etl.register.run import run_register
+from piv3etl.register.run import register_in_process
 from piv3etl.report import render_report
 from piv3etl.sample.views import PHOTOS, other_camera, photo, random_homography
 from piv3etl.store.manifest import Manifests
@@ -58,13 +58,13 @@ def test_unrelated_and_textureless_pairs_fail_with_a_reason():
 def test_store_run_pairs_and_export(tmp_path):
     root = tmp_path / "store"
     H_true, high = registration_store(root)
-    summary = run_register(root, RegisterConfig(pairs=(("zed", "canon"),)))
+    summary = register_in_process(root, RegisterConfig(pairs=(("zed", "canon"),)))
     assert (summary["pairs"], summary.get("ok", 0), summary.get("failed", 0)) == (2, 1, 1)
     rows = {r["scene"]: r for r in Manifests(root / "manifests").read("registration").to_pylist()}
     assert rows["000002"]["status"] == "failed" and rows["000002"]["reason"]  # a mismatched pairing index
     H = np.asarray(rows["000001"]["homography"]).reshape(3, 3)
     assert corners_error(H, H_true, 360, 360).max() < 0.5 and rows["000001"]["scale"] == pytest.approx(2.0, abs=0.01)
-    again = run_register(root, RegisterConfig(pairs=(("zed", "canon"),)))
+    again = register_in_process(root, RegisterConfig(pairs=(("zed", "canon"),)))
     assert again["pairs"] == 0 and again["skipped_done"] == 2
     section = render_report(root).split('<section id="registration">')[1].split("</section>")[0]
     cells = re.findall(r"<td[^>]*>([^<]*)</td>", section)

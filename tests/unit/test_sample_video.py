@@ -6,7 +6,7 @@ import zarr
 
 from piv3etl.decode.video import read_audio
 from piv3etl.derive.align import LOW_CONFIDENCE, align_motion, gcc_phat, motion_signal
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 
 
@@ -14,7 +14,7 @@ def test_sample_video_set(sample_capture, tmp_path):
     capture, truth = sample_capture
     (video_set,) = truth["videos"]
     store = tmp_path / "store"
-    run_serial(capture, store)
+    ingest_in_process(capture, store)
     m = Manifests(store / "manifests")
     videos = {r["camera"]: r for r in m.read("videos").to_pylist()}
     assert {v["scene"] for v in videos.values()} == {video_set["set"]}
@@ -50,7 +50,7 @@ def test_sample_set_is_aligned_by_the_ingest(sample_capture, tmp_path):
     capture, truth = sample_capture
     (video_set,) = truth["videos"]
     store = tmp_path / "store"
-    run_serial(capture, store, IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    ingest_in_process(capture, store, IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
     rows = {r["camera"]: r for r in Manifests(store / "manifests").read("alignment").to_pylist()}
     assert rows["canon"]["method"] == "reference" and rows["canon"]["reference_path"] == video_set["paths"]["canon"]
     p20 = rows["p20"]
@@ -61,7 +61,7 @@ def test_sample_set_is_aligned_by_the_ingest(sample_capture, tmp_path):
 
     # With the dataset's 25–50 s limits, the 8 s sample is flagged too short, kept, and gets no aligned_index.
     limited = tmp_path / "limited"
-    summary = run_serial(capture, limited)
+    summary = ingest_in_process(capture, limited)
     rows = Manifests(limited / "manifests").read("alignment").to_pylist()
     assert {r["status"] for r in rows} == {"too_short"}
     assert summary["counts"]["videos_not_aligned"] == len(video_set["paths"])

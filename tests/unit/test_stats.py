@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from piv3etl.config import DetectConfig, StatsConfig
-from piv3etl.stats.run import plan_stats, run_stats_serial
+from piv3etl.stats.run import plan_stats, stats_in_process
 from piv3etl.stats.summary import read_summary
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.query import connect
@@ -75,7 +75,7 @@ def counts_of(root, camera, media, statistic):
 
 
 def test_colour_time_depth_and_flags_are_exact(known_store, detect_cfg):
-    summary = run_stats_serial(known_store, StatsConfig(detect=detect_cfg, plots=False))
+    summary = stats_in_process(known_store, StatsConfig(detect=detect_cfg, plots=False))
     assert summary["counts"]["failures"] == 0
     assert counts_of(known_store, "canon", "image", "red") == {255: 1800, 0: 600 + 900}
     assert counts_of(known_store, "canon", "image", "green") == {0: 2400, 255: 900}
@@ -115,7 +115,7 @@ def test_colour_time_depth_and_flags_are_exact(known_store, detect_cfg):
 
 
 def test_objects_are_counted_per_scene_class_and_media(known_store, detect_cfg):
-    run_stats_serial(known_store, StatsConfig(detect=detect_cfg, plots=False))
+    stats_in_process(known_store, StatsConfig(detect=detect_cfg, plots=False))
     # Per analysed image: a cat (its duplicate "dog" removed by class-agnostic NMS, the bird below threshold),
     # plus a person where the mean red is ≥ 0.5: canon 000001 (0.75), the yellow ZED image, canon video frame 20.
     per_scene = {(r["media"], r["scene"]): (r["images_analysed"], r["instances"])
@@ -135,28 +135,28 @@ def test_objects_are_counted_per_scene_class_and_media(known_store, detect_cfg):
 
 
 def test_top_k_marks_only_the_most_frequent(known_store, detect_cfg):
-    run_stats_serial(known_store, StatsConfig(detect=detect_cfg, top_k=1, plots=False))
+    stats_in_process(known_store, StatsConfig(detect=detect_cfg, top_k=1, plots=False))
     top = {(r["media"], r["class"]) for r in rows(known_store, "class_counts") if r["top"]}
     assert top == {("image", "cat"), ("video", "cat")}
 
 
 def test_rerun_computes_nothing_and_new_data_only_itself(known_store, detect_cfg):
     cfg = StatsConfig(detect=detect_cfg, plots=False)
-    first = run_stats_serial(known_store, cfg)
+    first = stats_in_process(known_store, cfg)
     assert first["counts"]["units_planned"] == 12  # 6 arrays × (measure, detect)
     units = Manifests(known_store / "manifests").read("stats_units").num_rows
-    again = run_stats_serial(known_store, cfg)
+    again = stats_in_process(known_store, cfg)
     assert again["counts"]["units_planned"] == 0 and again["counts"]["units_skipped_done"] == 12
     assert Manifests(known_store / "manifests").read("stats_units").num_rows == units
     # A new scene arrives: only its units run.
     build_store(known_store, [KnownImage("000004", "canon", solid(10, 10, RED), datetime(2019, 7, 12, 18, 0))],
                 tag="b")
-    third = run_stats_serial(known_store, cfg)
+    third = stats_in_process(known_store, cfg)
     assert third["counts"]["units_planned"] == 2
     hours = {(r["media"], r["hour"]): r["scenes"] for r in rows(known_store, "time_of_day") if r["scenes"]}
     assert hours[("image", 18)] == 1
     # A bin count changes: the colour partials are recomputed, the detections are not.
-    fourth = run_stats_serial(known_store, StatsConfig(detect=detect_cfg, hue_bins=12, plots=False))
+    fourth = stats_in_process(known_store, StatsConfig(detect=detect_cfg, hue_bins=12, plots=False))
     assert (fourth["counts"]["measure_units"], fourth["counts"]["detect_units"]) == (7, 0)
     assert counts_of(known_store, "canon", "image", "hue") == {0: 1800 + 100, 8: 600, 4: 900}
 
@@ -167,11 +167,11 @@ def test_incremental_runs_equal_one_run_over_everything(tmp_path, detect_cfg):
     cfg = StatsConfig(detect=detect_cfg, plots=False)
     split, whole = tmp_path / "split", tmp_path / "whole"
     build_store(split, images[:2], videos[:1])
-    run_stats_serial(split, cfg)
+    stats_in_process(split, cfg)
     build_store(split, images[2:], videos[1:], tag="late")
-    run_stats_serial(split, cfg)
+    stats_in_process(split, cfg)
     build_store(whole, images, videos)
-    run_stats_serial(whole, cfg)
+    stats_in_process(whole, cfg)
     for table in ("time_of_day", "colour", "depth_histogram", "depth_density_scene", "flag_counts",
                   "objects_per_scene", "class_counts", "summary"):
         a = sorted(map(repr, read_summary(split, table).to_pylist()))
@@ -181,12 +181,12 @@ def test_incremental_runs_equal_one_run_over_everything(tmp_path, detect_cfg):
 
 def test_objects_are_skipped_with_a_reason_and_the_rest_still_runs(known_store, tmp_path):
     cfg = StatsConfig(detect=DetectConfig(model_path=str(tmp_path / "missing.onnx")), plots=False)
-    summary = run_stats_serial(known_store, cfg)
+    summary = stats_in_process(known_store, cfg)
     assert "no such file" in summary["objects_skipped"]
     assert summary["counts"]["detect_units"] == 0 and summary["counts"]["measure_units"] == 6
     assert counts_of(known_store, "canon", "image", "red")[255] == 1800
     assert all(r["model"] is None and r["instances_per_scene"] is None for r in rows(known_store, "summary"))
-    off = run_stats_serial(known_store, StatsConfig(detect=DetectConfig(enabled=False), plots=False))
+    off = stats_in_process(known_store, StatsConfig(detect=DetectConfig(enabled=False), plots=False))
     assert "switched off" in off["objects_skipped"]
 
 
@@ -197,7 +197,7 @@ def test_a_damaged_array_is_a_failure_row_and_the_run_goes_on(known_store, detec
     for chunk in shard_dir.rglob("*"):
         if chunk.is_file():
             chunk.write_bytes(b"\x00garbage")
-    summary = run_stats_serial(known_store, StatsConfig(detect=detect_cfg, plots=False))
+    summary = stats_in_process(known_store, StatsConfig(detect=detect_cfg, plots=False))
     assert summary["counts"]["failures"] == 2  # its measure and detect units
     failures = Manifests(known_store / "manifests").read("failures").to_pylist()
     assert {(f["path"], f["stage"]) for f in failures} == {(victim.array, "stats_measure"),
@@ -209,7 +209,7 @@ def test_a_damaged_array_is_a_failure_row_and_the_run_goes_on(known_store, detec
 def test_summary_files_are_parquet_with_their_schema(known_store, detect_cfg):
     from piv3etl.store.schema import SUMMARY_TABLES, arrow_schema
 
-    run_stats_serial(known_store, StatsConfig(detect=detect_cfg))
+    stats_in_process(known_store, StatsConfig(detect=detect_cfg))
     for table in SUMMARY_TABLES:
         stored = pq.read_schema(known_store / "stats" / f"{table}.parquet")
         assert stored.names == arrow_schema(table).names, table

@@ -8,7 +8,7 @@ from datetime import datetime
 import numpy as np
 
 from piv3etl.config import DetectConfig, StatsConfig
-from piv3etl.stats.run import run_stats_serial
+from piv3etl.stats.run import stats_in_process
 from piv3etl.stats.summary import read_summary
 from piv3etl.store.verify import verify_store
 from tests.known_store import KnownImage, KnownVideo, build_store
@@ -49,7 +49,7 @@ def test_peak_memory_is_bounded_by_chunks_not_by_the_store(tmp_path):
     cfg = StatsConfig(video_every=5, plots=False, detect=DetectConfig(enabled=False))
     tracemalloc.start()
     try:
-        run_stats_serial(root, cfg)
+        stats_in_process(root, cfg)
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()

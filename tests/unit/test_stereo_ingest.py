@@ -6,7 +6,7 @@ import shutil
 import cv2
 
 from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample.stereo import make_spec, render_pair
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
@@ -33,7 +33,7 @@ def _capture(root, pairs=2, calib=True, size=(672, 376)):
 
 def test_pairs_get_depth_and_a_rerun_does_nothing(tmp_path):
     _capture(tmp_path / "cap")
-    summary = run_serial(tmp_path / "cap", tmp_path / "store")
+    summary = ingest_in_process(tmp_path / "cap", tmp_path / "store")
     assert summary["status"] == "completed" and summary["counts"]["depth_maps_written"] == 4
     m = Manifests(tmp_path / "store" / "manifests")
     images = m.read("images").to_pylist()
@@ -43,13 +43,13 @@ def test_pairs_get_depth_and_a_rerun_does_nothing(tmp_path):
     assert kinds == sorted(["depth_left", "depth_right", "confidence", "validity_left", "validity_right"] * 2)
     assert {r["calibration_path"] for r in m.read("depth").to_pylist()} == {"IMAGE_DATA/RAW/calib.txt"}
     assert verify_store(tmp_path / "store").ok
-    again = run_serial(tmp_path / "cap", tmp_path / "store")
+    again = ingest_in_process(tmp_path / "cap", tmp_path / "store")
     assert again["counts"]["units"] == 0 and again["counts"]["depth_maps_written"] == 0
 
 
 def test_missing_calibration_keeps_both_images_and_says_what_to_do(tmp_path):
     _capture(tmp_path / "cap", pairs=1, calib=False)
-    summary = run_serial(tmp_path / "cap", tmp_path / "store")
+    summary = ingest_in_process(tmp_path / "cap", tmp_path / "store")
     assert summary["status"] == "completed_with_failures"
     m = Manifests(tmp_path / "store" / "manifests")
     (failure,) = m.read("failures").to_pylist()
@@ -64,14 +64,14 @@ def test_mismatched_images_and_calibration_are_failures(tmp_path):
     right = tmp_path / "cap" / "IMAGE_DATA" / "Compressed" / "ZED" / "color" / "right" / "ZED_right_000002.png"
     image = cv2.imread(str(right))
     cv2.imwrite(str(right), cv2.resize(image, (640, 360)))
-    run_serial(tmp_path / "cap", tmp_path / "store")
+    ingest_in_process(tmp_path / "cap", tmp_path / "store")
     failures = Manifests(tmp_path / "store" / "manifests").read("failures").to_pylist()
     assert [f["stage"] for f in failures] == ["depth"] and "not a stereo pair" in failures[0]["message"]
 
     other = tmp_path / "hd"
     _capture(other, pairs=1, size=(640, 360))  # calib.txt says 640×360 …
     shutil.copy(tmp_path / "cap" / "IMAGE_DATA" / "RAW" / "calib.txt", other / "IMAGE_DATA" / "RAW" / "calib.txt")
-    run_serial(other, tmp_path / "store-hd")  # … replaced by the 672×376 one
+    ingest_in_process(other, tmp_path / "store-hd")  # … replaced by the 672×376 one
     (failure,) = Manifests(tmp_path / "store-hd" / "manifests").read("failures").to_pylist()
     assert "no calibration for 640×360 images" in failure["message"]
 
@@ -84,7 +84,7 @@ def test_zed_export_round_trips_through_ingest(tmp_path):
     from piv3etl.export.piv3cams import export_piv3cams
 
     _capture(tmp_path / "cap")
-    run_serial(tmp_path / "cap", tmp_path / "store")
+    ingest_in_process(tmp_path / "cap", tmp_path / "store")
     report = export_piv3cams(tmp_path / "store", tmp_path / "out")
     zed = tmp_path / "out" / "IMAGE_DATA" / "Compressed" / "ZED"
     assert report.written["IMAGE_DATA/Compressed/ZED/depth/left"] == 2
@@ -99,7 +99,7 @@ def test_zed_export_round_trips_through_ingest(tmp_path):
     original = read_calib_txt(tmp_path / "cap" / "IMAGE_DATA" / "RAW" / "calib.txt")
     assert exported.left == original.left and exported.baseline_mm == original.baseline_mm
     # The exported layout is a capture again: its pairs get the same depth.
-    summary = run_serial(tmp_path / "out", tmp_path / "store2")
+    summary = ingest_in_process(tmp_path / "out", tmp_path / "store2")
     assert summary["counts"]["failures_new"] == 0, "exported depth/confidence PNGs are listed, not ingested"
     roles = {r["path"]: r["role"] for r in Manifests(tmp_path / "store2" / "manifests").read("inputs").to_pylist()}
     assert roles["IMAGE_DATA/Compressed/ZED/depth/left/ZED_depth_left_000001.png"] == "zed_map"
@@ -114,7 +114,7 @@ def test_calibration_table_and_a_broken_conf(tmp_path):
     (tmp_path / "cap" / "IMAGE_DATA" / "RAW" / "ZED").mkdir()
     (tmp_path / "cap" / "IMAGE_DATA" / "RAW" / "ZED" / "SN77.conf").write_text(
         "[LEFT_CAM_HD]\nfx=1\nfy=1\ncx=1\n[RIGHT_CAM_HD]\nfx=1\nfy=1\ncx=1\ncy=1\n[STEREO]\nBaseline=120\n")
-    run_serial(tmp_path / "cap", tmp_path / "store")
+    ingest_in_process(tmp_path / "cap", tmp_path / "store")
     m = Manifests(tmp_path / "store" / "manifests")
     (row,) = m.read("calibration").to_pylist()
     assert (row["path"], row["resolution"], row["width"], row["baseline_mm"]) == (
@@ -122,5 +122,5 @@ def test_calibration_table_and_a_broken_conf(tmp_path):
     assert row["rectified_focal_px"] == 350.0 and row["translation_mm"] == [-120.0, 0.0, 0.0]
     (failure,) = [f for f in m.read("failures").to_pylist() if f["path"].endswith("SN77.conf")]
     assert failure["stage"] == "inspect" and "[LEFT_CAM_HD] has no cy" in failure["message"]
-    again = run_serial(tmp_path / "cap", tmp_path / "store")
+    again = ingest_in_process(tmp_path / "cap", tmp_path / "store")
     assert m.read("calibration").num_rows == 1 and again["counts"]["failures_new"] == 0

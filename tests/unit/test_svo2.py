@@ -7,7 +7,7 @@ import pytest
 from piv3etl.config import IngestConfig
 from piv3etl.decode.svo2 import Svo2Reader, probe_svo2
 from piv3etl.errors import CorruptInputError
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample.stereo import make_spec, render_pair
 from piv3etl.sample.svo2 import write_svo2
 from piv3etl.store.manifest import Manifests
@@ -68,7 +68,7 @@ def test_zed_recordings_in_ingest(tmp_path, pairs):
     folder.mkdir(parents=True)
     write_svo2(folder / "ZED_01.svo2", pairs, size=SIZE)
     (folder / "ZED_02.svo").write_bytes(np.random.default_rng(0).bytes(4096))  # SVO v1: no public signature
-    run_serial(tmp_path / "cap", tmp_path / "store",
+    ingest_in_process(tmp_path / "cap", tmp_path / "store",
                IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
     m = Manifests(tmp_path / "store" / "manifests")
     (video,) = m.read("videos").to_pylist()
@@ -96,7 +96,7 @@ def test_calibrated_recording_gets_per_frame_depth_and_exports_it(tmp_path, pair
     (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
                                                                         (0.0, 0.0, 0.0))))
     cfg = IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}})
-    run_serial(tmp_path / "cap", tmp_path / "store", cfg)
+    ingest_in_process(tmp_path / "cap", tmp_path / "store", cfg)
     m = Manifests(tmp_path / "store" / "manifests")
     (video,) = m.read("videos").to_pylist()
     assert video["decoder_warnings"] == []
@@ -131,7 +131,7 @@ def test_recording_poses_and_pose_txt(tmp_path):
     eye = Intrinsics(170.0, 170.0, SIZE[0] / 2, SIZE[1] / 2)
     (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
                                                                         (0.0, 0.0, 0.0))))
-    run_serial(tmp_path / "cap", tmp_path / "store",
+    ingest_in_process(tmp_path / "cap", tmp_path / "store",
                IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
     poses = sorted(Manifests(tmp_path / "store" / "manifests").read("poses").to_pylist(),
                    key=lambda r: r["frame_index"])
@@ -158,7 +158,7 @@ def test_side_by_side_mp4_from_open_tools_is_a_zed_recording(tmp_path):
         left, right, _ = render_pair(make_spec(k, size=(672, 376), focal_px=350.0))
         frames.append(np.concatenate([left, right], axis=1))
     encode_video(iter(frames), folder / "ZED_01.mp4", size=(1344, 376), fps="30")
-    run_serial(tmp_path / "cap", tmp_path / "store", IngestConfig.from_dict({"align": {"min_clip_s": None,
+    ingest_in_process(tmp_path / "cap", tmp_path / "store", IngestConfig.from_dict({"align": {"min_clip_s": None,
                                                                                       "max_clip_s": None}}))
     m = Manifests(tmp_path / "store" / "manifests")
     (video,) = m.read("videos").to_pylist()
@@ -194,7 +194,7 @@ def test_svo_v1_through_the_zed_sdk_api_when_it_is_installed(tmp_path, pairs, st
     eye = Intrinsics(170.0, 170.0, SIZE[0] / 2, SIZE[1] / 2)
     (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
                                                                         (0.0, 0.0, 0.0))))
-    run_serial(tmp_path / "cap", tmp_path / "store",
+    ingest_in_process(tmp_path / "cap", tmp_path / "store",
                IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
     m = Manifests(tmp_path / "store" / "manifests")
     videos = {v["source_path"].rsplit("/", 1)[1]: v for v in m.read("videos").to_pylist()}

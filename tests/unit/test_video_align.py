@@ -7,7 +7,7 @@ from piv3etl.config import AlignConfig
 from piv3etl.derive.align import MotionTracker, Offset
 from piv3etl.errors import AlignmentError, ConfigError, InputError
 from piv3etl.sample.rig import Rig
-from piv3etl.video_align import Grid, _combine, align_set, alignment_key, common_grid, grid_positions
+from piv3etl.ingest.alignment import Grid, _combine, align_set, alignment_key, common_grid, grid_positions
 
 CANON_FPS, P20_FPS = 30000 / 1001, 29.76
 NO_LIMITS = AlignConfig(min_clip_s=None, max_clip_s=None)

@@ -7,7 +7,7 @@ import zarr
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.video import ffmpeg_exe
-from piv3etl.pipeline import run_serial
+from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
 from tests.helpers_video import distinct_frames, encode
@@ -27,7 +27,7 @@ def make_capture(root):
 def test_videos_are_stored_with_timestamps_and_timing_flags(tmp_path):
     canon, p20 = make_capture(tmp_path / "cap")
     store = tmp_path / "store"
-    summary = run_serial(tmp_path / "cap", store)
+    summary = ingest_in_process(tmp_path / "cap", store)
     assert (summary["counts"]["videos_written"], summary["counts"]["frames_written"]) == (2, 39 + 24)
     m = Manifests(store / "manifests")
     videos = {r["camera"]: r for r in m.read("videos").to_pylist()}
@@ -44,7 +44,7 @@ def test_videos_are_stored_with_timestamps_and_timing_flags(tmp_path):
     expected = np.delete(canon, 12, axis=0)
     assert stored.shape == (39, 72, 128, 3) and np.abs(stored[...].astype(int) - expected.astype(int)).max() <= 2
     assert verify_store(store).ok
-    again = run_serial(tmp_path / "cap", store)
+    again = ingest_in_process(tmp_path / "cap", store)
     assert (again["counts"]["units"], again["counts"]["frames_written"]) == (0, 0)
 
 
@@ -56,7 +56,7 @@ def test_damaged_and_audio_only_videos(tmp_path):
     subprocess.run([ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-f", "lavfi", "-i",
                     "sine=frequency=300:duration=1", "-c:a", "aac", str(cap / "P20_03.mp4")], check=True, timeout=60)
     store = tmp_path / "store"
-    run_serial(cap, store, IngestConfig.from_dict({"video": {"max_side": 48}}))
+    ingest_in_process(cap, store, IngestConfig.from_dict({"video": {"max_side": 48}}))
     m = Manifests(store / "manifests")
     videos = m.read("videos").to_pylist()
     assert len(videos) == 1 and 0 < videos[0]["frame_count"] < 60, "frames before the damage are kept"

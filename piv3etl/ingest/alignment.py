@@ -17,16 +17,23 @@ from __future__ import annotations
 
 import hashlib
 import math
+import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
-from piv3etl.config import AlignConfig
+from piv3etl.config import AlignConfig, IngestConfig
+from piv3etl.decode.video import read_audio
 from piv3etl.derive.align import Offset, align_motion, gcc_phat, signal_from_shifts
 from piv3etl.errors import AlignmentError, InputError
 from piv3etl.hashing import stable_json
-from piv3etl.records import utcnow
+from piv3etl.lifecycle import UnitResult
+from piv3etl.records import safe_name, utcnow
+from piv3etl.store.manifest import Manifests
 
 AUDIO_RATE_HZ = 16000
 FLAG_OFF_GRID = "off_grid"
@@ -226,3 +233,54 @@ def align_set(scene: str, videos: list[dict[str, Any]], frames: dict[str, list[d
             "alignment_key": key, "run_id": run_id, "aligned_at": now,
         })
     return alignment_rows, new_frames
+
+
+def _rows_for(manifests: Manifests, run_id: str, table: str, keys: set[str]) -> tuple[list[dict], dict[str, str]]:
+    """Rows of ``table`` with ``cache_key`` in ``keys``: this run's pending rows, else committed ones.
+    Also returns cache_key → pending unit for the pending rows."""
+    pending = manifests.read_pending(run_id, table)
+    pending = pending.filter(pc.is_in(pending.column("cache_key"), value_set=pa.array(sorted(keys), pa.string())))
+    units = dict(zip(pending.column("cache_key").to_pylist(), pending.column("_unit").to_pylist()))
+    committed = manifests.read(table)
+    missing = sorted(keys - set(units))
+    committed = committed.filter(pc.is_in(committed.column("cache_key"), value_set=pa.array(missing, pa.string())))
+    return pending.drop_columns(["_unit"]).to_pylist() + committed.to_pylist(), units
+
+
+def align_scene(job: dict[str, Any], input_root: str | Path, store_root: str | Path, cfg: IngestConfig,
+                run_id: str) -> UnitResult:
+    """Align the videos of one set (``plan.align_jobs`` entry): its alignment rows and rewritten frames rows.
+
+    Runs after the set's videos were ingested and staged; their frames rows (staged in this run, or committed
+    before) come back with ``aligned_index`` and replace the earlier ones (``supersedes`` the staged units).
+    """
+    started = time.perf_counter()
+    manifests = Manifests(Path(store_root) / "manifests")
+    keys = set(job["video_keys"])
+    videos, _ = _rows_for(manifests, run_id, "videos", keys)
+    frames_rows, frame_units = _rows_for(manifests, run_id, "frames", keys)
+    counts = {"scene": job["scene"], "videos": len(videos), "ok": 0, "not_ok": 0, "seconds": 0.0}
+    if not videos:  # every video of the set failed to decode: the failures table says why
+        return UnitResult(counts=counts)
+    frames: dict[str, list[dict[str, Any]]] = {v["cache_key"]: [] for v in videos}
+    for row in frames_rows:
+        frames[row["cache_key"]].append(row)
+    for rows in frames.values():
+        rows.sort(key=lambda r: r["frame_index"])
+
+    def audio(video: dict[str, Any]) -> np.ndarray:
+        path = Path(input_root) / video["source_path"]
+        if not path.exists():
+            raise InputError(f"{video['source_path']}: source no longer under the input root")
+        return read_audio(path, rate=AUDIO_RATE_HZ)
+
+    rows, new_frames = align_set(job["scene"], videos, frames, cfg.align, job["key"], run_id, audio)
+    supersedes: dict[str, list[str]] = {unit: ["frames"] for unit in sorted(set(frame_units.values()))}
+    counts.update(ok=sum(r["status"] == "ok" for r in rows), not_ok=sum(r["status"] != "ok" for r in rows),
+                  seconds=time.perf_counter() - started)
+    return UnitResult(rows={"alignment": rows, "frames": [f for fs in new_frames.values() for f in fs]},
+                      counts=counts, supersedes=supersedes)
+
+
+def align_unit_name(scene: str) -> str:
+    return f"align-{safe_name(scene)}"

@@ -10,9 +10,10 @@ from typing import Any
 from piv3etl.config import IngestConfig
 from piv3etl.decode.video import VideoReader, output_size
 from piv3etl.derive.align import MotionTracker
-from piv3etl.derive.frame_timing import dropped_before, timing_flags
 from piv3etl.errors import InputError
-from piv3etl.records import Group, Unit, array_rows, failure_row, group_attrs, group_path
+from piv3etl.ingest.rows import frame_rows, video_row
+from piv3etl.ingest.units import Group, Unit, array_rows, group_attrs, group_path
+from piv3etl.records import failure_row
 from piv3etl.store.zarr_store import ArrayStore
 
 FRAME_DIMS = ("t", "y", "x", "c")
@@ -23,18 +24,6 @@ def _expected_frames(info) -> int | None:
     if info.duration_s and info.fps:
         return int(info.duration_s * info.fps) + 1
     return None
-
-
-def frame_rows(common: dict[str, Any], pts: list[float], checksums: list[str],
-               shifts: list[tuple[float, float] | None], fps: float | None, array: str, key: str,
-               run_id: str) -> list[dict[str, Any]]:
-    """The ``frames`` rows of one recording: stamps, timing-fault flags, content checksums and the ego-motion cue.
-    ``aligned_index`` is filled in by the set's alignment (``piv3etl.video_align``), which rewrites these rows."""
-    flags, lost = timing_flags(pts, checksums, fps), dropped_before(pts, fps)
-    return [{**common, "frame_index": i, "pts_s": t, "array": array, "array_index": i, "aligned_index": None,
-             "flags": f, "dropped_before": d, "checksum": c, "motion_x": m[0] if m else None,
-             "motion_y": m[1] if m else None, "cache_key": key, "run_id": run_id}
-            for i, (t, f, d, c, m) in enumerate(zip(pts, flags, lost, checksums, shifts))]
 
 
 def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
@@ -73,16 +62,15 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
         staged.commit()
     if reader.error is not None:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", reader.error, unit.key, run_id))
-    common = {"scene": group.scene, "camera": group.camera, "source_path": p.path}
-    rows["videos"].append({
-        **common, "source_sha256": p.sha256, "codec": info.codec, "width": width, "height": height,
-        "source_width": info.width, "source_height": info.height, "rotation": info.rotation, "fps": info.fps,
-        "duration_s": info.duration_s, "frame_count": len(pts), "has_audio": info.has_audio,
-        "audio_codec": info.audio_codec, "audio_rate": info.audio_rate, "array": array.path,
-        "max_side": cfg.video.max_side, "scale": cfg.video.scale, "decode_error": str(reader.error) if reader.error else None,
-        "decoder_warnings": list(reader.warnings), "recorded_at": info.creation_time,
-        "recorded_at_source": "container" if info.creation_time else None, "cache_key": unit.key, "run_id": run_id,
-    })
-    rows["frames"] = frame_rows(common, pts, checksums, shifts, info.fps, array.path, unit.key, run_id)
+    rows["videos"].append(video_row(
+        unit, group, codec=info.codec, width=width, height=height, source_width=info.width,
+        source_height=info.height, rotation=info.rotation, fps=info.fps, duration_s=info.duration_s,
+        frame_count=len(pts), has_audio=info.has_audio, audio_codec=info.audio_codec, audio_rate=info.audio_rate,
+        array=array.path, max_side=cfg.video.max_side, scale=cfg.video.scale,
+        decode_error=str(reader.error) if reader.error else None, decoder_warnings=list(reader.warnings),
+        recorded_at=info.creation_time, recorded_at_source="container" if info.creation_time else None,
+        run_id=run_id))
+    rows["frames"] = frame_rows(unit, group, pts=pts, checksums=checksums, shifts=shifts, fps=info.fps,
+                                array=array.path, run_id=run_id)
     rows["arrays"] = array_rows([array], unit, run_id)
     return rows

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import zlib
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict
 from datetime import datetime, timedelta
 from pathlib import Path
 from typing import Any
@@ -21,12 +20,18 @@ from piv3etl.decode.svo2 import SideBySideReader, Svo2Reader, svo_v1_error
 from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
 from piv3etl.derive.align import MotionTracker
 from piv3etl.derive.odometry import Odometry
-from piv3etl.derive.stereo import compute_depth, num_disparities_for, rectification, rectify_pair
+from piv3etl.derive.stereo import (
+    compute_depth,
+    num_disparities_for,
+    rectification,
+    rectify_pair,
+)
 from piv3etl.errors import InputError
-from piv3etl.hashing import stable_json
-from piv3etl.records import Group, Unit, array_rows, failure_row, group_attrs, group_path
+from piv3etl.ingest.rows import DepthMap, depth_rows, frame_rows, video_row
+from piv3etl.ingest.units import Group, Unit, array_rows, group_attrs, group_path
+from piv3etl.ingest.video import FRAME_DIMS
+from piv3etl.records import failure_row
 from piv3etl.store.zarr_store import ArrayStore
-from piv3etl.video_ingest import FRAME_DIMS, frame_rows
 
 
 def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
@@ -105,30 +110,26 @@ def ingest_zed_video(unit: Unit, group: Group, input_root: Path, store: ArraySto
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", reader.error, unit.key, run_id))
     pts = [(ns - stamps[0]) / 1e9 for ns in stamps]  # seconds from the first frame, like a container's pts
     recorded = _utc_naive(stamps[0]) if p.role == "zed_video" else None  # side-by-side files stamp from 0
-    common = {"scene": group.scene, "camera": group.camera, "source_path": p.path}
-    rows["videos"].append({
-        **common, "source_sha256": p.sha256, "codec": info.codec, "width": info.width, "height": info.height,
-        "source_width": 2 * info.width, "source_height": info.height, "rotation": 0.0, "fps": info.fps,
-        "duration_s": pts[-1] + 1 / info.fps if info.fps else pts[-1], "frame_count": len(pts),
-        "has_audio": False, "audio_codec": None, "audio_rate": None, "array": arrays[0].path,
-        "max_side": None, "scale": None, "decode_error": str(reader.error) if reader.error else None,
-        "decoder_warnings": warnings, "recorded_at": recorded, "recorded_at_source": (p.format if recorded else None),
-        "cache_key": unit.key, "run_id": run_id,
-    })
-    rows["frames"] = frame_rows(common, pts, checksums, shifts, info.fps, arrays[0].path, unit.key, run_id)
+    rows["videos"].append(video_row(
+        unit, group, codec=info.codec, width=info.width, height=info.height, source_width=2 * info.width,
+        source_height=info.height, rotation=0.0, fps=info.fps,
+        duration_s=pts[-1] + 1 / info.fps if info.fps else pts[-1], frame_count=len(pts), has_audio=False,
+        audio_codec=None, audio_rate=None, array=arrays[0].path, max_side=None, scale=None,
+        decode_error=str(reader.error) if reader.error else None, decoder_warnings=warnings, recorded_at=recorded,
+        recorded_at_source=p.format if recorded else None, run_id=run_id))
+    rows["frames"] = frame_rows(unit, group, pts=pts, checksums=checksums, shifts=shifts, fps=info.fps,
+                                array=arrays[0].path, run_id=run_id)
     rows["arrays"] = array_rows(arrays, unit, run_id)
     if with_depth:
-        common_depth = {"scene": group.scene, "camera": group.camera, "index": None, "source_left": p.path,
-                        "source_right": p.path, "calibration_path": unit.calibration.path,
-                        "calibration_sha256": unit.calibration.sha256, "calibration": stable_json(calib.to_dict()),
-                        "resolution": calib.resolution, "focal_px": rect.focal_px, "baseline_mm": rect.baseline_mm,
-                        "num_disparities": num_disparities_for(rect.focal_px, rect.baseline_mm, cfg.stereo),
-                        "inputs_rectified": False, "stereo_params": stable_json(asdict(cfg.stereo)),
-                        "cache_key": unit.key, "run_id": run_id}
-        rows["depth"] = [
-            {**common_depth, "kind": kind, "array": info.path, "valid_fraction": float(np.mean(valid)),
-             "median_depth_mm": None}
-            for kind, info in (("depth_left", arrays[2]), ("confidence", arrays[3]))]
+        valid_fraction = float(np.mean(valid))
+        rows["depth"] = depth_rows(
+            unit, group, index=None, source_left=p.path, source_right=p.path, calibration=calib,
+            focal_px=rect.focal_px, baseline_mm=rect.baseline_mm,
+            num_disparities=num_disparities_for(rect.focal_px, rect.baseline_mm, cfg.stereo),
+            inputs_rectified=False, stereo=cfg.stereo, run_id=run_id,
+            maps=[DepthMap("depth_left", arrays[2].path, valid_fraction),
+                  DepthMap("confidence", arrays[3].path, valid_fraction)])
+        common = {"scene": group.scene, "camera": group.camera, "source_path": p.path}
         rows["poses"] = [
             {**common, "frame_index": i, "pts_s": t, "pose": pose.ravel().tolist(),
              "tracked": step is not None or i == 0,

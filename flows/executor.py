@@ -1,0 +1,79 @@
+"""The lifecycle's executor on a cluster: each unit of a job is one Prefect task on a Dask worker.
+
+``piv3etl.lifecycle.execute`` drives every job (ingest, statistics, registration) the same way; this module only
+says where units run. Caching is ours (content-hash keys in the manifests), so Prefect's input hashing is off
+(``NO_CACHE``): big inputs are never hashed twice. Tasks retry only on IO errors.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Iterator
+
+from flows._env import configure_prefect_env, dask_worker_config
+
+configure_prefect_env()  # before the first `import prefect`
+
+# ruff: noqa: E402  (the imports below must follow configure_prefect_env)
+import dask
+from prefect import task
+from prefect.cache_policies import NO_CACHE
+from prefect.futures import as_completed
+from prefect_dask import DaskTaskRunner
+
+from flows._server import prefect_api
+from piv3etl.lifecycle import Job, UnitResult, WorkUnit
+
+
+def retry_on_io(task, task_run, state) -> bool:
+    """Retry only what a retry can fix (file system / network hiccups), never a bug or a bad input."""
+    try:
+        state.result()
+    except OSError:
+        return True
+    except Exception:
+        return False
+    return False
+
+
+@task(name="unit", retries=2, retry_delay_seconds=5, cache_policy=NO_CACHE, retry_condition_fn=retry_on_io)
+def unit_task(job: Job, phase: str, unit: WorkUnit) -> UnitResult:
+    return job.run_unit(phase, unit)
+
+
+@task(name="step", retries=2, retry_delay_seconds=2, cache_policy=NO_CACHE, retry_condition_fn=retry_on_io)
+def step_task(fn: Callable[..., Any], *args: Any) -> Any:
+    return fn(*args)
+
+
+class PrefectDaskExecutor:
+    """Steps (plan, finish) run as tasks in the flow's process; units are submitted to the flow's Dask runner
+    and come back as they finish. A unit's task run is named after the unit (``ingest-canon-000001``)."""
+
+    def step(self, name: str, fn: Callable[..., Any], *args: Any) -> Any:
+        return step_task.with_options(name=name)(fn, *args)
+
+    def map(self, job: Job, phase: str, units: list[WorkUnit]) -> Iterator[tuple[WorkUnit, UnitResult | BaseException]]:
+        named = unit_task.with_options(name=f"{job.kind}-{phase}")
+        futures = {named.with_options(task_run_name=unit.name).submit(job, phase, unit): unit for unit in units}
+        for future in as_completed(list(futures)):
+            try:
+                yield futures[future], future.result()
+            except Exception as exc:  # the job decides: rows for a bad unit, or re-raise
+                yield futures[future], exc
+
+
+def task_runner(workers: int = 2, dask_address: str | None = None) -> DaskTaskRunner:
+    """A Dask runner: join ``dask_address`` if given, else a LocalCluster of ``workers`` single-threaded processes."""
+    if dask_address:
+        return DaskTaskRunner(address=dask_address)
+    # The LocalCluster is created later, when the flow starts; its nannies read this process's Dask config then.
+    dask.config.update(dask.config.config, dask_worker_config(), priority="new")
+    return DaskTaskRunner(cluster_kwargs={"n_workers": workers, "threads_per_worker": 1, "processes": True,
+                                          "host": "127.0.0.1", "dashboard_address": None})
+
+
+def run_on_dask(flow_fn, workers: int, dask_address: str | None, /, **params: Any) -> Any:
+    """Call a flow with a Dask task runner (``task_runner``) against the configured Prefect API. Blocking.
+    (Positional-only: a flow may take ``workers``/``dask_address`` parameters of its own.)"""
+    with prefect_api():
+        return flow_fn.with_options(task_runner=task_runner(workers, dask_address))(**params)

@@ -1,0 +1,180 @@
+"""The ingest job: plan a capture → ingest each scene×camera group → align each video set → commit.
+
+``IngestJob`` is the lifecycle's job (``piv3etl.lifecycle``): ``ingest_in_process`` runs it here, one unit after
+another; ``flows.ingest.ingest_on_dask`` runs the same job as Prefect tasks on a Dask cluster.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from piv3etl.config import IngestConfig
+from piv3etl.ingest.alignment import align_scene, align_unit_name
+from piv3etl.ingest.images import ingest_unit
+from piv3etl.ingest.plan import RunPlan, plan_run
+from piv3etl.ingest.units import Group
+from piv3etl.lifecycle import (
+    Commit,
+    Planned,
+    SerialExecutor,
+    UnitResult,
+    WorkUnit,
+    execute,
+)
+from piv3etl.records import failure_row, new_run_id
+from piv3etl.store.manifest import Manifests
+from piv3etl.store.session import StoreSession
+from piv3etl.store.zarr_store import ArrayStore
+
+log = logging.getLogger(__name__)
+GROUPS, ALIGN = "ingest", "align"
+
+
+def group_failure_rows(group: Group, exc: BaseException, run_id: str) -> list[dict[str, Any]]:
+    """Failure rows for every unit of a group whose task failed outright (e.g. its worker process died inside a
+    decoder). No cache key: the next run retries them."""
+    reason = f"{type(exc).__name__}: {exc}".strip()[:500]
+    rows = []
+    for unit in group.units:
+        stage = {"raw": "decode_raw", "video": "decode_video", "zed_video": "decode_video"}.get(unit.primary.role,
+                                                                                             "decode_image")
+        message = (f"{unit.primary.path}: the task ingesting group {group.name} failed ({reason}); nothing of "
+                   "this group was committed and the next run retries it")
+        rows.append({**failure_row(unit.primary.path, unit.primary.sha256, stage, exc, None, run_id),
+                     "message": message})
+    return rows
+
+
+
+def ingest_group(group: Group, input_root: str | Path, store_root: str | Path, cfg: IngestConfig,
+                 run_id: str) -> UnitResult:
+    """Ingest every unit of a group: its arrays are written, its rows returned (to be staged)."""
+    input_root = Path(input_root)
+    store = ArrayStore(store_root)
+    rows: dict[str, list[dict[str, Any]]] = {"images": [], "videos": [], "frames": [], "depth": [], "poses": [],
+                                             "arrays": [], "failures": []}
+    started = time.perf_counter()
+    for unit in group.units:
+        for table, got in ingest_unit(unit, group, input_root, store, cfg, run_id).items():
+            rows[table].extend(got)
+    return UnitResult(rows=rows, counts={
+        "units": len(group.units), "images": len(rows["images"]), "videos": len(rows["videos"]),
+        "depth_maps": sum(r["kind"].startswith("depth") for r in rows["depth"]),
+        "frames": len(rows["frames"]), "failures": len(rows["failures"]), "arrays": len(rows["arrays"]),
+        "seconds": time.perf_counter() - started})
+
+
+@dataclass
+class IngestJob:
+    """Ingest every capture file under ``input_root`` into the store (see module doc)."""
+
+    input_root: str
+    store_root: str
+    config: IngestConfig = field(default_factory=IngestConfig)
+    run_id: str = field(default_factory=new_run_id)
+    workers: int | None = 1
+    dask_address: str | None = None
+    kind: str = "ingest"
+
+    def __post_init__(self) -> None:  # workers may run elsewhere: absolute paths
+        self.input_root, self.store_root = str(Path(self.input_root).resolve()), str(Path(self.store_root).resolve())
+
+    def plan(self, store_root: str) -> Planned:
+        plan = plan_run(self.input_root, store_root, self.config, run_id=self.run_id)
+        return Planned(phases=[(GROUPS, [WorkUnit(f"ingest-{g.name}", g) for g in plan.groups]),
+                               (ALIGN, [WorkUnit(align_unit_name(j["scene"]), j) for j in plan.align_jobs])],
+                       state=plan)
+
+    def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:
+        if phase == GROUPS:
+            return ingest_group(unit.payload, self.input_root, self.store_root, self.config, self.run_id)
+        # After every group: a set's alignment reads the (staged) frames rows of all its videos.
+        return align_scene(unit.payload, self.input_root, self.store_root, self.config, self.run_id)
+
+    def unit_failed(self, phase: str, unit: WorkUnit, exc: BaseException) -> UnitResult | None:
+        if phase == GROUPS:  # a bad group must not stop the run: record it, carry on
+            return UnitResult(rows={"failures": group_failure_rows(unit.payload, exc, self.run_id)},
+                              counts={"failed_group": 1})
+        # The set stays unaligned (its frames are committed); the next run retries it.
+        log.error("alignment of set %s failed: %s: %s", unit.payload["scene"], type(exc).__name__, exc)
+        return None
+
+    def params(self) -> str:
+        return self.config.to_json()
+
+    def finish(self, planned: Planned, results: dict[str, list[UnitResult]]) -> Commit:
+        plan: RunPlan = planned.state
+        group_counts = [r.counts for r in results.get(GROUPS, []) if "failed_group" not in r.counts]
+        align_counts = [r.counts for r in results.get(ALIGN, [])]
+        extra_failures = sum(len(r.rows.get("failures", [])) for r in results.get(GROUPS, [])
+                             if "failed_group" in r.counts)
+        failed_now = sum(c["failures"] for c in group_counts) + len(plan.failure_rows) + extra_failures
+        failed_inputs = sum(1 for f in plan.inputs if f.status == "failed")
+        counts = {
+            "inputs": len(plan.inputs), "new_inputs": len(plan.new_input_rows),
+            "ignored_inputs": sum(1 for f in plan.inputs if f.status == "ignored"),
+            "groups": len(plan.groups), "units": sum(len(g.units) for g in plan.groups),
+            "images_written": sum(c["images"] for c in group_counts),
+            "videos_written": sum(c.get("videos", 0) for c in group_counts),
+            "frames_written": sum(c.get("frames", 0) for c in group_counts),
+            "depth_maps_written": sum(c.get("depth_maps", 0) for c in group_counts),
+            "arrays_written": sum(c["arrays"] for c in group_counts),
+            "sets_aligned": len(align_counts),
+            "videos_not_aligned": sum(c["not_ok"] for c in align_counts),
+            "failures_new": failed_now, "failed_inputs_inspect": failed_inputs,
+            "skipped_done": plan.skipped_done, "skipped_failed_before": plan.skipped_failed,
+            "discover_seconds": round(plan.discover_seconds, 3),
+            "group_seconds": round(sum(c.get("seconds", 0.0) for c in group_counts), 3),
+        }
+        status = "completed_with_failures" if (failed_now or failed_inputs or plan.skipped_failed) else "completed"
+        if status == "completed" and counts["videos_not_aligned"]:
+            status = "completed_with_warnings"
+        return Commit(counts=counts, status=status, run_fields={
+            "input_root": plan.input_root, "store": plan.store_root, "workers": self.workers,
+            "dask_address": self.dask_address}, extra={
+            "inputs": plan.new_input_rows, "calibration": plan.calibration_rows, "failures": plan.failure_rows})
+
+    def summary(self, session: StoreSession, planned: Planned, commit: Commit,
+                committed: dict[str, int]) -> dict[str, Any]:
+        return {"run_id": self.run_id, "status": commit.status, "counts": commit.counts,
+                "committed_rows": committed, "host": socket.gethostname()}
+
+
+def ingest_in_process(input_root: str | Path, store_root: str | Path, cfg: IngestConfig | None = None, *,
+                      run_id: str | None = None, wait_for_lock_s: float = 0.0) -> dict[str, Any]:
+    """The whole ingest in this process, one group after another (``flows.ingest`` spreads it over Dask)."""
+    job = IngestJob(str(input_root), str(store_root), cfg or IngestConfig(), run_id or new_run_id())
+    with StoreSession(store_root, job.run_id, wait_s=wait_for_lock_s) as session:
+        return execute(job, session, SerialExecutor())
+
+
+def store_status(store_root: str | Path, input_root: str | Path | None = None,
+                 cfg: IngestConfig | None = None) -> dict[str, Any]:
+    """What the store holds, and — given an input root — what a run would do now (writes nothing).
+
+    ``pending`` counts units a run would ingest; ``done`` units already in the store; ``failed`` units and files
+    that failed before with the same content and parameters (retried only with ``retry_failed``).
+    """
+    root = Path(store_root)
+    manifests = Manifests(root / "manifests")
+    status: dict[str, Any] = {
+        "store": str(root.resolve()),
+        "rows": {t: manifests.read(t).num_rows for t in ("inputs", "images", "arrays", "failures", "runs")},
+        "interrupted_runs": [r for r in manifests.pending_runs()],
+        "table_versions": manifests.versions(),
+    }
+    if input_root is not None:
+        plan = plan_run(input_root, root, cfg or IngestConfig(), run_id="status-dry-run")
+        pending = [u.primary.path for g in plan.groups for u in g.units]
+        status.update({
+            "input_root": plan.input_root, "files": len(plan.inputs),
+            "new_files": len(plan.new_input_rows), "pending": len(pending), "done": plan.skipped_done,
+            "failed": plan.skipped_failed + sum(1 for f in plan.inputs if f.status == "failed"),
+            "ignored": sum(1 for f in plan.inputs if f.status == "ignored"), "pending_paths": pending[:50],
+        })
+    return status
