@@ -148,6 +148,9 @@ def ingest(
     watcher.start()
     try:
         with _reported("ingest", verbose):
+            from piv3etl.store.manifest import check_manifest_layout
+
+            check_manifest_layout(store)  # before a cluster starts
             summary = ingest_on_dask(input_root, store, config=config, workers=workers, dask_address=dask_address,
                                  run_id=run_id, wait_for_lock_s=wait)
     finally:
@@ -225,6 +228,9 @@ def stats(
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
     with _reported("statistics", verbose):
+        from piv3etl.store.manifest import check_manifest_layout
+
+        check_manifest_layout(store)
         if serial:
             from piv3etl.stats.run import stats_in_process
 
@@ -284,6 +290,9 @@ def register(
     except (ValueError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
     with _reported("registration", verbose):
+        from piv3etl.store.manifest import check_manifest_layout
+
+        check_manifest_layout(store)
         if serial:
             from piv3etl.register.run import register_in_process
 

@@ -87,12 +87,12 @@ def sql(
     """Run DuckDB SQL over the store's Delta manifest tables (each a view over delta_scan)."""
     import duckdb
 
-    from piv3etl.store.query import connect
+    from piv3etl.store.query import connect, tables_in
 
     if fmt not in ("table", "csv", "json"):
         _fail(f"--format {fmt!r}: use table, csv or json", 2)
     try:
-        con = connect(store, as_of=as_of)
+        con = connect(store, as_of=as_of, only=tables_in(query))
         result = con.execute(query)
     except Piv3Error as exc:
         _fail(str(exc))

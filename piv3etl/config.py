@@ -352,6 +352,28 @@ class StatsConfig:
 
 
 @dataclass(frozen=True)
+class NVSVariant:
+    """One NVS model variant: which depth drives the warp and which visibility mask it uses."""
+
+    name: str
+    depth: str  # "pred", "tgt", "src", "mean"
+    visibility: str | None  # None, "sparse", "dense"
+    visibility_from: str | None = None  # "tgt" (z-buffer test of the GT target depth) or "src" (splat coverage)
+
+
+NVS_VARIANTS: dict[str, NVSVariant] = {v.name: v for v in (
+    NVSVariant("baseline", "pred", None),
+    NVSVariant("nd-tgt", "tgt", None),
+    NVSVariant("nd-src", "src", None),
+    NVSVariant("ndnm-tgt", "mean", None),
+    NVSVariant("ndvm-tgt-sparse", "tgt", "sparse", "tgt"),
+    NVSVariant("ndvm-tgt-dense", "tgt", "dense", "tgt"),
+    NVSVariant("ndvm-src-sparse", "src", "sparse", "src"),
+    NVSVariant("ndvm-src-dense", "src", "dense", "src"),
+)}
+
+
+@dataclass(frozen=True)
 class NVSConfig:
     """Novel-view-synthesis training (``piv3etl.nvs``): the model of Chen et al. (2019) and its depth variants."""
 
@@ -381,10 +403,8 @@ class NVSConfig:
     threads: int | None = None
 
     def __post_init__(self) -> None:
-        from piv3etl.nvs.models import VARIANTS  # the registry is the one list of names
-
-        if self.variant not in VARIANTS:
-            raise ConfigError(f"nvs.variant {self.variant!r}: choose one of {', '.join(VARIANTS)}")
+        if self.variant not in NVS_VARIANTS:
+            raise ConfigError(f"nvs.variant {self.variant!r}: choose one of {', '.join(NVS_VARIANTS)}")
         if self.image_size < 16 or self.image_size & (self.image_size - 1):
             raise ConfigError("nvs.image_size must be a power of two ≥ 16")
         if not 0 < self.held_out < 1 or self.batch_size < 1 or self.max_gap < 1:

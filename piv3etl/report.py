@@ -20,9 +20,8 @@ import cv2
 import numpy as np
 
 from piv3etl import __version__
-from piv3etl.stats.run import current_rows
 from piv3etl.stats.summary import read_summary
-from piv3etl.store.manifest import Manifests, require_store
+from piv3etl.store.manifest import Manifests, newest_per_source, require_store
 from piv3etl.store.zarr_store import ArrayStore
 
 SECTIONS = ("run", "outputs", "failures", "flagged", "alignment", "registration", "statistics")
@@ -214,7 +213,7 @@ def render_report(store_root: str | os.PathLike) -> str:
     root = require_store(store_root)
     manifests = Manifests(root / "manifests")
     store = ArrayStore(root)
-    images, videos = current_rows(manifests, "images"), current_rows(manifests, "videos")
+    images, videos = newest_per_source(manifests, "images"), newest_per_source(manifests, "videos")
     body = {
         "run": ("Run summary", _run_section(manifests)),
         "outputs": ("Outputs", _outputs_section(manifests, images, videos)),

@@ -49,3 +49,28 @@ def sample_copy(sample_capture, tmp_path) -> tuple[Path, dict]:
     dst = tmp_path / "capture"
     shutil.copytree(src, dst)
     return dst, truth
+
+
+SMALL_INGEST = {"align": {"min_clip_s": None, "max_clip_s": None}}  # the sample's clips are 8 s
+
+
+@pytest.fixture(scope="session")
+def small_capture(tmp_path_factory) -> Path:
+    """One photo scene, one video set (Canon, P20, ZED) and one ZED pair (seed 3): the smallest capture with every
+    table; bit-for-bit the capture of ``tests/fixtures/layout1``. Read-only for tests."""
+    from piv3etl.sample import make_sample
+
+    out = tmp_path_factory.mktemp("small") / "capture"
+    make_sample(out, scenes=1, seed=3, video_sets=1, zed_pairs=1)
+    return out
+
+
+@pytest.fixture(scope="session")
+def small_store(small_capture, tmp_path_factory) -> Path:
+    """``small_capture`` ingested once in process (read-only: copy it with ``shutil.copytree`` to change it)."""
+    from piv3etl.config import IngestConfig
+    from piv3etl.ingest.run import ingest_in_process
+
+    store = tmp_path_factory.mktemp("small-store") / "store"
+    ingest_in_process(small_capture, store, IngestConfig.from_dict(SMALL_INGEST))
+    return store

@@ -147,24 +147,43 @@ class RGBDPairs(Dataset):
 
 # -- sources -----------------------------------------------------------------------------------------------------
 
-def store_sequences(store_root: str | os.PathLike) -> list[Sequence]:
-    """ZED recordings of a store that have per-frame depth and poses (the left, rectified view)."""
+@dataclass(frozen=True)
+class StoreSequence:
+    """What a store says about one ZED recording with depth and poses: plain data, read from the manifests once
+    (in the main process) and handed to DataLoader workers, which only open its arrays."""
+
+    name: str
+    frames: str  # array paths in data.zarr
+    depth: str
+    length: int
+    frame_shape: tuple[int, int]
+    K: np.ndarray
+    poses: tuple[np.ndarray | None, ...]
+
+
+def store_sequence_specs(store_root: str | os.PathLike,
+                         versions: dict[str, int] | None = None) -> list[StoreSequence]:
+    """ZED recordings of a store that have per-frame depth and poses (the left, rectified view), from the manifest
+    tables at ``versions`` (``{table: Delta version}``; default the current ones). Call it in the main process:
+    the Delta reader cannot run in a forked DataLoader worker."""
     from piv3etl.decode.zed_calib import StereoCalibration
     from piv3etl.derive.stereo import rectification
     from piv3etl.store.manifest import Manifests, require_store
-    from piv3etl.store.zarr_store import ArrayStore, read_window
+    from piv3etl.store.zarr_store import ArrayStore
 
     root = require_store(store_root)
     manifests = Manifests(Path(root) / "manifests")
     store = ArrayStore(root)
-    depth_rows = {r["cache_key"]: r for r in manifests.read("depth").to_pylist()
+    versions = versions or {}
+    depth_rows = {r["cache_key"]: r for r in manifests.read("depth", version=versions.get("depth")).to_pylist()
                   if r["kind"] == "depth_left" and r["index"] is None}
     poses: dict[str, dict[int, np.ndarray | None]] = {}
-    for r in manifests.read("poses").to_pylist():
+    for r in manifests.read("poses", version=versions.get("poses")).to_pylist():
         poses.setdefault(r["cache_key"], {})[r["frame_index"]] = (
             np.asarray(r["pose"], np.float64).reshape(4, 4) if r["tracked"] else None)
     out = []
-    for video in sorted(manifests.read("videos").to_pylist(), key=lambda v: (v["scene"], v["source_path"])):
+    videos = manifests.read("videos", version=versions.get("videos")).to_pylist()
+    for video in sorted(videos, key=lambda v: (v["scene"], v["source_path"])):
         d = depth_rows.get(video["cache_key"])
         if d is None or video["cache_key"] not in poses:
             continue
@@ -175,11 +194,27 @@ def store_sequences(store_root: str | os.PathLike) -> list[Sequence]:
         K[0] *= sx
         K[1] *= sy
         by_frame = poses[video["cache_key"]]
-        out.append(Sequence(
-            name=f"{video['scene']}/{Path(video['source_path']).stem}", length=min(frames.shape[0], depth.shape[0]),
-            frame_shape=tuple(frames.shape[1:3]), K=K, poses=tuple(by_frame.get(i) for i in range(frames.shape[0])),
-            read_rgb=functools.partial(read_window, frames), read_depth_mm=functools.partial(read_window, depth)))
+        out.append(StoreSequence(
+            name=f"{video['scene']}/{Path(video['source_path']).stem}", frames=video["array"], depth=d["array"],
+            length=min(frames.shape[0], depth.shape[0]), frame_shape=tuple(frames.shape[1:3]), K=K,
+            poses=tuple(by_frame.get(i) for i in range(frames.shape[0]))))
     return out
+
+
+def open_store_sequences(store_root: str | os.PathLike, specs: list[StoreSequence]) -> list[Sequence]:
+    """The sequences of ``specs`` with their arrays opened in this process (safe in a DataLoader worker)."""
+    from piv3etl.store.zarr_store import ArrayStore, read_window
+
+    store = ArrayStore(store_root)
+    return [Sequence(name=s.name, length=s.length, frame_shape=s.frame_shape, K=s.K, poses=s.poses,
+                     read_rgb=functools.partial(read_window, store.open_array(s.frames)),
+                     read_depth_mm=functools.partial(read_window, store.open_array(s.depth))) for s in specs]
+
+
+def store_sequences(store_root: str | os.PathLike, versions: dict[str, int] | None = None) -> list[Sequence]:
+    """``store_sequence_specs`` opened here. As an ``RGBDPairs`` factory with DataLoader workers, use
+    ``functools.partial(open_store_sequences, root, store_sequence_specs(root))`` instead (see there)."""
+    return open_store_sequences(store_root, store_sequence_specs(store_root, versions))
 
 
 def _cut(image: np.ndarray, window: tuple[int, int, int, int] | None) -> np.ndarray:

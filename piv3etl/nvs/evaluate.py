@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader
 
 from piv3etl.config import NVSConfig
 from piv3etl.nvs.metrics import l1, psnr, ssim
-from piv3etl.nvs.train import CONFIG, batch_to, build_models, load_checkpoint, make_dataset
+from piv3etl.nvs.train import CONFIG, batch_to, build_models, load_checkpoint, make_dataset, manifest_versions
 
 
 def dataset_name(source: dict[str, Any]) -> str:
@@ -27,13 +27,14 @@ def dataset_name(source: dict[str, Any]) -> str:
 
 
 def load_run(run: str | os.PathLike) -> tuple[NVSConfig, dict[str, Any], torch.nn.Module, int]:
+    """(config, the run's config.json — source and manifest_versions —, generator, steps trained)."""
     run = Path(run)
     meta = json.loads((run / CONFIG).read_text())
     cfg = NVSConfig.from_dict(meta["config"])
     gen, _ = build_models(cfg)
     state = load_checkpoint(run)
     gen.load_state_dict(state["generator"])
-    return cfg, meta["source"], gen.eval(), int(state["step"])
+    return cfg, meta, gen.eval(), int(state["step"])
 
 
 @torch.no_grad()
@@ -50,9 +51,11 @@ def evaluate(runs: list[str | os.PathLike], out_dir: str | os.PathLike, source: 
     out.mkdir(parents=True, exist_ok=True)
     rows, grid_cols, grid_base = [], [], None
     for run in runs:
-        cfg, own_source, gen, steps = load_run(run)
-        data = source or own_source
-        test = make_dataset(data, cfg, "test", random_crop=False)
+        cfg, meta, gen, steps = load_run(run)
+        data = source or meta["source"]
+        # The run's own store is read as it was trained on it; another source as it is now.
+        versions = meta.get("manifest_versions") if source is None else manifest_versions(data)
+        test = make_dataset(data, cfg, "test", random_crop=False, versions=versions)
         l1s, ssims, psnrs, examples = [], [], [], []
         for batch in DataLoader(test, batch_size=batch_size, shuffle=False):
             pred = predict(gen, batch)
@@ -63,7 +66,8 @@ def evaluate(runs: list[str | os.PathLike], out_dir: str | os.PathLike, source: 
                 examples += [(s, p, t) for s, p, t in zip(batch["src"], pred, batch["tgt"])]
         rows.append({"variant": cfg.variant, "dataset": dataset_name(data), "run": str(run), "steps": steps,
                      "pairs": len(test), "l1": float(np.mean(l1s)), "ssim": float(np.mean(ssims)),
-                     "psnr": float(np.mean(psnrs))})
+                     "psnr": float(np.mean(psnrs)),
+                     "manifest_versions": json.dumps(versions, sort_keys=True) if versions else None})
         examples = examples[:grid_examples]
         if grid_base is None:
             grid_base = [(s, t) for s, _, t in examples]

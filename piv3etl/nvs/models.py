@@ -24,35 +24,16 @@ closes V morphologically (3×3) and fills the depth inside it by normalised aver
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from piv3etl.config import NVS_VARIANTS as VARIANTS  # noqa: F401  (re-exported: the registry)
+from piv3etl.config import NVSVariant as Variant  # noqa: F401
 from piv3etl.nvs.warp import forward_splat, inverse_warp
 
 MIN_DEPTH_M, MAX_DEPTH_M = 0.5, 20.0
-
-
-@dataclass(frozen=True)
-class Variant:
-    name: str
-    depth: str  # "pred", "tgt", "src", "mean"
-    visibility: str | None  # None, "sparse", "dense"
-    visibility_from: str | None = None  # "tgt" (z-buffer test of the GT target depth) or "src" (splat coverage)
-
-
-VARIANTS: dict[str, Variant] = {v.name: v for v in (
-    Variant("baseline", "pred", None),
-    Variant("nd-tgt", "tgt", None),
-    Variant("nd-src", "src", None),
-    Variant("ndnm-tgt", "mean", None),
-    Variant("ndvm-tgt-sparse", "tgt", "sparse", "tgt"),
-    Variant("ndvm-tgt-dense", "tgt", "dense", "tgt"),
-    Variant("ndvm-src-sparse", "src", "sparse", "src"),
-    Variant("ndvm-src-dense", "src", "dense", "src"),
-)}
 
 
 def variant(name: str) -> Variant:

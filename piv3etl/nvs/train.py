@@ -24,7 +24,7 @@ from torch.utils.data import DataLoader, Sampler
 
 from piv3etl.config import NVSConfig
 from piv3etl.errors import ConfigError
-from piv3etl.nvs.data import RGBDPairs, folder_sequences, split_frames, store_sequences
+from piv3etl.nvs.data import RGBDPairs, folder_sequences, open_store_sequences, split_frames, store_sequence_specs
 from piv3etl.nvs.losses import PatchDiscriminator, generator_losses, load_vgg, lsgan_d_loss
 from piv3etl.nvs.models import NVSGenerator
 
@@ -32,10 +32,23 @@ log = logging.getLogger(__name__)
 CHECKPOINT, METRICS, CONFIG = "checkpoint.pt", "metrics.parquet", "config.json"
 
 
-def make_dataset(source: dict[str, Any], cfg: NVSConfig, part: str, *, random_crop: bool) -> RGBDPairs:
-    """Pairs of the ``part`` ("train", "test" or "all") of ``source``'s sequences."""
+def manifest_versions(source: dict[str, Any]) -> dict[str, int] | None:
+    """The Delta versions of a store source's manifest tables now (what a run reads); None for RGB-D folders."""
+    if "store" not in source:
+        return None
+    from piv3etl.store.manifest import Manifests, require_store
+
+    return Manifests(require_store(source["store"]) / "manifests").versions()
+
+
+def make_dataset(source: dict[str, Any], cfg: NVSConfig, part: str, *, random_crop: bool,
+                 versions: dict[str, int] | None = None) -> RGBDPairs:
+    """Pairs of the ``part`` ("train", "test" or "all") of ``source``'s sequences; a store is read at the
+    manifest ``versions`` given (its lineage), else at its current ones."""
     if "store" in source:
-        factory = functools.partial(store_sequences, source["store"])
+        # Manifests are read here, once; DataLoader workers (forked) only open the arrays.
+        factory = functools.partial(open_store_sequences, source["store"],
+                                    store_sequence_specs(source["store"], versions))
     elif "rgbd" in source:
         K = np.asarray(source["K"], np.float64) if source.get("K") is not None else None
         factory = functools.partial(folder_sequences, list(source["rgbd"]),
@@ -111,8 +124,11 @@ def _train(run: Path, source: dict[str, Any], cfg: NVSConfig, steps: int,
         saved = json.loads((run / CONFIG).read_text())
         if saved["config"] != json.loads(json.dumps(cfg.to_dict())) or saved["source"] != source:
             raise ConfigError(f"{run} was trained with another config or data; use a new --out directory")
+        versions = saved.get("manifest_versions")  # a resumed run reads exactly what it started on
     else:
-        (run / CONFIG).write_text(json.dumps({"config": cfg.to_dict(), "source": source}, indent=2))
+        versions = manifest_versions(source)
+        (run / CONFIG).write_text(json.dumps({"config": cfg.to_dict(), "source": source,
+                                              "manifest_versions": versions}, indent=2))
     gen, disc = build_models(cfg)
     opt_g = torch.optim.Adam(gen.parameters(), lr=cfg.lr, betas=cfg.betas)
     opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.lr, betas=cfg.betas)
@@ -129,7 +145,7 @@ def _train(run: Path, source: dict[str, Any], cfg: NVSConfig, steps: int,
             rows = [r for r in pq.read_table(run / METRICS).to_pylist() if r["step"] <= step]
         log.info("resuming %s at step %d", run, step)
     vgg = load_vgg(cfg.vgg_weights) if cfg.vgg_weight else None
-    dataset = make_dataset(source, cfg, "train", random_crop=True)
+    dataset = make_dataset(source, cfg, "train", random_crop=True, versions=versions)
     loader = DataLoader(dataset, batch_size=cfg.batch_size, num_workers=cfg.loader_workers,
                         sampler=StreamSampler(len(dataset), cfg.seed, start=step * cfg.batch_size),
                         persistent_workers=False)
@@ -165,4 +181,5 @@ def _train(run: Path, source: dict[str, Any], cfg: NVSConfig, steps: int,
                          run / CHECKPOINT)
             _write_metrics(rows, run / METRICS)  # after the checkpoint: never a metric the checkpoint lacks
     return {"run": str(run), "variant": cfg.variant, "steps": step, "pairs": len(dataset),
+            "manifest_versions": versions,
             "final_total": rows[-1]["total"] if rows else None}

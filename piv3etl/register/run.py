@@ -19,8 +19,7 @@ from piv3etl.hashing import stable_json
 from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
 from piv3etl.records import failure_row, new_run_id, safe_name
 from piv3etl.register.homography import Registration, register_pair
-from piv3etl.stats.run import current_rows
-from piv3etl.store.manifest import Manifests, require_store
+from piv3etl.store.manifest import Manifests, newest_per_source, require_store
 from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore, read_window
 
@@ -54,14 +53,14 @@ def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[Reg
     manifests = Manifests(Path(require_store(store_root)) / "manifests")
     sha = {r["path"]: r["sha256"] for r in manifests.read("arrays", columns=["path", "sha256"]).to_pylist()}
     specs: list[dict[str, Any]] = []
-    photos = {(r["scene"], r["camera"]): r["array"] for r in current_rows(manifests, "images")}
+    photos = {(r["scene"], r["camera"]): r["array"] for r in newest_per_source(manifests, "images")}
     for (scene, camera), array in sorted(photos.items()):
         for src, dst in cfg.pairs:
             if camera == src and (scene, dst) in photos:
                 specs.append({"scene": scene, "index": 0, "media": "image", "camera_from": src, "camera_to": dst,
                               "array_from": array, "array_to": photos[(scene, dst)], "frame_from": None,
                               "frame_to": None})
-    videos = {v["cache_key"] for v in current_rows(manifests, "videos")}
+    videos = {v["cache_key"] for v in newest_per_source(manifests, "videos")}
     grid: dict[tuple[str, str], dict[int, tuple[str, int]]] = defaultdict(dict)
     for r in manifests.read("frames", columns=["scene", "camera", "array", "array_index", "aligned_index",
                                                 "cache_key"]).to_pylist():

@@ -28,7 +28,7 @@ from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkU
 from piv3etl.records import failure_row, new_run_id, safe_name, utcnow
 from piv3etl.stats import measure
 from piv3etl.stats.partials import merge
-from piv3etl.store.manifest import Manifests, newest_rows, require_store
+from piv3etl.store.manifest import Manifests, newest_per_source, require_store
 from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore
 
@@ -107,15 +107,6 @@ def _key(part: str, array_sha: str, extra: dict[str, Any]) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
-def current_rows(manifests: Manifests, table: str) -> list[dict[str, Any]]:
-    """Rows of ``images`` or ``videos``, the newest run's row per (camera, source_path): a re-ingest with other
-    parameters writes new rows and arrays for the same file, and statistics must count the file once."""
-    rows = manifests.read(table)
-    if rows.num_rows == 0:
-        return []
-    return newest_rows(rows, ("camera", "source_path")).to_pylist()
-
-
 def plan_stats(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id: str | None = None) -> StatsPlan:
     cfg = cfg or StatsConfig()
     root = require_store(store_root)
@@ -131,7 +122,7 @@ def plan_stats(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id
     measure_params = cfg.measure_params()
     candidates: list[StatsUnit] = []
     for media, table in (("image", "images"), ("video", "videos")):
-        for r in current_rows(manifests, table):
+        for r in newest_per_source(manifests, table):
             if r["array"] not in sha:
                 continue  # e.g. a recording that decoded no frames
             depth = tuple(sorted(depth_by_key.get(r["cache_key"], [])))

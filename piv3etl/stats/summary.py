@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 
 from piv3etl.config import StatsConfig
 from piv3etl.stats.partials import COLOUR_STATISTICS, bin_edges
-from piv3etl.stats.run import current_rows
+from piv3etl.store.manifest import newest_per_source
 from piv3etl.store.durable import write_parquet_atomic
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.schema import SUMMARY_TABLES, empty_table, to_table
@@ -134,7 +134,7 @@ def current_density(manifests: Manifests, keys: dict[str, set[str]]) -> list[dic
 
 def build_summaries(manifests: Manifests, keys: dict[str, set[str]], cfg: StatsConfig,
                     model_message: str | None = None) -> dict[str, pa.Table]:
-    images, videos = current_rows(manifests, "images"), current_rows(manifests, "videos")
+    images, videos = newest_per_source(manifests, "images"), newest_per_source(manifests, "videos")
     video_keys = {v["cache_key"] for v in videos}
     frames = [r for r in manifests.read("frames", columns=["camera", "flags", "cache_key"]).to_pylist()
               if r["cache_key"] in video_keys]

@@ -98,15 +98,23 @@ class DeltaTables:
         if missing:
             raise SchemaError(f"{self.path(table)}: columns {missing} missing from the Delta table; it was not "
                               "written by this piv3etl layout (run `piv3etl verify`)")
-        data = dataset.to_table(columns=columns or schema.names)
+        try:
+            data = dataset.to_table(columns=columns or schema.names)
+        except OSError as exc:  # a data file the log names is gone
+            if version is not None and version < DeltaTable(str(self.path(table))).version():
+                raise StoreLayoutError(f"{self.path(table)}: version {version} cannot be read: its data files were "
+                                       "vacuumed by `piv3etl maintain` (time travel reaches back --vacuum-hours)"
+                                       ) from exc
+            raise StoreLayoutError(f"{self.path(table)}: a data file of the current version is missing ({exc}); "
+                                   "restore it from a backup") from exc
         target = pa.schema([schema.field(n) for n in data.column_names])
         return data.cast(target)
 
     def schema_problems(self, table: str) -> list[str]:
         """Differences between the table's Delta schema and the one piv3etl writes (names, types, order)."""
         dt = self.open(table)
-        if dt is None:
-            return [f"{self.path(table)}: missing (run any piv3etl job on the store to create it)"]
+        if dt is None:  # not created yet (a job died while creating the tables): reads as empty, made next run
+            return []
         found = pa.schema(dt.schema().to_arrow())
         expected = arrow_schema(table)
         problems = []

@@ -266,6 +266,22 @@ def newest_rows(table: pa.Table, key: tuple[str, ...]) -> pa.Table:
     return table.filter(keep)
 
 
+def newest_per_source(manifests: Manifests, table: str) -> list[dict[str, Any]]:
+    """Rows of ``images`` or ``videos``, the newest run's row per (camera, source_path): a re-ingest with other
+    parameters writes new rows and arrays for the same file, and statistics must count the file once. (Run ids
+    sort by time; a Delta table's row order says nothing about it.)"""
+    rows = manifests.read(table)
+    if rows.num_rows == 0:
+        return []
+    return newest_rows(rows.sort_by("run_id"), ("camera", "source_path")).to_pylist()
+
+
+def check_manifest_layout(root: str | os.PathLike) -> None:
+    """Refuse, with what to do, a store whose manifests this piv3etl cannot read (a new store passes)."""
+    if (Path(root) / "manifests").is_dir():
+        Manifests(Path(root) / "manifests")
+
+
 def require_store(root: str | os.PathLike) -> Path:
     """The store root, checked: a piv3etl store whose manifests this piv3etl reads (else a ``StoreError`` that
     says what to do)."""

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import os
+import re
 from pathlib import Path
 
 import duckdb
@@ -41,17 +42,30 @@ def _quote(text: str) -> str:
     return text.replace("'", "''")  # DDL takes no parameters
 
 
-def connect(store: str | os.PathLike, *, as_of: str | None = None) -> duckdb.DuckDBPyConnection:
+def tables_in(query: str) -> list[str] | None:
+    """The manifest and summary tables a query names (None: it may look at all of them, e.g. SHOW TABLES)."""
+    if re.search(r"\b(show|describe|information_schema|duckdb_\w+|pragma)\b", query, re.I):
+        return None
+    named = [t for t in (*TABLES, *SUMMARY_TABLES) if re.search(rf"\b{t}\b", query, re.I)]
+    return named or None
+
+
+def connect(store: str | os.PathLike, *, as_of: str | None = None,
+            only: list[str] | None = None) -> duckdb.DuckDBPyConnection:
     """An in-memory DuckDB connection with one view per manifest table (``schema.TABLES``) and per statistics
     summary of the last ``piv3etl stats`` run (``schema.SUMMARY_TABLES``, empty before the first).
 
-    ``as_of``: a run id; the manifest views then read the table versions that run recorded."""
+    ``as_of``: a run id; the manifest views then read the table versions that run recorded. ``only``: create just
+    these views (each binds its table's Delta log, ~10 ms; ``tables_in(query)`` names what a query needs)."""
     root = require_store(store)
     manifests = Manifests(Path(root) / "manifests")
     versions = manifests.versions_as_of(as_of) if as_of else {}
     con = duckdb.connect(":memory:")
     load_extension(con, "delta")
+    wanted = set(only) if only else None
     for table in TABLES:
+        if wanted is not None and table not in wanted:
+            continue
         if manifests.tables.exists(table) and (not as_of or table in versions):
             version = f", version => {int(versions[table])}" if as_of else ""
             path = _quote(str(manifests.tables.path(table).resolve()))
@@ -59,6 +73,8 @@ def connect(store: str | os.PathLike, *, as_of: str | None = None) -> duckdb.Duc
         else:
             _empty_view(con, table)
     for table in SUMMARY_TABLES:
+        if wanted is not None and table not in wanted:
+            continue
         path = Path(root) / "stats" / f"{table}.parquet"
         if path.exists() and not as_of:
             con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet('{_quote(str(path))}')")

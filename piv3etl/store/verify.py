@@ -65,6 +65,9 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
         manifests = Manifests(root / "manifests")
         for table in TABLES:
             report.problems += manifests.tables.schema_problems(table)
+            if not manifests.tables.exists(table) and manifests.layout() is not None:
+                report.warnings.append(f"manifest table {table} is not created yet (reads as empty; the next "
+                                       "job creates it)")
     except StoreError as exc:  # an old layout (run migrate) or a folder that is not a Delta table
         report.problems.append(str(exc))
         return report

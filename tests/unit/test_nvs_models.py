@@ -127,7 +127,7 @@ def test_folder_pairs_split_crop_and_intrinsics(rgbd):
 
 def test_store_pairs_in_multi_worker_loader(rgbd, tmp_path):
     """The sample's ZED recording through the store, with 2 DataLoader workers (arrays opened per worker)."""
-    from piv3etl.nvs.data import store_sequences
+    from piv3etl.nvs.data import open_store_sequences, store_sequence_specs, store_sequences
     from piv3etl.ingest.run import ingest_in_process
     from piv3etl.sample import make_sample
 
@@ -136,7 +136,9 @@ def test_store_pairs_in_multi_worker_loader(rgbd, tmp_path):
     ingest_in_process(capture, tmp_path / "store")
     seqs = store_sequences(tmp_path / "store")
     assert len(seqs) == 1 and seqs[0].length > 100
-    ds = RGBDPairs(functools.partial(store_sequences, tmp_path / "store"), size=64, max_gap=2)
+    # Manifests read once here; forked workers only open the arrays (the Delta reader cannot run after a fork).
+    specs = store_sequence_specs(tmp_path / "store")
+    ds = RGBDPairs(functools.partial(open_store_sequences, tmp_path / "store", specs), size=64, max_gap=2)
     single = [ds[i]["tgt"] for i in range(4)]
     loader = DataLoader(ds, batch_size=2, num_workers=2, shuffle=False)
     multi = [t for k, b in zip(range(2), loader) for t in b["tgt"]]

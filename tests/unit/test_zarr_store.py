@@ -116,10 +116,10 @@ def test_frame_stream_writes_whole_shards_and_round_trips(tmp_path):
 
 def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(tmp_path):
     """Stores written before ``stored_files`` carry ``checksum_of = stored_bytes``: verify keeps checking them."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    from deltalake import write_deltalake
 
     from piv3etl.store.manifest import Manifests
+    from piv3etl.store.schema import to_table
     from piv3etl.store.verify import verify_store
     from piv3etl.store.zarr_store import stored_sha256
     from tests.known_store import KnownVideo, build_store
@@ -129,14 +129,13 @@ def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(tmp_path):
     build_store(root, [], [KnownVideo("set01", "canon", frames)])
     manifests = Manifests(root / "manifests")
     (path,) = [r["path"] for r in manifests.read("arrays").to_pylist() if r["kind"] == "frames"]
-    for part in manifests.part_files("arrays"):
-        table = pq.read_table(part)
-        rows = table.to_pylist()
-        for r in rows:
-            if r["path"] == path:
-                assert r["checksum_of"] == "stored_files"
-                r["checksum_of"], r["sha256"] = "stored_bytes", stored_sha256(root / "data.zarr" / path)
-        pq.write_table(pa.Table.from_pylist(rows, schema=table.schema), part)
+    rows = manifests.read("arrays").to_pylist()
+    for r in rows:
+        if r["path"] == path:
+            assert r["checksum_of"] == "stored_files"
+            r["checksum_of"], r["sha256"] = "stored_bytes", stored_sha256(root / "data.zarr" / path)
+    # Rewrite the table as such a store holds it (one overwrite commit).
+    write_deltalake(str(manifests.tables.path("arrays")), to_table("arrays", rows), mode="overwrite")
     assert verify_store(root).ok
     shard = next(p for p in (root / "data.zarr" / path / "c").rglob("*") if p.is_file())
     blob = bytearray(shard.read_bytes())

@@ -1,0 +1,138 @@
+"""``piv3etl migrate``: a store written by the last part-file release (``tests/fixtures/layout1``) becomes Delta
+tables in place, row for row, and survives being killed at any point."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from piv3etl.config import IngestConfig
+from piv3etl.ingest.run import ingest_in_process
+from piv3etl.store.manifest import LAYOUT_FILE, Manifests, old_layout_parts
+from piv3etl.store.migrate import JOURNAL, migrate_store
+from piv3etl.store.query import connect
+from piv3etl.store.schema import TABLES, json_schema
+from piv3etl.store.verify import verify_store
+from tests.conftest import SMALL_INGEST
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "layout1"
+EXPECTED = json.loads((FIXTURE / "expected_rows.json").read_text())
+CLI = [sys.executable, "-m", "piv3etl.cli"]
+
+
+def release_digest(manifests: Manifests, table: str) -> dict:
+    """What ``expected_rows.py`` computed with the old release: the rows in its (v1) columns, sorted."""
+    columns = list(json_schema(table, 1)["properties"])
+    rows = manifests.read(table).to_pylist()
+    if table == "runs":
+        rows = [r for r in rows if r["kind"] != "migrate"]
+    text = sorted(json.dumps({c: r[c] for c in columns}, sort_keys=True, default=str) for r in rows)
+    return {"rows": len(text), "sha256": hashlib.sha256("\n".join(text).encode()).hexdigest()}
+
+
+@pytest.fixture(scope="module")
+def layout1_store(small_capture, tmp_path_factory) -> Path:
+    """The fixture's manifests (two ingests, the second re-aligning the set, and a registration, all by the
+    release) over the arrays today's ingest writes for the same capture (the sample is deterministic)."""
+    store = tmp_path_factory.mktemp("layout1") / "store"
+    ingest_in_process(small_capture, store, IngestConfig.from_dict(SMALL_INGEST))
+    shutil.rmtree(store / "manifests")
+    shutil.copytree(FIXTURE / "manifests", store / "manifests")
+    return store
+
+
+@pytest.fixture
+def old_store(layout1_store, tmp_path) -> Path:
+    store = tmp_path / "store"
+    shutil.copytree(layout1_store, store)
+    return store
+
+
+def test_every_command_on_an_old_store_says_run_migrate(old_store, small_capture, tmp_path):
+    commands = [["verify", old_store], ["status", old_store], ["sql", old_store, "SELECT 1"],
+                ["stats", old_store, "--serial"], ["register", old_store, "--serial"], ["report", old_store],
+                ["export", old_store, tmp_path / "out"], ["maintain", old_store],
+                ["pairs", old_store, "--out", tmp_path / "pairs", "--from", "zed", "--to", "canon"],
+                ["ingest", small_capture, "--store", old_store]]
+    for command in commands:
+        done = subprocess.run([*CLI, *map(str, command)], capture_output=True, text=True, timeout=300)
+        said = " ".join((done.stdout + done.stderr).split())
+        assert done.returncode == 1, (command[0], done.returncode, said)
+        assert f"piv3etl migrate {old_store}" in said, (command[0], said)
+        assert "Traceback" not in said, command[0]
+    assert old_layout_parts(old_store / "manifests"), "nothing was converted or removed"
+    assert not (old_store / "manifests" / LAYOUT_FILE).exists()
+
+
+def test_migrate_keeps_every_row_and_the_store_verifies(old_store):
+    report = migrate_store(old_store)
+    assert not report.already and report.removed_parts == len(list(FIXTURE.glob("manifests/*/*.parquet")))
+    m = Manifests(old_store / "manifests")
+    for table in TABLES:
+        assert release_digest(m, table) == EXPECTED[table], table
+    result = verify_store(old_store)
+    assert result.ok, result.problems
+    assert not old_layout_parts(old_store / "manifests") and not (old_store / "manifests" / JOURNAL).exists()
+    # Rows replaced by the release's re-alignment stay replaced: one live frames row per stored frame.
+    con = connect(old_store)
+    assert con.execute("SELECT count(*) FROM frames").fetchone()[0] == EXPECTED["frames"]["rows"] == \
+        con.execute("SELECT sum(frame_count) FROM videos").fetchone()[0]
+    runs = con.execute("SELECT kind, count(*) FROM runs GROUP BY kind ORDER BY kind").fetchall()
+    assert runs == [("ingest", 2), ("migrate", 1)]
+    migrate_run = con.execute("SELECT run_id FROM runs WHERE kind = 'migrate'").fetchone()[0]
+    assert connect(old_store, as_of=migrate_run).execute("SELECT count(*) FROM frames").fetchone()[0] == 717
+    assert migrate_store(old_store).already, "a second migrate has nothing to do"
+
+
+def test_a_migrated_store_is_recognised_by_the_next_ingest(old_store, small_capture):
+    migrate_store(old_store)
+    summary = ingest_in_process(small_capture, old_store, IngestConfig.from_dict({
+        "align": {**SMALL_INGEST["align"], "offsets": {"set01": {"p20": 0.1}}}}))
+    assert summary["counts"]["units"] == 0 and summary["counts"]["skipped_done"] == 7
+    assert summary["counts"]["sets_aligned"] == 0, "the release's alignment with this offset is kept"
+
+
+def _run_migrate(store: Path) -> subprocess.Popen:
+    return subprocess.Popen([*CLI, "migrate", str(store)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def test_migrate_killed_at_any_point_finishes_on_rerun(layout1_store, tmp_path):
+    """SIGKILL at delays spread over a whole migration (measured first), then a rerun: every trial ends in a
+    store that verifies with the release's rows."""
+    probe = tmp_path / "probe"
+    shutil.copytree(layout1_store, probe)
+    started = time.monotonic()
+    assert _run_migrate(probe).wait(timeout=300) == 0
+    whole = time.monotonic() - started
+    rng = random.Random(14)
+    trials, interrupted = 12, 0
+    for trial in range(trials):
+        store = tmp_path / f"trial{trial}"
+        shutil.copytree(layout1_store, store)
+        proc = _run_migrate(store)
+        time.sleep(rng.uniform(0.3, 1.0) * whole)
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=60)
+        m = Manifests(store / "manifests", check_layout=False)
+        if (store / "manifests" / JOURNAL).exists():
+            interrupted += 1  # killed mid-way: some tables converted, the old parts still there
+        lock = store / ".lock"
+        assert subprocess.run([*CLI, "migrate", str(store)], capture_output=True, timeout=300).returncode == 0, \
+            f"trial {trial}: rerun failed (lock left: {lock.exists()})"
+        result = verify_store(store)
+        assert result.ok, (trial, result.problems)
+        m = Manifests(store / "manifests")
+        for table in TABLES:
+            assert release_digest(m, table) == EXPECTED[table], (trial, table)
+    assert interrupted >= 3, f"only {interrupted} of {trials} kills landed inside the migration"
