@@ -33,6 +33,7 @@ demo: install
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT camera, count(*) AS images, count(*) FILTER (WHERE len(flags) > 0) AS flagged, array_to_string(list_sort(list_distinct(flatten(list(flags)))), ', ') AS flags_seen FROM images GROUP BY camera ORDER BY camera"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, scenes, images_analysed, instances, round(instances_per_scene, 3) AS per_scene, model FROM summary"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, camera_from, camera_to, count(*) AS pairs, count(*) FILTER (WHERE status = 'ok') AS ok, round(median(reprojection_px), 3) AS median_px FROM registration GROUP BY ALL ORDER BY ALL"
+	$(BIN)/piv3etl sql $(DEMO)/store "SELECT run_id, kind, status, json_extract(table_versions, '$$.frames') AS frames_version FROM runs ORDER BY finished_at"
 	@echo "report: $(DEMO)/store/report.html"
 
 test: install
@@ -43,6 +44,7 @@ bench: install
 	$(BIN)/python bench/video_ingest.py --repeat 3
 	$(BIN)/python bench/stereo.py
 	$(BIN)/python bench/stats.py
+	$(BIN)/python bench/manifests.py
 
 clean:
 	rm -rf $(DEMO) .pytest_cache .hypothesis

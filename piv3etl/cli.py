@@ -1,5 +1,5 @@
 """Command line: ``piv3etl sample | ingest | stats | report | register | pairs | nvs | serve | export | calib |
-verify | status | sql``.
+verify | status | sql | maintain | migrate``.
 
 Exit codes: 0 success; 1 a store, config or internal error (message, no traceback); 2 usage error; 3 ingest finished
 but some inputs failed (see the ``failures`` table); 4 the store is locked by another run.
@@ -35,7 +35,7 @@ def _version(value: bool) -> None:
 @app.callback()
 def main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                       help="Print the version and exit.")) -> None:
-    """piv3etl: raw multi-camera captures → Zarr v3 arrays + Parquet manifests."""
+    """piv3etl: raw multi-camera captures → Zarr v3 arrays + Delta Lake manifest tables."""
 
 
 @app.command()
@@ -117,7 +117,7 @@ def ingest(
     wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
 ) -> None:
-    """Ingest every capture file under INPUT_ROOT into STORE (Zarr v3 + Parquet manifests)."""
+    """Ingest every capture file under INPUT_ROOT into STORE (Zarr v3 arrays + Delta Lake manifests)."""
     _quiet_orchestration(verbose)
     from piv3etl.config import IngestConfig
     from piv3etl.records import new_run_id

@@ -20,13 +20,7 @@ from datetime import datetime
 from pathlib import Path, PurePosixPath
 from typing import Callable, Iterator
 
-from piv3etl.decode.sniff import (
-    IMAGE_FORMATS,
-    RAW_FORMATS,
-    VIDEO_FORMATS,
-    ZED_VIDEO_FORMATS,
-    sniff,
-)
+from piv3etl.decode.sniff import IMAGE_FORMATS, RAW_FORMATS, VIDEO_FORMATS, ZED_VIDEO_FORMATS, sniff
 from piv3etl.decode.timestamps import parse_exif_datetime
 from piv3etl.hashing import sha256_file
 

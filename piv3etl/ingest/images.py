@@ -18,15 +18,7 @@ from piv3etl.derive.quality import flags_for, score_image
 from piv3etl.errors import InputError, UnsupportedFormatError
 from piv3etl.ingest.rows import image_row
 from piv3etl.ingest.stereo import ingest_stereo
-from piv3etl.ingest.units import (
-    IMAGE_DIMS,
-    Group,
-    Unit,
-    array_rows,
-    group_attrs,
-    group_path,
-    unit_key,
-)
+from piv3etl.ingest.units import IMAGE_DIMS, Group, Unit, array_rows, group_attrs, group_path, unit_key
 from piv3etl.ingest.video import ingest_video
 from piv3etl.ingest.zed import ingest_zed_video
 from piv3etl.records import failure_row

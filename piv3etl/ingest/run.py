@@ -18,14 +18,7 @@ from piv3etl.ingest.alignment import align_scene, align_unit_name
 from piv3etl.ingest.images import ingest_unit
 from piv3etl.ingest.plan import RunPlan, plan_run
 from piv3etl.ingest.units import Group
-from piv3etl.lifecycle import (
-    Commit,
-    Planned,
-    SerialExecutor,
-    UnitResult,
-    WorkUnit,
-    execute,
-)
+from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
 from piv3etl.records import failure_row, new_run_id
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.session import StoreSession

@@ -10,24 +10,12 @@ import numpy as np
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.image import decode_image
-from piv3etl.decode.zed_calib import (
-    CalibrationError,
-    calibration_for_size,
-    read_calibration,
-)
+from piv3etl.decode.zed_calib import CalibrationError, calibration_for_size, read_calibration
 from piv3etl.derive.quality import flags_for, score_image
 from piv3etl.derive.stereo import compute_depth, rectification, rectify_pair
 from piv3etl.errors import InputError
 from piv3etl.ingest.rows import DepthMap, depth_rows, image_row
-from piv3etl.ingest.units import (
-    IMAGE_DIMS,
-    Group,
-    Unit,
-    array_rows,
-    group_attrs,
-    group_path,
-    unit_key,
-)
+from piv3etl.ingest.units import IMAGE_DIMS, Group, Unit, array_rows, group_attrs, group_path, unit_key
 from piv3etl.records import failure_row
 from piv3etl.store.zarr_store import ArrayStore
 

@@ -20,12 +20,7 @@ from piv3etl.decode.svo2 import SideBySideReader, Svo2Reader, svo_v1_error
 from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
 from piv3etl.derive.align import MotionTracker
 from piv3etl.derive.odometry import Odometry
-from piv3etl.derive.stereo import (
-    compute_depth,
-    num_disparities_for,
-    rectification,
-    rectify_pair,
-)
+from piv3etl.derive.stereo import compute_depth, num_disparities_for, rectification, rectify_pair
 from piv3etl.errors import InputError
 from piv3etl.ingest.rows import DepthMap, depth_rows, frame_rows, video_row
 from piv3etl.ingest.units import Group, Unit, array_rows, group_attrs, group_path

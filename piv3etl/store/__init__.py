@@ -1,1 +1,1 @@
-"""The only code that writes the output store (Zarr arrays, Parquet manifests)."""
+"""The only code that writes the output store (Zarr arrays, Delta Lake manifest tables), behind one session."""

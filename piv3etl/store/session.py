@@ -21,6 +21,7 @@ from piv3etl.store.zarr_store import ArrayStore
 
 log = logging.getLogger(__name__)
 PLAN_FILE = ".plan.json"
+JOB_UNIT = "_job"  # the staging name of a job's own rows (units are named ingest-…, align-…, stats-…)
 
 
 class StoreSession:
@@ -77,6 +78,10 @@ class StoreSession:
                extra: dict[str, list[dict[str, Any]]] | None = None) -> dict[str, int]:
         """Make the run's staged rows (plus ``extra``, then ``run_row``) visible. Returns rows per table."""
         # Arrays first (already committed), their consolidated metadata next, rows last: a crash between any two
-        # steps leaves no row pointing at an array readers cannot see.
+        # steps leaves no row pointing at an array readers cannot see. The job's own rows are staged like a
+        # unit's first, so a crash during the commit leaves them to the next run's recovery too (only the runs
+        # row, which marks the run complete, is lost then).
         self.arrays.consolidate()
-        return self.manifests.commit_pending(self.run_id, extra=extra, run_row=run_row)
+        if extra and any(extra.values()):
+            self.stage(JOB_UNIT, extra)
+        return self.manifests.commit_pending(self.run_id, run_row=run_row)

@@ -251,3 +251,33 @@ def test_staged_rows_stay_invisible_until_the_commit(small_store, tmp_path):
     with StoreSession(store, "r-next") as session:
         assert session.recovered == ["r-staging"]
     assert connect(store).execute("SELECT count(*) FROM failures WHERE path = 'x'").fetchone()[0] == 1
+
+
+def test_a_crash_during_the_commit_loses_none_of_the_jobs_rows(small_store, small_capture, tmp_path):
+    """The job's own rows (new inputs, planning failures) are staged before the commit: a crash between two
+    tables leaves them to the next run, like the units' rows."""
+    store, capture = tmp_path / "store", tmp_path / "capture"
+    shutil.copytree(small_store, store)
+    shutil.copytree(small_capture, capture)
+    new = capture / "IMAGE_DATA" / "Compressed" / "Canon" / "Canon_000777.JPG"
+    shutil.copy(next((capture / "IMAGE_DATA" / "Compressed" / "Canon").glob("Canon_000001.*")), new)
+    real_commit = DeltaTables.commit
+
+    def dies_after_images(self, table, data, run_id):
+        if table == "inputs":
+            raise KeyboardInterrupt("killed between two tables' commits")
+        return real_commit(self, table, data, run_id)
+
+    DeltaTables.commit = dies_after_images
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            ingest_in_process(capture, store, IngestConfig.from_dict(SMALL_INGEST))
+    finally:
+        DeltaTables.commit = real_commit
+    con = connect(store)
+    assert con.execute("SELECT count(*) FROM images WHERE source_path LIKE '%000777%'").fetchone()[0] == 1
+    assert con.execute("SELECT count(*) FROM inputs WHERE path LIKE '%000777%'").fetchone()[0] == 0, "not yet"
+    with StoreSession(store, "next") as session:
+        assert len(session.recovered) == 1
+    assert connect(store).execute("SELECT count(*) FROM inputs WHERE path LIKE '%000777%'").fetchone()[0] == 1
+    assert verify_store(store).ok
