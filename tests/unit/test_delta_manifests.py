@@ -281,3 +281,14 @@ def test_a_crash_during_the_commit_loses_none_of_the_jobs_rows(small_store, smal
         assert len(session.recovered) == 1
     assert connect(store).execute("SELECT count(*) FROM inputs WHERE path LIKE '%000777%'").fetchone()[0] == 1
     assert verify_store(store).ok
+
+
+def test_status_shows_every_tables_delta_version(lived_store):
+    import subprocess
+    import sys
+
+    store = lived_store["store"]
+    done = subprocess.run([sys.executable, "-m", "piv3etl.cli", "status", str(store), "--json"], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["table_versions"] == Manifests(store / "manifests").versions()
