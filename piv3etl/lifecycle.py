@@ -10,7 +10,6 @@ on a Dask cluster. Nothing here imports an orchestrator.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any, Callable, Iterator, Protocol
@@ -20,7 +19,6 @@ from piv3etl.hashing import stable_json
 from piv3etl.records import utcnow
 from piv3etl.store.session import StoreSession
 
-log = logging.getLogger(__name__)
 
 Rows = dict[str, list[dict[str, Any]]]
 

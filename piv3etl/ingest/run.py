@@ -43,7 +43,6 @@ def group_failure_rows(group: Group, exc: BaseException, run_id: str) -> list[di
     return rows
 
 
-
 def ingest_group(group: Group, input_root: str | Path, store_root: str | Path, cfg: IngestConfig,
                  run_id: str) -> UnitResult:
     """Ingest every unit of a group: its arrays are written, its rows returned (to be staged)."""

@@ -14,11 +14,14 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from pathlib import Path
 
 import pyarrow as pa
-from deltalake import CommitProperties, DeltaTable, Transaction, WriterProperties, write_deltalake
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+from deltalake import CommitProperties, DeltaTable, QueryBuilder, Transaction, WriterProperties, write_deltalake
 from deltalake.exceptions import CommitFailedError, DeltaError, TableNotFoundError
 
 from piv3etl.errors import SchemaError, StoreLayoutError, TableCommitError
@@ -28,9 +31,10 @@ log = logging.getLogger(__name__)
 
 # A checkpoint every 10 commits keeps opening a table (log replay) flat however many runs a store has seen.
 TABLE_CONFIGURATION = {"delta.checkpointInterval": "10"}
-# A table with more data files than this is compacted after a commit, so queries do not slow down with the
-# number of runs (each run adds one small file per table it touches).
-COMPACT_AFTER_FILES = 32
+# A table with more data files than this is compacted after a commit: each run adds one small file per table it
+# touches, and a MERGE (and a query) opens every file whose statistics it cannot rule out, so without this the
+# commit and query time grow with the number of runs (bench/manifests.py: 32 files gave 1.6× after 50 runs).
+COMPACT_AFTER_FILES = 8
 COMMIT_ATTEMPTS = 5
 WRITER = WriterProperties(compression="ZSTD")
 
@@ -48,6 +52,16 @@ class DeltaTables:
 
     def __init__(self, manifests_dir: str | os.PathLike):
         self.dir = Path(manifests_dir)
+        # Open tables, refreshed incrementally (only log entries newer than what was read) instead of replaying
+        # each table's log from its last checkpoint on every access. Per thread: a table object is not shared
+        # between concurrent writers (they meet in the log, as separate processes do).
+        self._local = threading.local()
+
+    @property
+    def _open(self) -> dict[str, DeltaTable]:
+        if not hasattr(self._local, "tables"):
+            self._local.tables = {}
+        return self._local.tables
 
     def path(self, table: str) -> Path:
         return self.dir / table
@@ -59,9 +73,17 @@ class DeltaTables:
         """The table (at ``version``), or None when it was never created. Raises ``StoreLayoutError`` naming the
         table when its folder is not a readable Delta table."""
         if not self.exists(table):
+            self._open.pop(table, None)
             return None
         try:
-            return DeltaTable(str(self.path(table)), version=version)
+            if version is not None:
+                return DeltaTable(str(self.path(table)), version=version)
+            dt = self._open.get(table)
+            if dt is None:
+                dt = self._open[table] = DeltaTable(str(self.path(table)))
+            else:
+                dt.update_incremental()
+            return dt
         except TableNotFoundError as exc:
             raise StoreLayoutError(f"{self.path(table)}: not a Delta table ({exc}); restore it from a backup or "
                                    "re-ingest into a new store") from exc
@@ -93,22 +115,22 @@ class DeltaTables:
         if dt is None:
             data = empty_table(table)
             return data.select(columns) if columns else data
-        dataset = dt.to_pyarrow_dataset()
-        missing = [c for c in (columns or schema.names) if c not in dataset.schema.names]
+        wanted = columns or schema.names
+        present = set(pa.schema(dt.schema().to_arrow()).names)
+        missing = [c for c in wanted if c not in present]
         if missing:
             raise SchemaError(f"{self.path(table)}: columns {missing} missing from the Delta table; it was not "
                               "written by this piv3etl layout (run `piv3etl verify`)")
         try:
-            data = dataset.to_table(columns=columns or schema.names)
+            data = _scan(dt, wanted)
         except OSError as exc:  # a data file the log names is gone
-            if version is not None and version < DeltaTable(str(self.path(table))).version():
+            if version is not None and version < self.open(table).version():
                 raise StoreLayoutError(f"{self.path(table)}: version {version} cannot be read: its data files were "
                                        "vacuumed by `piv3etl maintain` (time travel reaches back --vacuum-hours)"
                                        ) from exc
             raise StoreLayoutError(f"{self.path(table)}: a data file of the current version is missing ({exc}); "
                                    "restore it from a backup") from exc
-        target = pa.schema([schema.field(n) for n in data.column_names])
-        return data.cast(target)
+        return data.cast(pa.schema([schema.field(n) for n in wanted]))
 
     def schema_problems(self, table: str) -> list[str]:
         """Differences between the table's Delta schema and the one piv3etl writes (names, types, order)."""
@@ -145,7 +167,7 @@ class DeltaTables:
             props = CommitProperties(custom_metadata={"piv3etl.run_id": run_id},
                                      app_transactions=[Transaction(app_id=app_id, version=0)])
             try:
-                if key:
+                if key and _any_key_present(dt, data, key):
                     (dt.merge(data, predicate=_merge_predicate(key), source_alias="s", target_alias="t",
                               commit_properties=props, writer_properties=WRITER)
                      .when_matched_update_all().when_not_matched_insert_all().execute())
@@ -183,6 +205,42 @@ class DeltaTables:
         if dt is None:
             return []
         return dt.vacuum(retention_hours=int(retention_hours), enforce_retention_duration=False, dry_run=False)
+
+
+def _scan(dt: DeltaTable, columns: list[str]) -> pa.Table:
+    """The rows of ``dt``'s version: its data files, read as Parquet (~1 ms a file; building the Delta pyarrow
+    dataset costs ~45 ms a table even when empty). Equivalent because piv3etl's tables have no partition columns
+    and no deletion vectors (a MERGE rewrites files); a table that has them is read through the Delta dataset."""
+    features = dt.protocol().reader_features or []
+    if "deletionVectors" in features or dt.metadata().partition_columns:
+        return dt.to_pyarrow_dataset().to_table(columns=columns)
+    files = dt.file_uris()
+    if not files:
+        return pa.schema(dt.schema().to_arrow()).empty_table().select(columns)
+    return pa.concat_tables([pq.read_table(f, columns=columns) for f in files], promote_options="permissive")
+
+
+def _any_key_present(dt: DeltaTable, data: pa.Table, key: tuple[str, ...]) -> bool:
+    """Whether any incoming row may replace a row of the table. False means a MERGE would only insert, so an
+    append is the same commit without reading the table (rows of new recordings, new pairs). The condition (each
+    key column among the incoming values) is conservative: a combination that only looks present still MERGEs.
+    delta-rs's query engine skips files by their statistics. Under the store's single-writer lock no other run
+    adds rows between this look and the commit."""
+    if not dt.file_uris():
+        return False
+    terms = []
+    for column in key:
+        values = pc.unique(data.column(column)).to_pylist()
+        literals = ", ".join(_sql_literal(v) for v in values)
+        terms.append(f'"{column}" IN ({literals})')
+    found = QueryBuilder().register("t", dt).execute(f"SELECT 1 FROM t WHERE {' AND '.join(terms)} LIMIT 1")
+    return pa.table(found).num_rows > 0
+
+
+def _sql_literal(value: object) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise TypeError(f"replace-key value {value!r} of type {type(value).__name__} is not comparable in SQL")
+    return "'" + value.replace("'", "''") + "'" if isinstance(value, str) else repr(value)
 
 
 def _same_type(found: pa.DataType, expected: pa.DataType) -> bool:

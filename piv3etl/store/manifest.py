@@ -21,6 +21,7 @@ import os
 import re
 import shutil
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +65,9 @@ class Manifests:
     def __init__(self, root: str | os.PathLike, *, check_layout: bool = True):
         self.dir = Path(root)
         self.tables = DeltaTables(self.dir)
+        # Units staged through this object, as Arrow tables: the commit uses them instead of reading the files
+        # back (the files are for a recovery by another process after a crash).
+        self._staged: dict[Path, dict[str, pa.Table]] = {}
         if check_layout:
             self.check_layout()
 
@@ -102,8 +106,10 @@ class Manifests:
         self.check_layout()
         self.dir.mkdir(parents=True, exist_ok=True)
         self.write_layout()
-        for table in TABLES:
-            self.tables.create(table)
+        missing = [t for t in TABLES if not self.tables.exists(t)]
+        if missing:  # delta-rs releases the GIL: a new store's 16 tables in ~50 ms instead of ~120 ms
+            with ThreadPoolExecutor(max_workers=4, thread_name_prefix="piv3etl-create") as pool:
+                list(pool.map(self.tables.create, missing))
 
     def write_layout(self) -> None:
         path = self.dir / LAYOUT_FILE
@@ -168,6 +174,7 @@ class Manifests:
         fsync_tree(tmp)
         os.rename(tmp, final)
         fsync_dir(final.parent)
+        self._staged[final] = tables
 
     def pending_runs(self) -> list[str]:
         d = self.dir / PENDING
@@ -193,8 +200,8 @@ class Manifests:
         extra = dict(extra or {})
         counts: dict[str, int] = {}
         for table in COMMIT_ORDER:
-            pieces = [pq.read_table(u / f"{table}.parquet", schema=arrow_schema(table))
-                      for u in units if (u / f"{table}.parquet").exists() and (u.name, table) not in replaced]
+            pieces = [self._staged_rows(u, table) for u in units if (u.name, table) not in replaced]
+            pieces = [p for p in pieces if p is not None]
             if table == "runs" and run_row is not None:
                 versions = self.versions()
                 versions["runs"] = (versions.get("runs", -1)) + 1  # under the store lock: the next commit's
@@ -211,7 +218,15 @@ class Manifests:
             if self.tables.commit(table, combined, run_id) is not None:
                 counts[table] = combined.num_rows
         shutil.rmtree(self.dir / PENDING / run_id, ignore_errors=True)
+        for unit in units:
+            self._staged.pop(unit, None)
         return counts
+
+    def _staged_rows(self, unit: Path, table: str) -> pa.Table | None:
+        if unit in self._staged:
+            return self._staged[unit].get(table)
+        path = unit / f"{table}.parquet"
+        return pq.read_table(path, schema=arrow_schema(table)) if path.exists() else None
 
     @staticmethod
     def _superseded(units: list[Path]) -> set[tuple[str, str]]:
