@@ -3,6 +3,7 @@ per table and idempotent per run, and bad tables get a message that names them."
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -73,6 +74,24 @@ def _readers(store: Path, table: str) -> dict[str, list[tuple]]:
             "Manifests.read": _rows(Manifests(store / "manifests").read(table).to_pylist())}
 
 
+@contextlib.contextmanager
+def dies_before_committing(victim: str):
+    """The process "dies" (KeyboardInterrupt, like a kill) when its commit reaches table ``victim``: the tables
+    before it in COMMIT_ORDER are committed, the rest not."""
+    real_commit = DeltaTables.commit
+
+    def commit(self, table, data, run_id):
+        if table == victim:
+            raise KeyboardInterrupt("killed between two tables' commits")
+        return real_commit(self, table, data, run_id)
+
+    DeltaTables.commit = commit
+    try:
+        yield
+    finally:
+        DeltaTables.commit = real_commit
+
+
 @pytest.fixture(scope="module")
 def lived_store(small_store, small_capture, tmp_path_factory):
     """A store that went through ingest, a re-alignment, a registration, a re-registration with other
@@ -83,19 +102,8 @@ def lived_store(small_store, small_capture, tmp_path_factory):
     realigned = ingest_in_process(small_capture, store, IngestConfig.from_dict(REALIGNED))
     register_in_process(store, RegisterConfig.from_dict({"pairs": PAIRS}))
     # Crash: the re-registration commits registration, then dies before its runs row.
-    real_commit = DeltaTables.commit
-
-    def dies_at_runs(self, table, data, run_id):
-        if table == "runs":
-            raise KeyboardInterrupt("killed between two tables' commits")
-        return real_commit(self, table, data, run_id)
-
-    DeltaTables.commit = dies_at_runs
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            register_in_process(store, RegisterConfig.from_dict({"pairs": PAIRS, "ecc": False}))
-    finally:
-        DeltaTables.commit = real_commit
+    with dies_before_committing("runs"), pytest.raises(KeyboardInterrupt):
+        register_in_process(store, RegisterConfig.from_dict({"pairs": PAIRS, "ecc": False}))
     pending = Manifests(store / "manifests").pending_runs()
     # The next run (an unchanged ingest) recovers the dead run: finishes its commit, adds nothing twice.
     ingest_in_process(small_capture, store, IngestConfig.from_dict(REALIGNED))
@@ -261,19 +269,8 @@ def test_a_crash_during_the_commit_loses_none_of_the_jobs_rows(small_store, smal
     shutil.copytree(small_capture, capture)
     new = capture / "IMAGE_DATA" / "Compressed" / "Canon" / "Canon_000777.JPG"
     shutil.copy(next((capture / "IMAGE_DATA" / "Compressed" / "Canon").glob("Canon_000001.*")), new)
-    real_commit = DeltaTables.commit
-
-    def dies_after_images(self, table, data, run_id):
-        if table == "inputs":
-            raise KeyboardInterrupt("killed between two tables' commits")
-        return real_commit(self, table, data, run_id)
-
-    DeltaTables.commit = dies_after_images
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            ingest_in_process(capture, store, IngestConfig.from_dict(SMALL_INGEST))
-    finally:
-        DeltaTables.commit = real_commit
+    with dies_before_committing("inputs"), pytest.raises(KeyboardInterrupt):
+        ingest_in_process(capture, store, IngestConfig.from_dict(SMALL_INGEST))
     con = connect(store)
     assert con.execute("SELECT count(*) FROM images WHERE source_path LIKE '%000777%'").fetchone()[0] == 1
     assert con.execute("SELECT count(*) FROM inputs WHERE path LIKE '%000777%'").fetchone()[0] == 0, "not yet"
