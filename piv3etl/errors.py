@@ -75,3 +75,20 @@ class MigrationRequiredError(StoreLayoutError):
 
 class TableCommitError(StoreError):
     """A manifest table could not be committed (a conflicting writer that retries did not resolve, a bad table)."""
+
+
+class StorageAccessError(StoreError):
+    """Object storage cannot be used: the endpoint is unreachable, the credentials are refused, the bucket is
+    missing or not writable. The message names the URL (never a secret) and the cause."""
+
+
+class StoreLockedError(StoreError):
+    """Another live run holds the store's lease (or lock)."""
+
+
+class LeaseLostError(StoreError):
+    """This run's lease on the store expired and another run took it over; nothing more is committed."""
+
+
+class InputReadError(InputError):
+    """An input object vanished or changed while it was read (object storage)."""

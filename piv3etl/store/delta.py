@@ -16,7 +16,6 @@ import logging
 import os
 import threading
 import time
-from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -24,7 +23,8 @@ import pyarrow.parquet as pq
 from deltalake import CommitProperties, DeltaTable, QueryBuilder, Transaction, WriterProperties, write_deltalake
 from deltalake.exceptions import CommitFailedError, DeltaError, TableNotFoundError
 
-from piv3etl.errors import SchemaError, StoreLayoutError, TableCommitError
+from piv3etl.errors import SchemaError, StorageAccessError, StoreLayoutError, TableCommitError
+from piv3etl.store.location import Location, as_location
 from piv3etl.store.schema import arrow_schema, empty_table, replace_key
 
 log = logging.getLogger(__name__)
@@ -48,10 +48,12 @@ def _merge_predicate(key: tuple[str, ...]) -> str:
 
 
 class DeltaTables:
-    """The manifest tables of one store (a local directory; the object-storage backend plugs in here)."""
+    """The manifest tables of one store (a local directory or an S3 prefix, ``piv3etl.store.location``)."""
 
-    def __init__(self, manifests_dir: str | os.PathLike):
-        self.dir = Path(manifests_dir)
+    def __init__(self, manifests_dir: "str | os.PathLike | Location"):
+        self.dir = as_location(manifests_dir)
+        self._options = self.dir.delta_options()
+        self._known: set[str] = set()  # tables seen to exist (a table is never deleted under a live store)
         # Open tables, refreshed incrementally (only log entries newer than what was read) instead of replaying
         # each table's log from its last checkpoint on every access. Per thread: a table object is not shared
         # between concurrent writers (they meet in the log, as separate processes do).
@@ -63,11 +65,19 @@ class DeltaTables:
             self._local.tables = {}
         return self._local.tables
 
-    def path(self, table: str) -> Path:
+    def path(self, table: str) -> Location:
         return self.dir / table
 
+    def uri(self, table: str) -> str:
+        return self.path(table).delta_uri()
+
     def exists(self, table: str) -> bool:
-        return (self.path(table) / "_delta_log").is_dir()
+        if table not in self._known and (self.path(table) / "_delta_log").is_dir():
+            self._known.add(table)
+        return table in self._known
+
+    def _delta(self, table: str, version: int | None = None) -> DeltaTable:
+        return DeltaTable(self.uri(table), version=version, storage_options=self._options)
 
     def open(self, table: str, version: int | None = None) -> DeltaTable | None:
         """The table (at ``version``), or None when it was never created. Raises ``StoreLayoutError`` naming the
@@ -77,10 +87,10 @@ class DeltaTables:
             return None
         try:
             if version is not None:
-                return DeltaTable(str(self.path(table)), version=version)
+                return self._delta(table, version)
             dt = self._open.get(table)
             if dt is None:
-                dt = self._open[table] = DeltaTable(str(self.path(table)))
+                dt = self._open[table] = self._delta(table)
             else:
                 dt.update_incremental()
             return dt
@@ -88,6 +98,7 @@ class DeltaTables:
             raise StoreLayoutError(f"{self.path(table)}: not a Delta table ({exc}); restore it from a backup or "
                                    "re-ingest into a new store") from exc
         except DeltaError as exc:
+            _raise_if_unreachable(exc, self.path(table))
             if version is not None:
                 raise StoreLayoutError(f"{self.path(table)}: version {version} cannot be read ({exc}); it may "
                                        "have been vacuumed by `piv3etl maintain`") from exc
@@ -98,9 +109,12 @@ class DeltaTables:
         if self.exists(table):
             return
         try:
-            DeltaTable.create(str(self.path(table)), schema=arrow_schema(table), mode="ignore", name=table,
-                              description=f"piv3etl manifest table {table}", configuration=TABLE_CONFIGURATION)
+            DeltaTable.create(self.uri(table), schema=arrow_schema(table), mode="ignore", name=table,
+                              description=f"piv3etl manifest table {table}", configuration=TABLE_CONFIGURATION,
+                              storage_options=self._options)
+            self._known.add(table)
         except DeltaError as exc:
+            _raise_if_unreachable(exc, self.path(table))
             if not self.exists(table):  # another process creating it at the same moment is fine
                 raise TableCommitError(f"{self.path(table)}: cannot create the Delta table ({exc})") from exc
 
@@ -122,7 +136,9 @@ class DeltaTables:
             raise SchemaError(f"{self.path(table)}: columns {missing} missing from the Delta table; it was not "
                               "written by this piv3etl layout (run `piv3etl verify`)")
         try:
-            data = _scan(dt, wanted)
+            data = _scan(dt, wanted, self.dir)
+        except StorageAccessError:
+            raise
         except OSError as exc:  # a data file the log names is gone
             if version is not None and version < self.open(table).version():
                 raise StoreLayoutError(f"{self.path(table)}: version {version} cannot be read: its data files were "
@@ -181,6 +197,7 @@ class DeltaTables:
                 time.sleep(0.05 * attempt)
                 continue
             except DeltaError as exc:
+                _raise_if_unreachable(exc, self.path(table))
                 raise TableCommitError(f"{self.path(table)}: commit of run {run_id} failed ({exc})") from exc
             dt.update_incremental()
             self._compact_if_fragmented(table, dt)
@@ -207,17 +224,35 @@ class DeltaTables:
         return dt.vacuum(retention_hours=int(retention_hours), enforce_retention_duration=False, dry_run=False)
 
 
-def _scan(dt: DeltaTable, columns: list[str]) -> pa.Table:
+def _scan(dt: DeltaTable, columns: list[str], base: Location) -> pa.Table:
     """The rows of ``dt``'s version: its data files, read as Parquet (~1 ms a file; building the Delta pyarrow
     dataset costs ~45 ms a table even when empty). Equivalent because piv3etl's tables have no partition columns
-    and no deletion vectors (a MERGE rewrites files); a table that has them is read through the Delta dataset."""
+    and no deletion vectors (a MERGE rewrites files); a table that has them is read through the Delta dataset.
+    On S3 the files are fetched through the store's own client (same endpoint and identity as everything else)."""
     features = dt.protocol().reader_features or []
     if "deletionVectors" in features or dt.metadata().partition_columns:
         return dt.to_pyarrow_dataset().to_table(columns=columns)
     files = dt.file_uris()
     if not files:
         return pa.schema(dt.schema().to_arrow()).empty_table().select(columns)
-    return pa.concat_tables([pq.read_table(f, columns=columns) for f in files], promote_options="permissive")
+    if base.is_local:
+        tables = [pq.read_table(f, columns=columns) for f in files]
+    else:
+        tables = [pq.read_table(pa.BufferReader(as_location(f, base._options).read_bytes()), columns=columns)
+                  for f in files]
+    return pa.concat_tables(tables, promote_options="permissive")
+
+
+def _raise_if_unreachable(exc: BaseException, where: Location) -> None:
+    """delta-rs reports network and permission problems as generic errors: name them as the store's."""
+    from piv3etl.store.objects import classify
+
+    if where.is_local:
+        return
+    err = classify(exc, str(where))
+    if "cannot be reached" in str(err) or "credentials" in str(err) or "denied" in str(err) \
+            or "bucket does not exist" in str(err):
+        raise err from exc
 
 
 def _any_key_present(dt: DeltaTable, data: pa.Table, key: tuple[str, ...]) -> bool:

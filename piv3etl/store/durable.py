@@ -29,16 +29,15 @@ def fsync_tree(root: Path) -> None:
         fsync_dir(d)
 
 
-def write_parquet_atomic(table, path: Path, *, row_group_rows: int = 65_536) -> None:
-    """Write a whole Parquet file so that readers see the old file or the new one, never a partial one."""
-    import uuid
+def write_parquet_atomic(table, path, *, row_group_rows: int = 65_536) -> None:
+    """Write a whole Parquet file (a local path or a ``Location``) so that readers see the old file or the new
+    one, never a partial one: one object put (a temporary file and a rename on a local disk)."""
+    import io
 
     import pyarrow.parquet as pq
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    pq.write_table(table, tmp, row_group_size=row_group_rows, compression="zstd")
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    fsync_dir(path.parent)
+    from piv3etl.store.location import as_location
+
+    sink = io.BytesIO()
+    pq.write_table(table, sink, row_group_size=row_group_rows, compression="zstd")
+    as_location(path).write_bytes(sink.getvalue())

@@ -4,16 +4,15 @@ Per manifest table: a checkpoint (opening a table replays the log from the newes
 files (every run adds one per table it touches), vacuum of data files no version younger than ``vacuum_hours``
 needs (time travel to older versions is given up, so the default keeps a week), and removal of expired log
 files. Then array groups that no ``arrays`` row references — written by a run that died before its rows were
-staged — are removed once they are older than the grace period (a running job's groups are younger than that,
-and the store lock keeps other writers out meanwhile).
+committed, complete or not — are removed once their newest object is older than the grace period (a running
+job's groups are younger than that, and the store lease keeps other writers out meanwhile).
 """
 
 from __future__ import annotations
 
-import shutil
+import os
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from piv3etl.records import new_run_id
 from piv3etl.store.schema import TABLES
@@ -26,7 +25,7 @@ class MaintenanceReport:
     orphan_groups: list[str] = field(default_factory=list)
 
 
-def maintain_store(root: str | Path, *, vacuum_hours: float = 168.0, grace_hours: float = 24.0,
+def maintain_store(root: "str | os.PathLike", *, vacuum_hours: float = 168.0, grace_hours: float = 24.0,
                    wait_s: float = 0.0) -> MaintenanceReport:
     report = MaintenanceReport()
     with StoreSession(root, f"maintain-{new_run_id()}", wait_s=wait_s) as session:
@@ -41,13 +40,12 @@ def maintain_store(root: str | Path, *, vacuum_hours: float = 168.0, grace_hours
                 dt.cleanup_metadata()
         referenced = {p.rsplit("/", 1)[0] for p in session.manifests.read("arrays", ["path"]).column("path")
                       .to_pylist()}
-        cutoff = time.time() - grace_hours * 3600
-        data = session.arrays.data
-        for group in session.arrays.committed_groups():
-            if group in referenced or (data / group / "zarr.json").stat().st_mtime > cutoff:
+        cutoff_ns = (time.time() - grace_hours * 3600) * 1e9
+        for group in session.arrays.groups():
+            if group.path in referenced or group.newest_mtime_ns > cutoff_ns:
                 continue
-            shutil.rmtree(data / group)
-            report.orphan_groups.append(group)
+            session.arrays.remove_group(group.path)
+            report.orphan_groups.append(group.path)
         if report.orphan_groups:
             session.arrays.consolidate()
     return report

@@ -3,8 +3,9 @@
 Write path, in the order that keeps the store consistent at every instant:
 
 1. a unit of work commits its arrays (``zarr_store``), then
-2. its rows go to ``manifests/_pending/<run_id>/<unit>/<table>.parquet`` (written to a temporary directory and
-   renamed, so a pending unit is complete or absent); no reader looks there, so staged rows stay invisible, then
+2. its rows go to ``manifests/_pending/<run_id>/<unit>/<table>.parquet``, then the unit's ``_complete`` marker
+   (a unit without it is ignored: no rename needed, so the same code runs on S3); no reader looks there, so staged
+   rows stay invisible, then
 3. at the end of the run (or at the start of the next one, after a crash) ``commit_pending`` commits each table's
    pending rows in one Delta transaction per table, in ``COMMIT_ORDER`` (referenced tables first, ``runs`` last),
    and only then deletes the pending files. Each commit is tagged with the run's transaction id, so committing a
@@ -15,12 +16,11 @@ Readers see a table's current Delta version: every row there points at arrays th
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import os
 import re
-import shutil
-import uuid
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 
 from piv3etl.errors import MigrationRequiredError, SchemaError, StoreError, StoreLayoutError
 from piv3etl.store.delta import DeltaTables
-from piv3etl.store.durable import fsync_dir, fsync_tree
+from piv3etl.store.location import Location, as_location
 from piv3etl.store.schema import MANIFEST_LAYOUT, TABLES, arrow_schema, empty_table, replace_key, to_table
 
 log = logging.getLogger(__name__)
@@ -44,16 +44,21 @@ LAYOUT_FILE = "_layout.json"
 COMMIT_ORDER = ("arrays", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "inputs",
                 "failures", "stats_histograms", "depth_density", "detections", "stats_units", "registration", "runs")
 SUPERSEDES = "_supersedes.json"
+COMPLETE = "_complete"
 assert sorted(COMMIT_ORDER) == sorted(TABLES)
 # delta-rs names its data files part-<5 digits>-<uuid>-c<3 digits>[.codec].parquet; layout 1 used part-<run_id>.
 _DELTA_DATA_FILE = re.compile(r"^part-\d{5}-[0-9a-f-]{36}-c\d{3}(\.\w+)?\.parquet$")
 
 
-def old_layout_parts(manifests_dir: Path) -> list[Path]:
-    """Part files of the layout-1 store (``<table>/part-<run_id>.parquet``, written before the Delta tables)."""
+def old_layout_parts(manifests_dir: "Path | Location") -> list[Path]:
+    """Part files of the layout-1 store (``<table>/part-<run_id>.parquet``, written before the Delta tables;
+    only local stores had that layout)."""
+    loc = as_location(manifests_dir)
+    if not loc.is_local:
+        return []
     found = []
     for table in TABLES:
-        d = manifests_dir / table
+        d = loc.path / table
         if d.is_dir():
             found += [p for p in sorted(d.glob("part-*.parquet")) if not _DELTA_DATA_FILE.match(p.name)]
     return found
@@ -62,12 +67,12 @@ def old_layout_parts(manifests_dir: Path) -> list[Path]:
 class Manifests:
     """The manifests of one store: staged rows of running jobs and the committed Delta tables."""
 
-    def __init__(self, root: str | os.PathLike, *, check_layout: bool = True):
-        self.dir = Path(root)
+    def __init__(self, root: "str | os.PathLike | Location", *, check_layout: bool = True):
+        self.dir = as_location(root)
         self.tables = DeltaTables(self.dir)
         # Units staged through this object, as Arrow tables: the commit uses them instead of reading the files
         # back (the files are for a recovery by another process after a crash).
-        self._staged: dict[Path, dict[str, pa.Table]] = {}
+        self._staged: dict[Location, dict[str, pa.Table]] = {}
         if check_layout:
             self.check_layout()
 
@@ -77,7 +82,7 @@ class Manifests:
         """The manifest layout recorded in ``_layout.json``: 2 (Delta); 1 for a store of Parquet part files;
         None for a store with no manifests yet."""
         try:
-            return int(json.loads((self.dir / LAYOUT_FILE).read_text())["manifest_layout"])
+            return int(json.loads((self.dir / LAYOUT_FILE).read_bytes())["manifest_layout"])
         except FileNotFoundError:
             if old_layout_parts(self.dir):
                 return 1
@@ -104,7 +109,6 @@ class Manifests:
         The layout file comes first: a crash between two tables must not leave a store that looks like layout 1
         (tables without a layout file). A missing table reads as empty and is created by the next job."""
         self.check_layout()
-        self.dir.mkdir(parents=True, exist_ok=True)
         self.write_layout()
         missing = [t for t in TABLES if not self.tables.exists(t)]
         if missing:  # delta-rs releases the GIL: a new store's 16 tables in ~50 ms instead of ~120 ms
@@ -114,15 +118,11 @@ class Manifests:
     def write_layout(self) -> None:
         path = self.dir / LAYOUT_FILE
         if not path.exists():
-            self.dir.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-            tmp.write_text(json.dumps({"manifest_layout": MANIFEST_LAYOUT, "format": "delta"}) + "\n")
-            os.replace(tmp, path)
-            fsync_dir(self.dir)
+            path.create((json.dumps({"manifest_layout": MANIFEST_LAYOUT, "format": "delta"}) + "\n").encode())
 
     # -- read path ----------------------------------------------------------------------------------------------
 
-    def table_dir(self, table: str) -> Path:
+    def table_dir(self, table: str) -> Location:
         if table not in TABLES:
             raise SchemaError(f"unknown manifest table {table!r}; tables are {', '.join(TABLES)}")
         return self.dir / table
@@ -157,42 +157,39 @@ class Manifests:
         """Record the rows of one finished unit of work (all tables at once, atomically).
 
         ``supersedes`` maps other pending units of the run to tables of theirs this unit replaces (the set
-        alignment rewrites its videos' frames rows); replaced rows are dropped at commit. One rename makes the
-        new rows and the replacement visible together, so a crash never leaves both or neither.
+        alignment rewrites its videos' frames rows); replaced rows are dropped at commit. The ``_complete``
+        marker, written last, makes the new rows and the replacement count together, so a crash never leaves
+        one without the other.
         """
         tables = {name: to_table(name, r) for name, r in rows.items() if r}
         final = self.dir / PENDING / run_id / unit
-        if final.exists():
-            shutil.rmtree(final)  # a retried task replaces its earlier attempt
-        tmp = self.dir / PENDING / run_id / f".{unit}.{uuid.uuid4().hex}.tmp"
-        tmp.mkdir(parents=True)
+        (final / COMPLETE).unlink()  # a retried task replaces its earlier attempt: incomplete until rewritten
+        for stale in [name for name, _ in final.walk() if name != COMPLETE]:
+            (final / stale).unlink()
         for name, table in tables.items():
-            pq.write_table(table, tmp / f"{name}.parquet", compression="zstd")
+            (final / f"{name}.parquet").write_bytes(parquet_bytes(table))
         if supersedes:
-            (tmp / SUPERSEDES).write_text(json.dumps(supersedes, sort_keys=True))
-        (tmp / "_complete").touch()
-        fsync_tree(tmp)
-        os.rename(tmp, final)
-        fsync_dir(final.parent)
+            (final / SUPERSEDES).write_text(json.dumps(supersedes, sort_keys=True))
+        (final / COMPLETE).write_bytes(b"")
         self._staged[final] = tables
 
     def pending_runs(self) -> list[str]:
-        d = self.dir / PENDING
-        return sorted(p.name for p in d.iterdir() if p.is_dir()) if d.exists() else []
+        return sorted(d for d in (self.dir / PENDING).list_dir()[0] if not d.startswith("."))
 
-    def pending_units(self, run_id: str) -> list[Path]:
+    def pending_units(self, run_id: str) -> list[Location]:
+        """The complete staged units of ``run_id`` (one listing: also on S3)."""
         d = self.dir / PENDING / run_id
-        if not d.exists():
-            return []
-        return sorted(p for p in d.iterdir() if p.is_dir() and not p.name.startswith(".") and (p / "_complete").exists())
+        complete = {rel.split("/")[0] for rel, _ in d.walk() if rel.count("/") == 1 and rel.endswith(f"/{COMPLETE}")}
+        return [d / u for u in sorted(complete) if not u.startswith(".")]
 
     def commit_pending(self, run_id: str, extra: dict[str, list[dict[str, Any]]] | None = None,
-                       run_row: dict[str, Any] | None = None) -> dict[str, int]:
+                       run_row: dict[str, Any] | None = None, before_each=None) -> dict[str, int]:
         """Commit the pending rows of ``run_id`` (plus ``extra`` rows): one Delta transaction per table.
 
         ``run_row`` (the run's ``runs`` row) is committed last, with ``table_versions`` filled in. Returns rows
         committed per table. Safe to call again after a crash at any point: tables the run committed already are
-        skipped by their transaction id.
+        skipped by their transaction id. ``before_each`` is called before each table's commit (the session's
+        lease check).
         """
         self.write_layout()
         units = self.pending_units(run_id)
@@ -212,29 +209,32 @@ class Manifests:
             if not pieces:
                 continue
             combined = pa.concat_tables(pieces)
+            if before_each is not None:
+                before_each()
             key = replace_key(table)
             if key:  # one source row per key: a MERGE refuses several, and the last staged one is the newest
                 combined = newest_rows(combined, key)
             if self.tables.commit(table, combined, run_id) is not None:
                 counts[table] = combined.num_rows
-        shutil.rmtree(self.dir / PENDING / run_id, ignore_errors=True)
+        (self.dir / PENDING / run_id).remove_tree()
         for unit in units:
             self._staged.pop(unit, None)
         return counts
 
-    def _staged_rows(self, unit: Path, table: str) -> pa.Table | None:
+    def _staged_rows(self, unit: Location, table: str) -> pa.Table | None:
         if unit in self._staged:
             return self._staged[unit].get(table)
-        path = unit / f"{table}.parquet"
-        return pq.read_table(path, schema=arrow_schema(table)) if path.exists() else None
+        return _read_parquet(unit / f"{table}.parquet", table)
 
-    @staticmethod
-    def _superseded(units: list[Path]) -> set[tuple[str, str]]:
+    def _superseded(self, units: list[Location]) -> set[tuple[str, str]]:
         out = set()
         for u in units:
-            if (u / SUPERSEDES).exists():
-                for unit, tables in json.loads((u / SUPERSEDES).read_text()).items():
-                    out.update((unit, t) for t in tables)
+            try:
+                replaced = json.loads((u / SUPERSEDES).read_bytes())
+            except FileNotFoundError:
+                continue
+            for unit, tables in replaced.items():
+                out.update((unit, t) for t in tables)
         return out
 
     def read_pending(self, run_id: str, table: str) -> pa.Table:
@@ -243,8 +243,8 @@ class Manifests:
         units = self.pending_units(run_id)
         replaced = self._superseded(units)
         for u in units:
-            if (u / f"{table}.parquet").exists() and (u.name, table) not in replaced:
-                t = pq.read_table(u / f"{table}.parquet", schema=arrow_schema(table))
+            t = self._staged_rows(u, table) if (u.name, table) not in replaced else None
+            if t is not None:
                 pieces.append(t.append_column("_unit", pa.array([u.name] * t.num_rows, pa.string())))
         if not pieces:
             empty = empty_table(table)
@@ -262,15 +262,29 @@ class Manifests:
         return recovered
 
     def clean_temporaries(self) -> int:
+        """Remove temporary files a local write left when its process died (object storage has none)."""
+        if not self.dir.is_local:
+            return 0
         removed = 0
-        pending = self.dir / PENDING
-        for tmp in [*pending.rglob(".*.tmp"), *self.dir.glob(".*.tmp")] if self.dir.exists() else []:
-            if tmp.is_dir():
-                shutil.rmtree(tmp, ignore_errors=True)
-            else:
-                tmp.unlink(missing_ok=True)
-            removed += 1
+        for rel, _ in (self.dir / PENDING).walk():
+            if rel.rsplit("/", 1)[-1].startswith(".") and rel.endswith(".tmp"):
+                (self.dir / PENDING / rel).unlink()
+                removed += 1
         return removed
+
+
+def parquet_bytes(table: pa.Table) -> bytes:
+    sink = io.BytesIO()
+    pq.write_table(table, sink, compression="zstd")
+    return sink.getvalue()
+
+
+def _read_parquet(obj: Location, table: str) -> pa.Table | None:
+    try:
+        data = obj.read_bytes()
+    except FileNotFoundError:
+        return None
+    return pq.read_table(pa.BufferReader(data), schema=arrow_schema(table))
 
 
 def newest_rows(table: pa.Table, key: tuple[str, ...]) -> pa.Table:
@@ -291,16 +305,17 @@ def newest_per_source(manifests: Manifests, table: str) -> list[dict[str, Any]]:
     return newest_rows(rows.sort_by("run_id"), ("camera", "source_path")).to_pylist()
 
 
-def check_manifest_layout(root: str | os.PathLike) -> None:
+def check_manifest_layout(root: "str | os.PathLike | Location") -> None:
     """Refuse, with what to do, a store whose manifests this piv3etl cannot read (a new store passes)."""
-    if (Path(root) / "manifests").is_dir():
-        Manifests(Path(root) / "manifests")
+    root = as_location(root)
+    if (root / "manifests").is_dir():
+        Manifests(root / "manifests")
 
 
-def require_store(root: str | os.PathLike) -> Path:
+def require_store(root: "str | os.PathLike | Location") -> Location:
     """The store root, checked: a piv3etl store whose manifests this piv3etl reads (else a ``StoreError`` that
     says what to do)."""
-    root = Path(root)
+    root = as_location(root)
     if not (root / "data.zarr" / "zarr.json").exists():
         raise StoreError(f"{root}: not a piv3etl store (no data.zarr/zarr.json); create one with `piv3etl ingest`")
     Manifests(root / "manifests")

@@ -29,6 +29,7 @@ from piv3etl.hashing import stable_json
 from piv3etl.records import new_run_id, utcnow
 from piv3etl.store.delta import txn_id
 from piv3etl.store.durable import fsync_dir
+from piv3etl.store.location import as_location, is_url
 from piv3etl.store.lock import StoreLock
 from piv3etl.store.manifest import COMMIT_ORDER, Manifests, newest_rows, old_layout_parts
 from piv3etl.store.schema import MANIFEST_LAYOUT, arrow_schema, replace_key, schema_version, to_table
@@ -86,11 +87,14 @@ def _old_rows(table: str, parts: list[Path]) -> pa.Table:
 
 def migrate_store(root: str | os.PathLike) -> MigrationReport:
     """Convert the store's manifests to Delta tables (see module doc). Safe to rerun after any interruption."""
-    root = Path(root)
+    if is_url(root) and not str(root).startswith("file://"):
+        raise StoreError(f"{root}: only local stores can have the part-file layout; nothing to migrate here")
+    root = as_location(root).path
     if not (root / "data.zarr" / "zarr.json").exists():
         raise StoreError(f"{root}: not a piv3etl store (no data.zarr/zarr.json)")
     manifests = Manifests(root / "manifests", check_layout=False)
-    journal = manifests.dir / JOURNAL
+    mdir = root / "manifests"
+    journal = mdir / JOURNAL
     report = MigrationReport(store=str(root.resolve()))
     if manifests.layout() in (None, MANIFEST_LAYOUT) and not journal.exists():
         report.already = True
@@ -100,9 +104,9 @@ def migrate_store(root: str | os.PathLike) -> MigrationReport:
             if manifests.layout() == MANIFEST_LAYOUT:  # finished while we waited for the lock
                 report.already = True
                 return report
-            parts = [p.relative_to(manifests.dir).as_posix() for p in old_layout_parts(manifests.dir)]
+            parts = [p.relative_to(mdir).as_posix() for p in old_layout_parts(mdir)]
             _write_json_atomic(journal, {"parts": parts, "from_layout": 1, "to_layout": MANIFEST_LAYOUT})
-        parts = [manifests.dir / p for p in json.loads(journal.read_text())["parts"]]
+        parts = [mdir / p for p in json.loads(journal.read_text())["parts"]]
         if manifests.layout() != MANIFEST_LAYOUT:
             report.run_id = _convert(manifests, parts, report)
             manifests.write_layout()
@@ -111,7 +115,7 @@ def migrate_store(root: str | os.PathLike) -> MigrationReport:
                 part.unlink()
                 report.removed_parts += 1
         journal.unlink()
-        fsync_dir(manifests.dir)
+        fsync_dir(mdir)
     return report
 
 

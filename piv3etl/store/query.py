@@ -1,7 +1,8 @@
 """DuckDB over the manifests: every table is a view by its own name over ``delta_scan`` of its Delta table.
 
 DuckDB's ``delta`` extension is loaded from the ``duckdb-extension-delta`` package's own file, never downloaded
-(``INSTALL delta`` would try the network). The views read a table's current version, or — ``as_of`` a run — the
+(``INSTALL delta`` would try the network); for an ``s3://`` store ``httpfs`` comes the same way, with an S3 secret
+made from the store's own settings (``piv3etl.store.credentials``). The views read a table's current version, or — ``as_of`` a run — the
 versions that run recorded in ``runs.table_versions``: the store exactly as that run left it.
 """
 
@@ -58,9 +59,12 @@ def connect(store: str | os.PathLike, *, as_of: str | None = None,
     ``as_of``: a run id; the manifest views then read the table versions that run recorded. ``only``: create just
     these views (each binds its table's Delta log, ~10 ms; ``tables_in(query)`` names what a query needs)."""
     root = require_store(store)
-    manifests = Manifests(Path(root) / "manifests")
+    manifests = Manifests(root / "manifests")
     versions = manifests.versions_as_of(as_of) if as_of else {}
     con = duckdb.connect(":memory:")
+    if not root.is_local:
+        load_extension(con, "httpfs")
+        con.execute(root.duckdb_secret())
     load_extension(con, "delta")
     wanted = set(only) if only else None
     for table in TABLES:
@@ -68,16 +72,16 @@ def connect(store: str | os.PathLike, *, as_of: str | None = None,
             continue
         if manifests.tables.exists(table) and (not as_of or table in versions):
             version = f", version => {int(versions[table])}" if as_of else ""
-            path = _quote(str(manifests.tables.path(table).resolve()))
+            path = _quote(manifests.tables.uri(table))
             con.execute(f"CREATE VIEW {table} AS SELECT * FROM delta_scan('{path}'{version})")
         else:
             _empty_view(con, table)
     for table in SUMMARY_TABLES:
         if wanted is not None and table not in wanted:
             continue
-        path = Path(root) / "stats" / f"{table}.parquet"
-        if path.exists() and not as_of:
-            con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet('{_quote(str(path))}')")
+        path = root / "stats" / f"{table}.parquet"
+        if not as_of and path.exists():
+            con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet('{_quote(path.url)}')")
         else:  # summaries are rebuilt whole by each stats run and have no history: empty as of an older run
             _empty_view(con, table)
     return con

@@ -1,10 +1,12 @@
 """The one door to a store for a job that writes it: lock, recovery, staging and the commit.
 
-``with StoreSession(root, run_id) as session:`` takes the single-writer lock, creates the store (arrays root,
+``with StoreSession(root, run_id) as session:`` takes the single-writer lease (``piv3etl.store.lock``), creates
+the store (arrays root,
 every manifest table) if it is new, and tidies what an interrupted run left: its staged rows are committed
 (their arrays were committed before them) and abandoned staging data is removed. Inside, units stage their rows
 with ``stage``; ``commit`` makes the run's rows visible, one Delta transaction per table. Ingest, statistics and
-registration all go through here (``piv3etl.lifecycle``), so the storage backend is chosen in this one place.
+registration all go through here (``piv3etl.lifecycle``), so the storage backend is chosen in this one place:
+``root`` is a local path or an ``s3://`` URL (``piv3etl.store.location``).
 """
 
 from __future__ import annotations
@@ -12,11 +14,12 @@ from __future__ import annotations
 import json
 import logging
 import os
-from pathlib import Path
 from typing import Any
 
-from piv3etl.store.lock import StoreLock
+from piv3etl.store.location import Location, as_location
+from piv3etl.store.lock import StoreLease
 from piv3etl.store.manifest import PENDING, Manifests
+from piv3etl.store.preflight import check_writable
 from piv3etl.store.zarr_store import ArrayStore
 
 log = logging.getLogger(__name__)
@@ -27,14 +30,16 @@ JOB_UNIT = "_job"  # the staging name of a job's own rows (units are named inges
 class StoreSession:
     """A job's exclusive, recovered view of one store (see module doc)."""
 
-    def __init__(self, root: str | os.PathLike, run_id: str, *, wait_s: float = 0.0):
-        self.root = Path(root)
+    def __init__(self, root: "str | os.PathLike | Location", run_id: str, *, wait_s: float = 0.0):
+        self.root = as_location(root)
         self.run_id = run_id
-        self._lock = StoreLock(self.root, run_id, wait_s=wait_s)
+        self._lock = StoreLease(self.root, run_id, wait_s=wait_s)
         self.recovered: list[str] = []
 
     def __enter__(self) -> "StoreSession":
-        # The layout checks come before the lock: an old or foreign store is refused without touching it.
+        # Reachability, permissions and what is already at the prefix first; then the layout checks: an old or
+        # foreign store is refused without touching it; then the lease.
+        check_writable(self.root)
         self.arrays = ArrayStore.open(self.root)
         self.manifests = Manifests(self.root / "manifests")
         self._lock.acquire()
@@ -61,13 +66,15 @@ class StoreSession:
 
     @property
     def store_root(self) -> str:
-        return str(self.root.resolve())
+        return self.root.url
 
     def record_plan(self, units: int) -> None:
         """Say how many units the run planned (``_pending/<run_id>/.plan.json``), for progress displays."""
-        path = self.manifests.dir / PENDING / self.run_id / PLAN_FILE
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({"units": units}))
+        (self.manifests.dir / PENDING / self.run_id / PLAN_FILE).write_text(json.dumps({"units": units}))
+
+    def check_lease(self) -> None:
+        """Raise ``LeaseLostError`` if another run took this run's lease over."""
+        self._lock.check()
 
     def stage(self, unit: str, rows: dict[str, list[dict[str, Any]]], *,
               supersedes: dict[str, list[str]] | None = None) -> None:
@@ -81,7 +88,9 @@ class StoreSession:
         # steps leaves no row pointing at an array readers cannot see. The job's own rows are staged like a
         # unit's first, so a crash during the commit leaves them to the next run's recovery too (only the runs
         # row, which marks the run complete, is lost then).
+        self._lock.check()
         self.arrays.consolidate()
         if extra and any(extra.values()):
             self.stage(JOB_UNIT, extra)
-        return self.manifests.commit_pending(self.run_id, run_row=run_row)
+        self._lock.check()
+        return self.manifests.commit_pending(self.run_id, run_row=run_row, before_each=self._lock.check)

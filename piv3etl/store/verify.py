@@ -7,7 +7,6 @@ import json
 import os
 from collections import Counter
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Iterator
 
 import jsonschema
@@ -15,6 +14,7 @@ import numpy as np
 import pyarrow.compute as pc
 
 from piv3etl.errors import StoreError
+from piv3etl.store.location import as_location
 from piv3etl.store.manifest import PENDING, Manifests
 from piv3etl.store.schema import TABLES, layout_schema, replace_key
 from piv3etl.store.zarr_store import ArrayStore, stored_files_sha256, stored_sha256
@@ -34,7 +34,7 @@ class VerifyReport:
 
 
 def _array_description(store: ArrayStore, path: str) -> dict:
-    meta = json.loads((store.data / path / "zarr.json").read_text())
+    meta = json.loads((store.data / path / "zarr.json").read_bytes())
     attrs = meta.get("attributes", {})
     return {"path": path, "kind": attrs.get("kind"), "dtype": meta.get("data_type"),
             "dimension_names": meta.get("dimension_names"), "attributes": attrs}
@@ -55,11 +55,14 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
                  on_array: Callable[[str], None] | None = None) -> VerifyReport:
     """Check layout version, schemas, row↔array consistency and (with ``checksums``) every array's sha256."""
     report = VerifyReport()
-    root = Path(root)
+    root = as_location(root)
     try:
         store = ArrayStore.open(root, create=False)
     except StoreError as exc:
         report.problems.append(str(exc))
+        return report
+    except FileNotFoundError:
+        report.problems.append(f"{root}: not a piv3etl store (no data.zarr/zarr.json)")
         return report
     try:
         manifests = Manifests(root / "manifests")
@@ -159,10 +162,13 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
     report.checked["runs"] = manifests.read("runs", columns=["run_id"]).num_rows
 
     referenced = {p.rsplit("/", 1)[0] for p in known_paths}
-    for group in store.committed_groups():
-        if group not in referenced:
-            report.warnings.append(f"{group}: array group with no manifest rows (left by an interrupted run)")
-    if (root / PENDING).exists():
+    for group in store.groups():
+        if group.path not in referenced:
+            state = "array group" if group.complete else "incomplete array group"
+            report.warnings.append(f"{group.path}: {state} with no manifest rows (left by an interrupted run; "
+                                   "the next run with the same input reuses its path, `piv3etl maintain` removes "
+                                   "it after the grace period)")
+    if (root / PENDING).is_dir():
         report.warnings.append("stray pending directory at the store root")
     return report
 
@@ -205,7 +211,7 @@ def _check_frames_reference_videos(manifests: Manifests, report: VerifyReport) -
 
 
 def _consolidated_paths(store: ArrayStore) -> set[str] | None:
-    meta = json.loads((store.data / "zarr.json").read_text())
+    meta = json.loads((store.data / "zarr.json").read_bytes())
     consolidated = meta.get("consolidated_metadata")
     if not consolidated:
         return None

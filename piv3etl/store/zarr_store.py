@@ -1,9 +1,11 @@
 """The array half of the output store: ``STORE/data.zarr`` (Zarr v3).
 
-Arrays become visible only when complete: a group of arrays is written into ``STORE/.staging/<id>/`` (a Zarr
-hierarchy of its own) and then moved into place with one ``rename`` — atomic on a POSIX file system. Group paths
-carry the unit's cache key, so a committed path is never rewritten with other content, and a unit that was
-committed by a crashed run is found and reused instead of written twice.
+No rename: object storage has none. A group of arrays is written straight at its final path, which carries the
+unit's cache key, so that path never holds other content. Its own ``zarr.json`` is written last (after every
+chunk, fsynced on a local disk): a group without it is incomplete. Arrays become *visible* only through the Delta
+commit of the ``arrays`` rows that name them, so readers never see a half-written group; a crash leaves at most an
+unreferenced group, which the next run rewrites at the same path (same key) or ``piv3etl maintain`` removes after
+the grace period. The same protocol runs on a local directory and on S3 (``piv3etl.store.location``).
 
 Layout (the contract is ``schemas/zarr_layout.v1.json``)::
 
@@ -24,31 +26,28 @@ import json
 import logging
 import math
 import os
-import shutil
-import time
-import uuid
+import threading
 import warnings
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zarr
 from zarr.codecs import BloscCodec, ZstdCodec
-from zarr.storage import LocalStore
+from zarr.storage import WrapperStore
 
 from piv3etl import __version__
 from piv3etl.config import StoreConfig
 from piv3etl.errors import StoreError, StoreLayoutError
 from piv3etl.hashing import sha256_array
-from piv3etl.store.durable import fsync_dir, fsync_tree
+from piv3etl.store.location import Location, as_location
 
 log = logging.getLogger(__name__)
 
 LAYOUT_VERSION = 1
 DATA_DIR = "data.zarr"
-STAGING_DIR = ".staging"
+STAGING_DIR = ".staging"  # written by releases before 0.3 (rename commits); removed when found
 MANIFEST_DIR = "manifests"
 # zarr would otherwise compare every chunk with the fill value before writing it — as much CPU as compressing it
 # (measured: a 30 MP RGB image writes in 0.15 s instead of 0.27 s). An all-fill chunk (an invalid depth tile)
@@ -153,73 +152,100 @@ def read_window(arr: Any, frame: int | None = None, window: Window | None = None
     return np.asarray(arr[index] if index else arr[...])
 
 
-def stored_sha256(path: Path) -> str:
-    """sha256 over an array's stored files (relative name and bytes, in sorted order): ``checksum_of =
-    stored_bytes``, what stores written before ``stored_files`` carry; verify still checks it."""
+def _array_objects(array: "Location | os.PathLike") -> list[tuple[str, Location]]:
+    """The stored objects of one array (chunks and shards; not its ``zarr.json``), by relative name, sorted."""
+    array = as_location(array)
+    return [(rel, array / rel) for rel, _ in array.walk() if rel != "zarr.json" and not rel.startswith(".")
+            and "/." not in rel]
+
+
+def _object_digest(obj: Location) -> str:
     h = hashlib.sha256()
-    for f in _stored_files(path):
-        h.update(f.relative_to(path).as_posix().encode() + b"\0")
-        with open(f, "rb") as fh:
-            for block in iter(lambda: fh.read(1 << 22), b""):
-                h.update(block)
+    for block in obj.iter_chunks():
+        h.update(block)
     return h.hexdigest()
 
 
-def _stored_files(path: Path) -> list[Path]:
-    return sorted(p for p in path.rglob("*") if p.is_file() and p.name != "zarr.json")
+def stored_sha256(array: Location) -> str:
+    """sha256 over an array's stored objects (relative name and bytes, in sorted order): ``checksum_of =
+    stored_bytes``, what stores written before ``stored_files`` carry; verify still checks it."""
+    h = hashlib.sha256()
+    for rel, obj in _array_objects(array):
+        h.update(rel.encode() + b"\0")
+        for block in obj.iter_chunks():
+            h.update(block)
+    return h.hexdigest()
 
 
-def file_digest(path: Path) -> str:
-    with open(path, "rb") as fh:
-        return hashlib.file_digest(fh, "sha256").hexdigest()
+def stored_files_sha256(array: Location) -> str:
+    """sha256 of the lines ``<relative name> <sha256 of the object>`` of an array's stored objects, sorted by
+    name (``checksum_of = stored_files``), read back from the store (what ``verify`` does)."""
+    return _digest_lines({rel: _object_digest(obj) for rel, obj in _array_objects(array)})
 
 
-def stored_files_sha256(path: Path, known: dict[str, tuple[int, int, str]] | None = None) -> str:
-    """sha256 of the lines ``<relative name> <sha256 of the file>`` of an array's stored files, sorted by name
-    (``checksum_of = stored_files``). Unlike one hash over all bytes, the file digests can be taken while the
-    array is written (shard by shard, in parallel); ``known`` maps a name to (size, mtime_ns, digest) taken
-    then, and a file whose size or mtime no longer matches is hashed again."""
-    lines = []
-    for f in _stored_files(path):
-        name, st = f.relative_to(path).as_posix(), f.stat()
-        seen = (known or {}).get(name)
-        digest = seen[2] if seen and seen[:2] == (st.st_size, st.st_mtime_ns) else file_digest(f)
-        lines.append(f"{name} {digest}\n")
-    return hashlib.sha256("".join(lines).encode()).hexdigest()
+def _digest_lines(digests: dict[str, str]) -> str:
+    """Unlike one hash over all bytes, per-object digests can be taken while the array is written (shard by
+    shard, in parallel, by whichever thread writes it) — no second read of what was just written."""
+    lines = "".join(f"{name} {digests[name]}\n" for name in sorted(digests))
+    return hashlib.sha256(lines.encode()).hexdigest()
 
 
-def _digests_under(root: Path, sub: Path) -> dict[str, tuple[int, int, str]]:
-    """(size, mtime_ns, sha256) of every file under ``root/sub``, keyed by its name relative to ``root``."""
-    out = {}
-    for f in (root / sub).rglob("*"):
-        if f.is_file():
-            st = f.stat()
-            out[f.relative_to(root).as_posix()] = (st.st_size, st.st_mtime_ns, file_digest(f))
-    return out
+class RecordingStore(WrapperStore):
+    """A zarr store for writing the arrays of one group (``group``): it notes the sha256 and size of every object
+    written through it (not ``zarr.json``) — the array checksums and sizes of the ``arrays`` manifest, with no
+    read-back (on S3 that would be a GET of every object just PUT) — and drops the metadata zarr writes for the
+    group itself and its parents: the group's ``zarr.json`` marks it complete, so only ``commit`` writes it."""
 
+    def __init__(self, store: Any, group: str):
+        super().__init__(store)
+        self.group = group.strip("/") + "/"
+        self.written: dict[str, tuple[int, str]] = {}
+        self._lock = threading.Lock()
 
-def _dir_bytes(path: Path) -> int:
-    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    def _is_group_metadata(self, key: str) -> bool:
+        return key.endswith("zarr.json") and self.group.startswith(key[: -len("zarr.json")])
 
+    async def set_if_not_exists(self, key: str, value: Any) -> None:
+        if not self._is_group_metadata(key):  # zarr writes parents this way
+            await self._store.set_if_not_exists(key, value)
 
-def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(json.dumps(payload, indent=2))
-    os.replace(tmp, path)
+    async def set(self, key: str, value: Any) -> None:
+        if self._is_group_metadata(key):
+            return  # the group's own or a parent's metadata
+        if not key.endswith("zarr.json"):
+            view = value.as_numpy_array()
+            digest = hashlib.sha256(view).hexdigest()
+            with self._lock:
+                self.written[key] = (int(view.nbytes), digest)
+        await self._store.set(key, value)
+
+    async def delete(self, key: str) -> None:
+        with self._lock:
+            self.written.pop(key, None)
+        await self._store.delete(key)
+
+    def under(self, prefix: str) -> dict[str, tuple[int, str]]:
+        prefix = prefix.rstrip("/") + "/"
+        with self._lock:
+            return {k[len(prefix):]: v for k, v in self.written.items() if k.startswith(prefix)}
 
 
 class StagedGroup:
-    """A group being written in staging; ``commit()`` moves it into data.zarr in one rename."""
+    """A group being written at its final path (see module doc); ``commit()`` writes its ``zarr.json`` last."""
 
     def __init__(self, store: "ArrayStore", final_path: str, attributes: dict[str, Any], cfg: StoreConfig):
         self._store = store
-        self.final_path = final_path
+        self.final_path = final_path.strip("/")
         self._cfg = cfg
-        self._dir = store.staging / f"{uuid.uuid4().hex}"
-        self._local = LocalStore(self._dir)
-        zarr.create_group(store=self._local, attributes=attributes, zarr_format=3)
+        self._attributes = attributes
+        # A group written before (a run that died before its rows were committed) is rewritten: first its marker
+        # goes, so a crash in between leaves an incomplete group, never a complete-looking mix.
+        (store.data / self.final_path / "zarr.json").unlink()
+        self._zarr = RecordingStore(store.zarr_store(), self.final_path)
         self._written: list[tuple[str, ArrayInfo]] = []
+
+    def _array_path(self, name: str) -> str:
+        return f"{self.final_path}/{name}"
 
     def write(self, name: str, data: np.ndarray, *, kind: str, dims: tuple[str, ...],
               attributes: dict[str, Any] | None = None) -> ArrayInfo:
@@ -229,16 +255,17 @@ class StagedGroup:
         chunks, shards = chunk_layout(data.shape, self._cfg)
         codecs = array_codecs(data.dtype, data.shape, self._cfg)
         arr = zarr.create_array(
-            store=self._local, name=name, shape=data.shape, dtype=data.dtype, chunks=chunks, shards=shards,
-            **codecs.kwargs, fill_value=0, dimension_names=dims,
+            store=self._zarr, name=self._array_path(name), shape=data.shape, dtype=data.dtype, chunks=chunks,
+            shards=shards, **codecs.kwargs, fill_value=0, dimension_names=dims, overwrite=True,
             attributes={"kind": kind, **(attributes or {})}, config=ARRAY_CONFIG,
         )
         arr[...] = data
+        objects = self._zarr.under(self._array_path(name))
         info = ArrayInfo(
-            path=f"{self.final_path}/{name}", kind=kind, dtype=str(data.dtype), shape=list(data.shape),
+            path=self._array_path(name), kind=kind, dtype=str(data.dtype), shape=list(data.shape),
             chunks=list(chunks), shards=list(shards) if shards else None, codec=codecs.describe(),
-            sha256=stored_files_sha256(self._dir / name) if codecs.lossy else sha256_array(data),
-            nbytes=int(data.nbytes), stored_bytes=_dir_bytes(self._dir / name), lossy=codecs.lossy,
+            sha256=_digest_lines({k: d for k, (_, d) in objects.items()}) if codecs.lossy else sha256_array(data),
+            nbytes=int(data.nbytes), stored_bytes=sum(n for n, _ in objects.values()), lossy=codecs.lossy,
             checksum_of="stored_files" if codecs.lossy else "values",
         )
         self._record(name, info)
@@ -255,26 +282,22 @@ class StagedGroup:
         self._written.append((name, info))
 
     def commit(self) -> list[ArrayInfo]:
-        final = self._store.data / self.final_path
+        """Make the group complete: flush its objects (local disk), then write its ``zarr.json``. The arrays stay
+        invisible to readers until the rows naming them are committed."""
         self._store.ensure_parent_groups(self.final_path)
-        if self._cfg.fsync:
-            fsync_tree(self._dir)  # durable before visible
-        try:
-            os.rename(self._dir, final)
-        except OSError:
-            if (final / "zarr.json").exists():
-                # Committed earlier (same cache key → same content), e.g. by a run that died before its
-                # manifest rows were written. Keep the committed copy.
-                log.info("array group %s already committed; reusing it", self.final_path)
-                shutil.rmtree(self._dir, ignore_errors=True)
-            else:
-                raise
-        if self._cfg.fsync:
-            fsync_dir(final.parent)
+        group = self._store.data / self.final_path
+        if self._cfg.fsync and group.is_local:
+            _fsync_files([group.path / rel for rel in self._zarr.under(self.final_path)])
+        meta = {"zarr_format": 3, "node_type": "group", "attributes": self._attributes}
+        (group / "zarr.json").write_bytes(json.dumps(meta, indent=2).encode())
         return [info for _, info in self._written]
 
     def abort(self) -> None:
-        shutil.rmtree(self._dir, ignore_errors=True)
+        """Remove what was written (best effort: what stays behind is an incomplete, unreferenced group)."""
+        try:
+            (self._store.data / self.final_path).remove_tree()
+        except OSError as exc:
+            log.warning("could not remove the incomplete group %s: %s", self.final_path, exc)
 
     def __enter__(self) -> "StagedGroup":
         return self
@@ -282,6 +305,26 @@ class StagedGroup:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is not None:
             self.abort()
+
+
+def _fsync_files(paths: list) -> None:
+    dirs = set()
+    for p in paths:
+        try:
+            fd = os.open(p, os.O_RDONLY)
+        except FileNotFoundError:
+            continue  # an object deleted by a resize
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        dirs.add(os.path.dirname(p))
+    for d in dirs:
+        fd = os.open(d, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
 
 class FrameStream:
@@ -321,7 +364,6 @@ class FrameStream:
         self._fill = 0  # frames in the current buffer
         self._count = 0
         self._writer = writer
-        self._digests: dict[str, tuple[int, int, str]] = {}  # of the shard files written so far
 
     def slot(self) -> np.ndarray:
         """The place of the next frame (write it, then ``append(slot)``); valid until the next ``slot()``."""
@@ -349,9 +391,10 @@ class FrameStream:
         if self._array is None:
             self._capacity = max(self._capacity, end)
             self._array = zarr.create_array(
-                store=self._staged._local, name=self.name, shape=(self._capacity, *self.frame_shape),
-                dtype=self.dtype, chunks=self.chunks, shards=self.shards, **self._codecs.kwargs, fill_value=0,
-                dimension_names=self.dims, attributes=self._attributes, config=ARRAY_CONFIG)
+                store=self._staged._zarr, name=self._staged._array_path(self.name),
+                shape=(self._capacity, *self.frame_shape), dtype=self.dtype, chunks=self.chunks, shards=self.shards,
+                **self._codecs.kwargs, fill_value=0, dimension_names=self.dims, attributes=self._attributes,
+                config=ARRAY_CONFIG, overwrite=True)
         elif end > self._capacity:
             self._drain()
             self._capacity = max(end, 2 * self._capacity)
@@ -374,11 +417,9 @@ class FrameStream:
         self._fill = 0
 
     def _write_shard(self, start: int, block: np.ndarray) -> None:
-        """Write one time shard and hash its files while they are in the page cache (in the writer thread,
-        overlapping the decoding of the next shard, rather than re-reading the whole array at the end)."""
+        """Write one time shard (in the writer thread, overlapping the decoding of the next shard); the store
+        hashes its objects as they are written."""
         self._array[start : start + len(block)] = block
-        shard = Path("c") / str(start // self.frames_per_shard)  # zarr's default keys: c/<t>/<y>/<x>/<c>
-        self._digests.update(_digests_under(self._staged._dir / self.name, shard))
 
     def close(self) -> ArrayInfo:
         """Write the last (partial) shard and describe the array. A stream with no frame writes nothing."""
@@ -388,13 +429,14 @@ class FrameStream:
             raise ValueError(f"{self.name}: no frames were appended")
         if self._capacity != self._count:
             self._array.resize((self._count, *self.frame_shape))  # drops the unused shards
+        objects = self._staged._zarr.under(self._staged._array_path(self.name))
         info = ArrayInfo(
             path=f"{self._staged.final_path}/{self.name}", kind=self.kind, dtype=str(self.dtype),
             shape=[self._count, *self.frame_shape], chunks=list(self.chunks), shards=list(self.shards),
             codec=self._codecs.describe(),
-            sha256=stored_files_sha256(self._staged._dir / self.name, self._digests),
+            sha256=_digest_lines({k: d for k, (_, d) in objects.items()}),
             nbytes=self._count * int(np.prod(self.frame_shape)) * self.dtype.itemsize,
-            stored_bytes=_dir_bytes(self._staged._dir / self.name), lossy=self._codecs.lossy,
+            stored_bytes=sum(n for n, _ in objects.values()), lossy=self._codecs.lossy,
             checksum_of="stored_files")
         self._staged._record(self.name, info)
         return info
@@ -404,28 +446,49 @@ class FrameStream:
         return self._count
 
 
-class ArrayStore:
-    """``STORE/data.zarr`` plus its staging area."""
+@dataclass(frozen=True)
+class GroupInfo:
+    """One array group found in the store: complete (its ``zarr.json`` is there) or not, and its newest write."""
 
-    def __init__(self, root: str | os.PathLike):
-        self.root = Path(root)
+    path: str
+    complete: bool
+    newest_mtime_ns: int
+
+
+class ArrayStore:
+    """``STORE/data.zarr`` on a local disk or S3 (``piv3etl.store.location``)."""
+
+    def __init__(self, root: "str | os.PathLike | Location"):
+        self.root = as_location(root)
         self.data = self.root / DATA_DIR
-        self.staging = self.root / STAGING_DIR
+        self._stores: dict[tuple[int, bool], Any] = {}
+
+    def __getstate__(self):
+        return {"root": self.root}
+
+    def __setstate__(self, state) -> None:
+        self.__init__(state["root"])
+
+    def zarr_store(self, *, read_only: bool = False) -> Any:
+        """The zarr store of data.zarr, one per process (clients do not survive a fork)."""
+        ident = (os.getpid(), read_only)
+        store = self._stores.get(ident)
+        if store is None:
+            store = self._stores[ident] = self.data.zarr_store(read_only=read_only)
+        return store
 
     @classmethod
-    def open(cls, root: str | os.PathLike, *, create: bool = True) -> "ArrayStore":
+    def open(cls, root: "str | os.PathLike | Location", *, create: bool = True) -> "ArrayStore":
         store = cls(root)
         meta = store.data / "zarr.json"
         if not meta.exists():
             if not create:
                 raise StoreError(f"{store.root}: no piv3etl store here (missing {DATA_DIR}/zarr.json); run ingest")
-            store.root.mkdir(parents=True, exist_ok=True)
-            zarr.create_group(store=LocalStore(store.data), zarr_format=3, attributes={
+            root_meta = {"zarr_format": 3, "node_type": "group", "attributes": {
                 "piv3etl_layout": LAYOUT_VERSION, "created_by": f"piv3etl {__version__}",
-                "layout_schema": f"zarr_layout.v{LAYOUT_VERSION}.json",
-            })
+                "layout_schema": f"zarr_layout.v{LAYOUT_VERSION}.json"}}
+            meta.create(json.dumps(root_meta, indent=2).encode())  # two first runs at once: one root, same content
         store.check_layout()
-        store.staging.mkdir(exist_ok=True)
         return store
 
     def check_layout(self) -> None:
@@ -444,40 +507,55 @@ class ArrayStore:
         """Create the zarr.json of every intermediate group of ``path`` (idempotent, safe under concurrency)."""
         parts = path.strip("/").split("/")[:-1]
         for i in range(1, len(parts) + 1):
-            meta = self.data.joinpath(*parts[:i]) / "zarr.json"
+            meta = self.data / "/".join(parts[:i]) / "zarr.json"
             if not meta.exists():
-                _write_json_atomic(meta, {"zarr_format": 3, "node_type": "group", "attributes": {}})
+                meta.create(json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {}}).encode())
 
     def stage(self, final_path: str, attributes: dict[str, Any], cfg: StoreConfig) -> StagedGroup:
         return StagedGroup(self, final_path, attributes, cfg)
 
     def is_committed(self, group_path: str) -> bool:
+        """Whether the group is complete (its ``zarr.json`` written last is there)."""
         return (self.data / group_path / "zarr.json").exists()
 
     def has_array(self, path: str) -> bool:
         return (self.data / path / "zarr.json").exists()
 
     def open_array(self, path: str) -> zarr.Array:
-        return zarr.open_array(store=LocalStore(self.data, read_only=True), path=path, mode="r")
+        return zarr.open_array(store=self.zarr_store(read_only=True), path=path, mode="r")
+
+    def groups(self) -> list[GroupInfo]:
+        """Every array group under ``images|videos/<camera>/<scene>/<stem>-<key10>``, complete or not (one
+        listing of the bucket prefix on S3)."""
+        found: dict[str, list] = {}
+        for kind in ("images", "videos"):
+            for rel, meta in (self.data / kind).walk():
+                parts = rel.split("/")
+                if len(parts) < 4:
+                    continue
+                path = "/".join([kind, *parts[:3]])
+                entry = found.setdefault(path, [False, 0])
+                entry[0] |= len(parts) == 4 and parts[3] == "zarr.json"
+                entry[1] = max(entry[1], meta.mtime_ns)
+        return [GroupInfo(p, c, m) for p, (c, m) in sorted(found.items())]
 
     def committed_groups(self) -> list[str]:
-        """Every committed array group: ``images|videos/<camera>/<scene>/<stem>-<key10>``."""
-        return sorted(p.parent.relative_to(self.data).as_posix()
-                      for kind in ("images", "videos") for p in (self.data / kind).glob("*/*/*/zarr.json"))
+        """Every complete array group: ``images|videos/<camera>/<scene>/<stem>-<key10>``."""
+        return [g.path for g in self.groups() if g.complete]
 
     def consolidate(self) -> None:
-        """Rewrite the consolidated metadata of the root group (LocalStore writes each file atomically)."""
+        """Rewrite the consolidated metadata of the root group (a local-store convenience: on S3 it would read
+        every group's metadata each run, so readers there open arrays by the paths the manifests give)."""
+        if not self.root.is_local:
+            return
         with warnings.catch_warnings():
             # Known and documented: consolidated metadata is a zarr-python extension, not (yet) Zarr v3 spec.
             warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part")
-            zarr.consolidate_metadata(LocalStore(self.data))
+            zarr.consolidate_metadata(self.zarr_store())
 
-    def clean_staging(self, older_than_s: float = 0.0) -> int:
-        """Remove abandoned staging directories (only call while holding the store lock). Returns how many."""
-        removed = 0
-        now = time.time()
-        for entry in self.staging.iterdir() if self.staging.exists() else ():
-            if now - entry.stat().st_mtime >= older_than_s:
-                shutil.rmtree(entry, ignore_errors=True)
-                removed += 1
-        return removed
+    def clean_staging(self) -> int:
+        """Remove the ``.staging/`` folder of releases that committed by rename (only under the store lease)."""
+        return (self.root / STAGING_DIR).remove_tree() if self.root.is_local else 0
+
+    def remove_group(self, path: str) -> int:
+        return (self.data / path).remove_tree()

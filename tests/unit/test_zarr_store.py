@@ -39,7 +39,9 @@ def test_staged_group_round_trips_bit_exactly_and_is_invisible_until_commit(tmp_
     back = store.open_array("images/canon/000001/x-0123456789/mosaic")[...]
     assert np.array_equal(back, data)
     assert info.sha256 == sha256_array(data) and info.shards == [1536, 1300] and info.stored_bytes > 0
-    assert list(store.staging.iterdir()) == []
+    array_dir = tmp_path / "s" / "data.zarr" / "images/canon/000001/x-0123456789/mosaic"
+    assert info.stored_bytes == sum(f.stat().st_size for f in array_dir.rglob("*") if f.is_file() and f.name != "zarr.json")
+    assert [g.path for g in store.groups()] == ["images/canon/000001/x-0123456789"]
 
 
 def test_exception_while_staging_leaves_nothing(tmp_path):
@@ -49,22 +51,27 @@ def test_exception_while_staging_leaves_nothing(tmp_path):
             staged.write("image", np.zeros((10, 10, 3), np.uint8), kind="image", dims=("y", "x", "c"))
             raise RuntimeError("boom")
     assert not store.is_committed("images/p20/1/y-0123456789")
-    assert list(store.staging.iterdir()) == []
+    assert store.groups() == []
 
 
-def test_commit_of_an_already_committed_group_keeps_the_first(tmp_path):
+def test_a_group_left_incomplete_is_rewritten_in_place_and_completes(tmp_path):
+    """A crash after some chunks leaves an incomplete group (no zarr.json); the next run writes the same path
+    (same cache key) and completes it — no second copy, no rename."""
     store = ArrayStore.open(tmp_path / "s")
-    for value in (1, 2):
-        with store.stage("images/zed/1/z-0123456789", {}, CFG) as staged:
-            staged.write("image", np.full((4, 4, 3), value, np.uint8), kind="image", dims=("y", "x", "c"))
-            staged.commit()
-    assert store.open_array("images/zed/1/z-0123456789/image")[0, 0, 0] == 1
-    assert list(store.staging.iterdir()) == []
+    data = np.arange(4 * 4 * 3, dtype=np.uint8).reshape(4, 4, 3)
+    store.stage("images/zed/1/z-0123456789", {}, CFG).write("image", data, kind="image", dims=("y", "x", "c"))
+    assert [(g.path, g.complete) for g in store.groups()] == [("images/zed/1/z-0123456789", False)]
+    with store.stage("images/zed/1/z-0123456789", {"again": True}, CFG) as staged:
+        info = staged.write("image", data, kind="image", dims=("y", "x", "c"))
+        staged.commit()
+    assert [(g.path, g.complete) for g in store.groups()] == [("images/zed/1/z-0123456789", True)]
+    assert np.array_equal(store.open_array("images/zed/1/z-0123456789/image")[...], data)
+    assert info.sha256 == sha256_array(data)
 
 
 def test_layout_version_is_checked(tmp_path):
     store = ArrayStore.open(tmp_path / "s")
-    meta = store.data / "zarr.json"
+    meta = store.data.path / "zarr.json"
     doc = json.loads(meta.read_text())
     doc["attributes"]["piv3etl_layout"] = 99
     meta.write_text(json.dumps(doc))
@@ -78,7 +85,7 @@ def test_consolidated_metadata_lists_committed_arrays(tmp_path):
         staged.write("image", np.ones((8, 8, 3), np.uint8), kind="image", dims=("y", "x", "c"))
         staged.commit()
     store.consolidate()
-    group = zarr.open_group(store.data, mode="r", use_consolidated=True)
+    group = zarr.open_group(store.data.path, mode="r", use_consolidated=True)
     assert group["images/canon/a/b-0123456789/image"].shape == (8, 8, 3)
 
 
@@ -99,7 +106,7 @@ def test_frame_stream_writes_whole_shards_and_round_trips(tmp_path):
     assert np.array_equal(back[...], frames)
     # Frames are checksummed over their stored files, each shard hashed by the thread that wrote it; the result
     # equals the digest recomputed from scratch after commit (hashing decoded frames would cost ~10 % of ingest).
-    path = store.data / "videos/canon/set01/v-0123456789/frames"
+    path = store.data.path / "videos/canon/set01/v-0123456789/frames"
     assert info.checksum_of == "stored_files" and info.shape == [23, 70, 90, 3]
     assert info.sha256 == stored_files_sha256(path)
     # 3 shard files: 10 + 10 + 3 frames, each written once
@@ -135,7 +142,7 @@ def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(tmp_path):
             assert r["checksum_of"] == "stored_files"
             r["checksum_of"], r["sha256"] = "stored_bytes", stored_sha256(root / "data.zarr" / path)
     # Rewrite the table as such a store holds it (one overwrite commit).
-    write_deltalake(str(manifests.tables.path("arrays")), to_table("arrays", rows), mode="overwrite")
+    write_deltalake(manifests.tables.uri("arrays"), to_table("arrays", rows), mode="overwrite")
     assert verify_store(root).ok
     shard = next(p for p in (root / "data.zarr" / path / "c").rglob("*") if p.is_file())
     blob = bytearray(shard.read_bytes())
