@@ -13,6 +13,7 @@ from typing import Any
 
 from flows.ingest import ingest_job
 from flows.stats import stats_job
+from piv3etl.store.location import as_location
 
 DEFAULT_CRON = "0 2 * * *"  # nightly at 02:00 (server time zone: UTC unless configured)
 DEFAULT_STATS_CRON = "0 4 * * *"
@@ -25,7 +26,7 @@ def ingest_deployment(input_root: str | Path, store: str | Path, *, cron: str = 
     return ingest_job.to_deployment(
         name=name, cron=cron, tags=["piv3etl", "ingest"],
         description=f"Ingest {input_root} into {store}",
-        parameters={"input_root": str(Path(input_root).resolve()), "store": str(Path(store).resolve()),
+        parameters={"input_root": as_location(input_root).url, "store": as_location(store).url,
                     "workers": workers, "dask_address": dask_address, "config": config or {}},
     )
 
@@ -35,7 +36,7 @@ def stats_deployment(store: str | Path, *, cron: str = DEFAULT_STATS_CRON, worke
                      name: str = "nightly-stats") -> Any:
     return stats_job.to_deployment(
         name=name, cron=cron, tags=["piv3etl", "stats"], description=f"Statistics of {store}",
-        parameters={"store": str(Path(store).resolve()), "workers": workers, "dask_address": dask_address,
+        parameters={"store": as_location(store).url, "workers": workers, "dask_address": dask_address,
                     "config": config or {}},
     )
 
@@ -64,7 +65,8 @@ def serve_ingest(input_root: str | Path, store: str | Path, *, stats_cron: str |
         deployments.append(stats_deployment(store, cron=stats_cron, workers=kwargs.get("workers", 2),
                                             dask_address=kwargs.get("dask_address"), name=f"{name}-stats"))
     if nvs_runs:
-        deployments.append(nvs_eval_deployment(nvs_runs, nvs_out or Path(store) / "nvs-eval",
-                                               {"store": str(Path(store).resolve())}, cron=nvs_cron,
+        where = as_location(store)  # evaluation results stay on local disk: beside a local store, else here
+        default_out = (where.path if where.is_local else Path.cwd()) / "nvs-eval"
+        deployments.append(nvs_eval_deployment(nvs_runs, nvs_out or default_out, {"store": where.url}, cron=nvs_cron,
                                                name=f"{name}-nvs-eval"))
     serve(*deployments, print_starting_message=False)

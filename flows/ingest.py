@@ -15,6 +15,7 @@ from piv3etl.ingest.run import GROUPS, IngestJob
 from piv3etl.lifecycle import Planned, execute
 from piv3etl.records import new_run_id
 from piv3etl.store.session import StoreSession
+from piv3etl.store.location import as_location
 
 
 def _summary_markdown(summary: dict[str, Any]) -> str:
@@ -50,8 +51,8 @@ def ingest_on_dask(input_root: str | Path, store: str | Path, *, config: IngestC
                    wait_for_lock_s: float = 0.0) -> dict[str, Any]:
     """Run the ingest flow on a Dask cluster (local by default). Blocking; returns the summary."""
     return run_on_dask(
-        ingest_flow, workers, dask_address, input_root=str(Path(input_root).resolve()),
-        store=str(Path(store).resolve()), config=(config or IngestConfig()).to_dict(), run_id=run_id or new_run_id(),
+        ingest_flow, workers, dask_address, input_root=as_location(input_root).url,
+        store=as_location(store).url, config=(config or IngestConfig()).to_dict(), run_id=run_id or new_run_id(),
         workers=None if dask_address else workers, dask_address=dask_address, wait_for_lock_s=wait_for_lock_s)
 
 

@@ -15,6 +15,7 @@ from piv3etl.lifecycle import Planned, execute
 from piv3etl.records import new_run_id
 from piv3etl.register.run import RegisterJob
 from piv3etl.store.session import StoreSession
+from piv3etl.store.location import as_location
 
 
 @flow(name="piv3etl-register", log_prints=False)
@@ -37,6 +38,6 @@ def register_on_dask(store: str | Path, *, config: RegisterConfig | None = None,
                      dask_address: str | None = None, run_id: str | None = None,
                      wait_for_lock_s: float = 0.0) -> dict[str, Any]:
     """Run the registration flow on a Dask cluster (local by default). Blocking; returns the counts."""
-    return run_on_dask(register_flow, workers, dask_address, store=str(Path(store).resolve()),
+    return run_on_dask(register_flow, workers, dask_address, store=as_location(store).url,
                        config=(config or RegisterConfig()).to_dict(), run_id=run_id or new_run_id(),
                        wait_for_lock_s=wait_for_lock_s)

@@ -16,6 +16,7 @@ from piv3etl.lifecycle import Planned, execute
 from piv3etl.records import new_run_id
 from piv3etl.stats.run import StatsJob
 from piv3etl.store.session import StoreSession
+from piv3etl.store.location import as_location
 
 
 def _markdown(summary: dict[str, Any]) -> str:
@@ -48,7 +49,7 @@ def stats_on_dask(store: str | Path, *, config: StatsConfig | None = None, worke
                   dask_address: str | None = None, run_id: str | None = None,
                   wait_for_lock_s: float = 0.0) -> dict[str, Any]:
     """Run the statistics flow on a Dask cluster (local by default). Blocking; returns the summary."""
-    return run_on_dask(stats_flow, workers, dask_address, store=str(Path(store).resolve()),
+    return run_on_dask(stats_flow, workers, dask_address, store=as_location(store).url,
                        config=(config or StatsConfig()).to_dict(), run_id=run_id or new_run_id(),
                        wait_for_lock_s=wait_for_lock_s)
 

@@ -20,7 +20,8 @@ from rich.table import Table
 
 from piv3etl import __version__
 from piv3etl.cli_nvs import nvs_app
-from piv3etl.cli_common import EXIT_FAILED_INPUTS, _fail, _quiet_orchestration, _reported, console, out
+from piv3etl.cli_common import (EXIT_FAILED_INPUTS, _fail, _quiet_orchestration, _reported, console, locate,
+                                out, storage_options_param)
 from piv3etl.cli_store import register_store_commands
 from piv3etl.errors import Piv3Error
 
@@ -59,7 +60,7 @@ def sample(
               f"{truth['counts']['failures']} deliberately broken files and ground truth to {out_dir}")
 
 
-def _watch_progress(store: Path, run_id: str, stop: threading.Event) -> None:
+def _watch_progress(store, run_id: str, stop: threading.Event) -> None:
     from piv3etl.store.manifest import PENDING
     from piv3etl.store.session import PLAN_FILE
 
@@ -69,19 +70,17 @@ def _watch_progress(store: Path, run_id: str, stop: threading.Event) -> None:
         bar = progress.add_task("discovering inputs", total=None)
         total = None
         while not stop.is_set():
-            plan = pending / PLAN_FILE
-            if total is None and plan.exists():
-                try:
-                    info = json.loads(plan.read_text())
-                except ValueError:
-                    info = None
-                if info:
+            try:
+                if total is None:
+                    info = json.loads((pending / PLAN_FILE).read_bytes())
                     total = info["units"]
                     progress.update(bar, total=total, description=f"ingesting ({total} units)")
-            if total is not None and pending.exists():
-                done = sum(1 for p in pending.iterdir() if p.is_dir() and not p.name.startswith("."))
-                progress.update(bar, completed=done)
-            stop.wait(0.3)
+                else:
+                    done = sum(1 for d in pending.list_dir()[0] if not d.startswith("."))
+                    progress.update(bar, completed=done)
+            except (OSError, ValueError, KeyError):
+                pass  # not written yet, or the store is briefly unreachable: the run itself reports errors
+            stop.wait(0.3 if store.is_local else 1.0)
         progress.update(bar, total=total or 1, completed=total or 1,
                         description="committed" if total else "nothing new to ingest")
 
@@ -97,8 +96,10 @@ def _counts_table(title: str, counts: dict) -> Table:
 
 @app.command()
 def ingest(
-    input_root: Path = typer.Argument(..., exists=True, file_okay=False, help="Capture folder to ingest."),
-    store: Path = typer.Option(..., "--store", help="Output store (created if missing)."),
+    input_root: str = typer.Argument(..., help="Capture folder or s3://bucket/prefix to ingest."),
+    store: str = typer.Option(..., "--store", help="Output store: a path or s3://bucket/prefix (created if "
+                                                   "missing)."),
+    storage_option: list[str] = storage_options_param(),
     workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
     dask_address: Optional[str] = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
     config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
@@ -119,6 +120,9 @@ def ingest(
 ) -> None:
     """Ingest every capture file under INPUT_ROOT into STORE (Zarr v3 arrays + Delta Lake manifests)."""
     _quiet_orchestration(verbose)
+    input_root, store = locate(input_root, storage_option), locate(store, storage_option)
+    if input_root.is_local and not input_root.path.is_dir():
+        _fail(f"input root {input_root} is not a directory", 2)
     from piv3etl.config import IngestConfig
     from piv3etl.records import new_run_id
 
@@ -144,7 +148,7 @@ def ingest(
 
     run_id = new_run_id()
     stop = threading.Event()
-    watcher = threading.Thread(target=_watch_progress, args=(store.resolve(), run_id, stop), daemon=True)
+    watcher = threading.Thread(target=_watch_progress, args=(store, run_id, stop), daemon=True)
     watcher.start()
     try:
         with _reported("ingest", verbose):
@@ -183,7 +187,7 @@ def _parse_offset(spec: str) -> tuple[str, str, float]:
         raise ValueError(f"--offset {spec!r}: write SET:CAMERA=SECONDS, e.g. set01:p20=0.233") from None
 
 
-def _print_alignment_warnings(store: Path, run_id: str) -> None:
+def _print_alignment_warnings(store, run_id: str) -> None:
     from piv3etl.store.query import connect
 
     rows = connect(store).execute(
@@ -198,7 +202,8 @@ def _print_alignment_warnings(store: Path, run_id: str) -> None:
 
 @app.command()
 def stats(
-    store: Path = typer.Argument(..., exists=True, file_okay=False, help="Store written by `piv3etl ingest`."),
+    store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
+    storage_option: list[str] = storage_options_param(),
     workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
     dask_address: Optional[str] = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
     config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
@@ -214,6 +219,7 @@ def stats(
     """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
     STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
     _quiet_orchestration(verbose)
+    store = locate(store, storage_option)
     from piv3etl.config import StatsConfig
 
     try:
@@ -248,13 +254,15 @@ def stats(
 
 @app.command()
 def report(
-    store: Path = typer.Argument(..., exists=True, file_okay=False, help="Store written by `piv3etl ingest`."),
+    store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
     out_path: Optional[Path] = typer.Option(None, "--out", dir_okay=False,
                                             help="HTML file (default STORE/report.html)."),
+    storage_option: list[str] = storage_options_param(),
 ) -> None:
     """Write one self-contained HTML page: run summary, failures, flagged shots, alignment and statistics."""
     from piv3etl.report import write_report
 
+    store = locate(store, storage_option)
     try:
         path = write_report(store, out_path)
     except Piv3Error as exc:
@@ -264,7 +272,8 @@ def report(
 
 @app.command()
 def register(
-    store: Path = typer.Argument(..., exists=True, file_okay=False, help="Store written by `piv3etl ingest`."),
+    store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
+    storage_option: list[str] = storage_options_param(),
     pairs: list[str] = typer.Option([], "--pair", metavar="FROM:TO", help="Camera pair, e.g. p20:canon; "
                                     "repeatable (default: p20:canon, zed:canon, zed:p20)."),
     config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
@@ -278,6 +287,7 @@ def register(
     """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
     (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""
     _quiet_orchestration(verbose)
+    store = locate(store, storage_option)
     from piv3etl.config import RegisterConfig
 
     try:
@@ -312,7 +322,8 @@ def register(
 
 @app.command(name="pairs")
 def pairs_command(
-    store: Path = typer.Argument(..., exists=True, file_okay=False),
+    store: str = typer.Argument(..., help="Store (path or s3:// URL)."),
+    storage_option: list[str] = storage_options_param(),
     camera_from: str = typer.Option(..., "--from", help="Low-quality / low-resolution camera, e.g. p20."),
     camera_to: str = typer.Option(..., "--to", help="High-quality / high-resolution camera, e.g. canon."),
     out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Folder for low/, high/ and pairs.csv."),
@@ -329,6 +340,7 @@ def pairs_command(
 
     if min_status not in ("ok", "weak"):
         _fail("--min-status is ok or weak", 2)
+    store = locate(store, storage_option)
     try:
         dataset = PatchPairs(store, camera_from, camera_to, patch=patch, stride=stride, mode=mode,
                              min_status=min_status, exclude_parallax=not keep_parallax,
@@ -341,8 +353,8 @@ def pairs_command(
 
 @app.command()
 def serve(
-    input_root: Path = typer.Argument(..., exists=True, file_okay=False, help="Capture folder to ingest."),
-    store: Path = typer.Option(..., "--store", help="Output store."),
+    input_root: str = typer.Argument(..., help="Capture folder or s3:// URL to ingest."),
+    store: str = typer.Option(..., "--store", help="Output store (path or s3:// URL)."),
     cron: str = typer.Option("0 2 * * *", "--cron", help="Schedule (cron syntax, server time zone)."),
     workers: int = typer.Option(2, "--workers", min=1, max=256),
     dask_address: Optional[str] = typer.Option(None, "--dask-address"),
@@ -366,7 +378,7 @@ def serve(
     if nvs_runs:
         served += f", piv3etl-nvs-eval/{name}-nvs-eval ({nvs_cron})"
     console.print(f"serving {served}; Ctrl-C stops it")
-    serve_ingest(input_root, store, cron=cron, workers=workers, dask_address=dask_address, name=name,
+    serve_ingest(locate(input_root).url, locate(store).url, cron=cron, workers=workers, dask_address=dask_address, name=name,
                  stats_cron=None if no_stats else stats_cron, nvs_runs=[str(p) for p in nvs_runs], nvs_cron=nvs_cron)
 
 
@@ -400,8 +412,10 @@ def calib(
 
 @app.command()
 def export(
-    store: Path = typer.Argument(..., help="Store to export."),
-    out_dir: Path = typer.Argument(..., help="Folder to write the layout into (created if missing)."),
+    store: str = typer.Argument(..., help="Store to export (path or s3:// URL)."),
+    out_dir: Path = typer.Argument(..., help="Local folder to write the layout into (created if missing)."),
+    storage_option: list[str] = storage_options_param(),
+
     layout: str = typer.Option("piv3cams", "--layout", help="Target layout (piv3cams: the original dataset's)."),
     sets: list[str] = typer.Option([], "--set", help="Only this video set (repeatable)."),
     images: str = typer.Option("srgb", "--images", help="IMAGE_DATA JPEGs from our sRGB development (srgb) or "
@@ -415,6 +429,7 @@ def export(
 
     if layout != "piv3cams":
         _fail(f"--layout {layout!r}: only piv3cams is supported", 2)
+    store = locate(store, storage_option)
     if images not in IMAGE_SOURCES:
         _fail(f"--images {images!r}: choose {' or '.join(IMAGE_SOURCES)}", 2)
     try:

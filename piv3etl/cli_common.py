@@ -49,3 +49,27 @@ def _reported(what: str, verbose: bool) -> Iterator[None]:
         if verbose:
             raise
         _fail(f"{what} stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")
+
+
+STORAGE_OPTION_HELP = ("S3 setting KEY=VALUE (endpoint_url, region, profile, access_key_id, secret_access_key, "
+                       "session_token, allow_http, array_client); repeatable. Default: the AWS environment/profile.")
+
+
+def storage_options_param():
+    return typer.Option([], "--storage-option", metavar="KEY=VALUE", help=STORAGE_OPTION_HELP)
+
+
+def locate(text: "str | os.PathLike", storage_options: list[str] | None = None):
+    """A store or input ``Location`` from a command-line path or URL; ``--storage-option`` values are parsed
+    (exit 2 on a bad one) and remembered for the bucket, so flows and workers started from here see them too."""
+    from piv3etl.store.credentials import parse_storage_options
+    from piv3etl.store.location import as_location, register_options
+
+    try:
+        options = parse_storage_options(storage_options)
+        location = as_location(text, options or None)
+    except Piv3Error as exc:
+        _fail(str(exc), 2)
+    if not location.is_local:
+        register_options(location.url, options)
+    return location

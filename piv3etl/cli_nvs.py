@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from piv3etl.cli_common import locate, storage_options_param
 from piv3etl.errors import Piv3Error
 
 nvs_app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.split("\n")[0])
@@ -17,20 +18,22 @@ console = Console(stderr=True)
 out = Console()
 
 
-def _source(store: Optional[Path], rgbd: list[Path], depth_scale: float) -> dict[str, Any]:
+def _source(store: Optional[str], rgbd: list[Path], depth_scale: float,
+            storage_option: list[str] | None = None) -> dict[str, Any]:
     if bool(store) == bool(rgbd):
         console.print("[bold red]error:[/] give either --store or --rgbd (one or more folders)")
         raise typer.Exit(2)
     if store:
-        return {"store": str(store.resolve())}
+        return {"store": locate(store, storage_option).url}  # a URL: options are never recorded
     return {"rgbd": [str(p.resolve()) for p in rgbd], "depth_scale": depth_scale}
 
 
 @nvs_app.command("train")
 def train_command(
     out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Run directory (resumed if it exists)."),
-    store: Optional[Path] = typer.Option(None, "--store", exists=True, file_okay=False,
-                                         help="Store with ZED recordings (depth + poses)."),
+    store: Optional[str] = typer.Option(None, "--store", help="Store with ZED recordings (depth + poses): a path "
+                                                               "or s3:// URL."),
+    storage_option: list[str] = storage_options_param(),
     rgbd: list[Path] = typer.Option([], "--rgbd", exists=True, file_okay=False,
                                     help="RGB-D folder (color/, depth/, trajectory); repeatable."),
     depth_scale: float = typer.Option(1000.0, "--depth-scale", help="Depth PNG units per metre (TUM: 5000)."),
@@ -43,7 +46,7 @@ def train_command(
     from piv3etl.config import NVSConfig
     from piv3etl.nvs.train import train
 
-    source = _source(store, rgbd, depth_scale)
+    source = _source(store, rgbd, depth_scale, storage_option)
     try:
         overrides = json.loads(config_file.read_text()) if config_file else {}
         cfg = NVSConfig.from_dict({**overrides, "variant": variant})
@@ -68,7 +71,8 @@ def train_command(
 @nvs_app.command("eval")
 def eval_command(
     runs: list[Path] = typer.Option(..., "--runs", exists=True, file_okay=False, help="Run directories."),
-    store: Optional[Path] = typer.Option(None, "--store", exists=True, file_okay=False),
+    store: Optional[str] = typer.Option(None, "--store", help="Store (path or s3:// URL)."),
+    storage_option: list[str] = storage_options_param(),
     rgbd: list[Path] = typer.Option([], "--rgbd", exists=True, file_okay=False),
     depth_scale: float = typer.Option(1000.0, "--depth-scale"),
     out_dir: Path = typer.Option(Path("nvs-eval"), "--out", file_okay=False, help="Where eval.parquet, eval.md and "
@@ -77,7 +81,7 @@ def eval_command(
     """Score runs on the held-out pairs: a variant × dataset table of L1, SSIM and PSNR, and an example grid."""
     from piv3etl.nvs.evaluate import evaluate
 
-    source = _source(store, rgbd, depth_scale) if (store or rgbd) else None
+    source = _source(store, rgbd, depth_scale, storage_option) if (store or rgbd) else None
     try:
         evaluate(runs, out_dir, source)
     except (Piv3Error, FileNotFoundError) as exc:

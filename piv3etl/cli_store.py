@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from piv3etl.cli_common import _fail, _reported, console, out
+from piv3etl.cli_common import _fail, _reported, console, locate, out, storage_options_param
 from piv3etl.errors import Piv3Error
 
 
@@ -20,13 +20,15 @@ def register_store_commands(app: typer.Typer) -> None:
 
 
 def verify(
-    store: Path = typer.Argument(..., help="Store to check."),
+    store: str = typer.Argument(..., help="Store to check (path or s3:// URL)."),
     quick: bool = typer.Option(False, "--quick", help="Skip content checksums (shape/dtype/schema only)."),
+    storage_option: list[str] = storage_options_param(),
 ) -> None:
     """Check every Delta table (layout, schema, one live row per key) and every row against the arrays it
     points to (exists, shape, dtype, checksum)."""
     from piv3etl.store.verify import verify_store
 
+    store = locate(store, storage_option)
     with console.status("verifying"), _reported("verify", False):
         report = verify_store(store, checksums=not quick)
     for warning in report.warnings:
@@ -42,15 +44,18 @@ def verify(
 
 
 def status(
-    store: Path = typer.Argument(..., help="Store to describe."),
-    input_root: Optional[Path] = typer.Argument(None, exists=True, file_okay=False,
-                                                help="Capture folder: also say what a run would do now."),
+    store: str = typer.Argument(..., help="Store to describe (path or s3:// URL)."),
+    input_root: Optional[str] = typer.Argument(None, help="Capture folder or s3:// URL: also say what a run "
+                                                          "would do now."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    storage_option: list[str] = storage_options_param(),
 ) -> None:
     """What the store holds and, with INPUT_ROOT, what is done, pending and failed (writes nothing)."""
     from piv3etl.ingest.run import store_status
     from piv3etl.store.manifest import require_store
 
+    store = locate(store, storage_option)
+    input_root = locate(input_root, storage_option) if input_root is not None else None
     try:
         require_store(store)
         info = store_status(store, input_root)
@@ -74,7 +79,7 @@ def status(
 
 
 def sql(
-    store: Path = typer.Argument(..., help="Store whose manifests to query."),
+    store: str = typer.Argument(..., help="Store whose manifests to query (path or s3:// URL)."),
     query: str = typer.Argument(..., help="SQL over one view per manifest table (inputs, images, videos, frames, "
                                           "alignment, depth, poses, registration, runs, ...; SHOW TABLES lists "
                                           "them) and per statistics summary."),
@@ -83,6 +88,7 @@ def sql(
     as_of: Optional[str] = typer.Option(None, "--as-of", metavar="RUN_ID",
                                         help="Query the manifests as run RUN_ID left them (its recorded Delta "
                                              "versions)."),
+    storage_option: list[str] = storage_options_param(),
 ) -> None:
     """Run DuckDB SQL over the store's Delta manifest tables (each a view over delta_scan)."""
     import duckdb
@@ -91,6 +97,7 @@ def sql(
 
     if fmt not in ("table", "csv", "json"):
         _fail(f"--format {fmt!r}: use table, csv or json", 2)
+    store = locate(store, storage_option)
     try:
         con = connect(store, as_of=as_of, only=tables_in(query))
         result = con.execute(query)
@@ -134,17 +141,19 @@ def migrate(store: Path = typer.Argument(..., help="Store written by an older pi
 
 
 def maintain(
-    store: Path = typer.Argument(..., help="Store to maintain."),
+    store: str = typer.Argument(..., help="Store to maintain (path or s3:// URL)."),
     vacuum_hours: float = typer.Option(168.0, "--vacuum-hours", min=0,
                                        help="Keep data files that versions of the last H hours need (time travel "
                                             "to older versions is given up)."),
     grace_hours: float = typer.Option(24.0, "--grace-hours", min=0,
                                       help="Remove unreferenced array groups only when older than this."),
     wait: float = typer.Option(0.0, "--wait", min=0, help="Seconds to wait for a store another run holds."),
+    storage_option: list[str] = storage_options_param(),
 ) -> None:
     """Checkpoint, compact and vacuum every manifest table; remove orphaned array groups."""
     from piv3etl.store.maintain import maintain_store
 
+    store = locate(store, storage_option)
     with console.status("maintaining"), _reported("maintain", False):
         report = maintain_store(store, vacuum_hours=vacuum_hours, grace_hours=grace_hours, wait_s=wait)
     out.print(f"compacted {sum(report.files_compacted.values())} file(s), vacuumed "

@@ -21,6 +21,7 @@ import numpy as np
 
 from piv3etl import __version__
 from piv3etl.stats.summary import read_summary
+from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests, newest_per_source, require_store
 from piv3etl.store.zarr_store import ArrayStore
 
@@ -179,7 +180,7 @@ def _registration_section(manifests: Manifests, root: Path) -> str:
                                     "inliers", "reprojection_px", "overlap"], empty="every pair registered ok"))
 
 
-def _plot_uri(path: Path) -> str:
+def _plot_uri(path: Location) -> str:
     return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
 
 
@@ -234,12 +235,8 @@ def render_report(store_root: str | os.PathLike) -> str:
             "</body></html>\n")
 
 
-def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> Path:
-    """Write the report (default ``STORE/report.html``) atomically; returns its path."""
-    out = Path(out) if out else Path(store_root) / "report.html"
-    text = render_report(store_root)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, out)
-    return out
+def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> Location:
+    """Write the report (default ``STORE/report.html``, on S3 too) as one whole object; returns where."""
+    target = as_location(out) if out else as_location(store_root) / "report.html"
+    target.write_text(render_report(store_root))
+    return target

@@ -33,6 +33,8 @@ from piv3etl.errors import AlignmentError, InputError
 from piv3etl.hashing import stable_json
 from piv3etl.lifecycle import UnitResult
 from piv3etl.records import safe_name, utcnow
+from piv3etl.ingest.inputs import LocalInputs
+from piv3etl.store.location import as_location
 from piv3etl.store.manifest import Manifests
 
 AUDIO_RATE_HZ = 16000
@@ -255,7 +257,7 @@ def align_scene(job: dict[str, Any], input_root: str | Path, store_root: str | P
     before) come back with ``aligned_index`` and replace the earlier ones (``supersedes`` the staged units).
     """
     started = time.perf_counter()
-    manifests = Manifests(Path(store_root) / "manifests")
+    manifests = Manifests(as_location(store_root) / "manifests")
     keys = set(job["video_keys"])
     videos, _ = _rows_for(manifests, run_id, "videos", keys)
     frames_rows, frame_units = _rows_for(manifests, run_id, "frames", keys)
@@ -269,10 +271,11 @@ def align_scene(job: dict[str, Any], input_root: str | Path, store_root: str | P
         rows.sort(key=lambda r: r["frame_index"])
 
     def audio(video: dict[str, Any]) -> np.ndarray:
-        path = Path(input_root) / video["source_path"]
-        if not path.exists():
+        source = as_location(input_root) / video["source_path"]
+        if not source.exists():
             raise InputError(f"{video['source_path']}: source no longer under the input root")
-        return read_audio(path, rate=AUDIO_RATE_HZ)
+        with LocalInputs(input_root, [(video["source_path"], None, None)]) as local_root:
+            return read_audio(local_root / video["source_path"], rate=AUDIO_RATE_HZ)
 
     rows, new_frames = align_set(job["scene"], videos, frames, cfg.align, job["key"], run_id, audio)
     supersedes: dict[str, list[str]] = {unit: ["frames"] for unit in sorted(set(frame_units.values()))}

@@ -20,8 +20,11 @@ from piv3etl.derive.stereo import rectification
 from piv3etl.errors import InputError
 from piv3etl.ingest.alignment import alignment_key
 from piv3etl.ingest.discovery import InputFile, discover
+from piv3etl.ingest.inputs import LocalInputs
+from piv3etl.ingest.remote_discovery import cache_object, discover_objects, read_cache, write_cache
 from piv3etl.ingest.units import Group, Unit, unit_key
 from piv3etl.records import failure_row, new_run_id, utcnow
+from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests
 
 log = logging.getLogger(__name__)
@@ -162,30 +165,53 @@ def input_row(f: InputFile, run_id: str) -> dict[str, Any]:
     return row
 
 
-def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, *, run_id: str | None = None,
-             on_file: Callable[[InputFile], None] | None = None) -> RunPlan:
+def _discover(root: Location, store_root: Location, manifests: Manifests, known: dict, cfg: IngestConfig,
+              on_file: Callable[[InputFile], None] | None) -> list[InputFile]:
+    max_pixels = int(cfg.raw.max_megapixels * 1e6)
+    if root.is_local:
+        exclude = [store_root.path] if store_root.is_local else []
+        return discover(root.path, exclude=exclude, known=known, max_pixels=max_pixels, on_file=on_file)
+    cache = cache_object(manifests.dir, root)
+    inputs, entries = discover_objects(root, exclude=[store_root], cache=read_cache(cache), max_pixels=max_pixels,
+                                       on_file=on_file)
+    write_cache(cache, root, entries)
+    return inputs
+
+
+def plan_run(input_root: "str | Path | Location", store_root: "str | Path | Location", cfg: IngestConfig, *,
+             run_id: str | None = None, on_file: Callable[[InputFile], None] | None = None) -> RunPlan:
     """Discover inputs and decide which units need work (see module doc)."""
-    root = Path(input_root).resolve()
-    store_root = Path(store_root).resolve()
+    root = as_location(input_root)
+    if root.is_local and not root.path.is_dir():
+        raise FileNotFoundError(f"input root {root} is not a directory")
+    store_root = as_location(store_root)
     run_id = run_id or new_run_id()
     manifests = Manifests(store_root / "manifests")
     previous = manifests.read("inputs", columns=["path", "sha256", "size_bytes", "mtime_ns"]).to_pylist()
     known = {r["path"]: (r["size_bytes"], r["mtime_ns"], r["sha256"]) for r in previous if r["mtime_ns"] is not None}
     seen_inputs = {(r["path"], r["sha256"]) for r in previous}
     started_at, clock = utcnow(), time.perf_counter()
-    inputs = discover(root, exclude=[store_root], known=known,
-                      max_pixels=int(cfg.raw.max_megapixels * 1e6), on_file=on_file)
+    inputs = _discover(root, store_root, manifests, known, cfg, on_file)
+    small = [(f.path, f.sha256, f.size_bytes) for f in inputs if f.status == "ok" and f.role in ("time",
+                                                                                               "calibration")]
+    with LocalInputs(root, small) as local_root:  # time.txt and calibration files, read here while planning
+        return _plan_units(root, local_root, store_root, manifests, inputs, seen_inputs, started_at, clock, cfg,
+                           run_id)
 
+
+def _plan_units(root: Location, local_root: Path, store_root: Location, manifests: Manifests,
+                inputs: list[InputFile], seen_inputs: set, started_at, clock: float, cfg: IngestConfig,
+                run_id: str) -> RunPlan:
     done = set(manifests.read("images", columns=["cache_key"]).column("cache_key").to_pylist())
     done |= set(manifests.read("videos", columns=["cache_key"]).column("cache_key").to_pylist())
     old_failures = manifests.read("failures", columns=["path", "sha256", "stage", "cache_key"]).to_pylist()
     failed_keys = {r["cache_key"] for r in old_failures if r["cache_key"]}
     failed_inspect = {(r["path"], r["sha256"]) for r in old_failures if r["stage"] == "inspect"}
 
-    tables, time_failures = _time_tables(inputs, root, run_id)
+    tables, time_failures = _time_tables(inputs, local_root, run_id)
     unreadable_times = {r["path"] for r in time_failures}
     inputs = [dataclasses.replace(f, status="failed") if f.path in unreadable_times else f for f in inputs]
-    plan = RunPlan(run_id=run_id, input_root=str(root), store_root=str(store_root), config=cfg,
+    plan = RunPlan(run_id=run_id, input_root=root.url, store_root=store_root.url, config=cfg,
                    inputs=inputs, groups=[], started_at=started_at, discover_seconds=time.perf_counter() - clock)
     plan.new_input_rows = [input_row(f, run_id) for f in inputs if (f.path, f.sha256) not in seen_inputs]
     for f in inputs:
@@ -240,7 +266,7 @@ def plan_run(input_root: str | Path, store_root: str | Path, cfg: IngestConfig, 
         if (f.path, f.sha256) in known or (f.path, f.sha256) in failed_inspect:
             continue
         try:
-            plan.calibration_rows.extend(calibration_rows(f, root, run_id))
+            plan.calibration_rows.extend(calibration_rows(f, local_root, run_id))
         except InputError as exc:  # e.g. a .conf missing a key: named in the message
             plan.failure_rows.append(failure_row(f.path, f.sha256, "inspect", exc, None, run_id))
     aligned = set(manifests.read("alignment", columns=["alignment_key"]).column("alignment_key").to_pylist())

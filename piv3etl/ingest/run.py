@@ -16,10 +16,13 @@ from typing import Any
 from piv3etl.config import IngestConfig
 from piv3etl.ingest.alignment import align_scene, align_unit_name
 from piv3etl.ingest.images import ingest_unit
+from piv3etl.ingest.inputs import LocalInputs, unit_files
 from piv3etl.ingest.plan import RunPlan, plan_run
 from piv3etl.ingest.units import Group
 from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
+from piv3etl.errors import InputError
 from piv3etl.records import failure_row, new_run_id
+from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore
@@ -43,16 +46,23 @@ def group_failure_rows(group: Group, exc: BaseException, run_id: str) -> list[di
     return rows
 
 
-def ingest_group(group: Group, input_root: str | Path, store_root: str | Path, cfg: IngestConfig,
-                 run_id: str) -> UnitResult:
-    """Ingest every unit of a group: its arrays are written, its rows returned (to be staged)."""
-    input_root = Path(input_root)
+def ingest_group(group: Group, input_root: "str | Path | Location", store_root: "str | Path | Location",
+                 cfg: IngestConfig, run_id: str) -> UnitResult:
+    """Ingest every unit of a group: its arrays are written, its rows returned (to be staged). Inputs on object
+    storage are streamed to this worker one unit at a time (``ingest.inputs``)."""
+    input_root = as_location(input_root)
     store = ArrayStore(store_root)
     rows: dict[str, list[dict[str, Any]]] = {"images": [], "videos": [], "frames": [], "depth": [], "poses": [],
                                              "arrays": [], "failures": []}
     started = time.perf_counter()
     for unit in group.units:
-        for table, got in ingest_unit(unit, group, input_root, store, cfg, run_id).items():
+        try:
+            with LocalInputs(input_root, unit_files(unit)) as local_root:
+                got_rows = ingest_unit(unit, group, local_root, store, cfg, run_id)
+        except InputError as exc:  # the object vanished, was truncated or replaced since planning
+            got_rows = {"failures": [failure_row(unit.primary.path, unit.primary.sha256, "read_input", exc,
+                                                 unit.key, run_id)]}
+        for table, got in got_rows.items():
             rows[table].extend(got)
     return UnitResult(rows=rows, counts={
         "units": len(group.units), "images": len(rows["images"]), "videos": len(rows["videos"]),
@@ -65,18 +75,18 @@ def ingest_group(group: Group, input_root: str | Path, store_root: str | Path, c
 class IngestJob:
     """Ingest every capture file under ``input_root`` into the store (see module doc)."""
 
-    input_root: str
-    store_root: str
+    input_root: Location
+    store_root: Location
     config: IngestConfig = field(default_factory=IngestConfig)
     run_id: str = field(default_factory=new_run_id)
     workers: int | None = 1
     dask_address: str | None = None
     kind: str = "ingest"
 
-    def __post_init__(self) -> None:  # workers may run elsewhere: absolute paths
-        self.input_root, self.store_root = str(Path(self.input_root).resolve()), str(Path(self.store_root).resolve())
+    def __post_init__(self) -> None:  # workers may run elsewhere: absolute paths or URLs (with their options)
+        self.input_root, self.store_root = as_location(self.input_root), as_location(self.store_root)
 
-    def plan(self, store_root: str) -> Planned:
+    def plan(self, store_root: Location) -> Planned:
         plan = plan_run(self.input_root, store_root, self.config, run_id=self.run_id)
         return Planned(phases=[(GROUPS, [WorkUnit(f"ingest-{g.name}", g) for g in plan.groups]),
                                (ALIGN, [WorkUnit(align_unit_name(j["scene"]), j) for j in plan.align_jobs])],
@@ -140,8 +150,8 @@ class IngestJob:
 def ingest_in_process(input_root: str | Path, store_root: str | Path, cfg: IngestConfig | None = None, *,
                       run_id: str | None = None, wait_for_lock_s: float = 0.0) -> dict[str, Any]:
     """The whole ingest in this process, one group after another (``flows.ingest`` spreads it over Dask)."""
-    job = IngestJob(str(input_root), str(store_root), cfg or IngestConfig(), run_id or new_run_id())
-    with StoreSession(store_root, job.run_id, wait_s=wait_for_lock_s) as session:
+    job = IngestJob(as_location(input_root), as_location(store_root), cfg or IngestConfig(), run_id or new_run_id())
+    with StoreSession(job.store_root, job.run_id, wait_s=wait_for_lock_s) as session:
         return execute(job, session, SerialExecutor())
 
 
@@ -152,10 +162,10 @@ def store_status(store_root: str | Path, input_root: str | Path | None = None,
     ``pending`` counts units a run would ingest; ``done`` units already in the store; ``failed`` units and files
     that failed before with the same content and parameters (retried only with ``retry_failed``).
     """
-    root = Path(store_root)
+    root = as_location(store_root)
     manifests = Manifests(root / "manifests")
     status: dict[str, Any] = {
-        "store": str(root.resolve()),
+        "store": root.url,
         "rows": {t: manifests.read(t).num_rows for t in ("inputs", "images", "arrays", "failures", "runs")},
         "interrupted_runs": [r for r in manifests.pending_runs()],
         "table_versions": manifests.versions(),

@@ -172,7 +172,7 @@ def store_sequence_specs(store_root: str | os.PathLike,
     from piv3etl.store.zarr_store import ArrayStore
 
     root = require_store(store_root)
-    manifests = Manifests(Path(root) / "manifests")
+    manifests = Manifests(root / "manifests")
     store = ArrayStore(root)
     versions = versions or {}
     depth_rows = {r["cache_key"]: r for r in manifests.read("depth", version=versions.get("depth")).to_pylist()

@@ -29,6 +29,7 @@ from torch.utils.data import Dataset
 from piv3etl.config import RegisterConfig
 from piv3etl.errors import ConfigError
 from piv3etl.register.homography import residual_flow_px
+from piv3etl.store.location import as_location
 from piv3etl.store.manifest import Manifests, require_store
 from piv3etl.store.zarr_store import ArrayStore, read_window
 
@@ -49,7 +50,7 @@ def registrations(store_root: str | os.PathLike, camera_from: str, camera_to: st
                   min_status: str = "ok", version: int | None = None) -> list[dict[str, Any]]:
     """Registration rows of a camera pair at or above ``min_status``, at the table's Delta ``version`` (default:
     current). The table holds one live row per pair: a re-registration replaced the older row."""
-    rows = Manifests(Path(require_store(store_root)) / "manifests").read("registration", version=version).to_pylist()
+    rows = Manifests(require_store(store_root) / "manifests").read("registration", version=version).to_pylist()
     floor = STATUS_RANK[min_status]
     return sorted((r for r in rows if r["camera_from"] == camera_from and r["camera_to"] == camera_to
                    and r["homography"] is not None and STATUS_RANK[r["status"]] >= floor),
@@ -93,12 +94,12 @@ class PatchPairs(Dataset):
                  exclude_parallax: bool = True, colour_normalise: bool = False, cfg: RegisterConfig | None = None):
         if mode not in ("enhance", "sr"):
             raise ConfigError(f"mode must be enhance or sr, got {mode!r}")
-        self.root, self.patch, self.mode, self.colour_normalise = Path(store_root), patch, mode, colour_normalise
+        self.root, self.patch, self.mode, self.colour_normalise = as_location(store_root), patch, mode, colour_normalise
         self.stride = stride or patch
         self.cfg = cfg or RegisterConfig()
         self._store, self._pid = None, None
         # Lineage: the manifest state these pairs come from (every table's Delta version when the set was made).
-        self.manifest_versions = Manifests(Path(require_store(store_root)) / "manifests").versions()
+        self.manifest_versions = Manifests(require_store(store_root) / "manifests").versions()
         self.pairs: list[PairGeometry] = []
         for row in registrations(store_root, camera_from, camera_to, min_status,
                                  version=self.manifest_versions.get("registration")):
@@ -232,6 +233,6 @@ def export_pairs(dataset: PatchPairs, out: str | os.PathLike) -> int:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["pair"])
         writer.writeheader()
         writer.writerows(rows)
-    (out / "lineage.json").write_text(json.dumps({"store": str(dataset.root.resolve()),
+    (out / "lineage.json").write_text(json.dumps({"store": dataset.root.url,
                                                   "manifest_versions": dataset.manifest_versions}, indent=2))
     return len(rows)

@@ -19,6 +19,7 @@ from piv3etl.hashing import stable_json
 from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
 from piv3etl.records import failure_row, new_run_id, safe_name
 from piv3etl.register.homography import Registration, register_pair
+from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests, newest_per_source, require_store
 from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore, read_window
@@ -50,7 +51,7 @@ def _key(sha: dict[str, str], job: dict[str, Any], cfg: RegisterConfig) -> str:
 
 def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[RegisterPair], int]:
     """(pending jobs, jobs already done)."""
-    manifests = Manifests(Path(require_store(store_root)) / "manifests")
+    manifests = Manifests(require_store(store_root) / "manifests")
     sha = {r["path"]: r["sha256"] for r in manifests.read("arrays", columns=["path", "sha256"]).to_pylist()}
     specs: list[dict[str, Any]] = []
     photos = {(r["scene"], r["camera"]): r["array"] for r in newest_per_source(manifests, "images")}
@@ -108,12 +109,15 @@ class RegisterJob:
     """Registration as a lifecycle job (``piv3etl.lifecycle``): one unit per scene × camera pair, holding that
     group's photo and video-frame pairs. Pairs record their own failures; a unit that raises is a bug."""
 
-    store_root: str
+    store_root: Location
     config: RegisterConfig = field(default_factory=RegisterConfig)
     run_id: str = field(default_factory=new_run_id)
     kind: str = "register"
 
-    def plan(self, store_root: str) -> Planned:
+    def __post_init__(self) -> None:
+        self.store_root = as_location(self.store_root)
+
+    def plan(self, store_root: Location) -> Planned:
         pairs, done = plan_register(store_root, self.config)
         groups: dict[tuple[str, str, str], list[RegisterPair]] = defaultdict(list)
         for pair in pairs:
@@ -148,7 +152,7 @@ class RegisterJob:
                 counts[key] += n
         counts = {"pairs": len(pairs), "skipped_done": done, **{k: v for k, v in sorted(counts.items()) if v}}
         return Commit(counts=counts, status="completed_with_failures" if counts.get("errors") else "completed",
-                      run_fields={"store": self.store_root})
+                      run_fields={"store": self.store_root.url})
 
     def summary(self, session: StoreSession, planned: Planned, commit: Commit,
                 committed: dict[str, int]) -> dict[str, Any]:
@@ -161,7 +165,7 @@ def register_in_process(store_root: str | Path, cfg: RegisterConfig | None = Non
     """Register every pending pair in this process; returns counts per status (``flows.register`` runs the same
     job as one Prefect task per scene × camera pair on Dask). ``progress(units_done, units)``."""
     root = require_store(store_root)
-    job = RegisterJob(str(Path(root).resolve()), cfg or RegisterConfig(), run_id or new_run_id())
+    job = RegisterJob(root, cfg or RegisterConfig(), run_id or new_run_id())
     done: list[WorkUnit] = []
     total: list[int] = [0]
 

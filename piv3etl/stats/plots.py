@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import os
-import uuid
+import io
 from collections import defaultdict
-from pathlib import Path
 
 import matplotlib
 
@@ -18,13 +16,16 @@ CHANNEL_COLOURS = {"red": "#d62728", "green": "#2ca02c", "blue": "#1f77b4"}
 CAMERA_ORDER = ("canon", "p20", "zed", "unknown")
 
 
-def _save(fig: plt.Figure, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    fig.savefig(tmp, format="png", dpi=100)  # no bbox_inches="tight": it draws the figure twice
+def _save(fig: plt.Figure, path) -> str:
+    """Write the figure as one whole PNG object at ``path`` (a local path or a store ``Location``)."""
+    from piv3etl.store.location import as_location
+
+    sink = io.BytesIO()
+    fig.savefig(sink, format="png", dpi=100)  # no bbox_inches="tight": it draws the figure twice
     plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    target = as_location(path)
+    target.write_bytes(sink.getvalue())
+    return target.url
 
 
 def _empty(ax: plt.Axes, text: str) -> None:
@@ -130,7 +131,7 @@ def classes_figure(table: pa.Table, media: str) -> plt.Figure:
     return fig
 
 
-def write_plots(tables: dict[str, pa.Table], density: list[dict], out_dir: Path) -> list[Path]:
+def write_plots(tables: dict[str, pa.Table], density: list[dict], out_dir) -> list[str]:
     """Write every figure as PNG into ``out_dir`` (``density``: depth_density rows); returns the paths."""
     return [
         _save(time_of_day_figure(tables["time_of_day"]), out_dir / "time_of_day.png"),

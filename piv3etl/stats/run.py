@@ -28,6 +28,7 @@ from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkU
 from piv3etl.records import failure_row, new_run_id, safe_name, utcnow
 from piv3etl.stats import measure
 from piv3etl.stats.partials import merge
+from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests, newest_per_source, require_store
 from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore
@@ -139,7 +140,7 @@ def plan_stats(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id
     done = set(manifests.read("stats_units", columns=["stats_key"]).column("stats_key").to_pylist())
     jobs = [j for j in candidates if j.stats_key not in done]
     keys = {part: {j.stats_key for j in candidates if j.part == part} for part in PARTS}
-    return StatsPlan(run_id=run_id or new_run_id(), store_root=str(root.resolve()), config=cfg, jobs=jobs,
+    return StatsPlan(run_id=run_id or new_run_id(), store_root=root.url, config=cfg, jobs=jobs,
                      keys=keys, skipped_done=len(candidates) - len(jobs), model=model, model_message=message)
 
 
@@ -222,12 +223,15 @@ class StatsJob:
     """The statistics run as a lifecycle job (``piv3etl.lifecycle``): one unit per scene × camera, holding that
     group's measure and detect units."""
 
-    store_root: str
+    store_root: Location
     config: StatsConfig = field(default_factory=StatsConfig)
     run_id: str = field(default_factory=new_run_id)
     kind: str = "stats"
 
-    def plan(self, store_root: str) -> Planned:
+    def __post_init__(self) -> None:
+        self.store_root = as_location(self.store_root)
+
+    def plan(self, store_root: Location) -> Planned:
         plan = plan_stats(store_root, self.config, run_id=self.run_id)
         if plan.model_message:
             log.warning("objects skipped: %s", plan.model_message)
@@ -277,7 +281,7 @@ class StatsJob:
 
         plan: StatsPlan = planned.state
         tables = build_summaries(session.manifests, plan.keys, plan.config, plan.model_message)
-        out_dir = Path(plan.store_root) / "stats"
+        out_dir = self.store_root / "stats"
         write_summaries(tables, out_dir)
         plots = (write_plots(tables, current_density(session.manifests, plan.keys), out_dir / "plots")
                  if plan.config.plots else [])
@@ -290,6 +294,6 @@ def stats_in_process(store_root: str | Path, cfg: StatsConfig | None = None, *, 
                      wait_for_lock_s: float = 0.0, progress: Any = None) -> dict[str, Any]:
     """The whole statistics run in this process (``flows.stats`` spreads it over Dask)."""
     root = require_store(store_root)
-    job = StatsJob(str(Path(root).resolve()), cfg or StatsConfig(), run_id or new_run_id())
+    job = StatsJob(root, cfg or StatsConfig(), run_id or new_run_id())
     with StoreSession(root, job.run_id, wait_s=wait_for_lock_s) as session:
         return execute(job, session, SerialExecutor(progress))

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 from collections import Counter, defaultdict
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -154,13 +153,18 @@ def build_summaries(manifests: Manifests, keys: dict[str, set[str]], cfg: StatsC
     return {name: to_table(name, r) if r else empty_table(name) for name, r in rows.items()}
 
 
-def write_summaries(tables: dict[str, pa.Table], out_dir: Path) -> None:
-    out_dir.mkdir(parents=True, exist_ok=True)
+def write_summaries(tables: dict[str, pa.Table], out_dir) -> None:
+    """Each summary as one whole Parquet object under ``out_dir`` (a local path or a store ``Location``)."""
     for name, table in tables.items():
         write_parquet_atomic(table, out_dir / f"{name}.parquet")
 
 
 def read_summary(store_root: str | os.PathLike, table: str) -> pa.Table:
     """A summary table of the last statistics run (empty, with its schema, before the first)."""
-    path = Path(store_root) / "stats" / f"{table}.parquet"
-    return pq.read_table(path) if path.exists() else empty_table(table)
+    from piv3etl.store.location import as_location
+
+    path = as_location(store_root) / "stats" / f"{table}.parquet"
+    try:
+        return pq.read_table(pa.BufferReader(path.read_bytes()))
+    except FileNotFoundError:
+        return empty_table(table)

@@ -65,8 +65,8 @@ class StoreSession:
         return recovered
 
     @property
-    def store_root(self) -> str:
-        return self.root.url
+    def store_root(self) -> Location:
+        return self.root
 
     def record_plan(self, units: int) -> None:
         """Say how many units the run planned (``_pending/<run_id>/.plan.json``), for progress displays."""
