@@ -97,3 +97,32 @@ def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iter
     finally:
         for proc in reversed(procs):
             _stop(proc)
+
+
+@contextlib.contextmanager
+def moto_server(home: Path, timeout: float = 60) -> Iterator[str]:
+    """moto's S3 server (a real HTTP S3 API, conditional writes enforced) on a free loopback port; yields its
+    endpoint URL once it answers. Requests can be recorded (``/moto-api/recorder``) to count what a run sends."""
+    port = free_port()
+    env = {**os.environ, "MOTO_ENABLE_RECORDING": "True"}
+    log = open(home / "moto.log", "wb")
+    proc = subprocess.Popen([str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)], env=env, stdout=log,
+                            stderr=subprocess.STDOUT, cwd=home)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"moto_server exited early: {(home / 'moto.log').read_text()[-2000:]}")
+            try:
+                with urllib.request.urlopen(f"{url}/moto-api/", timeout=2):
+                    break
+            except OSError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("moto_server did not answer in time")
+            time.sleep(0.2)
+        yield url
+    finally:
+        _stop(proc)
+        log.close()
