@@ -1,7 +1,10 @@
 """One Prefect API for a whole run: the flow process and every Dask worker report to the same server.
 
-Without ``PREFECT_API_URL`` each *process* would start its own temporary server (5–12 s each, and task runs
-scattered over several throw-away databases). When the user set ``PREFECT_API_URL`` it is used as it is.
+Without an API URL each *process* would start its own temporary server (5–12 s each, and task runs scattered
+over several throw-away databases). A URL the user set — ``PREFECT_API_URL`` in the environment or in the active
+Prefect profile (``prefect config set PREFECT_API_URL=…``) — is used as it is, and exported to the environment so
+that local Dask worker processes report to the same server (workers on other hosts need it in their own
+environment or profile: see README, "Running on a cluster").
 """
 
 from __future__ import annotations
@@ -14,8 +17,10 @@ from typing import Iterator
 @contextlib.contextmanager
 def prefect_api() -> Iterator[str | None]:
     """Yield the API URL the run reports to, starting a local temporary server (127.0.0.1) if none is set."""
-    if os.environ.get("PREFECT_API_URL"):
-        yield os.environ["PREFECT_API_URL"]
+    configured = configured_api_url()
+    if configured:
+        os.environ["PREFECT_API_URL"] = configured
+        yield configured
         return
     from prefect.server.api.server import SubprocessASGIServer
     from prefect.settings import PREFECT_API_URL, temporary_settings
@@ -30,6 +35,16 @@ def prefect_api() -> Iterator[str | None]:
         _drain_prefect_services()
         os.environ.pop("PREFECT_API_URL", None)
         server.stop()
+
+
+def configured_api_url() -> str | None:
+    """``PREFECT_API_URL`` from the environment, else from the active Prefect profile (None if neither)."""
+    if os.environ.get("PREFECT_API_URL"):
+        return os.environ["PREFECT_API_URL"]
+    from prefect.settings import get_current_settings
+
+    url = get_current_settings().api.url
+    return str(url) if url else None
 
 
 def _drain_prefect_services() -> None:

@@ -7,6 +7,7 @@ says where units run. Caching is ours (content-hash keys in the manifests), so P
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, Callable, Iterator
 
 from flows._env import configure_prefect_env, dask_worker_config
@@ -63,17 +64,30 @@ class PrefectDaskExecutor:
 
 
 def task_runner(workers: int = 2, dask_address: str | None = None) -> DaskTaskRunner:
-    """A Dask runner: join ``dask_address`` if given, else a LocalCluster of ``workers`` single-threaded processes."""
-    if dask_address:
-        return DaskTaskRunner(address=dask_address)
-    # The LocalCluster is created later, when the flow starts; its nannies read this process's Dask config then.
-    dask.config.update(dask.config.config, dask_worker_config(), priority="new")
-    return DaskTaskRunner(cluster_kwargs={"n_workers": workers, "threads_per_worker": 1, "processes": True,
-                                          "host": "127.0.0.1", "dashboard_address": None})
+    """A Dask runner that joins ``dask_address`` (a scheduler, or the cluster ``local_cluster`` started)."""
+    return DaskTaskRunner(address=dask_address) if dask_address else DaskTaskRunner(cluster_kwargs={
+        "n_workers": workers, "threads_per_worker": 1, "processes": True, "host": "127.0.0.1",
+        "dashboard_address": None})
 
 
-def run_on_dask(flow_fn, workers: int, dask_address: str | None, /, **params: Any) -> Any:
-    """Call a flow with a Dask task runner (``task_runner``) against the configured Prefect API. Blocking.
+@contextlib.contextmanager
+def local_cluster(workers: int, on_dashboard: Callable[[str], None] | None = None) -> Iterator[str]:
+    """A LocalCluster of ``workers`` single-threaded processes with its dashboard on (a free loopback port);
+    ``on_dashboard`` receives the dashboard's address. Yields the scheduler address."""
+    from distributed import LocalCluster
+
+    dask.config.update(dask.config.config, dask_worker_config(), priority="new")  # read by the nannies at spawn
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0") as cluster:
+        if on_dashboard and cluster.dashboard_link:
+            on_dashboard(cluster.dashboard_link)
+        yield cluster.scheduler_address
+
+
+def run_on_dask(flow_fn, workers: int, dask_address: str | None, /, on_dashboard=None, **params: Any) -> Any:
+    """Call a flow with a Dask task runner against the configured Prefect API. Blocking. Without
+    ``dask_address`` a local cluster of ``workers`` is started here, dashboard on (``on_dashboard(url)``).
     (Positional-only: a flow may take ``workers``/``dask_address`` parameters of its own.)"""
-    with prefect_api():
-        return flow_fn.with_options(task_runner=task_runner(workers, dask_address))(**params)
+    with prefect_api(), (contextlib.nullcontext(dask_address) if dask_address
+                         else local_cluster(workers, on_dashboard)) as address:
+        return flow_fn.with_options(task_runner=task_runner(workers, address))(**params)

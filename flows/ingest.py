@@ -48,10 +48,11 @@ def ingest_flow(input_root: str, store: str, config: dict[str, Any] | None = Non
 
 def ingest_on_dask(input_root: str | Path, store: str | Path, *, config: IngestConfig | None = None,
                    workers: int = 2, dask_address: str | None = None, run_id: str | None = None,
-                   wait_for_lock_s: float = 0.0) -> dict[str, Any]:
-    """Run the ingest flow on a Dask cluster (local by default). Blocking; returns the summary."""
+                   wait_for_lock_s: float = 0.0, on_dashboard=None) -> dict[str, Any]:
+    """Run the ingest flow on a Dask cluster (local by default; ``on_dashboard(url)`` gets its dashboard).
+    Blocking; returns the summary."""
     return run_on_dask(
-        ingest_flow, workers, dask_address, input_root=as_location(input_root).url,
+        ingest_flow, workers, dask_address, on_dashboard=on_dashboard, input_root=as_location(input_root).url,
         store=as_location(store).url, config=(config or IngestConfig()).to_dict(), run_id=run_id or new_run_id(),
         workers=None if dask_address else workers, dask_address=dask_address, wait_for_lock_s=wait_for_lock_s)
 

@@ -36,8 +36,8 @@ def register_flow(store: str, config: dict[str, Any] | None = None, run_id: str 
 
 def register_on_dask(store: str | Path, *, config: RegisterConfig | None = None, workers: int = 2,
                      dask_address: str | None = None, run_id: str | None = None,
-                     wait_for_lock_s: float = 0.0) -> dict[str, Any]:
+                     wait_for_lock_s: float = 0.0, on_dashboard=None) -> dict[str, Any]:
     """Run the registration flow on a Dask cluster (local by default). Blocking; returns the counts."""
-    return run_on_dask(register_flow, workers, dask_address, store=as_location(store).url,
+    return run_on_dask(register_flow, workers, dask_address, on_dashboard=on_dashboard, store=as_location(store).url,
                        config=(config or RegisterConfig()).to_dict(), run_id=run_id or new_run_id(),
                        wait_for_lock_s=wait_for_lock_s)

@@ -60,7 +60,7 @@ def sample(
               f"{truth['counts']['failures']} deliberately broken files and ground truth to {out_dir}")
 
 
-def _watch_progress(store, run_id: str, stop: threading.Event) -> None:
+def _watch_progress(store, run_id: str, stop: threading.Event, failed: threading.Event) -> None:
     from piv3etl.store.manifest import PENDING
     from piv3etl.store.session import PLAN_FILE
 
@@ -81,8 +81,15 @@ def _watch_progress(store, run_id: str, stop: threading.Event) -> None:
             except (OSError, ValueError, KeyError):
                 pass  # not written yet, or the store is briefly unreachable: the run itself reports errors
             stop.wait(0.3 if store.is_local else 1.0)
-        progress.update(bar, total=total or 1, completed=total or 1,
-                        description="committed" if total else "nothing new to ingest")
+        if failed.is_set():
+            progress.update(bar, description="stopped")
+        else:
+            progress.update(bar, total=total or 1, completed=total or 1,
+                            description="committed" if total else "nothing new to ingest")
+
+
+def _print_dashboard(url: str) -> None:
+    console.print(f"Dask dashboard: {url}")
 
 
 def _counts_table(title: str, counts: dict) -> Table:
@@ -147,16 +154,22 @@ def ingest(
     from flows.ingest import ingest_on_dask
 
     run_id = new_run_id()
-    stop = threading.Event()
-    watcher = threading.Thread(target=_watch_progress, args=(store, run_id, stop), daemon=True)
+    with _reported("ingest", verbose):
+        from piv3etl.store.manifest import check_manifest_layout
+        from piv3etl.store.preflight import check_writable
+
+        check_writable(store)  # reachable, a store or empty, readable manifests: before a cluster starts
+        check_manifest_layout(store)
+    stop, failed = threading.Event(), threading.Event()
+    watcher = threading.Thread(target=_watch_progress, args=(store, run_id, stop, failed), daemon=True)
     watcher.start()
     try:
         with _reported("ingest", verbose):
-            from piv3etl.store.manifest import check_manifest_layout
-
-            check_manifest_layout(store)  # before a cluster starts
             summary = ingest_on_dask(input_root, store, config=config, workers=workers, dask_address=dask_address,
-                                 run_id=run_id, wait_for_lock_s=wait)
+                                     run_id=run_id, wait_for_lock_s=wait, on_dashboard=_print_dashboard)
+    except BaseException:
+        failed.set()
+        raise
     finally:
         stop.set()
         watcher.join()
@@ -234,9 +247,9 @@ def stats(
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
     with _reported("statistics", verbose):
-        from piv3etl.store.manifest import check_manifest_layout
+        from piv3etl.store.manifest import require_store
 
-        check_manifest_layout(store)
+        require_store(store)  # before a cluster starts
         if serial:
             from piv3etl.stats.run import stats_in_process
 
@@ -245,7 +258,7 @@ def stats(
             from flows.stats import stats_on_dask
 
             summary = stats_on_dask(store, config=config, workers=workers, dask_address=dask_address,
-                                wait_for_lock_s=wait)
+                                    wait_for_lock_s=wait, on_dashboard=_print_dashboard)
     out.print(_counts_table(f"statistics {summary['run_id']}", summary["counts"]))
     if summary["objects_skipped"]:
         console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
@@ -300,9 +313,9 @@ def register(
     except (ValueError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
     with _reported("registration", verbose):
-        from piv3etl.store.manifest import check_manifest_layout
+        from piv3etl.store.manifest import require_store
 
-        check_manifest_layout(store)
+        require_store(store)  # before a cluster starts
         if serial:
             from piv3etl.register.run import register_in_process
 
@@ -315,7 +328,7 @@ def register(
             from flows.register import register_on_dask
 
             summary = register_on_dask(store, config=cfg, workers=workers, dask_address=dask_address,
-                                        wait_for_lock_s=wait)
+                                       wait_for_lock_s=wait, on_dashboard=_print_dashboard)
     counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
     out.print(_counts_table(f"registration {summary['run_id']}", counts))
 

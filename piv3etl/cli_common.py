@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 from typing import Iterator
 
@@ -24,11 +25,14 @@ def _fail(message: str, code: int = 1) -> None:
 
 
 def _quiet_orchestration(verbose: bool) -> None:
-    """Prefect and Dask log only warnings and errors unless ``--verbose``."""
+    """Prefect and Dask log only warnings and errors unless ``--verbose``; a failed flow or task is reported by
+    the command as one line (``_reported``), so their engines' tracebacks are not printed as well."""
     if not verbose:
         os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
         # Worker heartbeats racing the scheduler at cluster shutdown log benign tracebacks at WARNING.
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+        for name in ("prefect.flow_runs", "prefect.task_runs", "prefect.flow_engine", "prefect.task_engine"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
 
 
 @contextlib.contextmanager

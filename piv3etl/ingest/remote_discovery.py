@@ -59,7 +59,11 @@ def discover_objects(root: Location, *, exclude: list[Location] | None = None, c
                 local.parent.mkdir(parents=True, exist_ok=True)
                 (root / rel).download(local)
                 described = describe_file(Path(tmp), local, max_pixels=max_pixels)
-                item = dataclasses.replace(described, size_bytes=meta.size, mtime_ns=meta.mtime_ns)
+                message = described.error_message
+                if message:  # name the object, not this machine's temporary copy
+                    message = message.replace(str(tmp), root.url)
+                item = dataclasses.replace(described, size_bytes=meta.size, mtime_ns=meta.mtime_ns,
+                                           error_message=message)
                 local.unlink()
             new_cache[rel] = {"size": meta.size, "mtime_ns": meta.mtime_ns, "etag": meta.etag,
                               "file": item.to_dict()}

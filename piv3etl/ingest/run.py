@@ -59,8 +59,10 @@ def ingest_group(group: Group, input_root: "str | Path | Location", store_root: 
         try:
             with LocalInputs(input_root, unit_files(unit)) as local_root:
                 got_rows = ingest_unit(unit, group, local_root, store, cfg, run_id)
+                if not input_root.is_local:
+                    got_rows = _rebased(got_rows, str(local_root), input_root.url)
         except InputError as exc:  # the object vanished, was truncated or replaced since planning
-            got_rows = {"failures": [failure_row(unit.primary.path, unit.primary.sha256, "read_input", exc,
+            got_rows = {"failures": [failure_row(unit.primary.path, unit.primary.sha256, "discover", exc,
                                                  unit.key, run_id)]}
         for table, got in got_rows.items():
             rows[table].extend(got)
@@ -69,6 +71,15 @@ def ingest_group(group: Group, input_root: "str | Path | Location", store_root: 
         "depth_maps": sum(r["kind"].startswith("depth") for r in rows["depth"]),
         "frames": len(rows["frames"]), "failures": len(rows["failures"]), "arrays": len(rows["arrays"]),
         "seconds": time.perf_counter() - started})
+
+
+def _rebased(rows: dict[str, list[dict[str, Any]]], local: str, url: str) -> dict[str, list[dict[str, Any]]]:
+    """Rows with the worker's temporary copy of the inputs (in messages, a calibration's ``source``) named by
+    their object URL instead: no worker-local path is recorded."""
+    def fix(value: Any) -> Any:
+        return value.replace(local, url) if isinstance(value, str) and local in value else value
+
+    return {table: [{k: fix(v) for k, v in row.items()} for row in got] for table, got in rows.items()}
 
 
 @dataclass

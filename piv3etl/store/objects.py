@@ -60,14 +60,22 @@ class LocalObjects:
         return _local_etag(path.stat())
 
     def put_if_absent(self, key: str, data: bytes) -> str | None:
+        """The whole content appears at once or not at all: written to a temporary file, then hard-linked into
+        place (``link`` fails if the name exists — the local ``If-None-Match: *``)."""
         path = Path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            if self.fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
         try:
-            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            os.link(tmp, path)
         except FileExistsError:
             return None
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+        finally:
+            tmp.unlink()
         return _local_etag(path.stat())
 
     def put_if_match(self, key: str, data: bytes, etag: str) -> str | None:
