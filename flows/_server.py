@@ -17,13 +17,17 @@ from typing import Iterator
 @contextlib.contextmanager
 def prefect_api() -> Iterator[str | None]:
     """Yield the API URL the run reports to, starting a local temporary server (127.0.0.1) if none is set."""
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
     configured = configured_api_url()
     if configured:
         os.environ["PREFECT_API_URL"] = configured
-        yield configured
+        # Also in this thread's settings: Prefect reads them from a context that a thread started after import
+        # does not inherit, so a flow run from such a thread would otherwise start a temporary server.
+        with temporary_settings({PREFECT_API_URL: configured}):
+            yield configured
         return
     from prefect.server.api.server import SubprocessASGIServer
-    from prefect.settings import PREFECT_API_URL, temporary_settings
 
     server = SubprocessASGIServer()
     server.start()

@@ -66,7 +66,9 @@ def prefect_server(home: Path, timeout: float = 120) -> Iterator[str]:
 
 @contextlib.contextmanager
 def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iterator[str]:
-    """``dask scheduler`` + ``n_workers`` × ``dask worker`` (1 thread each) on loopback; yields the address."""
+    """``dask scheduler`` + ``n_workers`` × ``dask worker`` (1 thread each) on loopback; yields the address.
+    Each worker runs in its own folder ``workdir/w<i>`` with its own ``TMPDIR`` (``workdir/w<i>/tmp``), as on
+    hosts of their own."""
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     # Workers are started as README tells users to: with the repository's Dask worker config.
@@ -76,10 +78,13 @@ def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iter
                               cwd=workdir)]
     try:
         for i in range(n_workers):
+            home = workdir / f"w{i}"
+            (home / "tmp").mkdir(parents=True, exist_ok=True)
             procs.append(subprocess.Popen(
                 [str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                 "--name", f"w{i}", "--local-directory", str(workdir / f"w{i}")],
-                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=workdir))
+                 "--name", f"w{i}", "--local-directory", str(home)],
+                env={**env, "TMPDIR": str(home / "tmp")}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                cwd=home))
         from distributed import Client
 
         deadline = time.monotonic() + timeout

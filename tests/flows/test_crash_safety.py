@@ -1,5 +1,6 @@
 """Crash safety: SIGKILL an ingest at random points; the store must verify clean and a rerun must converge to
-exactly what an uninterrupted run writes (rows and array checksums), with no duplicate rows."""
+exactly what an uninterrupted run writes (rows and array checksums), with no duplicate rows and no array group
+left unreferenced — on a local disk and on S3 (moto's server), where nothing can be renamed."""
 
 import os
 import signal
@@ -12,14 +13,17 @@ import pytest
 
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample import make_sample
+from piv3etl.store.location import as_location
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
+from piv3etl.store.zarr_store import ArrayStore
 
 pytestmark = pytest.mark.slow
 # Kills land mostly in photo work on a photo-only capture and in frame streaming, depth and odometry on a
 # video set; the video trials are fewer because each one re-ingests a whole ZED recording.
 TRIALS = int(os.environ.get("PIV3ETL_CRASH_TRIALS", "20"))
 VIDEO_TRIALS = int(os.environ.get("PIV3ETL_CRASH_VIDEO_TRIALS", "5"))
+S3_TRIALS = int(os.environ.get("PIV3ETL_CRASH_S3_TRIALS", "10"))
 CHILD = """
 import sys
 from piv3etl.ingest.run import ingest_in_process
@@ -30,7 +34,7 @@ print("done", flush=True)
 
 
 def fingerprint(store):
-    m = Manifests(store / "manifests")
+    m = Manifests(as_location(store) / "manifests")
     return {
         "images": sorted((r["source_path"], r["cache_key"], r["array"], tuple(r["flags"]), r["capture_time"])
                          for r in m.read("images").to_pylist()),
@@ -47,10 +51,17 @@ def start_child(capture, store):
     return proc
 
 
-@pytest.mark.parametrize(("video_sets", "trials"), [(0, TRIALS), (1, VIDEO_TRIALS)], ids=["photos", "video"])
-def test_sigkill_at_random_points_then_verify_and_rerun(tmp_path, video_sets, trials):
+@pytest.mark.parametrize(("backend", "video_sets", "trials"),
+                         [("local", 0, TRIALS), ("local", 1, VIDEO_TRIALS), ("s3", 0, S3_TRIALS)],
+                         ids=["photos", "video", "s3-photos"])
+def test_sigkill_at_random_points_then_verify_and_rerun(request, tmp_path, backend, video_sets, trials):
     capture = tmp_path / "capture"
     make_sample(capture, scenes=3, seed=1, video_sets=video_sets)
+    if backend == "s3":
+        s3 = request.getfixturevalue("s3")
+        bucket = s3.bucket("crash")
+        capture = s3.upload(capture, bucket, "capture")
+        tmp_path = as_location(f"s3://{bucket}")  # every store of the test in the bucket
     reference = tmp_path / "reference"
     proc = start_child(capture, reference)
     t0 = time.monotonic()
@@ -70,12 +81,14 @@ def test_sigkill_at_random_points_then_verify_and_rerun(tmp_path, video_sets, tr
             os.kill(proc.pid, signal.SIGKILL)
             killed_mid_run += 1
         proc.wait(60)
-        if store.exists() and (store / "data.zarr" / "zarr.json").exists():
+        if (as_location(store) / "data.zarr" / "zarr.json").exists():
             report = verify_store(store)
             assert report.ok, (trial, report.problems)
         ingest_in_process(capture, store)
         report = verify_store(store)
         assert report.ok, (trial, report.problems)
         assert fingerprint(store) == expected, f"trial {trial} diverged from the uninterrupted run"
-        assert not list((store / ".staging").iterdir()), "no staging data left behind"
+        referenced = {r["path"].rsplit("/", 1)[0] for r in Manifests(as_location(store) / "manifests")
+                      .read("arrays", ["path"]).to_pylist()}
+        assert {g.path for g in ArrayStore(store).groups()} == referenced, "an array group was left behind"
     assert killed_mid_run >= trials * 0.8, f"only {killed_mid_run} kills landed before the run finished"

@@ -162,7 +162,7 @@ def test_direct_readers_on_the_bucket_see_what_piv3etl_sees(s3, s3_demo):
 
     options = {"AWS_ENDPOINT_URL": s3.endpoint, "AWS_ACCESS_KEY_ID": TEST_KEY_ID,
                "AWS_SECRET_ACCESS_KEY": TEST_SECRET, "AWS_REGION": "us-east-1", "AWS_ALLOW_HTTP": "true"}
-    frame = DeltaTable(f"{store}/manifests/videos", storage_options=options).to_pandas()
+    frame = DeltaTable(f"{store}/manifests/videos", storage_options=options).to_pandas(engine="datafusion")
     assert sorted(frame["array"]) == sorted(r[0] for r in connect(store).execute("SELECT \"array\" FROM videos")
                                                 .fetchall())
 
@@ -278,3 +278,68 @@ def test_lost_and_temporary_files_are_cleaned_on_workers(tmp_path, s3):
         assert (here / "a.txt").read_bytes() == b"abc" and not left.exists()
     assert not here.exists() and list((tmp_path / TEMP_PARENT).iterdir()) == []
     shutil.rmtree(tmp_path / TEMP_PARENT)
+
+
+INGEST_TABLES = ("arrays", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "inputs",
+                 "failures")
+
+
+def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url, tmp_path):
+    """Client, scheduler and 2 workers (own folders and TMPDIR) share nothing but the bucket: the capture exists
+    only in S3. A worker SIGKILLed mid-task changes nothing; the task runs are on the Prefect server."""
+    import signal
+    import threading
+
+    from distributed import Client
+
+    from flows.ingest import ingest_on_dask
+    from piv3etl.config import IngestConfig
+    from tests.flows.test_ingest_flow import _flow_runs_and_tasks, _poll
+    from tests.services import dask_cluster
+
+    bucket = s3.bucket("cluster")
+    # the capture: copied within S3 from the demo bucket, never from a local folder
+    for key in s3.keys(s3_demo["bucket"], "capture/"):
+        s3.client.copy_object(Bucket=bucket, Key=key, CopySource={"Bucket": s3_demo["bucket"], "Key": key})
+    capture, store = f"s3://{bucket}/capture", f"s3://{bucket}/store"
+    workdir = tmp_path / "dask"
+    workdir.mkdir()
+    with dask_cluster(workdir, n_workers=2) as address:
+        outcome = {}
+        runner = threading.Thread(target=lambda: outcome.update(ingest_on_dask(
+            capture, store, dask_address=address, config=IngestConfig.from_dict(SMALL_INGEST))))
+        runner.start()
+        with Client(address) as client:
+            def busy_worker():
+                busy = [w for w, keys in client.processing().items() if keys]
+                return client.run(os.getpid, workers=busy[:1])[busy[0]] if busy else None
+
+            pid = _poll(busy_worker, timeout=120)
+            assert pid, "no worker ever started a task"
+            os.kill(pid, signal.SIGKILL)
+        runner.join(900)
+    assert outcome.get("status") == "completed_with_failures", outcome
+    local_rows = rows_of(s3_demo["stores"]["local"], s3_demo["captures"]["local"])
+    cluster_rows = rows_of(store, capture)
+    for table in INGEST_TABLES:
+        assert cluster_rows[table] == local_rows[table], (table, _differing_columns(local_rows[table],
+                                                                                   cluster_rows[table]))
+    streamed = [w / "tmp" / "piv3etl-inputs" for w in workdir.iterdir() if w.name.startswith("w")]
+    assert any(d.is_dir() for d in streamed), "inputs were streamed into the workers' own TMPDIR"
+    assert all(not any(d.iterdir()) for d in streamed if d.is_dir()), "workers left input copies behind"
+
+    def on_server():
+        flows, tasks = _flow_runs_and_tasks()
+        ours = [f for f in flows if f.parameters.get("run_id") == outcome["run_id"]]
+        done = [t for t in tasks if ours and t.flow_run_id == ours[0].id and t.state and t.state.is_completed()
+                and t.name.startswith("ingest-")]
+        return ours and ours[0].state.is_completed() and len(done) >= outcome["counts"]["groups"]
+
+    def seen():
+        flows, tasks = _flow_runs_and_tasks()
+        ours = [f for f in flows if f.parameters.get("run_id") == outcome["run_id"]]
+        return ([(f.name, f.state_name) for f in ours],
+                sorted((t.name, t.state_name) for t in tasks if ours and t.flow_run_id == ours[0].id))
+
+    assert _poll(on_server, timeout=60), ("the flow run and one completed task per group are on the server",
+                                          outcome["counts"]["groups"], seen())
