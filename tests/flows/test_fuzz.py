@@ -59,4 +59,4 @@ def test_fuzzed_inputs_become_failures_never_crashes_or_partial_outputs(tmp_path
     print("fuzz outcomes:", dict(sorted(outcome.items())))
     report = verify_store(store)
     assert report.ok, report.problems
-    assert not list((store / ".staging").iterdir())
+    assert not [w for w in report.warnings if "array group" in w], "a failed unit left an array group behind"

@@ -65,4 +65,5 @@ def test_damaged_and_audio_only_videos(tmp_path):
     failures = {r["path"]: r for r in m.read("failures").to_pylist()}
     assert failures["P20_03.mp4"]["error_type"] == "UnsupportedFormatError"
     assert "no video stream" in failures["P20_03.mp4"]["message"]
-    assert verify_store(store).ok and not list((store / ".staging").iterdir())
+    report = verify_store(store)
+    assert report.ok and not [w for w in report.warnings if "array group" in w], report.warnings
