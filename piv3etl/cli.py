@@ -232,7 +232,7 @@ def stats(
     """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
     STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
     _quiet_orchestration(verbose)
-    store = locate(store, storage_option)
+    store = locate(store, storage_option, exists=True)
     from piv3etl.config import StatsConfig
 
     try:
@@ -275,7 +275,7 @@ def report(
     """Write one self-contained HTML page: run summary, failures, flagged shots, alignment and statistics."""
     from piv3etl.report import write_report
 
-    store = locate(store, storage_option)
+    store = locate(store, storage_option, exists=True)
     try:
         path = write_report(store, out_path)
     except Piv3Error as exc:
@@ -300,7 +300,7 @@ def register(
     """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
     (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""
     _quiet_orchestration(verbose)
-    store = locate(store, storage_option)
+    store = locate(store, storage_option, exists=True)
     from piv3etl.config import RegisterConfig
 
     try:
@@ -353,7 +353,7 @@ def pairs_command(
 
     if min_status not in ("ok", "weak"):
         _fail("--min-status is ok or weak", 2)
-    store = locate(store, storage_option)
+    store = locate(store, storage_option, exists=True)
     try:
         dataset = PatchPairs(store, camera_from, camera_to, patch=patch, stride=stride, mode=mode,
                              min_status=min_status, exclude_parallax=not keep_parallax,
@@ -391,7 +391,8 @@ def serve(
     if nvs_runs:
         served += f", piv3etl-nvs-eval/{name}-nvs-eval ({nvs_cron})"
     console.print(f"serving {served}; Ctrl-C stops it")
-    serve_ingest(locate(input_root).url, locate(store).url, cron=cron, workers=workers, dask_address=dask_address, name=name,
+    serve_ingest(locate(input_root, exists=True).url, locate(store).url, cron=cron, workers=workers,
+                 dask_address=dask_address, name=name,
                  stats_cron=None if no_stats else stats_cron, nvs_runs=[str(p) for p in nvs_runs], nvs_cron=nvs_cron)
 
 

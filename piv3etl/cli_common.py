@@ -63,9 +63,11 @@ def storage_options_param():
     return typer.Option([], "--storage-option", metavar="KEY=VALUE", help=STORAGE_OPTION_HELP)
 
 
-def locate(text: "str | os.PathLike", storage_options: list[str] | None = None):
+def locate(text: "str | os.PathLike", storage_options: list[str] | None = None, *, exists: bool = False):
     """A store or input ``Location`` from a command-line path or URL; ``--storage-option`` values are parsed
-    (exit 2 on a bad one) and remembered for the bucket, so flows and workers started from here see them too."""
+    (exit 2 on a bad one) and remembered for the bucket, so flows and workers started from here see them too.
+    ``exists``: a local path must be an existing folder (a usage error otherwise, as for any missing argument
+    path; an ``s3://`` store is checked when it is opened)."""
     from piv3etl.store.credentials import parse_storage_options
     from piv3etl.store.location import as_location, register_options
 
@@ -76,4 +78,6 @@ def locate(text: "str | os.PathLike", storage_options: list[str] | None = None):
         _fail(str(exc), 2)
     if not location.is_local:
         register_options(location.url, options)
+    elif exists and not location.path.is_dir():
+        _fail(f"{text}: no such folder", 2)
     return location

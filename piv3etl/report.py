@@ -235,8 +235,9 @@ def render_report(store_root: str | os.PathLike) -> str:
             "</body></html>\n")
 
 
-def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> Location:
-    """Write the report (default ``STORE/report.html``, on S3 too) as one whole object; returns where."""
+def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> "Path | Location":
+    """Write the report (default ``STORE/report.html``, on S3 too) as one whole object; returns where (a
+    ``Path`` when it is local)."""
     target = as_location(out) if out else as_location(store_root) / "report.html"
     target.write_text(render_report(store_root))
-    return target
+    return target.path if target.is_local else target

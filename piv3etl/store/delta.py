@@ -238,8 +238,7 @@ def _scan(dt: DeltaTable, columns: list[str], base: Location) -> pa.Table:
     if base.is_local:
         tables = [pq.read_table(f, columns=columns) for f in files]
     else:
-        tables = [pq.read_table(pa.BufferReader(as_location(f, base._options).read_bytes()), columns=columns)
-                  for f in files]
+        tables = [pq.read_table(pa.BufferReader(base.at(f).read_bytes()), columns=columns) for f in files]
     return pa.concat_tables(tables, promote_options="permissive")
 
 

@@ -25,6 +25,19 @@ from piv3etl.store.objects import LocalObjects, ObjectMeta, S3Objects
 _OPTIONS: dict[str, dict[str, str]] = {}  # bucket → --storage-option values given in this process
 _CLIENTS: dict[tuple, Any] = {}  # (pid, bucket, settings) → client; per process (clients do not survive fork)
 _CLIENTS_LOCK = threading.Lock()
+# obstore's runtime does not survive fork(): a forked child (a torch DataLoader worker, say) that uses obstore
+# hangs, even through a store it creates itself (checked with obstore 0.12). Forked children read arrays through
+# s3fs instead, whose event loop is reset after a fork. Spawned processes (Dask workers) are not affected.
+_FORKED = False
+
+
+def _after_fork_in_child() -> None:
+    global _FORKED
+    _FORKED = True
+    _CLIENTS.clear()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def register_options(url: str, options: dict[str, str]) -> None:
@@ -88,6 +101,13 @@ class Location:
         loc._settings = self._settings
         return loc
 
+    def at(self, url: str) -> "Location":
+        """Another object of the same bucket (or disk) by its URL, sharing this location's resolved settings."""
+        other = as_location(url, self._options)
+        if (other.scheme, other.bucket) == (self.scheme, self.bucket):
+            return self._derive(other.key)
+        return other
+
     def relative_to(self, other: "Location") -> str:
         base = other.key.rstrip("/") + "/"
         if self.scheme != other.scheme or self.bucket != other.bucket or not (self.key + "/").startswith(base):
@@ -137,6 +157,9 @@ class Location:
     def objects(self) -> LocalObjects | S3Objects:
         if self.is_local:
             return _LOCAL
+        if _FORKED:
+            raise ConfigError(f"{self.url}: store objects cannot be read in a forked process (obstore does not "
+                              "survive fork); read the manifests before forking, or use the 'spawn' start method")
         settings = self.settings
         ident = (os.getpid(), self.bucket, settings)
         with _CLIENTS_LOCK:
@@ -155,7 +178,7 @@ class Location:
 
             return LocalStore(self.path, read_only=read_only)
         settings = self.settings
-        if settings.array_client == "s3fs":
+        if settings.array_client == "s3fs" or _FORKED:
             from zarr.storage import FsspecStore
 
             return FsspecStore.from_url(f"s3://{self.bucket}/{self.key}", read_only=read_only,

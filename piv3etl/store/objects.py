@@ -252,7 +252,7 @@ class S3Objects:
 
         keys = [m.key for m in self.list(prefix)]
         for start in range(0, len(keys), 1000):  # S3 DeleteObjects takes 1000 keys a request
-            self._call(obstore.delete, keys[start:start + 1000]) if keys[start:start + 1000] else None
+            self._call(obstore.delete, keys[start:start + 1000])
         return len(keys)
 
     def download(self, key: str, target: Path) -> None:

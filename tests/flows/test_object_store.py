@@ -343,3 +343,72 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
 
     assert _poll(on_server, timeout=60), ("the flow run and one completed task per group are on the server",
                                           outcome["counts"]["groups"], seen())
+
+
+def test_readme_s3_reader_block_runs_against_the_bucket(s3, s3_demo):
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    block = readme.split("```python s3\n", 1)[1].split("```", 1)[0]
+    code = block.replace("http://minio.lab:9000", s3.endpoint).replace("s3://datasets/piv3cams",
+                                                                          s3_demo["stores"]["s3"])
+    scope: dict = {}
+    exec(compile(code, "README.md", "exec"), scope)  # noqa: S102
+    assert scope["frames"].ndim == 4 and scope["frames"].dtype == np.uint8
+    assert scope["n_frames"] == Manifests(as_location(s3_demo["stores"]["s3"]) / "manifests").read("frames").num_rows
+    assert scope["ds"][scope["videos"].array[0].rsplit("/", 1)[1]].shape[1:] == scope["frames"].shape[1:]
+
+
+def test_nvs_trains_and_evaluates_from_the_s3_store_with_loader_workers(s3_demo, tmp_path):
+    """The torch datasets read frames, depth and poses from the bucket in 2 DataLoader worker processes."""
+    import pyarrow.parquet as pq
+
+    store = s3_demo["stores"]["s3"]
+    config = tmp_path / "nvs.json"
+    config.write_text(json.dumps({"image_size": 32, "base_channels": 8, "points": 16, "batch_size": 4,
+                                  "short_side": 32, "checkpoint_every": 10, "vgg_weight": 0.0,
+                                  "loader_workers": 2}))
+    run = tmp_path / "run"
+    cli("nvs", "train", "--store", store, "--variant", "nd-tgt", "--out", run, "--config", config, "--steps", "3")
+    assert [r["step"] for r in pq.read_table(run / "metrics.parquet").to_pylist()] == [1, 2, 3]
+    recorded = json.loads((run / "config.json").read_text())
+    assert recorded["source"] == {"store": store} and TEST_SECRET not in json.dumps(recorded)
+    cli("nvs", "eval", "--runs", run, "--store", store, "--out", tmp_path / "eval")
+    rows = pq.read_table(tmp_path / "eval" / "eval.parquet").to_pylist()
+    assert rows and all(r["pairs"] > 0 for r in rows)
+
+
+def test_the_s3_server_going_away_mid_run_stops_the_run_cleanly_and_a_rerun_completes(s3, s3_demo, tmp_path):
+    """The endpoint disappears while the run writes (a proxy in front of moto is cut), then comes back: the run
+    stops with exit 1 and a line naming the cause, no traceback; the store verifies (no row points at a missing
+    array); a rerun ends with the rows of an uninterrupted run."""
+    import time
+
+    from piv3etl.store.verify import verify_store
+    from tests.netproxy import TcpProxy
+
+    proxy = TcpProxy(int(s3.endpoint.rsplit(":", 1)[1]))
+    bucket = s3.bucket("outage")
+    for key in s3.keys(s3_demo["bucket"], "capture/"):
+        s3.client.copy_object(Bucket=bucket, Key=key, CopySource={"Bucket": s3_demo["bucket"], "Key": key})
+    capture, store = f"s3://{bucket}/capture", f"s3://{bucket}/store"
+    env = {**os.environ, "AWS_ENDPOINT_URL": proxy.url}
+    proc = subprocess.Popen([PIV3ETL, "ingest", capture, "--store", store, "--workers", "1", "--no-clip-limits"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 120
+    while not s3.keys(bucket, "store/data.zarr/images/") and time.monotonic() < deadline:
+        time.sleep(0.2)  # cut once arrays are being written
+    proxy.cut()
+    out, err = proc.communicate(timeout=600)
+    text = " ".join((out + err).split())
+    assert proc.returncode == 1, text
+    assert "cannot be reached" in text and "Traceback" not in text, text
+    proxy.resume()
+    report = verify_store(store)
+    assert report.ok, report.problems
+    rerun = cli("ingest", capture, "--store", store, "--workers", "1", "--no-clip-limits", check_codes=(3,),
+                env={"AWS_ENDPOINT_URL": proxy.url})
+    assert "Traceback" not in rerun.stderr
+    local_rows = rows_of(s3_demo["stores"]["local"], s3_demo["captures"]["local"])
+    rows = rows_of(store, capture)
+    for table in INGEST_TABLES:
+        assert rows[table] == local_rows[table], (table, _differing_columns(local_rows[table], rows[table]))
+    proxy.cut()
