@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import logging
 import os
 from typing import Iterator
 
@@ -31,8 +30,10 @@ def _quiet_orchestration(verbose: bool) -> None:
         os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
         # Worker heartbeats racing the scheduler at cluster shutdown log benign tracebacks at WARNING.
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
-        for name in ("prefect.flow_runs", "prefect.task_runs", "prefect.flow_engine", "prefect.task_engine"):
-            logging.getLogger(name).setLevel(logging.CRITICAL)
+        # A failed flow or task is reported by the command as one line (``_reported``); the engines' own
+        # tracebacks stay off the console — in this process and in the Dask workers it spawns, which inherit
+        # the environment — and still reach the Prefect server, whose API handler is not affected.
+        os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "CRITICAL")
 
 
 @contextlib.contextmanager

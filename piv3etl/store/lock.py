@@ -166,11 +166,16 @@ class StoreLease:
         if self._renewer is not None:
             self._renewer.join(timeout=5)
         with self._guard:
-            if self._etag is not None and not self._lost:
-                meta = self.obj.head()
-                if meta is not None and meta.etag == self._etag:
-                    self.obj.unlink()
-            self._etag = None
+            try:
+                if self._etag is not None and not self._lost:
+                    meta = self.obj.head()
+                    if meta is not None and meta.etag == self._etag:
+                        self.obj.unlink()
+            except StorageAccessError as exc:  # the store is unreachable: the lease expires by itself
+                log.warning("%s: could not release the lease (%s); it expires in %.0f s", self.root, exc,
+                            self.ttl_s)
+            finally:
+                self._etag = None
 
     def __enter__(self) -> "StoreLease":
         self.acquire()
