@@ -4,13 +4,13 @@
 
 A full-resolution sample capture (6720×4480 Canon and 5120×3840 P20 raws, a 1080p Canon and a 4K P20 clip, a ZED
 recording) is ingested in a child process (``ingest_in_process``: one worker doing everything, so its time and
-peak RSS are one worker's) into: a local store; an S3 store with the arrays written by obstore (the default); an
-S3 store with the arrays written by s3fs (zarr's ``FsspecStore``). The three are interleaved ``--repeat`` times;
+peak RSS are one worker's) into: a local store; an S3 store with the arrays written by s3fs (zarr's
+``FsspecStore``, the default); an S3 store with the arrays written by obstore (zarr's ``ObjectStore``). The three are interleaved ``--repeat`` times;
 the capture stays on local disk in all of them, so only the store's IO differs. Printed per configuration: best
 wall time, CPU seconds (the child's user + system), peak RSS, and the ratio local ÷ S3 of the wall times
 (≥ 0.7 is the target; moto is a single Python process, slower than real object storage).
 
-Then, from moto's request log of one obstore run: PUT requests and bytes per stored 1080p frame and per 30 MP
+Then, from moto's request log of one run with the default (s3fs) arrays: PUT requests and bytes per stored 1080p frame and per 30 MP
 photo (all of its arrays: mosaic, image, companion JPEG), and the request size.
 """
 
@@ -110,7 +110,7 @@ def main() -> None:
         size = sum(p.stat().st_size for p in capture.rglob("*") if p.is_file())
         print(f"capture: {sum(1 for p in capture.rglob('*') if p.is_file())} files, {size / 2**20:.0f} MiB "
               f"(full resolution, {args.scenes} photo scenes, {args.video_sets} video set)")
-        configs = {"local disk": ("local", []), "S3, obstore arrays": ("s3", []),
+        configs = {"local disk": ("local", []), "S3, obstore arrays": ("s3", ["array_client=obstore"]),
                    "S3, s3fs arrays": ("s3", ["array_client=s3fs"])}
         results: dict[str, list[dict]] = {name: [] for name in configs}
         recorded = None
@@ -122,7 +122,7 @@ def main() -> None:
                     bucket = f"bench-{rep}-{len(results[name])}-{'s3fs' if extra else 'obs'}"
                     s3.create_bucket(Bucket=bucket)
                     store = f"s3://{bucket}/store"
-                record = kind == "s3" and not extra and recorded is None
+                record = extra == ["array_client=s3fs"] and recorded is None
                 if record:
                     recorder(endpoint, "reset-recording")
                     recorder(endpoint, "start-recording")
@@ -155,8 +155,16 @@ def per_unit(store: str, log: str, env: dict) -> None:
     from piv3etl.store.manifest import Manifests
 
     puts: dict[str, int] = {}
-    for line in log.splitlines():
-        entry = json.loads(line)
+    decoder, pos, entries = json.JSONDecoder(), 0, []
+    while pos < len(log):  # the recording is JSON objects one after another (not always one per line)
+        if log[pos].isspace():
+            pos += 1
+            continue
+        entry, pos = decoder.raw_decode(log, pos)
+        entries.append(entry)
+    print(f"\nrequests of one S3 ingest (s3fs arrays): {len(entries)}; by method: " + ", ".join(
+        f"{m} {sum(e.get('method') == m for e in entries)}" for m in ("GET", "HEAD", "PUT", "POST", "DELETE")))
+    for entry in entries:
         if entry.get("method") == "PUT" and "/data.zarr/" in entry["url"]:
             group = "/".join(entry["url"].split("/data.zarr/", 1)[1].split("?")[0].split("/")[:4])
             puts[group] = puts.get(group, 0) + 1

@@ -29,12 +29,16 @@ _ALIASES = {
     "session_token": "session_token", "token": "session_token", "aws_session_token": "session_token",
     "profile": "profile", "aws_profile": "profile",
     "allow_http": "allow_http", "aws_allow_http": "allow_http",
-    # which client writes and reads the arrays: obstore (default, bench/object_store.py) or s3fs
+    # which client writes and reads the arrays: s3fs (default) or obstore — bench/object_store.py
     "array_client": "array_client",
 }
 SECRET_KEYS = frozenset({"secret_access_key", "session_token"})
-ARRAY_CLIENTS = ("obstore", "s3fs")
-DEFAULT_ARRAY_CLIENT = "obstore"
+ARRAY_CLIENTS = ("s3fs", "obstore")
+# Measured (bench/object_store.py, README "Performance"): s3fs wrote the arrays as fast as obstore or slightly
+# faster (47.3 s vs 50.0 s for the same ingest, 0.83× and 0.79× of local disk) at no more CPU, and it survives
+# fork() — obstore hangs in a forked child, e.g. a torch DataLoader worker. Store objects (leases, staged rows,
+# conditional writes) go through obstore in the process that runs the job.
+DEFAULT_ARRAY_CLIENT = "s3fs"
 
 
 def parse_storage_options(pairs: list[str] | tuple[str, ...] | None) -> dict[str, str]:

@@ -172,7 +172,8 @@ class Location:
         return client
 
     def zarr_store(self, *, read_only: bool = False):
-        """A zarr v3 store rooted here: ``LocalStore``, or obstore's / s3fs's store for S3 (``array_client``)."""
+        """A zarr v3 store rooted here: ``LocalStore``, or s3fs's / obstore's store for S3 (``array_client``;
+        always s3fs in a forked child)."""
         if self.is_local:
             from zarr.storage import LocalStore
 

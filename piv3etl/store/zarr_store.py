@@ -21,6 +21,7 @@ Layout (the contract is ``schemas/zarr_layout.v1.json``)::
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import logging
@@ -214,7 +215,8 @@ class RecordingStore(WrapperStore):
             return  # the group's own or a parent's metadata
         if not key.endswith("zarr.json"):
             view = value.as_numpy_array()
-            digest = hashlib.sha256(view).hexdigest()
+            # In a thread (hashlib releases the GIL): zarr's event loop keeps other writes going meanwhile.
+            digest = await asyncio.to_thread(lambda: hashlib.sha256(view).hexdigest())
             with self._lock:
                 self.written[key] = (int(view.nbytes), digest)
         await self._store.set(key, value)
