@@ -34,34 +34,42 @@ def _stop(proc: subprocess.Popen, timeout: float = 20) -> None:
 
 
 @contextlib.contextmanager
+def _service(name: str, cmd: list[str], env: dict, log_path: Path, health_url: str, timeout: float,
+             cwd: Path | None = None) -> Iterator[None]:
+    """Start ``cmd``, wait until ``health_url`` answers 200, yield; stop it by PID afterwards."""
+    log = open(log_path, "wb")
+    proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=cwd)
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"{name} exited early: {log_path.read_text()[-2000:]}")
+            try:
+                with urllib.request.urlopen(health_url, timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{name} did not become healthy in time")
+            time.sleep(0.3)
+        yield
+    finally:
+        _stop(proc)
+        log.close()
+
+
+@contextlib.contextmanager
 def prefect_server(home: Path, timeout: float = 120) -> Iterator[str]:
     """``prefect server start`` on a free loopback port; yields the API URL once /api/health answers."""
     port = free_port()
     env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
            "PREFECT_UI_ENABLED": "false"}
     env.pop("PREFECT_API_URL", None)
-    log = open(home / "server.log", "wb")
-    proc = subprocess.Popen([str(BIN / "prefect"), "server", "start", "--host", "127.0.0.1", "--port", str(port)],
-                            env=env, stdout=log, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}/api"
-    try:
-        deadline = time.monotonic() + timeout
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"prefect server exited early: {(home / 'server.log').read_text()[-2000:]}")
-            try:
-                with urllib.request.urlopen(f"{url}/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("prefect server did not become healthy in time")
-            time.sleep(0.5)
+    with _service("prefect server", [str(BIN / "prefect"), "server", "start", "--host", "127.0.0.1", "--port",
+                                     str(port)], env, home / "server.log", f"{url}/health", timeout):
         yield url
-    finally:
-        _stop(proc)
-        log.close()
 
 
 @contextlib.contextmanager
@@ -109,25 +117,26 @@ def moto_server(home: Path, timeout: float = 60) -> Iterator[str]:
     """moto's S3 server (a real HTTP S3 API, conditional writes enforced) on a free loopback port; yields its
     endpoint URL once it answers. Requests can be recorded (``/moto-api/recorder``) to count what a run sends."""
     port = free_port()
-    env = {**os.environ, "MOTO_ENABLE_RECORDING": "True"}
-    log = open(home / "moto.log", "wb")
-    proc = subprocess.Popen([str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)], env=env, stdout=log,
-                            stderr=subprocess.STDOUT, cwd=home)
     url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + timeout
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"moto_server exited early: {(home / 'moto.log').read_text()[-2000:]}")
-            try:
-                with urllib.request.urlopen(f"{url}/moto-api/", timeout=2):
-                    break
-            except OSError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError("moto_server did not answer in time")
-            time.sleep(0.2)
+    with _service("moto_server", [str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)],
+                  {**os.environ, "MOTO_ENABLE_RECORDING": "True"}, home / "moto.log", f"{url}/moto-api/", timeout,
+                  cwd=home):
         yield url
-    finally:
-        _stop(proc)
-        log.close()
+
+
+def kill_a_busy_worker(address: str, timeout: float = 120) -> int:
+    """SIGKILL a Dask worker process of the scheduler at ``address`` while it runs a task; returns its pid."""
+    import signal
+
+    from distributed import Client
+
+    with Client(address) as client:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            busy = [w for w, keys in client.processing().items() if keys]
+            if busy:
+                pid = client.run(os.getpid, workers=busy[:1])[busy[0]]
+                os.kill(pid, signal.SIGKILL)
+                return pid
+            time.sleep(0.5)
+    raise AssertionError("no worker ever started a task")

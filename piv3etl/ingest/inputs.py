@@ -20,18 +20,9 @@ from typing import Iterable
 
 from piv3etl.errors import InputReadError
 from piv3etl.store.location import Location, as_location
+from piv3etl.store.lock import pid_alive
 
 TEMP_PARENT = "piv3etl-inputs"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def sweep_orphans(parent: Path) -> int:
@@ -39,7 +30,7 @@ def sweep_orphans(parent: Path) -> int:
     removed = 0
     for entry in parent.iterdir() if parent.is_dir() else ():
         pid = entry.name.split("-", 1)[0]
-        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+        if pid.isdigit() and int(pid) != os.getpid() and not pid_alive(int(pid)):
             shutil.rmtree(entry, ignore_errors=True)
             removed += 1
     return removed

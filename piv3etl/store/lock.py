@@ -35,7 +35,8 @@ DEFAULT_TTL_S = 60.0
 __all__ = ["StoreLease", "StoreLock", "StoreLockedError", "LeaseLostError", "LEASE_NAME"]
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this host."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -77,7 +78,7 @@ class StoreLease:
     def _stale(self, info: dict[str, Any] | None, meta) -> bool:
         if not info:  # unreadable: a writer died mid-write (local) — stale once older than the TTL
             return meta is not None and time.time() - meta.mtime_ns / 1e9 > self.ttl_s
-        if info.get("host") == socket.gethostname() and not _alive(int(info.get("pid", -1))):
+        if info.get("host") == socket.gethostname() and not pid_alive(int(info.get("pid", -1))):
             return True
         return time.time() > float(info.get("expires", 0))
 
@@ -122,7 +123,7 @@ class StoreLease:
             info = json.loads(old.read_text())
         except (OSError, ValueError):
             return
-        if info.get("host") == socket.gethostname() and not _alive(int(info.get("pid", -1))):
+        if info.get("host") == socket.gethostname() and not pid_alive(int(info.get("pid", -1))):
             old.unlink(missing_ok=True)
             return
         raise StoreLockedError(f"{self.root}: store is in use by run {info.get('run_id', '?')} of an older "

@@ -47,8 +47,8 @@ class LocalObjects:
             while block := fh.read(chunk):
                 yield block
 
-    def put(self, key: str, data: bytes) -> str:
-        path = Path(key)
+    def _temporary(self, path: Path, data: bytes) -> Path:
+        """``data`` in a (flushed) temporary file beside ``path``."""
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
         with open(tmp, "wb") as fh:
@@ -56,20 +56,18 @@ class LocalObjects:
             if self.fsync:
                 fh.flush()
                 os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        return tmp
+
+    def put(self, key: str, data: bytes) -> str:
+        path = Path(key)
+        os.replace(self._temporary(path, data), path)
         return _local_etag(path.stat())
 
     def put_if_absent(self, key: str, data: bytes) -> str | None:
         """The whole content appears at once or not at all: written to a temporary file, then hard-linked into
         place (``link`` fails if the name exists — the local ``If-None-Match: *``)."""
         path = Path(key)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            if self.fsync:
-                fh.flush()
-                os.fsync(fh.fileno())
+        tmp = self._temporary(path, data)
         try:
             os.link(tmp, path)
         except FileExistsError:

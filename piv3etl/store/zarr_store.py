@@ -553,6 +553,8 @@ class ArrayStore:
         with warnings.catch_warnings():
             # Known and documented: consolidated metadata is a zarr-python extension, not (yet) Zarr v3 spec.
             warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part")
+            # An incomplete group (no zarr.json yet: being written, or left by a killed run) is skipped.
+            warnings.filterwarnings("ignore", message="Object at .* is not recognized as a component")
             zarr.consolidate_metadata(self.zarr_store())
 
     def clean_staging(self) -> int:

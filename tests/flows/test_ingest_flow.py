@@ -137,12 +137,10 @@ def test_cli_exit_codes(prefect_api_url, sample_copy, tmp_path):
 
 
 def test_a_worker_killed_mid_run_does_not_change_the_result(local_fingerprint, sample_copy, tmp_path):
-    import signal
     import threading
 
-    from distributed import Client
-
     from flows.ingest import ingest_on_dask
+    from tests.services import kill_a_busy_worker
 
     capture, truth = sample_copy
     store = tmp_path / "store"
@@ -151,14 +149,7 @@ def test_a_worker_killed_mid_run_does_not_change_the_result(local_fingerprint, s
         outcome = {}
         runner = threading.Thread(target=lambda: outcome.update(ingest_on_dask(capture, store, dask_address=address)))
         runner.start()
-        with Client(address) as client:
-            def busy_worker():
-                busy = [w for w, keys in client.processing().items() if keys]
-                return client.run(os.getpid, workers=busy[:1])[busy[0]] if busy else None
-
-            pid = _poll(busy_worker, timeout=60)
-            assert pid, "no worker ever started a task"
-            os.kill(pid, signal.SIGKILL)
+        kill_a_busy_worker(address, timeout=60)
         runner.join(600)
     assert outcome.get("status"), "the run finished"
     assert _store_fingerprint(store) == local_fingerprint

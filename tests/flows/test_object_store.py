@@ -66,17 +66,20 @@ def tree_digest(root: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def s3_demo(s3, small_capture, tmp_path_factory):
-    """The demo sequence twice: local paths, and capture + store in one bucket (ingest on 2 Dask workers)."""
+def s3_demo(s3, small_capture, small_store, tmp_path_factory):
+    """The demo sequence twice: with local paths — the session's ``small_store``, ingested in process with the
+    same configuration as ``--no-clip-limits`` — and with capture and store in one bucket (ingest on 2 Dask
+    workers), each followed by verify, export, stats, register, report and sql."""
     work = tmp_path_factory.mktemp("s3-demo")
     bucket = s3.bucket("demo")
     capture_url = s3.upload(small_capture, bucket, "capture")
     stores = {"local": work / "store", "s3": f"s3://{bucket}/store"}
+    shutil.copytree(small_store, stores["local"])
     captures = {"local": small_capture, "s3": capture_url}
     outputs = {}
     for name, store in stores.items():
         ingest = cli("ingest", captures[name], "--store", store, "--workers", "2", "--no-clip-limits",
-                     check_codes=(3,))
+                     check_codes=(3,)) if name == "s3" else None
         verify = cli("verify", store)
         cli("export", store, work / f"export-{name}")
         cli("stats", store, "--serial", "--no-detect")
@@ -115,7 +118,7 @@ def test_no_secret_is_stored_or_printed(s3, s3_demo):
     """Credentials come from the environment; no object in the bucket and no command output contains them."""
     for key, data in s3.objects(s3_demo["bucket"]):
         assert TEST_SECRET.encode() not in data and TEST_KEY_ID.encode() not in data, key
-    for outputs in s3_demo["outputs"]["s3"].values():
+    for outputs in filter(None, s3_demo["outputs"]["s3"].values()):
         assert TEST_SECRET not in outputs.stdout + outputs.stderr
         assert TEST_KEY_ID not in outputs.stdout + outputs.stderr
     runs = Manifests(as_location(s3_demo["stores"]["s3"]) / "manifests").read("runs").to_pylist()
@@ -287,15 +290,12 @@ INGEST_TABLES = ("arrays", "images", "videos", "frames", "alignment", "depth", "
 def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url, tmp_path):
     """Client, scheduler and 2 workers (own folders and TMPDIR) share nothing but the bucket: the capture exists
     only in S3. A worker SIGKILLed mid-task changes nothing; the task runs are on the Prefect server."""
-    import signal
     import threading
-
-    from distributed import Client
 
     from flows.ingest import ingest_on_dask
     from piv3etl.config import IngestConfig
     from tests.flows.test_ingest_flow import _flow_runs_and_tasks, _poll
-    from tests.services import dask_cluster
+    from tests.services import dask_cluster, kill_a_busy_worker
 
     bucket = s3.bucket("cluster")
     # the capture: copied within S3 from the demo bucket, never from a local folder
@@ -309,14 +309,7 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
         runner = threading.Thread(target=lambda: outcome.update(ingest_on_dask(
             capture, store, dask_address=address, config=IngestConfig.from_dict(SMALL_INGEST))))
         runner.start()
-        with Client(address) as client:
-            def busy_worker():
-                busy = [w for w, keys in client.processing().items() if keys]
-                return client.run(os.getpid, workers=busy[:1])[busy[0]] if busy else None
-
-            pid = _poll(busy_worker, timeout=120)
-            assert pid, "no worker ever started a task"
-            os.kill(pid, signal.SIGKILL)
+        kill_a_busy_worker(address)
         runner.join(900)
     assert outcome.get("status") == "completed_with_failures", outcome
     local_rows = rows_of(s3_demo["stores"]["local"], s3_demo["captures"]["local"])
