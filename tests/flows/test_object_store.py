@@ -87,7 +87,12 @@ def s3_demo(s3, small_capture, small_store, tmp_path_factory):
         report = cli("report", store, "--out", work / f"report-{name}.html")
         sql = cli("sql", store, "SELECT camera, count(*) AS n FROM images GROUP BY camera ORDER BY camera",
                   "--format", "json")
-        outputs[name] = {"ingest": ingest, "verify": verify, "report": report, "sql": sql}
+        status = cli("status", store, captures[name], "--json")
+        pairs = cli("pairs", store, "--from", "p20", "--to", "canon", "--out", work / f"pairs-{name}",
+                    "--patch", "64", "--min-status", "weak")
+        maintain = cli("maintain", store, "--grace-hours", "0")
+        outputs[name] = {"ingest": ingest, "verify": verify, "report": report, "sql": sql, "status": status,
+                         "pairs": pairs, "maintain": maintain}
     return {"stores": stores, "captures": captures, "bucket": bucket, "work": work, "outputs": outputs}
 
 
@@ -108,6 +113,14 @@ def test_demo_sequence_on_s3_gives_the_rows_and_checksums_of_a_local_run(s3_demo
     work = s3_demo["work"]
     assert tree_digest(work / "export-s3") == tree_digest(work / "export-local")
     assert json.loads(s3_demo["outputs"]["s3"]["sql"].stdout) == json.loads(s3_demo["outputs"]["local"]["sql"].stdout)
+    status = json.loads(s3_demo["outputs"]["s3"]["status"].stdout)
+    assert status["store"] == remote and status["pending"] == 0 and status["done"] > 0
+    assert status["rows"] == json.loads(s3_demo["outputs"]["local"]["status"].stdout)["rows"]
+    pngs = {name: {k: v for k, v in tree_digest(work / f"pairs-{name}").items() if k.endswith(".png")}
+            for name in ("s3", "local")}
+    assert pngs["s3"] and pngs["s3"] == pngs["local"], "the same patch pairs from the bucket as from the disk"
+    assert json.loads((work / "pairs-s3" / "lineage.json").read_text())["store"] == remote
+    assert "removed 0 orphaned array group(s)" in s3_demo["outputs"]["s3"]["maintain"].stdout
     html = (work / "report-s3.html").read_text()
     assert "Registration" in html and "Statistics" in html and remote in html
     stats = as_location(remote) / "stats"
