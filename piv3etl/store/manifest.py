@@ -201,7 +201,7 @@ class Manifests:
             pieces = [p for p in pieces if p is not None]
             if table == "runs" and run_row is not None:
                 versions = self.versions()
-                versions["runs"] = (versions.get("runs", -1)) + 1  # under the store lock: the next commit's
+                versions["runs"] = (versions.get("runs", -1)) + 1  # under the store lease: the next commit's
                 extra["runs"] = [*extra.get("runs", []), {**run_row, "table_versions": json.dumps(versions,
                                                                                                   sort_keys=True)}]
             if extra.get(table):
