@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
+from piv3etl.errors import InputError
 from piv3etl.ingest.discovery import InputFile, describe_file
 from piv3etl.store.location import Location
 
@@ -70,6 +71,8 @@ def discover_objects(root: Location, *, exclude: list[Location] | None = None, c
             found.append(item)
             if on_file:
                 on_file(item)
+    if not new_cache:  # most often a mistyped prefix: say so rather than ingest nothing
+        raise InputError(f"{root}: no objects under this prefix; check the capture URL")
     return found, new_cache
 
 

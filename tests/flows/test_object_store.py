@@ -208,6 +208,9 @@ def test_faults_stop_with_the_url_and_the_cause_and_no_traceback(s3, small_captu
     cases.append((foreign, "is not a piv3etl store"))
     no_store = cli("sql", f"s3://{bucket}/empty", "SELECT 1", check_codes=(1,))
     cases.append((no_store, "not a piv3etl store"))
+    empty_capture = cli("ingest", f"s3://{bucket}/no-such-capture", "--store", f"s3://{bucket}/store2",
+                        "--workers", "1", check_codes=(1,))
+    cases.append((empty_capture, "no objects under this prefix"))
     bad_option = cli("verify", f"s3://{bucket}/store", "--storage-option", "endpont_url=x", check_codes=(2,))
     cases.append((bad_option, "endpont_url"))
     for proc, expected in cases:
