@@ -246,11 +246,8 @@ def _raise_if_unreachable(exc: BaseException, where: Location) -> None:
     """delta-rs reports network and permission problems as generic errors: name them as the store's."""
     from piv3etl.store.objects import classify
 
-    if where.is_local:
-        return
-    err = classify(exc, str(where))
-    if "cannot be reached" in str(err) or "credentials" in str(err) or "denied" in str(err) \
-            or "bucket does not exist" in str(err):
+    err = None if where.is_local else classify(exc, str(where), known_only=True)
+    if err is not None:
         raise err from exc
 
 

@@ -265,8 +265,9 @@ def _meta(meta: dict) -> ObjectMeta:
                       str(meta.get("e_tag") or ""))
 
 
-def classify(exc: BaseException, url: str) -> StorageAccessError:
-    """A ``StorageAccessError`` that names ``url`` and says which of the usual causes this is."""
+def classify(exc: BaseException, url: str, *, known_only: bool = False) -> StorageAccessError | None:
+    """A ``StorageAccessError`` that names ``url`` and says which of the usual causes this is (None with
+    ``known_only`` when it is none of them)."""
     text = str(exc)
     low = text.lower()
     if any(s in text for s in ("InvalidAccessKeyId", "SignatureDoesNotMatch", "ExpiredToken")) or "403" in text \
@@ -279,6 +280,8 @@ def classify(exc: BaseException, url: str) -> StorageAccessError:
     elif any(s in low for s in ("connection refused", "error sending request", "dns error", "timed out",
                                 "connect error", "tcp connect", "could not connect", "connection reset")):
         cause = "the endpoint cannot be reached (is the server up, and AWS_ENDPOINT_URL right?)"
+    elif known_only:
+        return None
     else:
         cause = f"{type(exc).__name__}: {text.splitlines()[0][:300] if text else ''}"
     return StorageAccessError(f"{url}: {cause}")
