@@ -431,9 +431,19 @@ class RegisterConfig:
     min_inliers: int = 15  # fewer → failed
     weak_inliers: int = 40  # fewer → weak
     ecc: bool = True
-    ecc_px: int = 1600  # ECC refinement at this long side
+    ecc_px: int = 1600  # ECC refinement starts at this long side …
+    ecc_fine_px: int = 8192  # … and finishes at this one (at most full resolution)
+    ecc_splits: int = 2  # the fine level runs twice this many times (two halves of B per split); see refine.py
+    # ECC is kept only when its uncertainty is below the features' and it moved A's corners by no more than
+    # ecc_agreement × both uncertainties combined + ecc_agreement_px (full-res px of `to`): a wrong basin is further.
+    ecc_agreement: float = 3.0
+    ecc_agreement_px: float = 1.0
     ecc_iterations: int = 100
-    ecc_max_shift_px: float = 8.0  # ECC moving a corner further than this (full-res px) is not trusted
+    # The split-half corner uncertainty of the kept homography (refine.py; full-res px of `to`) decides the status:
+    # above weak_uncertainty_px → weak, above max_uncertainty_px → failed. In the accuracy sweep the true corner
+    # error was at most a few times the uncertainty (tests/unit/test_register.py prints the ratio).
+    weak_uncertainty_px: float = 0.15
+    max_uncertainty_px: float = 2.0
     min_overlap: float = 0.2  # fraction of `to` covered by the warped `from`
     min_photometric: float = 0.5  # NCC of grey warped from vs to over the overlap; below → failed
     weak_photometric: float = 0.8

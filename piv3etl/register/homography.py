@@ -1,9 +1,14 @@
-"""Registration of two views of one scene by a homography: SIFT features, ratio-tested matches, MAGSAC++ RANSAC,
-then ECC refinement on the overlapping content; scored by inliers, reprojection error, overlap and photometric
-agreement. Pure functions over RGB uint8 arrays; ``H`` maps pixels of image A to pixels of image B.
+"""Registration of two views of one scene by a homography: SIFT features, ratio-tested matches, MAGSAC++ RANSAC
+and a least-squares fit to its inliers, then ECC refinement (``refine.py``) kept only when it is surer than the
+features and agrees with them. Pure functions over RGB uint8 arrays; ``H`` maps pixels of image A to pixels of
+image B (full resolution, pixel centres at integers).
 
-Work happens at an analysis size (long side ≤ ``analysis_px``): the homography is moved to full resolution by the
-scalings, H_full = S_b⁻¹ · H · S_a. ECC runs at ``ecc_px`` with its own scalings.
+Features are found at an analysis size (long side ≤ ``analysis_px``) and moved to full resolution by the exact
+resize matrices, H_full = S_b⁻¹ · H · S_a.
+
+The status follows ``uncertainty_px``, the split-half corner uncertainty of the homography that was kept. The other
+figures (overlap, photometric agreement, scale, parallax) catch pairs that are consistent but wrong: other
+scenes, or content off the plane.
 """
 
 from __future__ import annotations
@@ -14,6 +19,8 @@ import cv2
 import numpy as np
 
 from piv3etl.config import RegisterConfig
+from piv3etl.register.refine import (local_scale, map_points, match_uncertainty, matched_grey, probe_distance,
+                                    refine_ecc, scaled)
 
 
 @dataclass(frozen=True)
@@ -23,10 +30,13 @@ class Registration:
     reason: str | None
     matches: int = 0
     inliers: int = 0
-    reprojection_px: float | None = None  # RMS over RANSAC inliers after refinement, in B's full-res pixels
+    reprojection_px: float | None = None  # RMS over the inliers under the final H, B's full-res pixels (match noise)
     overlap: float = 0.0  # fraction of B covered by the warped A
     photometric: float | None = None  # NCC of grey warped A and B over the overlap
     ecc_refined: bool = False
+    uncertainty_px: float | None = None  # split-half corner uncertainty of H (see refine.py), B full-res pixels
+    feature_uncertainty_px: float | None = None  # the same for the feature (RANSAC) estimate
+    ecc_uncertainty_px: float | None = None  # the same for the ECC estimate, kept or not
     parallax_fraction: float | None = None  # overlap pixels whose residual flow exceeds parallax_px
     scale: float | None = None  # sqrt(|det|) of H's linear part at A's centre: B pixels per A pixel
     notes: tuple[str, ...] = field(default_factory=tuple)
@@ -34,24 +44,6 @@ class Registration:
 
 def _grey(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
-
-
-def _scaled(grey: np.ndarray, long_side: int) -> tuple[np.ndarray, np.ndarray]:
-    """(image scaled so its long side is at most ``long_side``, S with x_scaled = S · x_full)."""
-    s = min(1.0, long_side / max(grey.shape[:2]))
-    S = np.diag([s, s, 1.0])
-    if s == 1.0:
-        return grey, S
-    size = (max(1, round(grey.shape[1] * s)), max(1, round(grey.shape[0] * s)))
-    return cv2.resize(grey, size, interpolation=cv2.INTER_AREA), S
-
-
-def local_scale(H: np.ndarray, x: float, y: float) -> float:
-    """sqrt(|det J|) of the homography at (x, y): how many B pixels one A pixel covers (per axis, on average)."""
-    p = H @ np.array([x, y, 1.0])
-    w = p[2]
-    J = (H[:2, :2] * w - np.outer(p[:2], H[2, :2])) / (w * w)
-    return float(np.sqrt(abs(np.linalg.det(J))))
 
 
 def corners_error(H_est: np.ndarray, H_true: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -76,25 +68,6 @@ def _ncc(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float | None:
     return float((x * y).sum() / den) if den > 0 else None
 
 
-def _refine_ecc(grey_a: np.ndarray, grey_b: np.ndarray, H: np.ndarray, cfg: RegisterConfig) -> np.ndarray | None:
-    """ECC (MOTION_HOMOGRAPHY) started from H, at ``ecc_px``; None if it does not converge."""
-    a, Sa = _scaled(grey_a, cfg.ecc_px)
-    b, Sb = _scaled(grey_b, cfg.ecc_px)
-    # findTransformECC warps its *input* (2nd argument) onto the template: input = A, so warp = H_scaled⁻¹ maps
-    # template (B) coordinates to input (A) coordinates.
-    H_s = Sb @ H @ np.linalg.inv(Sa)
-    warp = np.linalg.inv(H_s).astype(np.float32)
-    warp /= warp[2, 2]
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.ecc_iterations, 1e-6)
-    try:  # the mask argument is the *input's* valid area (all of A); template pixels mapping outside A are skipped
-        _, warp = cv2.findTransformECC(b.astype(np.float32), a.astype(np.float32), warp, cv2.MOTION_HOMOGRAPHY,
-                                       criteria, None, 5)
-    except cv2.error:
-        return None
-    refined = np.linalg.inv(Sb) @ np.linalg.inv(warp.astype(np.float64)) @ Sa
-    return refined / refined[2, 2]
-
-
 def residual_flow_px(warped_a: np.ndarray, grey_b: np.ndarray) -> np.ndarray:
     """(H, W) magnitude of the dense flow from grey B to grey A already warped into B: the motion the homography
     leaves unexplained (both uint8, same shape)."""
@@ -107,20 +80,41 @@ def residual_flow_px(warped_a: np.ndarray, grey_b: np.ndarray) -> np.ndarray:
 def _residual_parallax(warped_a: np.ndarray, grey_b: np.ndarray, mask: np.ndarray, cfg: RegisterConfig) -> float:
     """Fraction of the overlap where dense flow between warped A and B still exceeds ``parallax_px``: content off
     the plane the homography explains (near objects seen from two positions)."""
-    a, S = _scaled(warped_a, cfg.analysis_px)
-    b, _ = _scaled(grey_b, cfg.analysis_px)
-    m, _ = _scaled(mask.astype(np.uint8) * 255, cfg.analysis_px)
+    a, S = scaled(warped_a, cfg.analysis_px)
+    b, _ = scaled(grey_b, cfg.analysis_px)
+    m, _ = scaled(mask.astype(np.uint8) * 255, cfg.analysis_px)
     magnitude = residual_flow_px(a, b) / S[0, 0]  # back to full-resolution pixels
     inside = m > 127
     return float((magnitude[inside] > cfg.parallax_px).mean()) if inside.any() else 0.0
+
+
+def _refined(rgb_a: np.ndarray, rgb_b: np.ndarray, grey_a: np.ndarray, H: np.ndarray, feature_u: float | None,
+             cfg: RegisterConfig) -> tuple[np.ndarray, float | None, float | None, bool, list[str]]:
+    """(H kept, its uncertainty, the ECC uncertainty, whether ECC was kept, notes): the ECC result when an
+    independent check says it is better than the feature estimate ``H``, else ``H``."""
+    if not cfg.ecc:
+        return H, feature_u, None, False, []
+    refined = refine_ecc(grey_a, matched_grey(rgb_a, rgb_b, H, cfg.analysis_px), H, cfg)
+    if refined is None:
+        return H, feature_u, None, False, ["ECC refinement did not converge; feature homography kept"]
+    moved = probe_distance(refined.H, H, grey_a.shape[1], grey_a.shape[0])
+    bound = cfg.ecc_agreement * np.hypot(feature_u or 0.0, refined.uncertainty_px) + cfg.ecc_agreement_px
+    # Surer than the features (the split-half check, independent of the ECC objective) and within their reach: ECC
+    # converging into a wrong basin is consistent with itself, not with the matches.
+    if feature_u is not None and refined.uncertainty_px < feature_u and moved <= bound:
+        return refined.H, refined.uncertainty_px, refined.uncertainty_px, True, []
+    shown = "n/a" if feature_u is None else f"{feature_u:.3f} px"
+    return H, feature_u, refined.uncertainty_px, False, [
+        f"ECC refinement not kept (uncertainty {refined.uncertainty_px:.3f} px vs features {shown}, "
+        f"moved A's corners {moved:.2f} px)"]
 
 
 def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | None = None) -> Registration:
     """Homography A → B with quality scores; ``status`` failed (with the reason) when it cannot be trusted."""
     cfg = cfg or RegisterConfig()
     grey_a, grey_b = _grey(rgb_a), _grey(rgb_b)
-    small_a, Sa = _scaled(grey_a, cfg.analysis_px)
-    small_b, Sb = _scaled(grey_b, cfg.analysis_px)
+    small_a, Sa = scaled(grey_a, cfg.analysis_px)
+    small_b, Sb = scaled(grey_b, cfg.analysis_px)
     sift = cv2.SIFT_create(nfeatures=cfg.features)
     kp_a, des_a = sift.detectAndCompute(small_a, None)
     kp_b, des_b = sift.detectAndCompute(small_b, None)
@@ -143,18 +137,17 @@ def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | No
     if inl.sum() < cfg.min_inliers:
         return Registration(None, "failed", f"{int(inl.sum())} RANSAC inliers of {len(good)} matches "
                                             f"(need {cfg.min_inliers})", matches=len(good), inliers=int(inl.sum()))
-    H = np.linalg.inv(Sb) @ H_s @ Sa
+    full_a, full_b = map_points(np.linalg.inv(Sa), pa[inl]), map_points(np.linalg.inv(Sb), pb[inl])
+    # MAGSAC++ returns its best sample's model, not a fit to all its inliers: least squares over them was up to 3×
+    # more accurate in the sweep (bench/register.py), and it is the estimator the split-half score describes.
+    H = cv2.findHomography(full_a, full_b, 0)[0]
+    if H is None:
+        H = np.linalg.inv(Sb) @ H_s @ Sa
     H /= H[2, 2]
-    notes = []
-    ecc = False
-    if cfg.ecc:
-        refined = _refine_ecc(grey_a, grey_b, H, cfg)
-        if refined is not None and corners_error(refined, H, *grey_a.shape[::-1]).max() < cfg.ecc_max_shift_px:
-            H, ecc = refined, True
-        else:
-            notes.append("ECC refinement did not converge; RANSAC homography kept")
-    full_a = cv2.perspectiveTransform((pa / Sa[0, 0]).reshape(-1, 1, 2), H)[:, 0]
-    residual = np.linalg.norm(full_a - pb / Sb[0, 0], axis=1)[inl]
+    width, height = grey_a.shape[1], grey_a.shape[0]
+    feature_u = match_uncertainty(full_a, full_b, width, height)
+    H, uncertainty, ecc_u, ecc, notes = _refined(rgb_a, rgb_b, grey_a, H, feature_u, cfg)
+    residual = np.linalg.norm(map_points(H, full_a) - full_b, axis=1)
     rms = float(np.sqrt(np.mean(residual ** 2)))
     mask = _overlap_mask(H, grey_a.shape, grey_b.shape)
     overlap = float(mask.mean())
@@ -171,10 +164,19 @@ def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | No
                                    f"{cfg.min_photometric}: the warped views do not show the same content"
     elif not 1 / cfg.max_scale <= scale <= cfg.max_scale:
         status, reason = "failed", f"implausible scale {scale:.2f}"
-    elif inl.sum() < cfg.weak_inliers or ncc < cfg.weak_photometric or (parallax or 0) > cfg.max_parallax_fraction:
-        status = "weak"
-        reason = (f"{int(inl.sum())} inliers, photometric {ncc:.3f}"
-                  + (f", {parallax:.0%} of the overlap off the plane (parallax)" if parallax else ""))
+    elif uncertainty is not None and uncertainty > cfg.max_uncertainty_px:
+        status, reason = "failed", f"corner uncertainty {uncertainty:.2f} px above {cfg.max_uncertainty_px} px"
+    else:
+        why = ["too few inliers to measure the corner uncertainty" if uncertainty is None else
+               f"corner uncertainty {uncertainty:.2f} px above {cfg.weak_uncertainty_px} px"
+               if uncertainty > cfg.weak_uncertainty_px else None,
+               f"{int(inl.sum())} inliers" if inl.sum() < cfg.weak_inliers else None,
+               f"photometric {ncc:.3f}" if ncc < cfg.weak_photometric else None,
+               f"{parallax:.0%} of the overlap off the plane (parallax)"
+               if (parallax or 0) > cfg.max_parallax_fraction else None]
+        if any(why):
+            status, reason = "weak", ", ".join(w for w in why if w)
     return Registration(H, status, reason, matches=len(good), inliers=int(inl.sum()),
-                        reprojection_px=rms, overlap=overlap, photometric=ncc, ecc_refined=ecc,
+                        reprojection_px=rms, uncertainty_px=uncertainty, feature_uncertainty_px=feature_u,
+                        ecc_uncertainty_px=ecc_u, overlap=overlap, photometric=ncc, ecc_refined=ecc,
                         parallax_fraction=parallax, scale=scale, notes=tuple(notes))

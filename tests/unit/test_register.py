@@ -17,31 +17,62 @@ from torch.utils.data import DataLoader
 
 from piv3etl.config import RegisterConfig
 from piv3etl.errors import ConfigError
+from piv3etl.register import homography
 from piv3etl.register.homography import corners_error, register_pair
+from piv3etl.register.refine import Refined, scaled
 from piv3etl.register.pairs import PatchPairs, export_pairs
 from piv3etl.register.run import register_in_process
 from piv3etl.report import render_report
-from piv3etl.sample.views import PHOTOS, other_camera, photo, random_homography
+from piv3etl.sample.views import photo, second_view
 from piv3etl.store.manifest import Manifests
 from tests.known_store import registration_store
+from tests.registration_sweep import photos, run_sweep, score_agreement, table_by_scale
 
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
-def test_corner_error_on_real_photos_warped_by_known_homographies():
-    rng = np.random.default_rng(7)
-    errors, statuses = [], []
-    for name in PHOTOS:
-        image = photo(name)
-        h, w = image.shape[:2]
-        for _ in range(4):
-            H = random_homography(w, h, rng)
-            reg = register_pair(image, other_camera(image, H, rng))
-            statuses.append(reg.status)
-            errors += list(corners_error(reg.H, H, w, h)) if reg.H is not None else [np.inf] * 4
-    errors = np.asarray(errors)
-    print(f"corner error over {len(statuses)} pairs: median {np.median(errors):.3f} px, "
-          f"95th percentile {np.percentile(errors, 95):.3f} px, statuses {sorted(set(statuses))}")
-    assert np.median(errors) <= 0.5 and np.percentile(errors, 95) <= 1.0
-    assert "failed" not in statuses
+def test_the_sweep_is_as_accurate_as_bare_opencv_and_the_score_tracks_the_error():
+    """Issue 16: ok pairs within 0.5 px, never more than 1.5× the bare SIFT + MAGSAC error on the same pair, and a
+    quality score that ranks the true error and is in the same pixels."""
+    results = run_sweep(seed=0)
+    agreement = score_agreement(results)
+    print("\n" + table_by_scale(results) + "\n" + ", ".join(f"{k} {v:.3f}" for k, v in agreement.items()))
+    assert len({r.photo for r in results}) >= 3 and {r.scale for r in results} >= {0.5, 2.0}
+    for r in results:
+        label = f"{r.photo} at {r.scale}× (JPEG {r.quality}, noise {r.noise:.1f}): {r.ours}"
+        assert r.ours.status != "failed", label
+        assert r.ours.status != "ok" or r.error <= 0.5, label
+        assert r.error <= 1.5 * r.bare_error, label
+    assert agreement["spearman_pooled"] >= 0.8
+    # The score is the error's own size, not only its rank (split-half theory: ratio 1).
+    assert 0.5 <= agreement["error_per_uncertainty_kept"] <= 2.0
+    assert 0.5 <= agreement["error_per_uncertainty_features"] <= 2.0
+
+
+def test_a_resize_matrix_maps_points_exactly():
+    """The half-pixel and per-axis rounding terms of a resize: a blob's centroid lands where S says."""
+    h, w = 2176, 4128  # the Blackmagic DNG's size: rounding makes the two axes' factors differ
+    y, x = np.mgrid[0:h, 0:w]
+    cx, cy = 3001.3, 1700.6
+    blob = (255 * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * 12.0 ** 2))).astype(np.float32)
+    small, S = scaled(blob, 1600)
+    assert S[0, 0] != S[1, 1]
+    ys, xs = np.mgrid[0:small.shape[0], 0:small.shape[1]]
+    found = np.array([(small * xs).sum(), (small * ys).sum()]) / small.sum()
+    assert np.linalg.norm(found - (S @ [cx, cy, 1.0])[:2]) < 0.01
+
+
+def test_ecc_is_kept_only_when_an_independent_check_says_it_improved(monkeypatch):
+    image = photo("astronaut")
+    b, H_true = second_view(image, 1.5)
+    baseline = register_pair(image, b)
+    assert baseline.ecc_refined and corners_error(baseline.H, H_true, 512, 512).max() < 0.2
+    off = np.array([[1, 0, 4.0], [0, 1, -3.0], [0, 0, 1]]) @ H_true  # a confident ECC in a wrong basin
+    monkeypatch.setattr(homography, "refine_ecc", lambda *a: Refined(off, 0.01, 512))
+    wrong = register_pair(image, b)
+    assert not wrong.ecc_refined and "not kept" in " ".join(wrong.notes) and wrong.ecc_uncertainty_px == 0.01
+    assert np.allclose(wrong.H, register_pair(image, b, RegisterConfig(ecc=False)).H)
+    unsure = Refined(H_true, 10.0, 512)  # right, but no surer than the features
+    monkeypatch.setattr(homography, "refine_ecc", lambda *a: unsure)
+    assert not register_pair(image, b).ecc_refined
 
 
 def test_unrelated_and_textureless_pairs_fail_with_a_reason():
@@ -53,6 +84,9 @@ def test_unrelated_and_textureless_pairs_fail_with_a_reason():
     assert reg.status == "failed" and "too few features" in reg.reason
     blurred = cv2.GaussianBlur(photo("coffee"), (0, 0), 25)
     assert register_pair(photo("coffee"), blurred).status == "failed"
+    others = list(photos().items())  # the sweep's photos (the corpus's too, when it is there), none of one scene
+    for (name_a, a), (name_b, b) in zip(others, others[1:] + others[:1]):
+        assert register_pair(a, b).status != "ok", (name_a, name_b)
 
 
 def test_store_run_pairs_and_export(tmp_path):
