@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEMO   := demo
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench fuzz clean
 
 # torch is installed first and exactly (the CPU wheel kept on this machine); any other spec pulls a CUDA build.
 $(STAMP): pyproject.toml
@@ -32,7 +32,7 @@ demo: install
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT scene, camera, round(offset_frames, 2) AS offset_frames, method, round(confidence, 2) AS confidence, status, grid_frames FROM alignment ORDER BY scene, camera"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT camera, count(*) AS images, count(*) FILTER (WHERE len(flags) > 0) AS flagged, array_to_string(list_sort(list_distinct(flatten(list(flags)))), ', ') AS flags_seen FROM images GROUP BY camera ORDER BY camera"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, scenes, images_analysed, instances, round(instances_per_scene, 3) AS per_scene, model FROM summary"
-	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, camera_from, camera_to, count(*) AS pairs, count(*) FILTER (WHERE status = 'ok') AS ok, round(median(reprojection_px), 3) AS median_px FROM registration GROUP BY ALL ORDER BY ALL"
+	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, camera_from, camera_to, count(*) AS pairs, count(*) FILTER (WHERE status = 'ok') AS ok, round(median(uncertainty_px), 3) AS median_uncertainty_px FROM registration GROUP BY ALL ORDER BY ALL"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT run_id, kind, status, json_extract(table_versions, '$$.frames') AS frames_version FROM runs ORDER BY finished_at"
 	@echo "report: $(DEMO)/store/report.html"
 
@@ -45,6 +45,13 @@ bench: install
 	$(BIN)/python bench/stereo.py
 	$(BIN)/python bench/stats.py
 	$(BIN)/python bench/manifests.py
+
+# Coverage-guided fuzzing of every parser we wrote (atheris), a minute each, seeded from a sample capture and the
+# corpus; a crash leaves its input in fuzz-crashes/ (make it a regression test in tests/property/test_parser_fuzz.py).
+FUZZ_SECONDS ?= 60
+fuzz: install
+	rm -rf $(VENV)/fuzz-capture && $(BIN)/piv3etl sample $(VENV)/fuzz-capture --scenes 1 --seed 3
+	$(BIN)/python tests/fuzz/atheris_parsers.py all --seconds $(FUZZ_SECONDS) --capture $(VENV)/fuzz-capture
 
 clean:
 	rm -rf $(DEMO) .pytest_cache .hypothesis

@@ -1,17 +1,19 @@
-"""Registration time per pair, in one run:
+"""Registration accuracy and time per pair, ours against bare OpenCV, in one run:
 
-    python bench/register.py [--size 1600] [--pairs 10]
+    python bench/register.py [--seed 0] [--large]
 
-- ours: ``register_pair`` (SIFT at analysis size, ratio test, MAGSAC++, ECC refinement, overlap, photometric
-  agreement and residual-parallax flow);
-- bare: ``SIFT.detectAndCompute`` on both + ``BFMatcher.knnMatch`` + ratio test + ``findHomography(RANSAC)``, as
-  a notebook would do it, on the same images.
+The sweep of ``tests/registration_sweep.py``: real photos (the shared corpus's developed DNGs, a TUM frame, a
+Middlebury view, scikit-image's photos; ``--large`` adds the 4128-px Blackmagic DNG) re-rendered as a second
+camera through known homographies, scale 0.5–2× both ways, rotation, perspective, JPEG 60–95, noise σ 1–8, a gain
+per channel. Each pair is registered by
 
-Images: scikit-image's real photos scaled to ``--size`` on the long side, warped by random homographies with
-colour changes, noise and JPEG. Prints the time of each, the ratio and both corner errors against the truth.
+- ours: ``register_pair`` (SIFT at analysis size, MAGSAC++, least squares, colour-matched ECC kept only when the
+  split-half check says it is surer, overlap, photometric agreement, residual-parallax flow);
+- bare: SIFT on both full-resolution images + ratio test + ``findHomography(USAC_MAGSAC, 1.0)``.
 
-Then the cost of generating aligned patch pairs on the fly (``PatchPairs``: a window read from Zarr and one warp
-per 256² patch) against warping the whole image once and slicing (what storing aligned pairs would cost up front).
+Prints the corner error per scale (median and max; A's four corners and centre against the truth), wall and CPU
+seconds of both and their ratios, how the quality score ranks the true error, then the cost of patch pairs
+generated on the fly against warping whole images once.
 """
 
 from __future__ import annotations
@@ -27,66 +29,54 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from piv3etl.config import RegisterConfig  # noqa: E402
-from piv3etl.register.homography import corners_error, register_pair  # noqa: E402
-from piv3etl.sample.views import PHOTOS, other_camera, photo, random_homography  # noqa: E402
-
-
-def bare(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
-    sift = cv2.SIFT_create(nfeatures=4000)
-    ga, gb = cv2.cvtColor(a, cv2.COLOR_RGB2GRAY), cv2.cvtColor(b, cv2.COLOR_RGB2GRAY)
-    ka, da = sift.detectAndCompute(ga, None)
-    kb, db = sift.detectAndCompute(gb, None)
-    good = [m for m, n in cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2) if m.distance < 0.75 * n.distance]
-    pa = np.float64([ka[m.queryIdx].pt for m in good])
-    pb = np.float64([kb[m.trainIdx].pt for m in good])
-    H, _ = cv2.findHomography(pa, pb, cv2.RANSAC, 3.0)
-    return H
+from tests.conftest import CORPUS  # noqa: E402
+from tests.registration_sweep import photos, run_sweep, score_agreement, table_by_scale  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--size", type=int, default=1600)
-    ap.add_argument("--pairs", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--large", action="store_true", help="add the 4128 × 2176 Blackmagic DNG (slow)")
     args = ap.parse_args()
-    rng = np.random.default_rng(0)
-    cases = []
-    for k in range(args.pairs):
-        image = photo(PHOTOS[k % len(PHOTOS)])
-        s = args.size / max(image.shape[:2])
-        image = cv2.resize(image, (round(image.shape[1] * s), round(image.shape[0] * s)), interpolation=cv2.INTER_CUBIC)
-        H = random_homography(image.shape[1], image.shape[0], rng)
-        cases.append((image, other_camera(image, H, rng), H))
-    cfg = RegisterConfig(analysis_px=args.size * 2, ecc_px=args.size * 2)  # full resolution for both paths
-    ours_t, bare_t, ours_e, bare_e = [], [], [], []
-    for a, b, H in cases:  # interleaved, so drift of the machine hits both
-        t0 = time.perf_counter()
-        reg = register_pair(a, b, cfg)
-        ours_t.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        Hb = bare(a, b)
-        bare_t.append(time.perf_counter() - t0)
-        w, h = a.shape[1], a.shape[0]
-        ours_e += list(corners_error(reg.H, H, w, h)) if reg.H is not None else [np.inf] * 4
-        bare_e += list(corners_error(Hb, H, w, h)) if Hb is not None else [np.inf] * 4
-    print(f"{args.pairs} pairs, long side {args.size} px")
-    print(f"ours: {np.median(ours_t):.2f} s per pair (median), corner error median {np.median(ours_e):.3f} px, "
-          f"95th pct {np.percentile(ours_e, 95):.3f} px")
-    print(f"bare: {np.median(bare_t):.2f} s per pair (median), corner error median {np.median(bare_e):.3f} px, "
-          f"95th pct {np.percentile(bare_e, 95):.3f} px")
-    print(f"time ours/bare: {np.median(ours_t) / np.median(bare_t):.2f}×")
-    patches(cases[0])
+    images = photos()
+    if args.large and (CORPUS / "dng" / "Blackmagic.dng").is_file():
+        import rawpy
+
+        with rawpy.imread(str(CORPUS / "dng" / "Blackmagic.dng")) as raw:
+            images["blackmagic"] = raw.postprocess(output_bps=8)
+    results = run_sweep(args.seed, images=images)
+    print(f"{len(results)} pairs from {len(images)} photos: {', '.join(f'{k} {v.shape[1]}×{v.shape[0]}' for k, v in images.items())}")
+    print(table_by_scale(results))
+    ours = np.array([r.seconds for r in results])
+    bare = np.array([r.bare_seconds for r in results])
+    print(f"ours: {ours[:, 0].sum():.1f} s wall, {ours[:, 1].sum():.1f} s CPU; bare: {bare[:, 0].sum():.1f} s wall, "
+          f"{bare[:, 1].sum():.1f} s CPU; ours/bare {ours[:, 0].sum() / bare[:, 0].sum():.2f}× wall, "
+          f"{ours[:, 1].sum() / bare[:, 1].sum():.2f}× CPU")
+    ratio = np.array([r.error / r.bare_error for r in results])
+    print(f"ours/bare corner error per pair: median {np.median(ratio):.2f}, max {ratio.max():.2f}; "
+          f"statuses {dict(zip(*np.unique([r.ours.status for r in results], return_counts=True)))}")
+    print("quality score vs true error: " + ", ".join(f"{k} {v:.3f}" for k, v in score_agreement(results).items()))
+    print("| photo | scale | JPEG | noise | status | ours px | uncertainty px | bare px | ours s | bare s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in results:
+        print(f"| {r.photo} | {r.scale:g} | {r.quality} | {r.noise:.1f} | {r.ours.status} | {r.error:.3f} | "
+              f"{r.ours.uncertainty_px or float('nan'):.3f} | {r.bare_error:.3f} | {r.seconds[0]:.2f} | "
+              f"{r.bare_seconds[0]:.2f} |")
+    patches(images["astronaut"])
 
 
-def patches(case) -> None:
+def patches(a: np.ndarray) -> None:
     import shutil
     import tempfile
     from datetime import datetime
 
     from piv3etl.register.pairs import PatchPairs
     from piv3etl.register.run import register_in_process
+    from piv3etl.sample.views import second_view
     from tests.known_store import KnownImage, build_store
 
-    a, b, _ = case
+    a = cv2.resize(a, (1600, 1600), interpolation=cv2.INTER_CUBIC)
+    b, _ = second_view(a, 1.2)
     work = Path(tempfile.mkdtemp(prefix="piv3etl-bench-register-"))
     try:
         when = datetime(2019, 7, 12, 10)

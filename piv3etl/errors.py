@@ -92,3 +92,45 @@ class LeaseLostError(StoreError):
 
 class InputReadError(InputError):
     """An input object vanished or changed while it was read (object storage)."""
+
+
+class UnreadableEntryError(InputError):
+    """An entry of the capture tree that discovery cannot or will not read: a symlink loop, a dangling link, a link
+    leaving the capture, a directory or file without read permission, a FIFO or device, a name that is not valid
+    UTF-8. Recorded and skipped; the rest of the tree goes on."""
+
+
+class ParserError(CorruptInputError):
+    """One of our own parsers (content sniffing, TIFF/EXIF, ``.conf``, ``calib.txt``, ``time.txt``, SVO2/MCAP,
+    ffmpeg's output, LibRaw's metadata) met bytes it could not make sense of; the message names the file, the
+    parser and where. Raised in place of the parser's internal exception (``IndexError``, ``struct.error``, …)."""
+
+
+def parser_boundary(where: str, parser: str, exc: BaseException) -> Piv3Error:
+    """The error to raise when ``parser`` failed on ``where`` with an internal exception: ours pass unchanged."""
+    if isinstance(exc, Piv3Error):
+        return exc
+    detail = str(exc) or type(exc).__name__
+    return ParserError(f"{where}: the {parser} failed on this file ({type(exc).__name__}: {detail}); the file "
+                       "is damaged or not what its name says")
+
+
+def guarded_parser(parser: str):
+    """Decorator for a parser's public entry point whose first argument names the input (a path, or the text with
+    ``where=``): any internal exception becomes a ``ParserError`` naming the input and the parser. ``OSError``
+    (the file itself cannot be read) and ``MemoryError`` pass through: they are not about the bytes."""
+    import functools
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def guarded(source, *args, **kwargs):
+            try:
+                return fn(source, *args, **kwargs)
+            except (Piv3Error, OSError, MemoryError):
+                raise
+            except Exception as exc:  # noqa: BLE001 - the boundary itself
+                where = kwargs.get("where") or (source if not isinstance(source, str) or len(source) < 300
+                                                else "input")
+                raise parser_boundary(str(where), parser, exc) from exc
+        return guarded
+    return wrap

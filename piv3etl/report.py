@@ -169,6 +169,7 @@ def _registration_section(manifests: Manifests, root: Path) -> str:
         summary.append({
             "media": media, "pair": f"{cam_from} → {cam_to}", "pairs": len(group), "ok": status["ok"],
             "weak": status["weak"], "failed": status["failed"],
+            "median_uncertainty_px": _median([r["uncertainty_px"] for r in usable]),
             "median_reprojection_px": _median([r["reprojection_px"] for r in usable]),
             "median_inliers": _median([r["inliers"] for r in usable]),
             "median_overlap": _median([r["overlap"] for r in usable]),
@@ -177,7 +178,7 @@ def _registration_section(manifests: Manifests, root: Path) -> str:
     return (table_html(summary, list(summary[0]))
             + "<h3>Weak and failed pairs</h3>"
             + table_html(doubtful, ["scene", "index", "media", "camera_from", "camera_to", "status", "reason",
-                                    "inliers", "reprojection_px", "overlap"], empty="every pair registered ok"))
+                                    "uncertainty_px", "inliers", "overlap"], empty="every pair registered ok"))
 
 
 def _plot_uri(path: Location) -> str:

@@ -11,6 +11,7 @@ truth at A's four corners and its centre.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,13 +91,18 @@ class SweepResult:
     error: float  # ours, B pixels
     features_error: float
     bare_error: float
-    seconds: float  # ours
+    seconds: tuple[float, float]  # ours: (wall, CPU of this process's threads)
+    bare_seconds: tuple[float, float]
 
 
-def run_sweep(seed: int = 0, scales: tuple[float, ...] = SCALES, bare: bool = True,
+def _timed(fn, *args):
+    wall, cpu = time.perf_counter(), time.process_time()
+    out = fn(*args)
+    return out, (time.perf_counter() - wall, time.process_time() - cpu)
+
+
+def run_sweep(seed: int = 0, scales: tuple[float, ...] = SCALES,
               images: dict[str, np.ndarray] | None = None) -> list[SweepResult]:
-    import time
-
     rng = np.random.default_rng(seed)
     results = []
     for name, a in (images or photos()).items():
@@ -105,13 +111,12 @@ def run_sweep(seed: int = 0, scales: tuple[float, ...] = SCALES, bare: bool = Tr
             quality, noise = int(rng.integers(60, 96)), float(rng.uniform(1, 8))
             b, H = second_view(a, scale, rotation=rng.uniform(-0.05, 0.05), tilt=tuple(rng.uniform(-4e-5, 4e-5, 2)),
                                quality=quality, noise=noise, gains=tuple(rng.uniform(0.85, 1.15, 3)), seed=seed)
-            t0 = time.process_time()
-            ours = register_pair(a, b)
-            seconds = time.process_time() - t0
+            ours, seconds = _timed(register_pair, a, b)
             features = register_pair(a, b, RegisterConfig(ecc=False))
-            bare_error = corner_error(bare_homography(a, b), H, w, h) if bare else float("nan")
+            bare, bare_seconds = _timed(bare_homography, a, b)
             results.append(SweepResult(name, scale, quality, noise, ours, features, corner_error(ours.H, H, w, h),
-                                       corner_error(features.H, H, w, h), bare_error, seconds))
+                                       corner_error(features.H, H, w, h), corner_error(bare, H, w, h), seconds,
+                                       bare_seconds))
     return results
 
 

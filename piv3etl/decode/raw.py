@@ -16,7 +16,7 @@ import rawpy
 
 from piv3etl.config import RawConfig
 from piv3etl.decode.native_stderr import LIBRAW_CORRUPT, watch_stderr
-from piv3etl.errors import CorruptInputError, InputError, NoRawDataError, UnsupportedFormatError
+from piv3etl.errors import CorruptInputError, InputError, NoRawDataError, UnsupportedFormatError, parser_boundary
 
 
 @dataclass(frozen=True)
@@ -76,8 +76,10 @@ def _cfa_string(raw: rawpy.RawPy) -> tuple[str, str]:
     pattern = raw.raw_pattern
     if pattern is None or raw.raw_type != rawpy.RawType.Flat:
         return "", desc
-    letters = [desc[int(i)] for i in np.asarray(pattern)[:2, :2].ravel()]
-    return "".join(letters), desc
+    indices = [int(i) for i in np.asarray(pattern)[:2, :2].ravel()]
+    if any(not 0 <= i < len(desc) for i in indices):  # a damaged header: LibRaw passes it on unchecked
+        raise CorruptInputError(f"CFA pattern {indices} names colours beyond the colour description {desc!r}")
+    return "".join(desc[i] for i in indices), desc
 
 
 def _meta(raw: rawpy.RawPy) -> RawMeta:
@@ -132,9 +134,12 @@ class RawReader:
         except rawpy.LibRawError as exc:
             self.close()
             raise _map_libraw_error(self.path, exc) from exc
-        except CorruptInputError:
+        except CorruptInputError as exc:
             self.close()
-            raise
+            raise CorruptInputError(f"{self.path}: {exc}") if self.path not in str(exc) else exc
+        except Exception as exc:  # LibRaw's metadata, as rawpy hands it over, is not what _meta expects
+            self.close()
+            raise parser_boundary(self.path, "raw metadata (LibRaw)", exc) from exc
         if self.meta.white_level <= 0 or self.mosaic.size == 0:
             self.close()
             raise NoRawDataError(f"{self.path}: LibRaw reports an empty raw image (white level {self.meta.white_level})")

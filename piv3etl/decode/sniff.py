@@ -19,6 +19,7 @@ from piv3etl.errors import (
     InputError,
     NoRawDataError,
     UnsupportedFormatError,
+    parser_boundary,
 )
 
 RAW_FORMATS = frozenset({"cr2", "dng", "nef"})
@@ -98,7 +99,10 @@ def _jpeg_info(fh, size: int, where: str, max_pixels: int) -> Sniffed:
                     exif = None  # a damaged EXIF block is not a damaged image; the time falls back to time.txt
         elif code in (0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF):
             fh.seek(start + 1)
-            height, width = struct.unpack(">HH", fh.read(4))
+            dims = fh.read(4)
+            if len(dims) < 4:
+                raise CorruptInputError(f"{where}: JPEG ends inside its frame header (SOF at byte {start - 4})")
+            height, width = struct.unpack(">HH", dims)
         fh.seek(start + length - 2)
     if width is None:
         raise CorruptInputError(f"{where}: JPEG has no frame header (SOF), so no image size")
@@ -225,10 +229,10 @@ def sniff(path: str | os.PathLike, *, max_pixels: int = 250_000_000) -> Sniffed:
                 result = Sniffed(format=_text_format(path, fh.read(4096)))
             else:
                 result = Sniffed(format=fmt)
-        except CorruptInputError as exc:
+        except InputError as exc:
             result = Sniffed(format=fmt, error=exc)
-        except (struct.error, OSError, ValueError) as exc:  # bounded parser hit something it cannot read
-            result = Sniffed(format=fmt, error=CorruptInputError(f"{where}: unreadable {fmt} header ({exc})"))
+        except Exception as exc:  # noqa: BLE001 - the parser boundary: any internal error means unreadable bytes
+            result = Sniffed(format=fmt, error=parser_boundary(where, f"{fmt} header", exc))
     if ext == ".svo" and result.format == "unknown":
         # SVO v1 has no published signature; the extension plus "no other known content" is all there is.
         result = Sniffed(format="svo")

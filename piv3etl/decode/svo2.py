@@ -29,7 +29,7 @@ from typing import Iterator
 import numpy as np
 
 from piv3etl.decode.video import DecoderProcess, ffmpeg_exe
-from piv3etl.errors import CorruptInputError, UnsupportedFormatError
+from piv3etl.errors import CorruptInputError, UnsupportedFormatError, guarded_parser
 
 VIDEO_TOPIC = re.compile(r"^Camera_SN(\d+)/side_by_side$")
 FOOTER_BYTES = 56
@@ -99,9 +99,11 @@ def _codec_of(access_unit: bytes) -> str:
     raise CorruptInputError(f"cannot tell H.264 from H.265 by its first NAL unit (0x{nal:02x})")
 
 
+@guarded_parser("SVO2/MCAP reader")
 def probe_svo2(path: str | Path) -> SvoInfo:
     """Header of an SVO2 file (raises ``CorruptInputError`` when there is none)."""
     from mcap.exceptions import McapError
+    from zstandard import ZstdError
 
     where = str(path)
     header = codec = None
@@ -117,8 +119,15 @@ def probe_svo2(path: str | Path) -> SvoInfo:
                     break
         except CorruptInputError:
             raise
-        except (McapError, struct.error, KeyError, ValueError, EOFError) as exc:
-            raise CorruptInputError(f"{where}: unreadable SVO2 header ({type(exc).__name__}: {exc})") from None
+        except (McapError, struct.error, KeyError, ValueError, EOFError, OverflowError, IndexError, TypeError) as exc:
+            # the mcap library's own parsing meets an absurd record length or a cut record
+            raise CorruptInputError(f"{where}: unreadable SVO2 (MCAP) record ({type(exc).__name__}: {exc})") from None
+        except MemoryError:  # a damaged chunk header claims an absurd uncompressed size
+            raise CorruptInputError(f"{where}: an MCAP chunk header claims an impossible uncompressed size; the "
+                                    "recording is damaged") from None
+        except (ZstdError, RuntimeError) as exc:  # zstandard's and lz4's errors for a damaged compressed chunk
+            raise CorruptInputError(f"{where}: an MCAP chunk does not decompress ({type(exc).__name__}: {exc}); "
+                                    "the recording is damaged") from None
     if header is None:
         raise CorruptInputError(f"{where}: MCAP file without an svo_header message: not an SVO2 recording")
     if codec is None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import re
 from datetime import datetime
 
-from piv3etl.errors import CorruptInputError
+from piv3etl.errors import CorruptInputError, guarded_parser
 
 _EXIF_RE = re.compile(
     r"^\s*(\d{4})[:\-./](\d{2})[:\-./](\d{2})[ T_](\d{2})[:\-.](\d{2})[:\-.](\d{2})(?:[.,](\d{1,9}))?\s*$"
@@ -40,6 +40,7 @@ def parse_exif_datetime(text: str | None, subsec: str | None = None) -> datetime
         return None  # e.g. "0000:00:00 00:00:00", which cameras write when the clock was never set
 
 
+@guarded_parser("time.txt parser")
 def parse_time_txt(text: str, where: str = "time.txt") -> dict[tuple[str | None, str], datetime]:
     """Parse ``time.txt`` → {(camera or None, pairing index): time}. Raises when no line is usable."""
     entries: dict[tuple[str | None, str], datetime] = {}

@@ -21,7 +21,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from piv3etl.errors import CorruptInputError, EmptyInputError, UnsupportedFormatError
+from piv3etl.errors import CorruptInputError, EmptyInputError, UnsupportedFormatError, guarded_parser
 
 _DURATION = re.compile(r"Duration: (\d+):(\d+):(\d+(?:\.\d+)?)")
 _STREAM = re.compile(r"Stream #0:(\d+)[^:]*: (Video|Audio): (\w+)(.*)")
@@ -92,6 +92,7 @@ def _run(args: list[str], timeout_s: float) -> subprocess.CompletedProcess:
         raise CorruptInputError(f"{args[-1]}: ffmpeg did not answer within {timeout_s:.0f} s") from exc
 
 
+@guarded_parser("ffmpeg stream summary parser")
 def probe(path: str | os.PathLike, *, timeout_s: float = 60.0) -> VideoInfo:
     """Stream summary of ``path``'s first video track. Raises an ``InputError`` subclass for unusable files."""
     path = str(path)

@@ -30,14 +30,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from piv3etl.errors import CorruptInputError, InputError
+from piv3etl.errors import CalibrationError, CorruptInputError, guarded_parser
 
 RESOLUTIONS = {"2K": (2208, 1242), "FHD": (1920, 1080), "HD": (1280, 720), "VGA": (672, 376)}
 DISTORTION_KEYS = ("k1", "k2", "p1", "p2", "k3")
-
-
-class CalibrationError(InputError):
-    """A calibration file that lacks what is needed, or does not fit the images."""
 
 
 @dataclass(frozen=True)
@@ -118,10 +114,12 @@ def _float(section: configparser.SectionProxy, key: str, where: str, default: fl
         raise CalibrationError(f"{where}: [{section.name}] {key}={value!r} is not a number") from None
 
 
+@guarded_parser("ZED calibration (.conf) parser")
 def read_conf(source: str | Path, *, text: str | None = None) -> dict[str, StereoCalibration]:
     """All resolutions a ``SN<serial>.conf`` describes (section name → calibration)."""
     where = str(source)
-    parser = configparser.ConfigParser()  # keys are case-insensitive: BaseLine == Baseline
+    # Keys are case-insensitive (BaseLine == Baseline); no interpolation: a '%' in a value is just a character.
+    parser = configparser.ConfigParser(interpolation=None)
     try:
         if text is None:
             text = Path(source).read_text(encoding="utf-8", errors="strict")
@@ -204,6 +202,7 @@ def write_conf(calibs: list[StereoCalibration]) -> str:
     return "\n".join(lines) + "\n"
 
 
+@guarded_parser("calib.txt parser")
 def read_calib_txt(source: str | Path, *, text: str | None = None) -> StereoCalibration:
     where = str(source)
     text = Path(source).read_text(encoding="utf-8") if text is None else text
@@ -232,6 +231,7 @@ def read_calib_txt(source: str | Path, *, text: str | None = None) -> StereoCali
                              values["baseline_mm"][0], ty, tz, tuple(values["rotation_rodrigues"]), where)
 
 
+@guarded_parser("calibration parser")
 def read_calibration(path: str | Path) -> dict[str, StereoCalibration]:
     """A ``.conf`` (every resolution) or a ``calib.txt`` (its one resolution), by content."""
     text = Path(path).read_text(encoding="utf-8", errors="replace")

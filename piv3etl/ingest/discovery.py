@@ -13,8 +13,11 @@ P20_000001.jpg``, ``VIDEO_DATA/RAW/set01/...``) and a flat drop folder. The rule
 
 from __future__ import annotations
 
+import dataclasses
+import errno
 import os
 import re
+import stat
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path, PurePosixPath
@@ -22,6 +25,7 @@ from typing import Callable, Iterator
 
 from piv3etl.decode.sniff import IMAGE_FORMATS, RAW_FORMATS, VIDEO_FORMATS, ZED_VIDEO_FORMATS, sniff
 from piv3etl.decode.timestamps import parse_exif_datetime
+from piv3etl.errors import InputError, UnreadableEntryError
 from piv3etl.hashing import sha256_file
 
 CAMERAS = ("canon", "p20", "zed", "unknown")
@@ -152,34 +156,137 @@ def describe_file(root: Path, abspath: Path, *, known: dict[str, tuple[int, int,
     )
 
 
-def walk_files(root: Path, *, exclude: list[Path] | None = None) -> Iterator[Path]:
-    """Regular files under ``root`` in sorted order; symlinks are followed only when they stay inside ``root``."""
+@dataclass(frozen=True)
+class Skipped:
+    """An entry of the tree that was not read, and why (``error``: an ``UnreadableEntryError``)."""
+
+    path: str  # relative to the root, POSIX; bytes that are not UTF-8 shown as \xNN
+    error: InputError
+
+
+def _shown(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` as text that can be stored: undecodable name bytes as \\xNN escapes."""
+    return os.fsencode(path.relative_to(root).as_posix()).decode("utf-8", "backslashreplace")
+
+
+def _valid_name(name: str) -> bool:
+    try:
+        name.encode("utf-8")
+        return True
+    except UnicodeEncodeError:  # os.scandir hands undecodable bytes over as lone surrogates
+        return False
+
+
+def _link_problem(path: Path, root: Path, excluded: list[Path]) -> tuple[Path | None, str | None]:
+    """(target file inside the capture, None) for a link to follow, else (None, why it is not followed)."""
+    try:
+        os.stat(path)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return None, "symlink loop (the links point at each other): not followed"
+        return None, f"dangling symlink to {os.readlink(path)!r} (no such file): not followed"
+    target = Path(os.path.realpath(path))
+    if not target.is_relative_to(root):
+        return None, f"symlink to {target}, outside the capture: not followed (copy the file in to ingest it)"
+    if any(target.is_relative_to(e) for e in excluded):
+        return None, "symlink into the store: not followed"
+    if target.is_dir():
+        return None, "symlink to a directory inside the capture: not followed (its files are read where they are)"
+    if not target.is_file():
+        return None, "symlink to something that is not a regular file: not followed"
+    return target, None
+
+
+def walk_files(root: Path, *, exclude: list[Path] | None = None,
+               on_skip: Callable[[Skipped], None] | None = None) -> Iterator[tuple[Path, Path | None]]:
+    """(path, link target) for every regular file under ``root`` in sorted order; the target is set for a symlink
+    to a file inside ``root`` (read once, under the target's own name). Whatever cannot or should not be read (see
+    ``UnreadableEntryError``) goes to ``on_skip`` and the walk goes on. Iterative: any depth."""
     root = root.resolve()
     excluded = [e.resolve() for e in (exclude or [])]
-    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-        here = Path(dirpath)
-        dirnames[:] = sorted(d for d in dirnames if (here / d).resolve() not in excluded)
-        for name in sorted(filenames):
-            path = here / name
-            if path.is_symlink():
-                target = path.resolve()
-                if not target.is_relative_to(root) or not target.is_file():
-                    continue
-            if path.is_file():
-                yield path
+    skip = on_skip or (lambda _: None)
+    stack = [root]
+    while stack:
+        here = stack.pop()
+        try:
+            with os.scandir(here) as it:
+                entries = sorted(it, key=lambda e: e.name)
+        except OSError as exc:
+            skip(Skipped(_shown(here, root), UnreadableEntryError(
+                f"{_shown(here, root)}/: directory cannot be read ({exc.strerror or exc}); nothing under it was "
+                "ingested")))
+            continue
+        subdirs = []
+        for entry in entries:
+            path = Path(entry.path)
+            shown = _shown(path, root)
+            if not _valid_name(entry.name):
+                skip(Skipped(shown, UnreadableEntryError(
+                    f"{shown}: the name is not valid UTF-8 (undecodable bytes shown as \\xNN); rename the file "
+                    "to ingest it")))
+                continue
+            try:
+                if entry.is_symlink():
+                    target, why = _link_problem(path, root, excluded)
+                    if why:
+                        skip(Skipped(shown, UnreadableEntryError(f"{shown}: {why}")))
+                    else:
+                        yield path, target
+                elif entry.is_dir(follow_symlinks=False):
+                    if path.resolve() not in excluded:
+                        subdirs.append(path)
+                elif entry.is_file(follow_symlinks=False):
+                    yield path, None
+                else:
+                    kind = _special_kind(entry.stat(follow_symlinks=False).st_mode)
+                    skip(Skipped(shown, UnreadableEntryError(f"{shown}: a {kind}, not a regular file: not read")))
+            except OSError as exc:  # vanished or unreadable while we looked at it
+                skip(Skipped(shown, UnreadableEntryError(f"{shown}: cannot be examined ({exc.strerror or exc})")))
+        stack.extend(reversed(subdirs))  # depth first, in name order
+
+
+def _special_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "FIFO (named pipe)"), (stat.S_ISSOCK, "socket"),
+                       (stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device")):
+        if test(mode):
+            return name
+    return "special file"
 
 
 def discover(root: str | os.PathLike, *, exclude: list[Path] | None = None,
              known: dict[str, tuple[int, int, str]] | None = None, max_pixels: int = 250_000_000,
-             on_file: Callable[[InputFile], None] | None = None) -> list[InputFile]:
-    """Describe every file under ``root`` (see module doc). ``on_file`` is called after each file (progress)."""
+             on_file: Callable[[InputFile], None] | None = None,
+             on_skip: Callable[[Skipped], None] | None = None) -> list[InputFile]:
+    """Describe every file under ``root`` (see module doc). ``on_file`` is called after each file (progress);
+    ``on_skip`` for each entry that was not read (see ``walk_files``), and for files that cannot be opened. A
+    symlink to a file inside the capture is listed as ``ignored`` with its target's description: the content is
+    read once, under the target's name."""
     root = Path(root).resolve()
     if not root.is_dir():
         raise FileNotFoundError(f"input root {root} is not a directory")
-    found = []
-    for path in walk_files(root, exclude=exclude):
-        item = describe_file(root, path, known=known, max_pixels=max_pixels)
+    skip = on_skip or (lambda _: None)
+    found, by_target, links = [], {}, []
+    for path, target in walk_files(root, exclude=exclude, on_skip=skip):
+        if target is not None:
+            links.append((path, target))
+            continue
+        try:
+            item = describe_file(root, path, known=known, max_pixels=max_pixels)
+        except OSError as exc:  # no read permission, or gone since the walk saw it
+            shown = _shown(path, root)
+            skip(Skipped(shown, UnreadableEntryError(f"{shown}: cannot be read ({exc.strerror or exc})")))
+            continue
         found.append(item)
+        by_target[path] = item
         if on_file:
             on_file(item)
+    for path, target in links:
+        described = by_target.get(target)
+        rel = path.relative_to(root).as_posix()
+        if described is None:
+            skip(Skipped(rel, UnreadableEntryError(f"{rel}: symlink to {target.relative_to(root).as_posix()}, "
+                                                   "which was not read: not followed")))
+            continue
+        found.append(dataclasses.replace(described, path=rel, status="ignored", role="unknown",
+                                         error_type=None, error_message=None))
     return found

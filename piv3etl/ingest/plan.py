@@ -19,7 +19,7 @@ from piv3etl.decode.zed_calib import read_calibration
 from piv3etl.derive.stereo import rectification
 from piv3etl.errors import InputError
 from piv3etl.ingest.alignment import alignment_key
-from piv3etl.ingest.discovery import InputFile, discover
+from piv3etl.ingest.discovery import InputFile, Skipped, discover
 from piv3etl.ingest.inputs import LocalInputs
 from piv3etl.ingest.remote_discovery import cache_object, discover_objects, read_cache, write_cache
 from piv3etl.ingest.units import Group, Unit, unit_key
@@ -166,16 +166,19 @@ def input_row(f: InputFile, run_id: str) -> dict[str, Any]:
 
 
 def _discover(root: Location, store_root: Location, manifests: Manifests, known: dict, cfg: IngestConfig,
-              on_file: Callable[[InputFile], None] | None) -> list[InputFile]:
+              on_file: Callable[[InputFile], None] | None) -> tuple[list[InputFile], list[Skipped]]:
+    """(described inputs, tree entries that were not read)."""
     max_pixels = int(cfg.raw.max_megapixels * 1e6)
+    skipped: list[Skipped] = []
     if root.is_local:
         exclude = [store_root.path] if store_root.is_local else []
-        return discover(root.path, exclude=exclude, known=known, max_pixels=max_pixels, on_file=on_file)
+        return discover(root.path, exclude=exclude, known=known, max_pixels=max_pixels, on_file=on_file,
+                        on_skip=skipped.append), skipped
     cache = cache_object(manifests.dir, root)
     inputs, entries = discover_objects(root, exclude=[store_root], cache=read_cache(cache), max_pixels=max_pixels,
                                        on_file=on_file)
     write_cache(cache, root, entries)
-    return inputs
+    return inputs, skipped
 
 
 def plan_run(input_root: "str | Path | Location", store_root: "str | Path | Location", cfg: IngestConfig, *,
@@ -191,12 +194,23 @@ def plan_run(input_root: "str | Path | Location", store_root: "str | Path | Loca
     known = {r["path"]: (r["size_bytes"], r["mtime_ns"], r["sha256"]) for r in previous if r["mtime_ns"] is not None}
     seen_inputs = {(r["path"], r["sha256"]) for r in previous}
     started_at, clock = utcnow(), time.perf_counter()
-    inputs = _discover(root, store_root, manifests, known, cfg, on_file)
+    inputs, skipped = _discover(root, store_root, manifests, known, cfg, on_file)
     small = [(f.path, f.sha256, f.size_bytes) for f in inputs if f.status == "ok" and f.role in ("time",
                                                                                                "calibration")]
     with LocalInputs(root, small) as local_root:  # time.txt and calibration files, read here while planning
-        return _plan_units(root, local_root, store_root, manifests, inputs, seen_inputs, started_at, clock, cfg,
+        plan = _plan_units(root, local_root, store_root, manifests, inputs, seen_inputs, started_at, clock, cfg,
                            run_id)
+    plan.failure_rows.extend(_skipped_rows(manifests, skipped, run_id))
+    return plan
+
+
+def _skipped_rows(manifests: Manifests, skipped: list[Skipped], run_id: str) -> list[dict[str, Any]]:
+    """``failures`` rows (stage ``discover``) for tree entries that were not read, once: an entry recorded with the
+    same message by an earlier run is not recorded again."""
+    earlier = {(r["path"], r["message"]) for r in manifests.read("failures", columns=["path", "stage", "message"])
+               .to_pylist() if r["stage"] == "discover"}
+    return [failure_row(s.path, None, "discover", s.error, None, run_id) for s in skipped
+            if (s.path, str(s.error)) not in earlier]
 
 
 def _plan_units(root: Location, local_root: Path, store_root: Location, manifests: Manifests,

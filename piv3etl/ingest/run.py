@@ -20,7 +20,7 @@ from piv3etl.ingest.inputs import LocalInputs, unit_files
 from piv3etl.ingest.plan import RunPlan, plan_run
 from piv3etl.ingest.units import Group
 from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
-from piv3etl.errors import InputError
+from piv3etl.errors import InputReadError, StoreError, parser_boundary
 from piv3etl.records import failure_row, new_run_id
 from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests
@@ -31,14 +31,18 @@ log = logging.getLogger(__name__)
 GROUPS, ALIGN = "ingest", "align"
 
 
+def _decode_stage(unit) -> str:
+    return {"raw": "decode_raw", "video": "decode_video", "zed_video": "decode_video"}.get(unit.primary.role,
+                                                                                        "decode_image")
+
+
 def group_failure_rows(group: Group, exc: BaseException, run_id: str) -> list[dict[str, Any]]:
     """Failure rows for every unit of a group whose task failed outright (e.g. its worker process died inside a
     decoder). No cache key: the next run retries them."""
     reason = f"{type(exc).__name__}: {exc}".strip()[:500]
     rows = []
     for unit in group.units:
-        stage = {"raw": "decode_raw", "video": "decode_video", "zed_video": "decode_video"}.get(unit.primary.role,
-                                                                                             "decode_image")
+        stage = _decode_stage(unit)
         message = (f"{unit.primary.path}: the task ingesting group {group.name} failed ({reason}); nothing of "
                    "this group was committed and the next run retries it")
         rows.append({**failure_row(unit.primary.path, unit.primary.sha256, stage, exc, None, run_id),
@@ -61,8 +65,17 @@ def ingest_group(group: Group, input_root: "str | Path | Location", store_root: 
                 got_rows = ingest_unit(unit, group, local_root, store, cfg, run_id)
                 if not input_root.is_local:
                     got_rows = _rebased(got_rows, str(local_root), input_root.url)
-        except InputError as exc:  # the object vanished, was truncated or replaced since planning
+        except InputReadError as exc:  # the object vanished, was truncated or replaced since planning
             got_rows = {"failures": [failure_row(unit.primary.path, unit.primary.sha256, "discover", exc,
+                                                 unit.key, run_id)]}
+        except (OSError, MemoryError, StoreError):
+            raise  # the store, the disk or the machine: the task fails and is retried
+        except Exception as exc:  # noqa: BLE001 - this input's bytes broke a decoder: the file is bad, not the task
+            # A failures row with the unit's key: not retried until the file changes (or --retry-failed), and the
+            # group's other units are still committed.
+            log.warning("%s: %s: %s", unit.primary.path, type(exc).__name__, exc)
+            error = parser_boundary(unit.primary.path, "decoder", exc)
+            got_rows = {"failures": [failure_row(unit.primary.path, unit.primary.sha256, _decode_stage(unit), error,
                                                  unit.key, run_id)]}
         for table, got in got_rows.items():
             rows[table].extend(got)

@@ -25,7 +25,7 @@ from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore, read_window
 
 log = logging.getLogger(__name__)
-REGISTER_VERSION = "register-1"
+REGISTER_VERSION = "register-2"  # 2: exact resize matrices, colour-matched ECC, split-half uncertainty
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,8 @@ def registration_row(job: RegisterPair, reg: Registration, a: np.ndarray, b: np.
             "photometric": reg.photometric, "scale": reg.scale, "parallax_fraction": reg.parallax_fraction,
             "ecc_refined": reg.ecc_refined, "status": reg.status,
             "reason": "; ".join(x for x in (reg.reason, *reg.notes) if x) or None, "register_key": job.key,
-            "run_id": run_id}
+            "run_id": run_id, "uncertainty_px": reg.uncertainty_px,
+            "feature_uncertainty_px": reg.feature_uncertainty_px, "ecc_uncertainty_px": reg.ecc_uncertainty_px}
 
 
 def register_pair_rows(job: RegisterPair, store: ArrayStore, cfg: RegisterConfig, run_id: str) -> dict[str, list[dict]]:

@@ -16,16 +16,17 @@ import logging
 import os
 import threading
 import time
+from typing import Any
 
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
-from deltalake import CommitProperties, DeltaTable, QueryBuilder, Transaction, WriterProperties, write_deltalake
+from deltalake import CommitProperties, DeltaTable, Field, QueryBuilder, Transaction, WriterProperties, write_deltalake
 from deltalake.exceptions import CommitFailedError, DeltaError, TableNotFoundError
 
 from piv3etl.errors import SchemaError, StorageAccessError, StoreLayoutError, TableCommitError
 from piv3etl.store.location import Location, as_location
-from piv3etl.store.schema import arrow_schema, empty_table, replace_key
+from piv3etl.store.schema import added_columns, arrow_schema, empty_table, replace_key, schema_version
 
 log = logging.getLogger(__name__)
 
@@ -118,6 +119,26 @@ class DeltaTables:
             if not self.exists(table):  # another process creating it at the same moment is fine
                 raise TableCommitError(f"{self.path(table)}: cannot create the Delta table ({exc})") from exc
 
+    def _add_new_columns(self, table: str) -> None:
+        """Schema evolution, additive only: columns a newer JSON schema added (``x-since``) are added to a table
+        written before them, in their own Delta commit, before the first rows that carry them. Older versions keep
+        their schema; readers see nulls there."""
+        dt = self.open(table)
+        found = set(pa.schema(dt.schema().to_arrow()).names)
+        new = [arrow_schema(table).field(c) for c in added_columns(table) if c not in found]
+        if not new:
+            return
+        try:
+            dt.alter.add_columns([Field.from_arrow(f) for f in new])
+        except DeltaError as exc:
+            dt.update_incremental()
+            if {f.name for f in new} - set(pa.schema(dt.schema().to_arrow()).names):  # not another writer's doing
+                _raise_if_unreachable(exc, self.path(table))
+                raise TableCommitError(f"{self.path(table)}: cannot add columns {[f.name for f in new]} ({exc})"
+                                       ) from exc
+        log.info("%s: added columns %s (schema version %d)", table, [f.name for f in new], schema_version(table))
+        dt.update_incremental()
+
     def version(self, table: str) -> int | None:
         dt = self.open(table)
         return None if dt is None else dt.version()
@@ -132,11 +153,14 @@ class DeltaTables:
         wanted = columns or schema.names
         present = set(pa.schema(dt.schema().to_arrow()).names)
         missing = [c for c in wanted if c not in present]
-        if missing:
-            raise SchemaError(f"{self.path(table)}: columns {missing} missing from the Delta table; it was not "
-                              "written by this piv3etl layout (run `piv3etl verify`)")
+        later = set(added_columns(table))
+        if set(missing) - later:
+            raise SchemaError(f"{self.path(table)}: columns {sorted(set(missing) - later)} missing from the Delta "
+                              "table; it was not written by this piv3etl layout (run `piv3etl verify`)")
         try:
-            data = _scan(dt, wanted, self.dir)
+            data = _scan(dt, [c for c in wanted if c in present], self.dir)
+            for name in missing:  # a version from before the column was added: nulls, as Delta reads old files
+                data = data.append_column(schema.field(name), pa.nulls(data.num_rows, schema.field(name).type))
         except StorageAccessError:
             raise
         except OSError as exc:  # a data file the log names is gone
@@ -156,9 +180,11 @@ class DeltaTables:
         found = pa.schema(dt.schema().to_arrow())
         expected = arrow_schema(table)
         problems = []
+        later = set(added_columns(table))
         for field in expected:
             if field.name not in found.names:
-                problems.append(f"{table}: column {field.name!r} missing")
+                if field.name not in later:  # a newer schema's column is added by the next commit
+                    problems.append(f"{table}: column {field.name!r} missing")
                 continue
             have = found.field(field.name).type
             if not _same_type(have, field.type):
@@ -174,12 +200,16 @@ class DeltaTables:
         version holds only live rows. Returns the new version, or None when the run had committed it already.
         Conflicts with another writer are retried with the same rows."""
         self.create(table)
+        self._add_new_columns(table)
         app_id = txn_id(run_id)
         key = replace_key(table)
         for attempt in range(1, COMMIT_ATTEMPTS + 1):
             dt = self.open(table)
             if dt.transaction_version(app_id) is not None:
                 return None
+            # The table's own field metadata (column descriptions as they were when the table was created) wins
+            # over the newest JSON schema's wording: Delta refuses to merge two descriptions of one column.
+            data = data.select(dt.schema().to_arrow().names).cast(pa.schema(dt.schema().to_arrow()))
             props = CommitProperties(custom_metadata={"piv3etl.run_id": run_id},
                                      app_transactions=[Transaction(app_id=app_id, version=0)])
             try:
@@ -233,13 +263,23 @@ def _scan(dt: DeltaTable, columns: list[str], base: Location) -> pa.Table:
     if "deletionVectors" in features or dt.metadata().partition_columns:
         return dt.to_pyarrow_dataset().to_table(columns=columns)
     files = dt.file_uris()
+    schema = pa.schema(dt.schema().to_arrow())
     if not files:
-        return pa.schema(dt.schema().to_arrow()).empty_table().select(columns)
-    if base.is_local:
-        tables = [pq.read_table(f, columns=columns) for f in files]
-    else:
-        tables = [pq.read_table(pa.BufferReader(base.at(f).read_bytes()), columns=columns) for f in files]
-    return pa.concat_tables(tables, promote_options="permissive")
+        return schema.empty_table().select(columns)
+    sources = files if base.is_local else (pa.BufferReader(base.at(f).read_bytes()) for f in files)
+    return pa.concat_tables([_read_file(src, columns, schema) for src in sources], promote_options="permissive")
+
+
+def _read_file(source: Any, columns: list[str], schema: pa.Schema) -> pa.Table:
+    """``columns`` of one data file; a column the table gained after the file was written reads as nulls (the
+    Delta rule for files older than an added column)."""
+    part = pq.ParquetFile(source)
+    present = set(part.schema_arrow.names)
+    data = part.read(columns=[c for c in columns if c in present])
+    for name in columns:
+        if name not in present:
+            data = data.append_column(schema.field(name), pa.nulls(data.num_rows, schema.field(name).type))
+    return data.select(columns)
 
 
 def _raise_if_unreachable(exc: BaseException, where: Location) -> None:

@@ -58,6 +58,13 @@ def replace_key(table: str) -> tuple[str, ...] | None:
 
 
 @functools.cache
+def added_columns(table: str) -> tuple[str, ...]:
+    """Columns a later schema version added (``x-since``, always nullable): tables written before them gain them
+    on their next commit, and older versions read them as nulls."""
+    return tuple(name for name, prop in json_schema(table)["properties"].items() if "x-since" in prop)
+
+
+@functools.cache
 def layout_schema(version: int = 1) -> dict[str, Any]:
     return json.loads(resources.files("piv3etl.schemas").joinpath(f"zarr_layout.v{version}.json").read_text())
 

@@ -26,7 +26,7 @@ from piv3etl.register.run import register_in_process
 from piv3etl.store.delta import DeltaTables
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.query import connect, extension_file
-from piv3etl.store.schema import TABLES, to_table
+from piv3etl.store.schema import TABLES, added_columns, arrow_schema, to_table
 from piv3etl.store.session import StoreSession
 from piv3etl.store.verify import verify_store
 from piv3etl.store.zarr_store import ArrayStore
@@ -289,3 +289,39 @@ def test_status_shows_every_tables_delta_version(lived_store):
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["table_versions"] == Manifests(store / "manifests").versions()
+
+
+def _registration(scene: str, run_id: str, uncertainty: float | None) -> dict:
+    return {"scene": scene, "index": 0, "media": "image", "camera_from": "p20", "camera_to": "canon",
+            "array_from": f"images/{scene}/p20", "array_to": f"images/{scene}/canon", "frame_from": None,
+            "frame_to": None, "width_from": 8, "height_from": 6, "width_to": 8, "height_to": 6,
+            "homography": [1.0, 0, 0, 0, 1, 0, 0, 0, 1], "matches": 50, "inliers": 40, "reprojection_px": 0.4,
+            "overlap": 1.0, "photometric": 0.99, "scale": 1.0, "parallax_fraction": 0.0, "ecc_refined": True,
+            "status": "ok", "reason": None, "register_key": "0" * 64, "run_id": run_id,
+            "uncertainty_px": uncertainty, "feature_uncertainty_px": uncertainty, "ecc_uncertainty_px": uncertainty}
+
+
+def test_a_table_written_before_a_column_was_added_gains_it_on_the_next_commit(tmp_path):
+    """Additive schema evolution (registration v1 → v2): an old table reads with nulls and verifies; the next
+    commit adds the columns in a commit of their own; old versions still read, with nulls."""
+    old = arrow_schema("registration", 1)
+    assert set(arrow_schema("registration").names) - set(old.names) == set(added_columns("registration"))
+    path = tmp_path / "registration"
+    deltalake.DeltaTable.create(str(path), schema=old)
+    first = _registration("000001", "r1", None)
+    deltalake.write_deltalake(str(path), pa.Table.from_pylist([{k: first[k] for k in old.names}], schema=old),
+                              mode="append")
+    tables = DeltaTables(tmp_path)
+    assert tables.schema_problems("registration") == []
+    assert tables.read("registration").column("uncertainty_px").to_pylist() == [None]
+    before = tables.version("registration")
+    version = tables.commit("registration", to_table("registration", [_registration("000002", "r2", 0.07)]), "r2")
+    assert version == before + 2, "one commit adds the columns, one the rows"
+    assert set(added_columns("registration")) <= set(deltalake.DeltaTable(str(path)).schema().to_arrow().names)
+    got = {r["scene"]: r["uncertainty_px"] for r in tables.read("registration").to_pylist()}
+    assert got == {"000001": None, "000002": 0.07}
+    assert tables.read("registration", version=before).column("ecc_uncertainty_px").to_pylist() == [None]
+    con = duckdb.connect()
+    con.execute(f"LOAD '{extension_file('delta')}'")
+    assert sorted(con.execute(f"SELECT scene, uncertainty_px FROM delta_scan('{path}')").fetchall()) == [
+        ("000001", None), ("000002", 0.07)], "another Delta reader sees the same rows"

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import pyarrow.parquet as pq
 import pytest
 
 from piv3etl.config import IngestConfig
@@ -40,12 +41,37 @@ def release_digest(manifests: Manifests, table: str) -> dict:
     return {"rows": len(text), "sha256": hashlib.sha256("\n".join(text).encode()).hexdigest()}
 
 
+# The sample is deterministic on one machine, not across all of them: the fixture first built on an earlier
+# machine differed from this (AVX2-only) machine's capture in every video and in the blurred photo, a few hundred
+# bytes each. NumPy and OpenCV pick kernels by CPU feature at run time, and their AVX-512 kernels are the suspected
+# difference, so the fixture is built with AVX-512 off (build_with_release.py) and so is the capture here; the
+# fixture below checks every byte and names the files if a machine still renders them differently.
+BASELINE_CPU = {"NPY_DISABLE_CPU_FEATURES": "AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR",
+                "OPENCV_CPU_DISABLE": "AVX512_SKX,AVX512_COMMON,AVX512_KNL"}
+
+
 @pytest.fixture(scope="module")
-def layout1_store(small_capture, tmp_path_factory) -> Path:
+def fixture_capture(tmp_path_factory) -> Path:
+    """The capture the fixture's manifests describe, byte for byte (checked against their ``inputs`` rows)."""
+    out = tmp_path_factory.mktemp("layout1-capture") / "capture"
+    script = "import sys; from piv3etl.sample import make_sample; " \
+             "make_sample(sys.argv[1], scenes=1, seed=3, video_sets=1, zed_pairs=1)"
+    subprocess.run([sys.executable, "-c", script, str(out)], check=True, capture_output=True,
+                   env={**os.environ, **BASELINE_CPU}, timeout=600)
+    described = pq.read_table(list((FIXTURE / "manifests" / "inputs").glob("*.parquet")), columns=["path", "sha256"])
+    differ = [Path(p).name for p, sha in zip(*described.to_pydict().values())
+              if (out / p).is_file() and hashlib.sha256((out / p).read_bytes()).hexdigest() != sha]
+    assert not differ, f"the sample rendered here differs from the fixture's capture: {differ}"
+    return out
+
+
+@pytest.fixture(scope="module")
+def layout1_store(fixture_capture, tmp_path_factory) -> Path:
     """The fixture's manifests (two ingests, the second re-aligning the set, and a registration, all by the
     release) over the arrays today's ingest writes for the same capture (the sample is deterministic)."""
+    capture = fixture_capture
     store = tmp_path_factory.mktemp("layout1") / "store"
-    ingest_in_process(small_capture, store, IngestConfig.from_dict(SMALL_INGEST))
+    ingest_in_process(capture, store, IngestConfig.from_dict(SMALL_INGEST))
     shutil.rmtree(store / "manifests")
     shutil.copytree(FIXTURE / "manifests", store / "manifests")
     return store
@@ -58,12 +84,12 @@ def old_store(layout1_store, tmp_path) -> Path:
     return store
 
 
-def test_every_command_on_an_old_store_says_run_migrate(old_store, small_capture, tmp_path):
+def test_every_command_on_an_old_store_says_run_migrate(old_store, fixture_capture, tmp_path):
     commands = [["verify", old_store], ["status", old_store], ["sql", old_store, "SELECT 1"],
                 ["stats", old_store, "--serial"], ["register", old_store, "--serial"], ["report", old_store],
                 ["export", old_store, tmp_path / "out"], ["maintain", old_store],
                 ["pairs", old_store, "--out", tmp_path / "pairs", "--from", "zed", "--to", "canon"],
-                ["ingest", small_capture, "--store", old_store]]
+                ["ingest", fixture_capture, "--store", old_store]]
     for command in commands:
         done = subprocess.run([*CLI, *map(str, command)], capture_output=True, text=True, timeout=300)
         said = " ".join((done.stdout + done.stderr).split())
@@ -94,9 +120,9 @@ def test_migrate_keeps_every_row_and_the_store_verifies(old_store):
     assert migrate_store(old_store).already, "a second migrate has nothing to do"
 
 
-def test_a_migrated_store_is_recognised_by_the_next_ingest(old_store, small_capture):
+def test_a_migrated_store_is_recognised_by_the_next_ingest(old_store, fixture_capture):
     migrate_store(old_store)
-    summary = ingest_in_process(small_capture, old_store, IngestConfig.from_dict({
+    summary = ingest_in_process(fixture_capture, old_store, IngestConfig.from_dict({
         "align": {**SMALL_INGEST["align"], "offsets": {"set01": {"p20": 0.1}}}}))
     assert summary["counts"]["units"] == 0 and summary["counts"]["skipped_done"] == 7
     assert summary["counts"]["sets_aligned"] == 0, "the release's alignment with this offset is kept"

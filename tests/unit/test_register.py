@@ -103,7 +103,8 @@ def test_store_run_pairs_and_export(tmp_path):
     section = render_report(root).split('<section id="registration">')[1].split("</section>")[0]
     cells = re.findall(r"<td[^>]*>([^<]*)</td>", section)
     assert cells[:6] == ["image", "zed → canon", "2", "1", "0", "1"], cells  # pairs, ok, weak, failed
-    assert float(cells[6]) == pytest.approx(rows["000001"]["reprojection_px"], rel=1e-3)
+    assert float(cells[6]) == pytest.approx(rows["000001"]["uncertainty_px"], rel=1e-3)  # the score in pixels
+    assert rows["000001"]["ecc_refined"] and rows["000001"]["uncertainty_px"] < 0.15
     assert "000002" in cells and html.escape(rows["000002"]["reason"]) in section  # the failed pair, with why
 
     sr = PatchPairs(root, "zed", "canon", patch=128, mode="sr", exclude_parallax=False)
