@@ -81,7 +81,19 @@ def local_cluster(workers: int, on_dashboard: Callable[[str], None] | None = Non
                       dashboard_address="127.0.0.1:0") as cluster:
         if on_dashboard and cluster.dashboard_link:
             on_dashboard(cluster.dashboard_link)
-        yield cluster.scheduler_address
+        try:
+            yield cluster.scheduler_address
+        finally:
+            _retire_workers(cluster)
+
+
+def _retire_workers(cluster) -> None:
+    """Close the workers before the scheduler: a scheduler that goes first leaves live workers printing heartbeat
+    tracebacks (CommClosedError) on the user's terminal at the end of a successful run."""
+    from distributed import Client
+
+    with contextlib.suppress(Exception), Client(cluster, set_as_default=False, timeout=10) as client:
+        client.retire_workers(close_workers=True, remove=True)
 
 
 def run_on_dask(flow_fn, workers: int, dask_address: str | None, /, on_dashboard=None, **params: Any) -> Any:

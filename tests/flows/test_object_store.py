@@ -350,7 +350,7 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
         return ([(f.name, f.state_name) for f in ours],
                 sorted((t.name, t.state_name) for t in tasks if ours and t.flow_run_id == ours[0].id))
 
-    assert _poll(on_server, timeout=60), ("the flow run and one completed task per group are on the server",
+    assert _poll(on_server, timeout=180), ("the flow run and one completed task per group are on the server",
                                           outcome["counts"]["groups"], seen())
 
 

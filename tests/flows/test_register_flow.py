@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -62,10 +63,11 @@ def test_flow_on_dask_equals_the_serial_run(prefect_api_url, tmp_path):
             runs = await client.read_task_runs()
         return sorted(r.name for r in runs if r.name.startswith("register-"))
 
-    names = asyncio.run(task_names())
-    for scene in ("000001", "000002"):  # one task per scene × camera pair, visible on the server
-        for src, dst in PAIRS.pairs:
-            assert f"register-{src}-{dst}-{scene}" in names, names
+    expected = {f"register-{src}-{dst}-{scene}" for scene in ("000001", "000002") for src, dst in PAIRS.pairs}
+    deadline = time.monotonic() + 180  # task states reach the server asynchronously: later on a loaded machine
+    while not expected <= set(names := asyncio.run(task_names())) and time.monotonic() < deadline:
+        time.sleep(2)
+    assert expected <= set(names), ("one task per scene × camera pair, visible on the server", names)
 
     cli = subprocess.run([PIV3ETL, "register", str(root), "--pair", "zed:canon", "--pair", "canon:zed",
                           "--workers", "1"], capture_output=True, text=True, timeout=300)
