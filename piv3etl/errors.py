@@ -27,6 +27,10 @@ class UnsupportedFormatError(InputError):
     """The content is a format we do not ingest (or not the one its name claims)."""
 
 
+class SvoV1Unsupported(UnsupportedFormatError):
+    """An SVO v1 file and no vendor SDK (only Stereolabs' ``pyzed`` reads that format)."""
+
+
 class ExtensionMismatchError(UnsupportedFormatError):
     """The file extension names one format, the magic bytes another."""
 

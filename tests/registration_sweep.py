@@ -21,7 +21,7 @@ from scipy.stats import spearmanr
 
 from piv3etl.config import RegisterConfig
 from piv3etl.register.homography import Registration, register_pair
-from piv3etl.register.refine import probe_points
+from piv3etl.register.refine import probe_distance
 from piv3etl.sample.views import photo, second_view
 from tests.conftest import CORPUS
 
@@ -57,11 +57,7 @@ def photos() -> dict[str, np.ndarray]:
 
 def corner_error(H_est: np.ndarray | None, H_true: np.ndarray, width: int, height: int) -> float:
     """Largest distance (B pixels) between A's four corners and centre under the estimate and the truth."""
-    if H_est is None:
-        return float("inf")
-    p = probe_points(width, height).reshape(-1, 1, 2)
-    d = cv2.perspectiveTransform(p, H_est)[:, 0] - cv2.perspectiveTransform(p, H_true)[:, 0]
-    return float(np.linalg.norm(d, axis=1).max())
+    return float("inf") if H_est is None else probe_distance(H_est, H_true, width, height)
 
 
 def bare_homography(rgb_a: np.ndarray, rgb_b: np.ndarray) -> np.ndarray | None:

@@ -29,14 +29,10 @@ from typing import Iterator
 import numpy as np
 
 from piv3etl.decode.video import DecoderProcess, ffmpeg_exe
-from piv3etl.errors import CorruptInputError, UnsupportedFormatError, guarded_parser
+from piv3etl.errors import CorruptInputError, SvoV1Unsupported, guarded_parser
 
 VIDEO_TOPIC = re.compile(r"^Camera_SN(\d+)/side_by_side$")
 FOOTER_BYTES = 56
-
-
-class SvoV1Unsupported(UnsupportedFormatError):
-    """An SVO v1 file and no vendor SDK."""
 
 
 @dataclass(frozen=True)
