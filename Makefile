@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEMO   := demo
 
-.PHONY: install demo test bench fuzz clean
+.PHONY: install demo lint test test-fast bench fuzz clean
 
 # torch is installed first and exactly (the CPU wheel kept on this machine); any other spec pulls a CUDA build.
 $(STAMP): pyproject.toml
@@ -22,7 +22,7 @@ install: $(STAMP)
 demo: install
 	rm -rf $(DEMO)
 	$(BIN)/piv3etl sample $(DEMO)/capture --scenes 6 --seed 0
-	$(BIN)/piv3etl ingest $(DEMO)/capture --store $(DEMO)/store --workers 2 --no-clip-limits || test $$? -eq 3
+	$(BIN)/piv3etl ingest $(DEMO)/store $(DEMO)/capture --workers 2 --no-clip-limits || test $$? -eq 3
 	$(BIN)/piv3etl verify $(DEMO)/store
 	$(BIN)/piv3etl export $(DEMO)/store $(DEMO)/piv3cams --layout piv3cams
 	$(BIN)/piv3etl stats $(DEMO)/store --workers 2
@@ -36,8 +36,18 @@ demo: install
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT run_id, kind, status, json_extract(table_versions, '$$.frames') AS frames_version FROM runs ORDER BY finished_at"
 	@echo "report: $(DEMO)/store/report.html"
 
+# Style and layering, before the tests (.ci/run): ruff's rules in pyproject.toml and the import contracts.
+lint: install
+	$(BIN)/python -m ruff check .
+	$(BIN)/lint-imports --no-cache
+
 test: install
+	bash .ci/install-chromium
 	$(BIN)/python -m pytest -q --durations=30
+
+# The tests that need no flow, no server and no full ingest: the loop to run while editing.
+test-fast: install
+	$(BIN)/python -m pytest -q -m "not slow and not flow"
 
 bench: install
 	$(BIN)/python bench/raw_ingest.py

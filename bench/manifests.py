@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import duckdb
@@ -43,7 +43,7 @@ from piv3etl.store.schema import to_table  # noqa: E402
 from piv3etl.store.zarr_store import ArrayStore  # noqa: E402
 
 OLD_RELEASE = "8e440b3"
-T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
+T0 = datetime(2026, 1, 1, tzinfo=UTC)
 QUERY = ("SELECT f.scene, f.camera, count(*) AS frames, avg(f.pts_s) AS mean_pts FROM frames f "
          "JOIN videos v USING (cache_key) WHERE f.aligned_index IS NOT NULL AND f.pts_s < 5 "
          "GROUP BY ALL ORDER BY ALL")
@@ -136,7 +136,7 @@ def big_frames(n_rows: int, repeat: int) -> dict[str, tuple[float, float]]:
         m.create()
         parquet_dir = root / "plain"
         parquet_dir.mkdir()
-        per_run, rng = 50_000, np.random.default_rng(0)
+        per_run, rng = min(50_000, n_rows), np.random.default_rng(0)
         for part in range(n_rows // per_run):
             scenes = rng.integers(0, 82, per_run)
             cams = np.array(["canon", "p20", "zed"])[rng.integers(0, 3, per_run)]
@@ -229,7 +229,11 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=1_000_000)
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--skip-ingest", action="store_true")
+    parser.add_argument("--small", action="store_true",
+                        help="a tiny smoke run (the test suite runs it), not the figure")
     args = parser.parse_args()
+    if args.small:  # the ingest comparison unpacks and runs an old release: not a smoke test
+        args.runs, args.frames, args.repeat, args.skip_ingest = 3, 5_000, 1, True
 
     g = growth(args.runs)
     points = [p for p in (1, 50, 200) if p <= args.runs]

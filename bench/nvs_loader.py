@@ -29,11 +29,14 @@ from torch.utils.data import DataLoader
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from piv3etl.config import NVSConfig, StoreConfig  # noqa: E402
-from piv3etl.nvs.data import RGBDPairs, Sequence, _read_window  # noqa: E402
-from piv3etl.nvs.train import batch_to, build_models  # noqa: E402
+from piv3etl.nvs.data import RGBDPairs, Sequence  # noqa: E402
 from piv3etl.nvs.losses import generator_losses, lsgan_d_loss  # noqa: E402
+from piv3etl.nvs.train import batch_to, build_models  # noqa: E402
 from piv3etl.sample.rgbd import PLANES, camera_pose, render, texture  # noqa: E402
-from piv3etl.store.zarr_store import ArrayStore  # noqa: E402
+from piv3etl.store.zarr_store import (
+    ArrayStore,  # noqa: E402
+    read_window,  # noqa: E402
+)
 
 W, H = 1920, 1080
 K = np.array([[1060.0, 0, 959.5], [0, 1060.0, 539.5], [0, 0, 1.0]])
@@ -69,8 +72,8 @@ def zarr_sequence(store_root: Path, frames: int) -> Sequence:
     poses = tuple(camera_pose(k) @ np.diag([1, 1, 1, 1.0]) for k in range(frames))
     for p in poses:
         p[:3, 3] *= 1000  # m → mm, as the store's poses
-    return Sequence("bench", frames, (H, W), K, poses, lambda i, w, a=rgb: _read_window(a, i, w),
-                    lambda i, w, a=depth: _read_window(a, i, w))
+    return Sequence("bench", frames, (H, W), K, poses, lambda i, w, a=rgb: read_window(a, i, w),
+                    lambda i, w, a=depth: read_window(a, i, w))
 
 
 class ZarrFactory:
@@ -108,7 +111,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=4)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--crops", type=int, default=60)
+    ap.add_argument("--small", action="store_true", help="a tiny smoke run (the test suite runs it), not the figure")
     args = ap.parse_args()
+    if args.small:
+        args.frames, args.steps, args.batch, args.crops = 8, 1, 2, 4
     work = Path(tempfile.mkdtemp(prefix="piv3etl-bench-nvs-"))
     try:
         store_root, pngs = write_recording(work, args.frames)

@@ -5,12 +5,14 @@
 A full-resolution sample capture (6720×4480 Canon and 5120×3840 P20 raws, a 1080p Canon and a 4K P20 clip, a ZED
 recording) is ingested in a child process (``ingest_in_process``: one worker doing everything, so its time and
 peak RSS are one worker's) into: a local store; an S3 store with the arrays written by s3fs (zarr's
-``FsspecStore``, the default); an S3 store with the arrays written by obstore (zarr's ``ObjectStore``). The three are interleaved ``--repeat`` times;
+``FsspecStore``, the default); an S3 store with the arrays written by obstore (zarr's ``ObjectStore``).
+The three are interleaved ``--repeat`` times;
 the capture stays on local disk in all of them, so only the store's IO differs. Printed per configuration: best
 wall time, CPU seconds (the child's user + system), peak RSS, and the ratio local ÷ S3 of the wall times
 (≥ 0.7 is the target; moto is a single Python process, slower than real object storage).
 
-Then, from moto's request log of one run with the default (s3fs) arrays: PUT requests and bytes per stored 1080p frame and per 30 MP
+Then, from moto's request log of one run with the default (s3fs) arrays: PUT requests and bytes per stored
+1080p frame and per 30 MP
 photo (all of its arrays: mosaic, image, companion JPEG), and the request size.
 """
 
@@ -92,7 +94,11 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--scenes", type=int, default=2)
     parser.add_argument("--video-sets", type=int, default=1)
+    parser.add_argument("--small", action="store_true",
+                        help="a tiny smoke run (the test suite runs it), not the figure")
     args = parser.parse_args()
+    if args.small:
+        args.repeat, args.scenes, args.video_sets = 1, 1, 0
 
     import boto3
 
@@ -106,7 +112,8 @@ def main() -> None:
                       region_name="us-east-1")
     try:
         capture = work / "capture"
-        make_sample(capture, scenes=args.scenes, seed=0, full_res=True, video_sets=args.video_sets, zed_pairs=0)
+        make_sample(capture, scenes=args.scenes, seed=0, full_res=not args.small, video_sets=args.video_sets,
+                    zed_pairs=0)
         size = sum(p.stat().st_size for p in capture.rglob("*") if p.is_file())
         print(f"capture: {sum(1 for p in capture.rglob('*') if p.is_file())} files, {size / 2**20:.0f} MiB "
               f"(full resolution, {args.scenes} photo scenes, {args.video_sets} video set)")
@@ -119,7 +126,8 @@ def main() -> None:
                 if kind == "local":
                     store = str(work / f"store-{rep}")
                 else:
-                    bucket = f"bench-{rep}-{len(results[name])}-{'s3fs' if extra else 'obs'}"
+                    # One bucket per configuration and repetition: a shared one would make the second a rerun.
+                    bucket = f"bench-{rep}-{extra[0].split('=', 1)[1]}"
                     s3.create_bucket(Bucket=bucket)
                     store = f"s3://{bucket}/store"
                 record = extra == ["array_client=s3fs"] and recorded is None
@@ -136,11 +144,13 @@ def main() -> None:
                 if kind == "local":
                     shutil.rmtree(store)
         print("\n| store | best wall s | CPU s | peak RSS MiB | local ÷ this (wall) |\n|---|---|---|---|---|")
+        if any(r["arrays"] == 0 for runs in results.values() for r in runs):
+            raise RuntimeError("a configuration stored no arrays: it measured a rerun, not an ingest")
         local_best = min(r["wall"] for r in results["local disk"])
         for name, runs in results.items():
             best = min(runs, key=lambda r: r["wall"])
             print(f"| {name} | {best['wall']:.1f} | {best['cpu']:.1f} | {max(r['rss_mib'] for r in runs):.0f} | "
-                  f"{local_best / best['wall']:.2f} |")
+                  f"{local_best / best['wall']:.2f}× |")
         per_unit(*recorded, env)
     finally:
         moto.terminate()
@@ -169,7 +179,8 @@ def per_unit(store: str, log: str, env: dict) -> None:
             group = "/".join(entry["url"].split("/data.zarr/", 1)[1].split("?")[0].split("/")[:4])
             puts[group] = puts.get(group, 0) + 1
     arrays = Manifests(as_location(store) / "manifests").read("arrays").to_pylist()
-    print("\n| unit | arrays | PUT requests | stored MiB | per frame / photo | mean request |\n|---|---|---|---|---|---|")
+    print("\n| unit | arrays | PUT requests | stored MiB | per frame / photo | mean request |")
+    print("|---|---|---|---|---|---|")
     for r in arrays:
         if r["kind"] == "frames" and r["shape"][1:3] == [1080, 1920]:
             group = r["path"].rsplit("/", 1)[0]

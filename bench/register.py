@@ -30,22 +30,26 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from piv3etl.config import RegisterConfig  # noqa: E402
 from tests.conftest import CORPUS  # noqa: E402
-from tests.registration_sweep import photos, run_sweep, score_agreement, table_by_scale  # noqa: E402
+from tests.registration_sweep import SCALES, photos, run_sweep, score_agreement, table_by_scale  # noqa: E402
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--large", action="store_true", help="add the 4128 × 2176 Blackmagic DNG (slow)")
+    ap.add_argument("--small", action="store_true", help="a tiny smoke run (the test suite runs it), not the figure")
     args = ap.parse_args()
     images = photos()
+    if args.small:  # the photo the patch-pair table below uses
+        images = {"astronaut": images["astronaut"]}
     if args.large and (CORPUS / "dng" / "Blackmagic.dng").is_file():
         import rawpy
 
         with rawpy.imread(str(CORPUS / "dng" / "Blackmagic.dng")) as raw:
             images["blackmagic"] = raw.postprocess(output_bps=8)
-    results = run_sweep(args.seed, images=images)
-    print(f"{len(results)} pairs from {len(images)} photos: {', '.join(f'{k} {v.shape[1]}×{v.shape[0]}' for k, v in images.items())}")
+    results = run_sweep(args.seed, images=images, scales=(0.7, 1.5) if args.small else SCALES)
+    sizes = ", ".join(f"{k} {v.shape[1]}×{v.shape[0]}" for k, v in images.items())
+    print(f"{len(results)} pairs from {len(images)} photos: {sizes}")
     print(table_by_scale(results))
     ours = np.array([r.seconds for r in results])
     bare = np.array([r.bare_seconds for r in results])

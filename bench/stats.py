@@ -92,7 +92,10 @@ def main() -> None:
     ap.add_argument("--photos", type=int, default=4)
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--small", action="store_true", help="a tiny smoke run (the test suite runs it), not the figure")
     args = ap.parse_args()
+    if args.small:
+        args.photos, args.frames, args.repeat = 1, 10, 1
     work = Path(tempfile.mkdtemp(prefix="piv3etl-bench-stats-"))
     try:
         rng = np.random.default_rng(0)
@@ -109,7 +112,7 @@ def main() -> None:
         for k in range(args.repeat):
             run = work / f"run{k}"
             shutil.copytree(source, run)
-            s, p = timed(lambda: stats_in_process(run, cfg))
+            s, p = timed(lambda run=run: stats_in_process(run, cfg))
             ours_t.append(s)
             ours_peak = max(ours_peak, p)
             s, p = timed(lambda: bare(source, cfg))

@@ -24,8 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from piv3etl.config import StereoConfig  # noqa: E402
 from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration  # noqa: E402
-from piv3etl.derive.stereo import (compute_depth, num_disparities_for, rectification, rectify_pair,  # noqa: E402
-                                   sgbm_matcher)
+from piv3etl.derive.stereo import compute_depth, num_disparities_for, rectification, rectify_pair, sgbm_matcher  # noqa: E402
 
 FHD = StereoCalibration("FHD", 1920, 1080, Intrinsics(1060.0, 1060.0, 960.0, 540.0),
                         Intrinsics(1060.0, 1060.0, 960.0, 540.0), 120.0, 0.0, 0.0, (0.0, 0.0, 0.0))
@@ -51,7 +50,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--right-depth", default="warp", choices=("warp", "match"))
+    ap.add_argument("--small", action="store_true", help="a tiny smoke run (the test suite runs it), not the figure")
     args = ap.parse_args()
+    if args.small:
+        args.frames = 1
     cfg = StereoConfig(right_depth=args.right_depth)
     rect = rectification(FHD)
     n = num_disparities_for(rect.focal_px, rect.baseline_mm, cfg)

@@ -153,7 +153,10 @@ def main() -> None:
     ap.add_argument("--codecs", default="zstd,jpegxl", help="comma-separated: zstd, lz4, jpegxl, jpegxl-lossless")
     ap.add_argument("--repeat", type=int, default=1, help="best of N runs of (b) and ours (this VM is noisy)")
     ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "piv3etl-bench-video")
+    ap.add_argument("--small", action="store_true", help="a tiny smoke run (the test suite runs it), not the figure")
     args = ap.parse_args()
+    if args.small:
+        args.seconds, args.codecs, args.repeat = 1.0, "zstd", 1
     from piv3etl.decode.video import ffmpeg_exe
 
     args.workdir.mkdir(parents=True, exist_ok=True)
@@ -199,7 +202,8 @@ def main() -> None:
         print(f"  (b) bare decode + bare Zarr write, same chunks/codec, zarr's default array config: "
               f"{b_default:.2f} s ({frames / b_default:.1f} fps)")
         print(f"  (b) the same with write_empty_chunks=True, as ours: {b:.2f} s ({frames / b:.1f} fps)")
-        print(f"  ours (ingest_in_process: decode+store+timestamps+motion+manifests): {sec:.2f} s ({frames / sec:.1f} fps)")
+        print(f"  ours (ingest_in_process: decode+store+timestamps+motion+manifests): {sec:.2f} s "
+              f"({frames / sec:.1f} fps)")
         print(f"  ours vs (b): {b / sec:.2f}× (goal ≥ 1.0; vs zarr's default config {b_default / sec:.2f}×)")
         print(f"  ours vs (c) PNG export: {png / sec:.2f}× (goal ≥ 3)")
         print(f"  peak RSS: {mine['rss_mib']:.0f} MiB for {frames} frames, {mine_long['rss_mib']:.0f} MiB for "

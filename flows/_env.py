@@ -35,7 +35,7 @@ def dask_worker_config() -> dict:
     """Dask config for worker nannies: Dask's own pre-spawn defaults overlaid with ``WORKER_ENV``.
 
     For a local cluster ``flows.executor.task_runner`` applies it; for workers you start yourself, write it to a
-    YAML file in a folder and start them with ``DASK_CONFIG=<folder> dask worker ...`` (see README).
+    YAML file in a folder and start them with ``DASK_CONFIG=<folder> dask worker ...`` (see docs/operations.md).
     """
     import dask
 

@@ -4,14 +4,14 @@ Without an API URL each *process* would start its own temporary server (5–12 s
 over several throw-away databases). A URL the user set — ``PREFECT_API_URL`` in the environment or in the active
 Prefect profile (``prefect config set PREFECT_API_URL=…``) — is used as it is, and exported to the environment so
 that local Dask worker processes report to the same server (workers on other hosts need it in their own
-environment or profile: see README, "Running on a cluster").
+environment or profile: see docs/operations.md, "Scaling out").
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-from typing import Iterator
+from collections.abc import Iterator
 
 
 @contextlib.contextmanager

@@ -8,7 +8,8 @@ says where units run. Caching is ours (content-hash keys in the manifests), so P
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 from flows._env import configure_prefect_env, dask_worker_config
 

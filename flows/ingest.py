@@ -6,16 +6,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from flows.executor import PrefectDaskExecutor, run_on_dask
 from prefect import flow, get_run_logger
 from prefect.artifacts import create_markdown_artifact
 
+from flows.executor import PrefectDaskExecutor, run_on_dask
 from piv3etl.config import IngestConfig
 from piv3etl.ingest.run import GROUPS, IngestJob
 from piv3etl.lifecycle import Planned, execute
 from piv3etl.records import new_run_id
-from piv3etl.store.session import StoreSession
 from piv3etl.store.location import as_location
+from piv3etl.store.session import StoreSession
 
 
 def _summary_markdown(summary: dict[str, Any]) -> str:

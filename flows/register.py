@@ -7,15 +7,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from flows.executor import PrefectDaskExecutor, run_on_dask
 from prefect import flow, get_run_logger
 
+from flows.executor import PrefectDaskExecutor, run_on_dask
 from piv3etl.config import RegisterConfig
 from piv3etl.lifecycle import Planned, execute
 from piv3etl.records import new_run_id
 from piv3etl.register.run import RegisterJob
-from piv3etl.store.session import StoreSession
 from piv3etl.store.location import as_location
+from piv3etl.store.session import StoreSession
 
 
 @flow(name="piv3etl-register", log_prints=False)

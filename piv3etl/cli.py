@@ -1,8 +1,9 @@
-"""Command line: ``piv3etl sample | ingest | stats | report | register | pairs | nvs | serve | export | calib |
-verify | status | sql | maintain | migrate``.
+"""The ``piv3etl`` command line: one typer app, its commands declared through ``cli_common.command``.
 
-Exit codes: 0 success; 1 a store, config or internal error (message, no traceback); 2 usage error; 3 ingest finished
-but some inputs failed (see the ``failures`` table); 4 the store is locked by another run.
+Conventions every command keeps (tests/cli/test_help.py checks them): the store is the first positional argument
+(``--store`` still works where it existed, hidden); camera pairs are ``--pair FROM:TO``; machine-readable output
+is ``--format table|csv|json``; a repeatable option also takes several values; every argument and option has help
+and every command's help ends with examples. Exit codes are listed in ``HELP``.
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ import json
 import os
 import threading
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.markup import escape
@@ -19,13 +19,39 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 
 from piv3etl import __version__
+from piv3etl.cli_common import (
+    EXIT_FAILED_INPUTS,
+    _fail,
+    _quiet_orchestration,
+    _reported,
+    command,
+    console,
+    legacy_store_option,
+    locate,
+    out,
+    reflowed,
+    storage_options_param,
+    store_argument,
+    store_then_input,
+)
 from piv3etl.cli_nvs import nvs_app
-from piv3etl.cli_common import (EXIT_FAILED_INPUTS, _fail, _quiet_orchestration, _reported, console, locate,
-                                out, storage_options_param)
 from piv3etl.cli_store import register_store_commands
 from piv3etl.errors import Piv3Error
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help=__doc__.split("\n")[0])
+HELP = reflowed("""piv3etl: raw multi-camera captures (Canon, Huawei P20, ZED) → Zarr v3 arrays + Delta Lake manifest
+tables.
+
+Every command takes the store, a folder or s3://bucket/prefix, as its first argument. A repeatable option also
+takes several values: --pair p20:canon zed:canon. `piv3etl COMMAND --help` shows a command's options and examples.
+
+Exit codes: 0 success · 1 a store, configuration or internal error (one line, no traceback; --verbose shows it) ·
+2 a usage error · 3 ingest finished but some inputs failed (see the failures table) · 4 the store is locked by
+another run.
+
+Start with: piv3etl sample demo/capture, then piv3etl ingest demo/store demo/capture --no-clip-limits.
+""")
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help=HELP, rich_markup_mode="rich")
 app.add_typer(nvs_app, name="nvs")
 def _version(value: bool) -> None:
     if value:
@@ -36,10 +62,11 @@ def _version(value: bool) -> None:
 @app.callback()
 def main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                       help="Print the version and exit.")) -> None:
-    """piv3etl: raw multi-camera captures → Zarr v3 arrays + Delta Lake manifest tables."""
+    pass
 
 
-@app.command()
+@command(app, examples=("piv3etl sample demo/capture --scenes 6 --seed 0",
+                        "piv3etl sample big/capture --full-res --video-sets 2"))
 def sample(
     out_dir: Path = typer.Argument(..., help="Folder to write the sample capture into."),
     scenes: int = typer.Option(6, "--scenes", min=1, max=500, help="Number of photo scenes (pairing indices)."),
@@ -101,32 +128,38 @@ def _counts_table(title: str, counts: dict) -> Table:
     return table
 
 
-@app.command()
+@command(app, examples=("piv3etl ingest demo/store demo/capture --workers 2 --no-clip-limits",
+                        "piv3etl ingest s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786"))
 def ingest(
-    input_root: str = typer.Argument(..., help="Capture folder or s3://bucket/prefix to ingest."),
-    store: str = typer.Option(..., "--store", help="Output store: a path or s3://bucket/prefix (created if "
-                                                   "missing)."),
+    store: str = store_argument("Output store: a path or s3://bucket/prefix (created if missing)."),
+    input_root: str | None = typer.Argument(None, metavar="INPUT", show_default=False,
+                                            help="Capture folder or s3://bucket/prefix to ingest."),
+    legacy_store: str | None = legacy_store_option(),
     storage_option: list[str] = storage_options_param(),
     workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
-    dask_address: Optional[str] = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
-    config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
-                                               help="JSON file with config overrides (see README)."),
+    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    config_file: Path | None = typer.Option(None, "--config", exists=True, dir_okay=False,
+                                            help="JSON file with config overrides (docs/cli.md, Configuration)."),
     linear16: bool = typer.Option(False, "--linear16", help="Also store linear 16-bit RGB of every raw."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Retry inputs that failed before."),
     offsets: list[str] = typer.Option([], "--offset", metavar="SET:CAMERA=SECONDS",
                                       help="Hand-set start offset of a camera in a video set, e.g. "
                                            "set01:p20=0.233 (t_reference = t_camera + offset); repeatable."),
-    max_side: Optional[int] = typer.Option(None, "--max-side", min=16,
+    max_side: int | None = typer.Option(None, "--max-side", min=16,
                                            help="Downscale video frames so the long side is at most N px."),
-    scale: Optional[float] = typer.Option(None, "--scale", min=0.01, max=1.0,
+    scale: float | None = typer.Option(None, "--scale", min=0.01, max=1.0,
                                           help="Downscale video frames by this factor (recorded per video)."),
     no_clip_limits: bool = typer.Option(False, "--no-clip-limits",
-                                        help="Align clips of any length (default: 25–50 s, as the dataset)."),
+                                        help="Align video clips of any length. Without it only clips of 25–50 s "
+                                             "(the dataset's) get an aligned_index; shorter or longer ones are "
+                                             "stored but not aligned."),
     wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
 ) -> None:
-    """Ingest every capture file under INPUT_ROOT into STORE (Zarr v3 arrays + Delta Lake manifests)."""
+    """Ingest every capture file under INPUT into STORE (Zarr v3 arrays + Delta Lake manifests). A rerun does
+    only what is new or changed."""
     _quiet_orchestration(verbose)
+    store, input_root = store_then_input(store, input_root, legacy_store, "ingest")
     input_root, store = locate(input_root, storage_option), locate(store, storage_option)
     if input_root.is_local and not input_root.path.is_dir():
         _fail(f"input root {input_root} is not a directory", 2)
@@ -151,7 +184,7 @@ def ingest(
         config = IngestConfig.from_dict(overrides)
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    from flows.ingest import ingest_on_dask
+    from piv3etl.orchestration import ingest_on_dask
 
     run_id = new_run_id()
     with _reported("ingest", verbose):
@@ -209,20 +242,23 @@ def _print_alignment_warnings(store, run_id: str) -> None:
     for scene, camera, status, message in rows:
         console.print(f"[yellow]not aligned[/] {escape(scene)}/{camera} ({status}): {escape(message or '')}")
     if rows:
+        hint = ("; clips shorter than 25 s or longer than 50 s (the dataset's limits) are aligned with "
+                "--no-clip-limits" if any(status == "too_short" for _, _, status, _ in rows) else "")
         console.print("these videos keep their frames but get no aligned_index; fix with --offset SET:CAMERA=S "
-                      "or the align section of --config")
+                      f"or the align section of --config{hint}")
 
 
-@app.command()
+@command(app, examples=("piv3etl stats demo/store --workers 2",
+                        "piv3etl stats demo/store --serial --no-detect --every 30"))
 def stats(
     store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
     workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
-    dask_address: Optional[str] = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
-    config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
+    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    config_file: Path | None = typer.Option(None, "--config", exists=True, dir_okay=False,
                                                help="JSON file with statistics config (StatsConfig fields)."),
-    every: Optional[int] = typer.Option(None, "--every", min=1, help="Sample every Nth video frame (default 10)."),
-    model: Optional[Path] = typer.Option(None, "--model", exists=True, dir_okay=False,
+    every: int | None = typer.Option(None, "--every", min=1, help="Sample every Nth video frame (default 10)."),
+    model: Path | None = typer.Option(None, "--model", exists=True, dir_okay=False,
                                          help="Detector: a TensorFlow .pb (with .pbtxt beside it) or an .onnx file."),
     no_detect: bool = typer.Option(False, "--no-detect", help="Skip object detection."),
     serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
@@ -255,7 +291,7 @@ def stats(
 
             summary = stats_in_process(store, config, wait_for_lock_s=wait)
         else:
-            from flows.stats import stats_on_dask
+            from piv3etl.orchestration import stats_on_dask
 
             summary = stats_on_dask(store, config=config, workers=workers, dask_address=dask_address,
                                     wait_for_lock_s=wait, on_dashboard=_print_dashboard)
@@ -265,10 +301,10 @@ def stats(
     out.print(f"tables in {store / 'stats'}, plots in {store / 'stats' / 'plots'}")
 
 
-@app.command()
+@command(app, examples=("piv3etl report demo/store", "piv3etl report s3://bucket/store --out report.html"))
 def report(
     store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
-    out_path: Optional[Path] = typer.Option(None, "--out", dir_okay=False,
+    out_path: Path | None = typer.Option(None, "--out", dir_okay=False,
                                             help="HTML file (default STORE/report.html)."),
     storage_option: list[str] = storage_options_param(),
 ) -> None:
@@ -283,16 +319,17 @@ def report(
     out.print(f"wrote {path}")
 
 
-@app.command()
+@command(app, examples=("piv3etl register demo/store",
+                        "piv3etl register demo/store --pair p20:canon zed:canon --serial"))
 def register(
     store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
     pairs: list[str] = typer.Option([], "--pair", metavar="FROM:TO", help="Camera pair, e.g. p20:canon; "
                                     "repeatable (default: p20:canon, zed:canon, zed:p20)."),
-    config_file: Optional[Path] = typer.Option(None, "--config", exists=True, dir_okay=False,
+    config_file: Path | None = typer.Option(None, "--config", exists=True, dir_okay=False,
                                                help="JSON with RegisterConfig fields."),
     workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
-    dask_address: Optional[str] = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
     serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
     wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
@@ -325,7 +362,7 @@ def register(
                 summary = register_in_process(store, cfg, wait_for_lock_s=wait,
                                        progress=lambda n, total: bar.update(task, completed=n, total=total))
         else:
-            from flows.register import register_on_dask
+            from piv3etl.orchestration import register_on_dask
 
             summary = register_on_dask(store, config=cfg, workers=workers, dask_address=dask_address,
                                        wait_for_lock_s=wait, on_dashboard=_print_dashboard)
@@ -333,15 +370,19 @@ def register(
     out.print(_counts_table(f"registration {summary['run_id']}", counts))
 
 
-@app.command(name="pairs")
+@command(app, "pairs", examples=("piv3etl pairs demo/store --pair p20:canon --out pairs/",
+                                 "piv3etl pairs demo/store --pair p20:canon --out sr-pairs/ --mode sr --patch 128"))
 def pairs_command(
-    store: str = typer.Argument(..., help="Store (path or s3:// URL)."),
+    store: str = store_argument("Store with a registration table (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
-    camera_from: str = typer.Option(..., "--from", help="Low-quality / low-resolution camera, e.g. p20."),
-    camera_to: str = typer.Option(..., "--to", help="High-quality / high-resolution camera, e.g. canon."),
+    pair: str | None = typer.Option(None, "--pair", metavar="FROM:TO",
+                                    help="Low-quality / low-resolution camera, then the high-quality one, e.g. "
+                                         "p20:canon (as register's --pair)."),
+    camera_from: str | None = typer.Option(None, "--from", hidden=True, help="Old spelling of --pair's FROM."),
+    camera_to: str | None = typer.Option(None, "--to", hidden=True, help="Old spelling of --pair's TO."),
     out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Folder for low/, high/ and pairs.csv."),
-    patch: int = typer.Option(256, "--patch", min=16),
-    stride: Optional[int] = typer.Option(None, "--stride", min=1, help="Default: the patch size."),
+    patch: int = typer.Option(256, "--patch", min=16, help="Patch side in pixels of the high camera."),
+    stride: int | None = typer.Option(None, "--stride", min=1, help="Default: the patch size."),
     mode: str = typer.Option("enhance", "--mode", help="enhance (same size) or sr (low = patch / scale)."),
     min_status: str = typer.Option("ok", "--min-status", help="ok, or weak to include weaker registrations."),
     keep_parallax: bool = typer.Option(False, "--keep-parallax", help="Also cut patches where parallax remains."),
@@ -350,6 +391,11 @@ def pairs_command(
 ) -> None:
     """Export pixel-aligned patch pairs of registered views as PNG (for tools that do not use our loader)."""
     from piv3etl.register.pairs import PatchPairs, export_pairs
+
+    if pair is not None:
+        camera_from, _, camera_to = pair.partition(":")
+    if not camera_from or not camera_to:
+        _fail("--pair takes FROM:TO, e.g. --pair p20:canon", 2)
 
     if min_status not in ("ok", "weak"):
         _fail("--min-status is ok or weak", 2)
@@ -364,13 +410,17 @@ def pairs_command(
     out.print(f"wrote {n} pairs from {len(dataset.pairs)} registered views to {out_dir}")
 
 
-@app.command()
+@command(app, examples=("piv3etl serve demo/store demo/capture --cron '0 2 * * *'",
+                        "piv3etl serve s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786"))
 def serve(
-    input_root: str = typer.Argument(..., help="Capture folder or s3:// URL to ingest."),
-    store: str = typer.Option(..., "--store", help="Output store (path or s3:// URL)."),
+    store: str = store_argument("Output store of the scheduled runs (path or s3:// URL)."),
+    input_root: str | None = typer.Argument(None, metavar="INPUT", show_default=False,
+                                            help="Capture folder or s3:// URL each run ingests."),
+    legacy_store: str | None = legacy_store_option(),
     cron: str = typer.Option("0 2 * * *", "--cron", help="Schedule (cron syntax, server time zone)."),
-    workers: int = typer.Option(2, "--workers", min=1, max=256),
-    dask_address: Optional[str] = typer.Option(None, "--dask-address"),
+    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes per run."),
+    dask_address: str | None = typer.Option(None, "--dask-address",
+                                            help="Runs join this Dask scheduler instead of starting workers."),
     name: str = typer.Option("nightly", "--name", help="Deployment name (the statistics one gets '-stats')."),
     stats_cron: str = typer.Option("0 4 * * *", "--stats-cron", help="Schedule of the statistics of the store."),
     no_stats: bool = typer.Option(False, "--no-stats", help="Serve the ingest deployment alone."),
@@ -380,10 +430,11 @@ def serve(
 ) -> None:
     """Register scheduled ingest and statistics deployments on the Prefect server (PREFECT_API_URL) and serve
     their runs."""
+    store, input_root = store_then_input(store, input_root, legacy_store, "serve")
     if not os.environ.get("PREFECT_API_URL"):
         _fail("serve needs a Prefect server: start one (`prefect server start --host 127.0.0.1`) and set "
               "PREFECT_API_URL=http://127.0.0.1:4200/api", 2)
-    from flows.deploy import serve_ingest
+    from piv3etl.orchestration import serve_ingest
 
     served = f"piv3etl-ingest-job/{name} ({cron})"
     if not no_stats:
@@ -396,10 +447,10 @@ def serve(
                  stats_cron=None if no_stats else stats_cron, nvs_runs=[str(p) for p in nvs_runs], nvs_cron=nvs_cron)
 
 
-@app.command()
+@command(app, examples=("piv3etl calib SN1234.conf", "piv3etl calib SN1234.conf --width 2208"))
 def calib(
     path: Path = typer.Argument(..., exists=True, dir_okay=False, help="SN<serial>.conf or calib.txt."),
-    width: Optional[int] = typer.Option(None, "--width", help="Only the resolution of images this wide per eye."),
+    width: int | None = typer.Option(None, "--width", help="Only the resolution of images this wide per eye."),
 ) -> None:
     """Print a ZED calibration as JSON: per resolution fx fy cx cy k1 k2 p1 p2 k3 (left, right), baseline_mm,
     translation and stereo rotation, and the rectified focal length and baseline."""
@@ -424,17 +475,17 @@ def calib(
     out.print_json(json.dumps(doc))
 
 
-@app.command()
+@command(app, examples=("piv3etl export demo/store demo/piv3cams --layout piv3cams",
+                        "piv3etl export demo/store out/ --set set01 set02 --images camera-jpeg"))
 def export(
     store: str = typer.Argument(..., help="Store to export (path or s3:// URL)."),
     out_dir: Path = typer.Argument(..., help="Local folder to write the layout into (created if missing)."),
     storage_option: list[str] = storage_options_param(),
-
     layout: str = typer.Option("piv3cams", "--layout", help="Target layout (piv3cams: the original dataset's)."),
     sets: list[str] = typer.Option([], "--set", help="Only this video set (repeatable)."),
     images: str = typer.Option("srgb", "--images", help="IMAGE_DATA JPEGs from our sRGB development (srgb) or "
                                                         "the camera's own JPEG (camera-jpeg)."),
-    jpeg_quality: int = typer.Option(95, "--jpeg-quality", min=1, max=100),
+    jpeg_quality: int = typer.Option(95, "--jpeg-quality", min=1, max=100, help="Quality of the photo JPEGs."),
     png_compression: int = typer.Option(1, "--png-compression", min=0, max=9,
                                         help="zlib level of the frame PNGs (lossless at every level)."),
 ) -> None:

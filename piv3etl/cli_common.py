@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import inspect
 import os
-from typing import Iterator
+from collections.abc import Iterator
+from pathlib import Path
 
 import typer
 from rich.console import Console
+from typer.core import TyperArgument, TyperCommand, TyperOption
 
 from piv3etl.errors import Piv3Error
 
@@ -64,7 +67,7 @@ def storage_options_param():
     return typer.Option([], "--storage-option", metavar="KEY=VALUE", help=STORAGE_OPTION_HELP)
 
 
-def locate(text: "str | os.PathLike", storage_options: list[str] | None = None, *, exists: bool = False):
+def locate(text: str | os.PathLike, storage_options: list[str] | None = None, *, exists: bool = False):
     """A store or input ``Location`` from a command-line path or URL; ``--storage-option`` values are parsed
     (exit 2 on a bad one) and remembered for the bucket, so flows and workers started from here see them too.
     ``exists``: a local path must be an existing folder (a usage error otherwise, as for any missing argument
@@ -82,3 +85,118 @@ def locate(text: "str | os.PathLike", storage_options: list[str] | None = None, 
     elif exists and not location.path.is_dir():
         _fail(f"{text}: no such folder", 2)
     return location
+
+
+# ---- one spelling per concept: every command is declared through `command` --------------------------------------
+
+class MultiValueCommand(TyperCommand):
+    """A repeatable option also takes several values at once: ``--runs A B`` means ``--runs A --runs B``.
+
+    Values are spread only once every positional argument of the command has been given before the option, so
+    an old call such as ``register --pair zed:canon STORE`` keeps meaning what it meant."""
+
+    def parse_args(self, ctx, args: list[str]) -> list[str]:
+        return super().parse_args(ctx, spread_values(self, list(args)))
+
+
+def spread_values(command: TyperCommand, args: list[str]) -> list[str]:
+    """``args`` with each extra value after a repeatable option preceded by that option again."""
+    valued = {name: p for p in command.params if isinstance(p, TyperOption) and not p.is_flag and not p.count
+              for name in p.opts}
+    # Positionals the call must give before values are spread: the required ones, and INPUT where it is optional
+    # only so that the old ``INPUT --store STORE`` spelling still parses.
+    legacy = any(p.name == "legacy_store" for p in command.params)
+    positionals = sum(1 for p in command.params if isinstance(p, TyperArgument)
+                      and (p.required or (legacy and p.name == "input_root")))
+    if any(isinstance(p, TyperArgument) and p.nargs == -1 for p in command.params):
+        return args  # a variadic argument would be ambiguous with spread values
+    spread: list[str] = []
+    seen_positionals, repeating = 0, None
+    i = 0
+    while i < len(args):
+        token = args[i]
+        if token == "--":
+            spread += args[i:]
+            break
+        if token.startswith("-") and token != "-":
+            name, _, inline = token.partition("=")
+            option = valued.get(name)
+            repeating = name if option is not None and option.multiple else None
+            takes_next = option is not None and not inline and i + 1 < len(args)
+            spread += args[i:i + 2] if takes_next else [token]
+            i += 2 if takes_next else 1
+            continue
+        if repeating and seen_positionals >= positionals:
+            spread += [repeating, token]
+        else:
+            repeating = None
+            seen_positionals += 1
+            spread.append(token)
+        i += 1
+    return spread
+
+
+def command(app: typer.Typer, name: str | None = None, *, examples: tuple[str, ...]):
+    """``app.command`` with repeatable options that take several values and an ``Examples:`` epilog (every
+    command's help ends with one or two). The docstring's paragraphs become the help, re-flowed by the
+    terminal's width instead of the source's line breaks."""
+    epilog = "Examples:\n\n" + "\n\n".join(f"  $ {line}" for line in examples)
+
+    def declare(function):
+        return app.command(name, cls=MultiValueCommand, epilog=epilog, help=reflowed(function.__doc__ or ""))(
+            function)
+
+    return declare
+
+
+def reflowed(text: str) -> str:
+    """Paragraphs of ``text`` (separated by blank lines), each joined into one line."""
+    paragraphs = inspect.cleandoc(text).split("\n\n")
+    return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
+
+
+def store_argument(what: str = "Store (a path or s3://bucket/prefix).", *, required: bool = True):
+    return typer.Argument(... if required else None, metavar="STORE", show_default=False, help=what)
+
+
+def legacy_store_option():
+    """``--store`` where it existed before the store became the first argument everywhere: hidden, still read."""
+    return typer.Option(None, "--store", hidden=True, help="Old spelling of STORE (kept for scripts).")
+
+
+FORMATS = ("table", "csv", "json")
+
+
+def format_option(default: str = "table", formats: tuple[str, ...] = FORMATS):
+    def check(value: str) -> str:
+        if value not in formats:
+            raise typer.BadParameter(f"{value!r}: use {', '.join(formats)}")
+        return value
+
+    return typer.Option(default, "--format", metavar="|".join(formats), callback=check,
+                        help=f"Output: {', '.join(formats)}.")
+
+
+
+def store_then_input(first: str, second: str | None, legacy_store: str | None, name: str) -> tuple[str, str]:
+    """``(store, input)`` from ``COMMAND STORE INPUT`` or the old ``COMMAND INPUT --store STORE``.
+
+    Swapping the two would write a store into the capture folder, so a local pair that looks swapped (the
+    "input" holds manifest tables, or the "store" holds IMAGE_DATA / VIDEO_DATA) is refused."""
+    if legacy_store is not None:
+        if second is not None:
+            _fail(f"give the store once: piv3etl {name} STORE INPUT (or the old INPUT --store STORE)", 2)
+        store, input_root = legacy_store, first
+    elif second is None:
+        _fail(f"missing INPUT: piv3etl {name} STORE INPUT (the store comes first)", 2)
+    else:
+        store, input_root = first, second
+    if "://" not in store and "://" not in input_root:
+        store_path, input_path = Path(store), Path(input_root)
+        if (input_path / "manifests").is_dir() or any((store_path / d).is_dir() for d in CAPTURE_FOLDERS):
+            _fail(f"{input_root!r} looks like a store and {store!r} like a capture: the store comes first "
+                  f"(piv3etl {name} STORE INPUT)", 2)
+    return store, input_root
+
+
+CAPTURE_FOLDERS = ("IMAGE_DATA", "VIDEO_DATA")

@@ -5,22 +5,40 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.table import Table
 
-from piv3etl.cli_common import _fail, _reported, console, locate, out, storage_options_param
+from piv3etl.cli_common import (
+    _fail,
+    _reported,
+    command,
+    console,
+    format_option,
+    locate,
+    out,
+    storage_options_param,
+    store_argument,
+)
 from piv3etl.errors import Piv3Error
+
+EXAMPLES = {
+    "verify": ("piv3etl verify demo/store", "piv3etl verify s3://bucket/store --quick"),
+    "status": ("piv3etl status demo/store demo/capture", "piv3etl status demo/store --format json"),
+    "sql": ('piv3etl sql demo/store "SELECT camera, count(*) AS images FROM images GROUP BY camera"',
+            'piv3etl sql demo/store "SHOW TABLES" --format csv'),
+    "migrate": ("piv3etl migrate old-store/",),
+    "maintain": ("piv3etl maintain demo/store", "piv3etl maintain demo/store --vacuum-hours 0 --grace-hours 1"),
+}
 
 
 def register_store_commands(app: typer.Typer) -> None:
-    for command in (verify, status, sql, migrate, maintain):
-        app.command()(command)
+    for function in (verify, status, sql, migrate, maintain):
+        command(app, examples=EXAMPLES[function.__name__])(function)
 
 
 def verify(
-    store: str = typer.Argument(..., help="Store to check (path or s3:// URL)."),
+    store: str = store_argument("Store to check (path or s3:// URL)."),
     quick: bool = typer.Option(False, "--quick", help="Skip content checksums (shape/dtype/schema only)."),
     storage_option: list[str] = storage_options_param(),
 ) -> None:
@@ -44,13 +62,14 @@ def verify(
 
 
 def status(
-    store: str = typer.Argument(..., help="Store to describe (path or s3:// URL)."),
-    input_root: Optional[str] = typer.Argument(None, help="Capture folder or s3:// URL: also say what a run "
-                                                          "would do now."),
-    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
+    store: str = store_argument("Store to describe (path or s3:// URL)."),
+    input_root: str | None = typer.Argument(None, metavar="INPUT", show_default=False,
+                                            help="Capture folder or s3:// URL: also say what a run would do now."),
+    fmt: str = format_option(),
+    as_json: bool = typer.Option(False, "--json", hidden=True, help="Old spelling of --format json."),
     storage_option: list[str] = storage_options_param(),
 ) -> None:
-    """What the store holds and, with INPUT_ROOT, what is done, pending and failed (writes nothing)."""
+    """What the store holds and, with INPUT, what is done, pending and failed (writes nothing)."""
     from piv3etl.ingest.run import store_status
     from piv3etl.store.manifest import require_store
 
@@ -61,31 +80,41 @@ def status(
         info = store_status(store, input_root)
     except Piv3Error as exc:
         _fail(str(exc))
-    if as_json:
+    if as_json or fmt == "json":
         out.print_json(json.dumps(info, default=str))
+        return
+    rows = [(f"{name} rows", str(n)) for name, n in info["rows"].items()]
+    rows += [(key, str(info[key])) for key in ("files", "new_files", "done", "pending", "failed", "ignored")
+             if key in info]
+    rows.append(("Delta versions", ", ".join(f"{t} {v}" for t, v in info["table_versions"].items())))
+    if info["interrupted_runs"]:
+        rows.append(("interrupted runs (committed by the next ingest)", ", ".join(info["interrupted_runs"])))
+    if fmt == "csv":
+        _write_csv(["what", "value"], rows)
         return
     table = Table(title=f"store {info['store']}")
     table.add_column("what")
     table.add_column("value", justify="right")
-    for name, n in info["rows"].items():
-        table.add_row(f"{name} rows", str(n))
-    for key in ("files", "new_files", "done", "pending", "failed", "ignored"):
-        if key in info:
-            table.add_row(key, str(info[key]))
-    table.add_row("Delta versions", ", ".join(f"{t} {v}" for t, v in info["table_versions"].items()))
-    if info["interrupted_runs"]:
-        table.add_row("interrupted runs (committed by the next ingest)", ", ".join(info["interrupted_runs"]))
+    for row in rows:
+        table.add_row(*row)
     out.print(table)
 
 
+def _write_csv(columns: list[str], rows) -> None:
+    import csv
+
+    writer = csv.writer(sys.stdout)
+    writer.writerow(columns)
+    writer.writerows(rows)
+
+
 def sql(
-    store: str = typer.Argument(..., help="Store whose manifests to query (path or s3:// URL)."),
-    query: str = typer.Argument(..., help="SQL over one view per manifest table (inputs, images, videos, frames, "
-                                          "alignment, depth, poses, registration, runs, ...; SHOW TABLES lists "
-                                          "them) and per statistics summary."),
-    fmt: str = typer.Option("table", "--format", help="table, csv or json."),
+    store: str = store_argument("Store whose manifests to query (path or s3:// URL)."),
+    query: str = typer.Argument(..., help="DuckDB SQL. One view per manifest table and per statistics summary; "
+                                          "SHOW TABLES lists them all (docs/manifests.md describes each)."),
+    fmt: str = format_option(),
     max_rows: int = typer.Option(1000, "--max-rows", min=1, help="Rows to print at most (table format)."),
-    as_of: Optional[str] = typer.Option(None, "--as-of", metavar="RUN_ID",
+    as_of: str | None = typer.Option(None, "--as-of", metavar="RUN_ID",
                                         help="Query the manifests as run RUN_ID left them (its recorded Delta "
                                              "versions)."),
     storage_option: list[str] = storage_options_param(),
@@ -95,8 +124,6 @@ def sql(
 
     from piv3etl.store.query import connect, tables_in
 
-    if fmt not in ("table", "csv", "json"):
-        _fail(f"--format {fmt!r}: use table, csv or json", 2)
     store = locate(store, storage_option)
     try:
         con = connect(store, as_of=as_of, only=tables_in(query))
@@ -110,11 +137,7 @@ def sql(
     if fmt == "json":
         out.print_json(json.dumps([dict(zip(columns, r)) for r in rows], default=str))
     elif fmt == "csv":
-        import csv
-
-        writer = csv.writer(sys.stdout)
-        writer.writerow(columns)
-        writer.writerows(rows)
+        _write_csv(columns, rows)
     else:
         table = Table(show_lines=False)
         for c in columns:
@@ -126,7 +149,7 @@ def sql(
             console.print(f"({len(rows) - max_rows} more rows; use --max-rows or --format csv)")
 
 
-def migrate(store: Path = typer.Argument(..., help="Store written by an older piv3etl (Parquet part files).")) -> None:
+def migrate(store: Path = store_argument("Store written by an older piv3etl (Parquet part files).")) -> None:
     """Convert the store's manifests into Delta tables in place (idempotent; rerun it after any interruption)."""
     from piv3etl.store.migrate import migrate_store
 
@@ -141,7 +164,7 @@ def migrate(store: Path = typer.Argument(..., help="Store written by an older pi
 
 
 def maintain(
-    store: str = typer.Argument(..., help="Store to maintain (path or s3:// URL)."),
+    store: str = store_argument("Store to maintain (path or s3:// URL)."),
     vacuum_hours: float = typer.Option(168.0, "--vacuum-hours", min=0,
                                        help="Keep data files that versions of the last H hours need (time travel "
                                             "to older versions is given up)."),

@@ -229,7 +229,7 @@ class AlignConfig:
                 if abs(value) > 3600:
                     raise ConfigError(f"align.offsets[{scene!r}][{camera!r}]={value}: more than an hour")
 
-    def with_offset(self, scene: str, camera: str, seconds: float) -> "AlignConfig":
+    def with_offset(self, scene: str, camera: str, seconds: float) -> AlignConfig:
         offsets = {k: dict(v) for k, v in self.offsets.items()}
         offsets.setdefault(scene, {})[camera] = float(seconds)
         return dataclasses.replace(self, offsets=offsets)
@@ -265,7 +265,7 @@ class IngestConfig:
                 "store": store, "video": video, "time_tolerance_s": self.time_tolerance_s}
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> "IngestConfig":
+    def from_dict(cls, data: dict[str, Any] | None) -> IngestConfig:
         """Build from a (partial) nested dict; unknown keys are an error, not silently ignored."""
         data = dict(data or {})
         sections = {"raw": RawConfig, "quality": QualityConfig, "store": StoreConfig, "video": VideoConfig,
@@ -344,7 +344,7 @@ class StatsConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> "StatsConfig":
+    def from_dict(cls, data: dict[str, Any] | None) -> StatsConfig:
         data = dict(data or {})
         if "detect" in data:
             data["detect"] = _build(DetectConfig, data["detect"], "stats.detect")
@@ -414,7 +414,7 @@ class NVSConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> "NVSConfig":
+    def from_dict(cls, data: dict[str, Any] | None) -> NVSConfig:
         return _build(cls, dict(data or {}), "nvs")
 
 
@@ -441,7 +441,7 @@ class RegisterConfig:
     ecc_iterations: int = 100
     # The split-half corner uncertainty of the kept homography (refine.py; full-res px of `to`) decides the status:
     # above weak_uncertainty_px → weak, above max_uncertainty_px → failed. In the accuracy sweep the true corner
-    # error was at most a few times the uncertainty (tests/unit/test_register.py prints the ratio).
+    # error was at most a few times the uncertainty (tests/register/test_register.py prints the ratio).
     weak_uncertainty_px: float = 0.15
     max_uncertainty_px: float = 2.0
     min_overlap: float = 0.2  # fraction of `to` covered by the warped `from`
@@ -461,7 +461,7 @@ class RegisterConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any] | None) -> "RegisterConfig":
+    def from_dict(cls, data: dict[str, Any] | None) -> RegisterConfig:
         data = dict(data or {})
         if "pairs" in data:
             data["pairs"] = tuple(tuple(p) for p in data["pairs"])

@@ -63,6 +63,10 @@ class AlignmentError(Piv3Error, ValueError):
     """Recordings could not be aligned in time."""
 
 
+class TrackingError(Piv3Error, ValueError):
+    """Two frames of a ZED recording could not be related (too few matches with depth)."""
+
+
 def describe(exc: BaseException) -> tuple[str, str]:
     """Return ``(error_type, message)`` for a failures row: our class name, or the builtin's, and its message."""
     message = str(exc) or repr(exc)

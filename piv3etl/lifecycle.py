@@ -10,15 +10,15 @@ on a Dask cluster. Nothing here imports an orchestrator.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any, Callable, Iterator, Protocol
+from typing import Any, Protocol
 
 from piv3etl import PIPELINE_VERSION, __version__
 from piv3etl.hashing import stable_json
 from piv3etl.records import utcnow
 from piv3etl.store.session import StoreSession
-
 
 Rows = dict[str, list[dict[str, Any]]]
 

@@ -12,7 +12,7 @@ import html
 import json
 import os
 from collections import Counter
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -35,12 +35,13 @@ CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
 table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ddd;padding:3px 8px;text-align:left;
-vertical-align:top;overflow-wrap:anywhere}th{background:#f4f4f4}
+vertical-align:top;overflow-wrap:break-word;hyphens:manual}th{background:#f4f4f4;white-space:nowrap}
+td.hash{white-space:nowrap;font-family:ui-monospace,monospace}
 td.num{text-align:right;font-variant-numeric:tabular-nums}
 .bad{color:#b00020}.warn{color:#a15c00}.ok{color:#1b7a1b}.note{color:#666}
 .thumbs{display:flex;flex-wrap:wrap;gap:12px}.thumbs figure{margin:0;width:200px}
 .thumbs img{max-width:192px;max-height:192px;border:1px solid #ccc}
-figure figcaption{font-size:12px;overflow-wrap:anywhere}
+figure figcaption{font-size:12px;overflow-wrap:break-word}
 img.plot{max-width:100%;border:1px solid #eee}
 """
 
@@ -61,12 +62,22 @@ def table_html(rows: list[dict[str, Any]], columns: list[str], *, empty: str = "
     head = "".join(f"<th>{_e(c)}</th>" for c in columns)
     body = []
     for r in rows[:MAX_ROWS]:
-        cells = "".join(f'<td class="num">{_e(r.get(c))}</td>' if isinstance(r.get(c), (int, float))
-                        and not isinstance(r.get(c), bool) else f"<td>{_e(r.get(c))}</td>" for c in columns)
-        body.append(f"<tr>{cells}</tr>")
+        body.append("<tr>" + "".join(_cell(c, r.get(c)) for c in columns) + "</tr>")
     more = (f'<p class="note">{len(rows) - MAX_ROWS} more rows: query them with <code>piv3etl sql</code></p>'
             if len(rows) > MAX_ROWS else "")
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>{more}"
+
+
+HASH_SHOWN = 12  # hex digits of a sha256 shown in a table; the full value is the cell's tooltip
+
+
+def _cell(column: str, value: Any) -> str:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return f'<td class="num">{_e(value)}</td>'
+    if column.endswith("sha256") and isinstance(value, str) and len(value) > HASH_SHOWN:
+        # A full hash is 64 characters without a break point: shown whole it forces the other columns to wrap.
+        return f'<td class="hash" title="{_e(value)}">{_e(value[:HASH_SHOWN])}…</td>'
+    return f"<td>{_e(value)}</td>"
 
 
 def thumbnail_uri(image: np.ndarray, side: int = THUMB_SIDE) -> str:
@@ -226,7 +237,7 @@ def render_report(store_root: str | os.PathLike) -> str:
         "statistics": ("Statistics", _statistics_section(root)),
     }
     assert tuple(body) == SECTIONS
-    generated = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    generated = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     nav = " · ".join(f'<a href="#{sid}">{_e(title)}</a>' for sid, (title, _) in body.items())
     sections = "".join(f'<section id="{sid}"><h2>{_e(title)}</h2>{content}</section>'
                        for sid, (title, content) in body.items())
@@ -236,7 +247,7 @@ def render_report(store_root: str | os.PathLike) -> str:
             "</body></html>\n")
 
 
-def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> "Path | Location":
+def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> Path | Location:
     """Write the report (default ``STORE/report.html``, on S3 too) as one whole object; returns where (a
     ``Path`` when it is local)."""
     target = as_location(out) if out else as_location(store_root) / "report.html"

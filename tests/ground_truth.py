@@ -36,7 +36,8 @@ def assert_store_matches_truth(store, truth: dict, *, aligned: bool = False) -> 
         assert inputs[path]["status"] == "ignored"
     assert inputs["IMAGE_DATA/RAW/notes.bin"]["format"] == "unknown"
     videos = {r["source_path"]: r for r in m.read("videos").to_pylist()}
-    expected_videos = {p: (s["frames"][cam], s["set"]) for s in truth.get("videos", []) for cam, p in s["paths"].items()}
+    expected_videos = {p: (s["frames"][cam], s["set"])
+                       for s in truth.get("videos", []) for cam, p in s["paths"].items()}
     assert {p: (v["frame_count"], v["scene"]) for p, v in videos.items()} == expected_videos
     alignment = {(r["scene"], r["camera"]): r for r in m.read("alignment").to_pylist()}
     for video_set in truth.get("videos", []):

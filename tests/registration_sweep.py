@@ -1,4 +1,4 @@
-"""The registration accuracy sweep shared by ``tests/unit/test_register.py`` and ``bench/register.py``.
+"""The registration accuracy sweep shared by ``tests/register/test_register.py`` and ``bench/register.py``.
 
 Real photos (from the shared corpus when it is there: developed DNGs, a TUM RGB-D frame, a Middlebury view; and
 scikit-image's photos) are each re-rendered as a second camera through a known homography

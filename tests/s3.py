@@ -7,8 +7,8 @@ import itertools
 import json
 import os
 import urllib.request
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 # Distinctive values: tests search every stored object and every output for them.
 TEST_KEY_ID = "AKIAPIV3ETLTESTKEY01"

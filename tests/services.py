@@ -10,8 +10,8 @@ import subprocess
 import sys
 import time
 import urllib.request
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -79,7 +79,7 @@ def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iter
     hosts of their own."""
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
-    # Workers are started as README tells users to: with the repository's Dask worker config.
+    # Workers are started as docs/operations.md tells users to: with the repository's Dask worker config.
     env = {**os.environ, "DASK_CONFIG": str(REPO / "infra" / "dask")}
     procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
                                "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

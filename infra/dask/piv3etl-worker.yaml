@@ -1,5 +1,5 @@
 # Dask config for piv3etl worker nannies (DASK_CONFIG=infra/dask dask worker ...). Generated from
-# flows/_env.py WORKER_ENV; tests/unit/test_infra.py keeps it in sync.
+# flows/_env.py WORKER_ENV; tests/core/test_infra.py keeps it in sync.
 distributed:
   nanny:
     pre-spawn-environ:

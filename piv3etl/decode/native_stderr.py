@@ -13,7 +13,7 @@ import os
 import re
 import tempfile
 import threading
-from typing import Iterator
+from collections.abc import Iterator
 
 from piv3etl.errors import CorruptInputError
 

@@ -125,7 +125,7 @@ class RawReader:
         self.mosaic: np.ndarray | None = None
         self.meta: RawMeta | None = None
 
-    def __enter__(self) -> "RawReader":
+    def __enter__(self) -> RawReader:
         try:
             with watch_stderr(self.path, LIBRAW_CORRUPT):  # LibRaw reports damaged data only on stderr
                 self._raw = rawpy.imread(self.path)
@@ -136,13 +136,16 @@ class RawReader:
             raise _map_libraw_error(self.path, exc) from exc
         except CorruptInputError as exc:
             self.close()
-            raise CorruptInputError(f"{self.path}: {exc}") if self.path not in str(exc) else exc
+            if self.path in str(exc):
+                raise
+            raise CorruptInputError(f"{self.path}: {exc}") from exc
         except Exception as exc:  # LibRaw's metadata, as rawpy hands it over, is not what _meta expects
             self.close()
             raise parser_boundary(self.path, "raw metadata (LibRaw)", exc) from exc
         if self.meta.white_level <= 0 or self.mosaic.size == 0:
             self.close()
-            raise NoRawDataError(f"{self.path}: LibRaw reports an empty raw image (white level {self.meta.white_level})")
+            raise NoRawDataError(f"{self.path}: LibRaw reports an empty raw image "
+                                 f"(white level {self.meta.white_level})")
         return self
 
     def _develop(self, linear: bool) -> np.ndarray:

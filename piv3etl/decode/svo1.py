@@ -9,8 +9,8 @@ Without the SDK, ``piv3etl.decode.svo2.svo_v1_error`` says how to convert the fi
 from __future__ import annotations
 
 import importlib.util
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -37,7 +37,7 @@ class Svo1Reader:
             raise CorruptInputError(f"{self.path}: the ZED SDK cannot open this SVO ({status!r})")
         info = self._camera.get_camera_information()
         config = getattr(info, "camera_configuration", info)  # SDK 4 nests it; SDK 3 has it flat
-        resolution = getattr(config, "resolution", None) or getattr(info, "camera_resolution")
+        resolution = getattr(config, "resolution", None) or info.camera_resolution
         fps = float(getattr(config, "fps", 0.0) or getattr(info, "camera_fps", 0.0))
         frames = self._camera.get_svo_number_of_frames()
         self.info = SvoInfo(serial=int(info.serial_number), width=int(resolution.width),
@@ -45,7 +45,7 @@ class Svo1Reader:
                             frames=int(frames) if frames and frames > 0 else None)
         self.error: CorruptInputError | None = None
 
-    def __enter__(self) -> "Svo1Reader":
+    def __enter__(self) -> Svo1Reader:
         return self
 
     def __exit__(self, *exc) -> None:

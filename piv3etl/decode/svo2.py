@@ -22,9 +22,9 @@ import re
 import struct
 import subprocess
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -145,7 +145,7 @@ class Svo2Reader(DecoderProcess):
         self.error: CorruptInputError | None = None
         self._proc: subprocess.Popen | None = None
 
-    def __enter__(self) -> "Svo2Reader":
+    def __enter__(self) -> Svo2Reader:
         return self
 
 
@@ -244,7 +244,7 @@ class SideBySideReader:
                             frames=None)
         self.error: CorruptInputError | None = None
 
-    def __enter__(self) -> "SideBySideReader":
+    def __enter__(self) -> SideBySideReader:
         return self
 
     def __exit__(self, *exc) -> None:

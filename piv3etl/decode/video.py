@@ -15,9 +15,9 @@ import subprocess
 import threading
 import time
 from collections import deque
-from datetime import datetime
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
+from datetime import datetime
 
 import numpy as np
 
@@ -199,7 +199,7 @@ class VideoReader(DecoderProcess):
     error: CorruptInputError | None = None
     _proc: subprocess.Popen | None = None
 
-    def __enter__(self) -> "VideoReader":
+    def __enter__(self) -> VideoReader:
         self.path = str(self.path)
         self.info = self.info or probe(self.path, timeout_s=self.stall_timeout_s)
         return self
@@ -354,5 +354,6 @@ def read_audio(path: str | os.PathLike, *, rate: int = 16000, timeout_s: float =
     res = _run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-i", str(path), "-map", "0:a:0",
                 "-ac", "1", "-ar", str(rate), "-f", "f32le", "pipe:1"], timeout_s)
     if res.returncode != 0:
-        raise CorruptInputError(f"{path}: no decodable audio track ({_last_line(res.stderr.decode('utf-8', 'replace'))})")
+        reason = _last_line(res.stderr.decode("utf-8", "replace"))
+        raise CorruptInputError(f"{path}: no decodable audio track ({reason})")
     return np.frombuffer(res.stdout, dtype="<f4").copy()

@@ -88,7 +88,7 @@ class StereoCalibration:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "StereoCalibration":
+    def from_dict(cls, d: dict[str, Any]) -> StereoCalibration:
         return cls(**{**d, "left": Intrinsics(**d["left"]), "right": Intrinsics(**d["right"]),
                       "rotation": tuple(d["rotation"])})
 

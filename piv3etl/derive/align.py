@@ -15,8 +15,8 @@ Both return a sub-sample estimate (parabolic peak interpolation) and a confidenc
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import cv2
 import numpy as np
@@ -25,7 +25,7 @@ from piv3etl.errors import AlignmentError
 
 SIGNAL_RATE_HZ = 240.0  # common time base: 8 samples per frame at 30 fps
 # Below this an offset must be flagged, not trusted: on synthetic rigs with hand-held shake, related recordings
-# scored 0.75–0.87 and unrelated ones 0.09–0.30 (tests/unit/test_align.py).
+# scored 0.75–0.87 and unrelated ones 0.09–0.30 (tests/derive/test_align.py).
 LOW_CONFIDENCE = 0.5
 
 

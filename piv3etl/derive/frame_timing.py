@@ -6,7 +6,7 @@ stream as it is decoded.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

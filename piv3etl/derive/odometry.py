@@ -9,23 +9,19 @@ camera. Shapes: images (H, W, 3) uint8 RGB or (H, W) grey, depth (H, W) uint16 m
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import Iterable, Iterator
 
 import cv2
 import numpy as np
 
-from piv3etl.errors import Piv3Error
+from piv3etl.errors import TrackingError
 
 MIN_INLIERS = 20
 MIN_FLOW_TRACKS = 60  # fewer LK tracks with depth than this → fall back to ORB matching
 FB_MAX_PX = 0.5  # forward-backward LK disagreement above this → the track is dropped
 LK_PARAMS = {"winSize": (21, 21), "maxLevel": 4,
              "criteria": (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 0.01)}
-
-
-class TrackingError(Piv3Error, ValueError):
-    """Two frames could not be related (too few matches with depth)."""
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ depth (H, W) uint16 millimetres with 0 = invalid, validity (H, W) uint8 codes, c
   [min_depth_mm, max_depth_mm]; ``validity`` says why a pixel has none (``VALIDITY``).
 - ``confidence``: 1 = most, 100 = least trustworthy (the ZED SDK's convention). It combines, with fixed weights,
   four per-pixel cues of a wrong match, each mapped to [0, 1]: left-right inconsistency (|d_L(x) − d_R(x − d_L)|
-  / 2 px, 0.5 where the right view has no disparity; weight 0.4), local disparity spread (5×5 standard deviation / 3 px, 0.3), photometric matching cost
+  / 2 px, 0.5 where the right view has no disparity; weight 0.4), local disparity spread (5×5 standard deviation
+  / 3 px, 0.3), photometric matching cost
   (5×5 mean |I_L(x) − I_R(x − d)| / 20 grey levels, 0.2) and nearness to a pixel without disparity (occlusion
   and depth edges; 1 − distance / 8 px, 0.1). Pixels without depth get 100. On the eight Middlebury 2001/2003
   pairs and Middlebury 2014 Motorcycle it ranks |error| > 2 px with an AUC of 0.87–0.96 among the pixels given a

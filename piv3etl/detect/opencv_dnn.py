@@ -85,7 +85,8 @@ def _labels(cfg: DetectConfig) -> dict[int, str]:
         raw = json.loads(Path(cfg.labels_path).read_text())
         return {int(k): str(v) for k, v in raw.items()}
     except (OSError, ValueError, AttributeError) as exc:
-        raise ConfigError(f"stats.detect.labels_path {cfg.labels_path}: not a JSON object of id → name ({exc})")
+        raise ConfigError(f"stats.detect.labels_path {cfg.labels_path}: not a JSON object of id → name ({exc})") \
+            from exc
 
 
 class OpenCVDetector:

@@ -27,10 +27,11 @@ from __future__ import annotations
 import json
 import shutil
 import uuid
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import cv2
 import numpy as np
@@ -220,7 +221,7 @@ def _export_images(out: Path, store: ArrayStore, images: list[dict[str, Any]], s
             raise OSError(f"could not write {tmp}")
         tmp.rename(final)
 
-    for (rel, _), done in zip(jobs, pool.map(lambda job: one(*job), jobs)):
+    for (rel, _), _done in zip(jobs, pool.map(lambda job: one(*job), jobs)):
         folder = rel.rsplit("/", 1)[0]
         report.written[folder] = report.written.get(folder, 0) + 1
 

@@ -18,9 +18,10 @@ from __future__ import annotations
 import hashlib
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -31,9 +32,9 @@ from piv3etl.decode.video import read_audio
 from piv3etl.derive.align import Offset, align_motion, gcc_phat, signal_from_shifts
 from piv3etl.errors import AlignmentError, InputError
 from piv3etl.hashing import stable_json
+from piv3etl.ingest.inputs import LocalInputs
 from piv3etl.lifecycle import UnitResult
 from piv3etl.records import safe_name, utcnow
-from piv3etl.ingest.inputs import LocalInputs
 from piv3etl.store.location import as_location
 from piv3etl.store.manifest import Manifests
 
@@ -203,7 +204,8 @@ def align_set(scene: str, videos: list[dict[str, Any]], frames: dict[str, list[d
         for _, e in usable:
             e.status = "too_short" if "clip_too_short" in grid.flags else "unaligned"
             e.message = (f"common overlap {grid.seconds:.2f} s < align.min_clip_s {cfg.min_clip_s} s "
-                         "(set it to null for short clips)" if grid.seconds is not None
+                         "(piv3etl ingest --no-clip-limits, or align.min_clip_s null in --config, aligns short "
+                         "clips)" if grid.seconds is not None
                          else "the videos do not overlap in time")
     now = utcnow()
     alignment_rows, new_frames = [], {}

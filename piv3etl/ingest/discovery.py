@@ -18,10 +18,10 @@ import errno
 import os
 import re
 import stat
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path, PurePosixPath
-from typing import Callable, Iterator
 
 from piv3etl.decode.sniff import IMAGE_FORMATS, RAW_FORMATS, VIDEO_FORMATS, ZED_VIDEO_FORMATS, sniff
 from piv3etl.decode.timestamps import parse_exif_datetime
@@ -63,7 +63,7 @@ class InputFile:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "InputFile":
+    def from_dict(cls, data: dict) -> InputFile:
         return cls(**data)
 
 

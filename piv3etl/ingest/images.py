@@ -73,7 +73,8 @@ def _ingest_still(unit: Unit, group: Group, input_root: Path, store: ArrayStore,
                                      "RGB stills are ingested as images (16-bit/grey PNGs are depth or masks)")
     scores = score_image(image, cfg.quality)
     with store.stage(group_path("images", unit, group), group_attrs(unit, group, run_id), cfg.store) as staged:
-        arrays = {"image": staged.write("image", image, kind="image", dims=IMAGE_DIMS, attributes={"units": "sRGB 8-bit"})}
+        arrays = {"image": staged.write("image", image, kind="image", dims=IMAGE_DIMS,
+                                        attributes={"units": "sRGB 8-bit"})}
         staged.commit()
     row = image_row(unit, group, height=image.shape[0], width=image.shape[1], scores=scores,
                     flags=flags_for(scores, cfg.quality), arrays=arrays, meta=None, develop=None, run_id=run_id,

@@ -15,8 +15,8 @@ import os
 import shutil
 import tempfile
 import uuid
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from piv3etl.errors import InputReadError
 from piv3etl.store.location import Location, as_location
@@ -41,7 +41,7 @@ class LocalInputs:
 
     For a local root this is the root itself (nothing copied). ``tmp_dir`` defaults to the process's ``TMPDIR``."""
 
-    def __init__(self, root: "str | os.PathLike | Location", files: Iterable[tuple[str, str | None, int | None]],
+    def __init__(self, root: str | os.PathLike | Location, files: Iterable[tuple[str, str | None, int | None]],
                  tmp_dir: str | os.PathLike | None = None):
         self.root = as_location(root)
         self.files = list(files)

@@ -8,10 +8,11 @@ import dataclasses
 import logging
 import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path, PurePosixPath
-from typing import Any, Callable
+from typing import Any
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.timestamps import lookup_time, parse_time_txt
@@ -181,7 +182,7 @@ def _discover(root: Location, store_root: Location, manifests: Manifests, known:
     return inputs, skipped
 
 
-def plan_run(input_root: "str | Path | Location", store_root: "str | Path | Location", cfg: IngestConfig, *,
+def plan_run(input_root: str | Path | Location, store_root: str | Path | Location, cfg: IngestConfig, *,
              run_id: str | None = None, on_file: Callable[[InputFile], None] | None = None) -> RunPlan:
     """Discover inputs and decide which units need work (see module doc)."""
     root = as_location(input_root)

@@ -14,8 +14,8 @@ import hashlib
 import json
 import logging
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from piv3etl.errors import InputError
 from piv3etl.ingest.discovery import InputFile, describe_file

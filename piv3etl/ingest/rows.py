@@ -1,6 +1,6 @@
 """One builder per manifest row that several ingest modules write: ``images``, ``videos``, ``frames`` and
 ``depth``. Each takes the unit and group it describes plus typed keyword arguments, so every writer fills every
-column the same way; ``tests/unit/test_row_builders.py`` checks each against its JSON schema."""
+column the same way; ``tests/ingest/test_row_builders.py`` checks each against its JSON schema."""
 
 from __future__ import annotations
 

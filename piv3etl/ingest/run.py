@@ -14,13 +14,13 @@ from pathlib import Path
 from typing import Any
 
 from piv3etl.config import IngestConfig
+from piv3etl.errors import InputReadError, StoreError, parser_boundary
 from piv3etl.ingest.alignment import align_scene, align_unit_name
 from piv3etl.ingest.images import ingest_unit
 from piv3etl.ingest.inputs import LocalInputs, unit_files
 from piv3etl.ingest.plan import RunPlan, plan_run
 from piv3etl.ingest.units import Group
 from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
-from piv3etl.errors import InputReadError, StoreError, parser_boundary
 from piv3etl.records import failure_row, new_run_id
 from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests
@@ -50,7 +50,7 @@ def group_failure_rows(group: Group, exc: BaseException, run_id: str) -> list[di
     return rows
 
 
-def ingest_group(group: Group, input_root: "str | Path | Location", store_root: "str | Path | Location",
+def ingest_group(group: Group, input_root: str | Path | Location, store_root: str | Path | Location,
                  cfg: IngestConfig, run_id: str) -> UnitResult:
     """Ingest every unit of a group: its arrays are written, its rows returned (to be staged). Inputs on object
     storage are streamed to this worker one unit at a time (``ingest.inputs``)."""

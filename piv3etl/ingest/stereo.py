@@ -3,8 +3,9 @@ validity codes and confidence (1–100, 100 = least trustworthy), from the neare
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -63,7 +64,8 @@ def ingest_stereo(unit: Unit, group: Group, input_root: Path, store: ArrayStore,
                  "confidence": result.confidence, "validity_left": result.validity_left,
                  "validity_right": result.validity_right}
     with store.stage(group_path("images", unit, group), group_attrs(unit, group, run_id), cfg.store) as staged:
-        arrays = {name: staged.write(name, data, kind=STEREO_KINDS[name], dims=IMAGE_DIMS if data.ndim == 3 else ("y", "x"),
+        arrays = {name: staged.write(name, data, kind=STEREO_KINDS[name],
+                                     dims=IMAGE_DIMS if data.ndim == 3 else ("y", "x"),
                                      attributes={"units": STEREO_UNITS[name]})
                   for name, data in arrays_in.items()}
         staged.commit()

@@ -3,10 +3,11 @@ keys and where their arrays live in ``data.zarr``."""
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import PurePosixPath
-from typing import Any, Iterable
+from typing import Any
 
 from piv3etl import __version__
 from piv3etl.config import IngestConfig
@@ -34,7 +35,7 @@ class Unit:
                 "calibration": self.calibration.to_dict() if self.calibration else None}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Unit":
+    def from_dict(cls, d: dict[str, Any]) -> Unit:
         return cls(primary=InputFile.from_dict(d["primary"]),
                    companion=InputFile.from_dict(d["companion"]) if d["companion"] else None,
                    key=d["key"], time_txt_time=d["time_txt_time"], stereo=d.get("stereo", False),
@@ -55,7 +56,7 @@ class Group:
         return {"scene": self.scene, "camera": self.camera, "units": [u.to_dict() for u in self.units]}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Group":
+    def from_dict(cls, d: dict[str, Any]) -> Group:
         return cls(scene=d["scene"], camera=d["camera"], units=tuple(Unit.from_dict(u) for u in d["units"]))
 
 

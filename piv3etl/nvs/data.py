@@ -4,7 +4,8 @@ sequence folder (Open3D/Redwood or TUM style).
 An item is a (source, target) pair of frames of one sequence, at most ``max_gap`` frames apart, as tensors:
 ``src``/``tgt`` (3, S, S) float in [0, 1]; ``depth_src``/``depth_tgt`` (1, S, S) metres (0 = no depth);
 ``valid_src``/``valid_tgt`` (1, S, S) bool; ``K`` (3, 3) for the crop; ``T_src_to_tgt`` (4, 4), metres
-(X_tgt = T·X_src); plus ``sequence``, ``src_index``, ``tgt_index``. Frames are resized (if asked, or when smaller than the crop) and
+(X_tgt = T·X_src); plus ``sequence``, ``src_index``, ``tgt_index``. Frames are resized (if asked, or when smaller
+than the crop) and
 cropped to S × S — centre crop, or a random crop when ``random_crop``; the intrinsics follow both. An index
 ``e·len + i`` is pair i in epoch e: random crops are seeded by (``seed``, e, i), so a sampler streaming indices
 over epochs gives reproducible, resumable crops in any worker.
@@ -19,9 +20,10 @@ import functools
 import json
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import cv2
 import numpy as np

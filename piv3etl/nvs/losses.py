@@ -68,7 +68,7 @@ class VGG16Features(nn.Module):
         self.requires_grad_(False)
 
     @classmethod
-    def from_file(cls, path: str | Path) -> "VGG16Features":
+    def from_file(cls, path: str | Path) -> VGG16Features:
         state = torch.load(path, map_location="cpu", weights_only=True)  # tensors only: no pickled code
         state = {k.removeprefix("features."): v for k, v in state.items() if not k.startswith("classifier.")}
         model = cls()

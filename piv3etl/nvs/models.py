@@ -57,7 +57,7 @@ class Encoder(nn.Module):
     def __init__(self, size: int, base: int, points: int):
         super().__init__()
         chans, layers, c_in = _channels(_layers(size), base), [], 3
-        for i, c in enumerate(chans):
+        for c in chans:
             layers += [nn.Conv2d(c_in, c, 4, 2, 1), nn.BatchNorm2d(c), nn.LeakyReLU(0.2, inplace=True)]
             c_in = c
         self.conv = nn.Sequential(*layers)

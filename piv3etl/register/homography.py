@@ -19,8 +19,15 @@ import cv2
 import numpy as np
 
 from piv3etl.config import RegisterConfig
-from piv3etl.register.refine import (local_scale, map_points, match_uncertainty, matched_grey, probe_distance,
-                                    refine_ecc, scaled)
+from piv3etl.register.refine import (
+    local_scale,
+    map_points,
+    match_uncertainty,
+    matched_grey,
+    probe_distance,
+    refine_ecc,
+    scaled,
+)
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,8 @@
 
 Both estimators report their error the same way, as the *split-half corner uncertainty*. The evidence is split in
 two halves that share no data: the RANSAC inliers in two random halves, or the target image's tiles dealt at
-random into two halves (``ecc_splits`` such deals, averaged). Each half gives its own estimate H₁, H₂. If the halves are independent and alike, each has
+random into two halves (``ecc_splits`` such deals, averaged). Each half gives its own estimate H₁, H₂. If the
+halves are independent and alike, each has
 twice the error covariance of the estimate from all the data, so half their difference has the same covariance as
 the full estimate's error. The score is the largest of those half-differences over A's four corners and its centre,
 in the target camera's full-resolution pixels. That is the same figure the accuracy tests compute against the
@@ -22,7 +23,8 @@ import numpy as np
 from piv3etl.config import RegisterConfig
 
 SPLIT_SEED = 20240611  # the halves are random but reproducible: one pair always gets one score
-TILE_PX = 64  # ECC tiles (smaller on small images): far larger than JPEG blocks and ECC's blur, so halves are independent
+# ECC tiles (smaller on small images): far larger than JPEG blocks and ECC's blur, so halves are independent
+TILE_PX = 64
 
 
 def resized(grey: np.ndarray, factor: float) -> tuple[np.ndarray, np.ndarray]:

@@ -49,7 +49,8 @@ def render_scene(rng: np.random.Generator, height: int, width: int) -> np.ndarra
     return np.clip(img, 0.0, 1.0)
 
 
-def view(scene: np.ndarray, height: int, width: int, *, zoom: float = 1.0, shift: tuple[float, float] = (0, 0)) -> np.ndarray:
+def view(scene: np.ndarray, height: int, width: int, *, zoom: float = 1.0,
+         shift: tuple[float, float] = (0, 0)) -> np.ndarray:
     """Another camera's view of ``scene``: centre crop of 1/zoom of it, shifted (fractions), resized to H×W."""
     sh, sw = scene.shape[:2]
     aspect = width / height

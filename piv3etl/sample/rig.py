@@ -24,7 +24,7 @@ class Rig:
     jitter_rate: float = 200.0
 
     @classmethod
-    def make(cls, seed: int = 0, duration_s: float = 60.0) -> "Rig":
+    def make(cls, seed: int = 0, duration_s: float = 60.0) -> Rig:
         rng = np.random.default_rng(seed)
         scene = encode_srgb(render_scene(rng, *SCENE_SIZE))
         noise = rng.normal(0, 1, size=(int(duration_s * 200) + 400, 2))

@@ -7,13 +7,13 @@ import base64
 import json
 import struct
 import subprocess
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
-from piv3etl.decode.video import ffmpeg_exe
 from piv3etl.decode.svo2 import FOOTER_BYTES
+from piv3etl.decode.video import ffmpeg_exe
 
 _AUD = {"h264": lambda nal: (nal & 0x1F) == 9, "hevc": lambda nal: ((nal >> 1) & 0x3F) == 35}
 

@@ -117,13 +117,18 @@ def depth_figure(density: list[dict], histogram: pa.Table) -> plt.Figure:
     return fig
 
 
+MIN_CLASS_SLOTS = 10
+
+
 def classes_figure(table: pa.Table, media: str) -> plt.Figure:
     rows = [r for r in table.to_pylist() if r["media"] == media and r["top"]]
     rows.sort(key=lambda r: r["rank"])
     fig, ax = plt.subplots(figsize=(10, 3.4), layout="constrained")
     if rows:
-        ax.bar(range(len(rows)), [r["instances"] for r in rows], color="#55a868")
+        ax.bar(range(len(rows)), [r["instances"] for r in rows], width=0.8, color="#55a868")
         ax.set_xticks(range(len(rows)), [r["class"] for r in rows], rotation=60, ha="right", fontsize=8)
+        # Room for MIN_CLASS_SLOTS bars whatever the count: one class is one narrow bar, not a full-width block.
+        ax.set_xlim(-0.6, max(len(rows), MIN_CLASS_SLOTS) - 0.4)
         ax.set_ylabel("instances")
     else:
         _empty(ax, "no detections")

@@ -61,7 +61,7 @@ class StatsUnit:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "StatsUnit":
+    def from_dict(cls, d: dict[str, Any]) -> StatsUnit:
         return cls(**{**d, "depth": tuple(tuple(x) for x in d["depth"])})
 
 

@@ -17,9 +17,8 @@ import pyarrow.parquet as pq
 
 from piv3etl.config import StatsConfig
 from piv3etl.stats.partials import COLOUR_STATISTICS, bin_edges
-from piv3etl.store.manifest import newest_per_source
 from piv3etl.store.durable import write_parquet_atomic
-from piv3etl.store.manifest import Manifests
+from piv3etl.store.manifest import Manifests, newest_per_source
 from piv3etl.store.schema import SUMMARY_TABLES, empty_table, to_table
 
 MEDIA = ("image", "video")

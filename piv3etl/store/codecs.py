@@ -51,7 +51,7 @@ class JpegXLCodec(ArrayBytesCodec):
         return self.distance == 0.0
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "JpegXLCodec":
+    def from_dict(cls, data: dict[str, Any]) -> JpegXLCodec:
         _, config = parse_named_configuration(data, CODEC_NAME, require_configuration=False)
         return cls(**(config or {}))
 

@@ -51,7 +51,7 @@ def _merge_predicate(key: tuple[str, ...]) -> str:
 class DeltaTables:
     """The manifest tables of one store (a local directory or an S3 prefix, ``piv3etl.store.location``)."""
 
-    def __init__(self, manifests_dir: "str | os.PathLike | Location"):
+    def __init__(self, manifests_dir: str | os.PathLike | Location):
         self.dir = as_location(manifests_dir)
         self._options = self.dir.delta_options()
         self._known: set[str] = set()  # tables seen to exist (a table is never deleted under a live store)

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Iterator
 from pathlib import Path, PurePosixPath
-from typing import Any, Iterator
+from typing import Any
 from urllib.parse import unquote, urlsplit
 
 from piv3etl.errors import ConfigError
@@ -86,29 +87,29 @@ class Location:
         return PurePosixPath(self.key).name
 
     @property
-    def parent(self) -> "Location":
+    def parent(self) -> Location:
         return self._derive(str(PurePosixPath(self.key).parent) if self.key not in ("", "/") else self.key)
 
-    def __truediv__(self, part: str) -> "Location":
+    def __truediv__(self, part: str) -> Location:
         part = str(part).strip("/")
         if not part:
             return self
         key = f"{self.key.rstrip('/')}/{part}" if self.key else part
         return self._derive(key)
 
-    def _derive(self, key: str) -> "Location":
+    def _derive(self, key: str) -> Location:
         loc = Location(self.scheme, self.bucket, key, self._options)
         loc._settings = self._settings
         return loc
 
-    def at(self, url: str) -> "Location":
+    def at(self, url: str) -> Location:
         """Another object of the same bucket (or disk) by its URL, sharing this location's resolved settings."""
         other = as_location(url, self._options)
         if (other.scheme, other.bucket) == (self.scheme, self.bucket):
             return self._derive(other.key)
         return other
 
-    def relative_to(self, other: "Location") -> str:
+    def relative_to(self, other: Location) -> str:
         base = other.key.rstrip("/") + "/"
         if self.scheme != other.scheme or self.bucket != other.bucket or not (self.key + "/").startswith(base):
             raise ValueError(f"{self.url} is not under {other.url}")
@@ -263,7 +264,7 @@ class Location:
 _LOCAL = LocalObjects()
 
 
-def as_location(root: "str | os.PathLike | Location", options: dict[str, str] | None = None) -> Location:
+def as_location(root: str | os.PathLike | Location, options: dict[str, str] | None = None) -> Location:
     """A ``Location`` for a path, a ``file://`` or ``s3://`` URL, or an existing ``Location``."""
     if isinstance(root, Location):
         return root

@@ -49,7 +49,7 @@ def pid_alive(pid: int) -> bool:
 class StoreLease:
     """``with StoreLease(store_root, run_id):`` — refuses (or waits, ``wait_s``) while another run holds it."""
 
-    def __init__(self, root: "str | os.PathLike | Location", run_id: str, *, wait_s: float = 0.0,
+    def __init__(self, root: str | os.PathLike | Location, run_id: str, *, wait_s: float = 0.0,
                  poll_s: float = 0.5, ttl_s: float = DEFAULT_TTL_S):
         self.root = as_location(root)
         self.obj = self.root / LEASE_NAME
@@ -178,7 +178,7 @@ class StoreLease:
             finally:
                 self._etag = None
 
-    def __enter__(self) -> "StoreLease":
+    def __enter__(self) -> StoreLease:
         self.acquire()
         return self
 

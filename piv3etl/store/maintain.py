@@ -18,6 +18,7 @@ from piv3etl.records import new_run_id
 from piv3etl.store.schema import TABLES
 from piv3etl.store.session import StoreSession
 
+
 @dataclass
 class MaintenanceReport:
     files_compacted: dict[str, int] = field(default_factory=dict)
@@ -25,7 +26,7 @@ class MaintenanceReport:
     orphan_groups: list[str] = field(default_factory=list)
 
 
-def maintain_store(root: "str | os.PathLike", *, vacuum_hours: float = 168.0, grace_hours: float = 24.0,
+def maintain_store(root: str | os.PathLike, *, vacuum_hours: float = 168.0, grace_hours: float = 24.0,
                    wait_s: float = 0.0) -> MaintenanceReport:
     report = MaintenanceReport()
     with StoreSession(root, f"maintain-{new_run_id()}", wait_s=wait_s) as session:

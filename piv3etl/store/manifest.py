@@ -50,7 +50,7 @@ assert sorted(COMMIT_ORDER) == sorted(TABLES)
 _DELTA_DATA_FILE = re.compile(r"^part-\d{5}-[0-9a-f-]{36}-c\d{3}(\.\w+)?\.parquet$")
 
 
-def old_layout_parts(manifests_dir: "Path | Location") -> list[Path]:
+def old_layout_parts(manifests_dir: Path | Location) -> list[Path]:
     """Part files of the layout-1 store (``<table>/part-<run_id>.parquet``, written before the Delta tables;
     only local stores had that layout)."""
     loc = as_location(manifests_dir)
@@ -67,7 +67,7 @@ def old_layout_parts(manifests_dir: "Path | Location") -> list[Path]:
 class Manifests:
     """The manifests of one store: staged rows of running jobs and the committed Delta tables."""
 
-    def __init__(self, root: "str | os.PathLike | Location", *, check_layout: bool = True):
+    def __init__(self, root: str | os.PathLike | Location, *, check_layout: bool = True):
         self.dir = as_location(root)
         self.tables = DeltaTables(self.dir)
         # Units staged through this object, as Arrow tables: the commit uses them instead of reading the files
@@ -305,14 +305,14 @@ def newest_per_source(manifests: Manifests, table: str) -> list[dict[str, Any]]:
     return newest_rows(rows.sort_by("run_id"), ("camera", "source_path")).to_pylist()
 
 
-def check_manifest_layout(root: "str | os.PathLike | Location") -> None:
+def check_manifest_layout(root: str | os.PathLike | Location) -> None:
     """Refuse, with what to do, a store whose manifests this piv3etl cannot read (a new store passes)."""
     root = as_location(root)
     if (root / "manifests").is_dir():
         Manifests(root / "manifests")
 
 
-def require_store(root: "str | os.PathLike | Location") -> Location:
+def require_store(root: str | os.PathLike | Location) -> Location:
     """The store root, checked: a piv3etl store whose manifests this piv3etl reads (else a ``StoreError`` that
     says what to do)."""
     root = as_location(root)

@@ -2,7 +2,7 @@
 
 Every byte piv3etl reads from or writes to a store or an input tree outside the array and table libraries goes
 through one of these two classes (``LocalObjects``, ``S3Objects``), which pass the same contract suite
-(``tests/unit/test_objects.py``). The operations are the ones object storage offers natively — whole-object put
+(``tests/store/test_objects.py``). The operations are the ones object storage offers natively — whole-object put
 (visible when complete), conditional put (``If-None-Match`` / ``If-Match``), get, ranged streaming, list, delete —
 so nothing above this layer relies on ``rename`` or ``O_EXCL``. Keys are ``/``-separated; for ``LocalObjects``
 they are absolute paths.
@@ -14,9 +14,9 @@ import fcntl
 import os
 import shutil
 import uuid
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from piv3etl.errors import StorageAccessError
 

@@ -2,7 +2,8 @@
 
 DuckDB's ``delta`` extension is loaded from the ``duckdb-extension-delta`` package's own file, never downloaded
 (``INSTALL delta`` would try the network); for an ``s3://`` store ``httpfs`` comes the same way, with an S3 secret
-made from the store's own settings (``piv3etl.store.credentials``). The views read a table's current version, or — ``as_of`` a run — the
+made from the store's own settings (``piv3etl.store.credentials``). The views read a table's current version, or
+— ``as_of`` a run — the
 versions that run recorded in ``runs.table_versions``: the store exactly as that run left it.
 """
 

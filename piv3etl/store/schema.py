@@ -6,7 +6,7 @@ from __future__ import annotations
 import functools
 import json
 import re
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import resources
 from typing import Any
 
@@ -114,7 +114,7 @@ def _coerce(value: Any, typ: pa.DataType) -> Any:
         if typ.tz is None and value.tzinfo is not None:
             raise SchemaError(f"local timestamp expected, got zone-aware {value.isoformat()}")
         if typ.tz is not None and value.tzinfo is None:
-            value = value.replace(tzinfo=timezone.utc)
+            value = value.replace(tzinfo=UTC)
     return value
 
 
@@ -149,7 +149,7 @@ def empty_table(table: str) -> pa.Table:
 
 
 def markdown_reference() -> str:
-    """Markdown reference of every manifest and statistics table, generated from the JSON schemas (in README.md)."""
+    """Markdown reference of every manifest and statistics table, from the JSON schemas (docs/manifests.md)."""
     lines = []
     for table in (*TABLES, *SUMMARY_TABLES):
         doc = json_schema(table)
@@ -163,5 +163,5 @@ def markdown_reference() -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-if __name__ == "__main__":  # python -m piv3etl.store.schema > reference.md
+if __name__ == "__main__":  # the block of docs/manifests.md between its schema markers
     print(markdown_reference(), end="")

@@ -153,7 +153,7 @@ def read_window(arr: Any, frame: int | None = None, window: Window | None = None
     return np.asarray(arr[index] if index else arr[...])
 
 
-def _array_objects(array: "Location | os.PathLike") -> list[tuple[str, Location]]:
+def _array_objects(array: Location | os.PathLike) -> list[tuple[str, Location]]:
     """The stored objects of one array (chunks and shards; not its ``zarr.json``), by relative name, sorted."""
     array = as_location(array)
     return [(rel, array / rel) for rel, _ in array.walk() if rel != "zarr.json" and not rel.startswith(".")
@@ -235,7 +235,7 @@ class RecordingStore(WrapperStore):
 class StagedGroup:
     """A group being written at its final path (see module doc); ``commit()`` writes its ``zarr.json`` last."""
 
-    def __init__(self, store: "ArrayStore", final_path: str, attributes: dict[str, Any], cfg: StoreConfig):
+    def __init__(self, store: ArrayStore, final_path: str, attributes: dict[str, Any], cfg: StoreConfig):
         self._store = store
         self.final_path = final_path.strip("/")
         self._cfg = cfg
@@ -275,7 +275,7 @@ class StagedGroup:
 
     def stream(self, name: str, frame_shape: tuple[int, ...], *, kind: str, dims: tuple[str, ...],
                frames_per_shard: int, attributes: dict[str, Any] | None = None,
-               writer: ThreadPoolExecutor | None = None, **options: Any) -> "FrameStream":
+               writer: ThreadPoolExecutor | None = None, **options: Any) -> FrameStream:
         """An array that grows along axis 0 one frame at a time (see ``FrameStream`` for ``options``)."""
         return FrameStream(self, name, frame_shape, kind=kind, dims=dims, frames_per_shard=frames_per_shard,
                            attributes=attributes, writer=writer, **options)
@@ -301,7 +301,7 @@ class StagedGroup:
         except OSError as exc:
             log.warning("could not remove the incomplete group %s: %s", self.final_path, exc)
 
-    def __enter__(self) -> "StagedGroup":
+    def __enter__(self) -> StagedGroup:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -460,7 +460,7 @@ class GroupInfo:
 class ArrayStore:
     """``STORE/data.zarr`` on a local disk or S3 (``piv3etl.store.location``)."""
 
-    def __init__(self, root: "str | os.PathLike | Location"):
+    def __init__(self, root: str | os.PathLike | Location):
         self.root = as_location(root)
         self.data = self.root / DATA_DIR
         self._stores: dict[tuple[int, bool], Any] = {}
@@ -480,7 +480,7 @@ class ArrayStore:
         return store
 
     @classmethod
-    def open(cls, root: "str | os.PathLike | Location", *, create: bool = True) -> "ArrayStore":
+    def open(cls, root: str | os.PathLike | Location, *, create: bool = True) -> ArrayStore:
         store = cls(root)
         meta = store.data / "zarr.json"
         if not meta.exists():

@@ -9,8 +9,8 @@ import rawpy
 from piv3etl.config import IngestConfig, RawConfig, StoreConfig
 from piv3etl.decode.image import decode_image
 from piv3etl.decode.raw import decode_raw, develop_params, postprocess_kwargs
-from piv3etl.ingest.discovery import describe_file
 from piv3etl.errors import NoRawDataError
+from piv3etl.ingest.discovery import describe_file
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store

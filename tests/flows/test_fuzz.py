@@ -25,7 +25,8 @@ from tests.fuzzing import mutants
 
 pytestmark = pytest.mark.slow
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
-CORPUS_SOURCES = ["dng/colorchart.dng", "dng/canon_eos_6d.dng", "dng/Blackmagic.dng", "raw_other/Nikon_uncompressed.nef",
+CORPUS_SOURCES = ["dng/colorchart.dng", "dng/canon_eos_6d.dng", "dng/Blackmagic.dng",
+                  "raw_other/Nikon_uncompressed.nef",
                   "raw_cr2/hachoir_canon.raw.cr2", "rgbd/open3d_rgbd/color/00000.jpg", "stereo/motorcycle_left.png"]
 MIN_MUTANTS = 200
 

@@ -50,7 +50,6 @@ def _store_fingerprint(store):
 
 def test_flow_on_local_cluster_matches_truth_and_reports_to_the_server(prefect_api_url, sample_copy, tmp_path):
     from flows.ingest import ingest_on_dask
-
     from piv3etl.config import IngestConfig
 
     capture, truth = sample_copy
@@ -104,7 +103,8 @@ def test_cli_exit_codes(prefect_api_url, sample_copy, tmp_path):
     # The CLI's own logging defaults, not the test session's.
     env = {k: v for k, v in os.environ.items() if k not in ("DASK_LOGGING__DISTRIBUTED", "PREFECT_LOGGING_LEVEL")}
     env["PREFECT_API_URL"] = prefect_api_url
-    run = lambda *args: subprocess.run([PIV3ETL, *args], capture_output=True, text=True, env=env, timeout=600)
+    def run(*args):
+        return subprocess.run([PIV3ETL, *args], capture_output=True, text=True, env=env, timeout=600)
 
     first = run("ingest", str(capture), "--store", str(store), "--workers", "2")
     assert first.returncode == 3, first.stderr

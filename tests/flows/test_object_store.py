@@ -357,13 +357,13 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
                                           outcome["counts"]["groups"], seen())
 
 
-def test_readme_s3_reader_block_runs_against_the_bucket(s3, s3_demo):
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    block = readme.split("```python s3\n", 1)[1].split("```", 1)[0]
+def test_the_docs_s3_reader_block_runs_against_the_bucket(s3, s3_demo):
+    readme = (Path(__file__).resolve().parents[2] / "docs" / "operations.md").read_text()
+    block = next(b.split("```", 1)[0] for b in readme.split("```python\n")[1:] if "http://minio.lab:9000" in b)
     code = block.replace("http://minio.lab:9000", s3.endpoint).replace("s3://datasets/piv3cams",
                                                                           s3_demo["stores"]["s3"])
     scope: dict = {}
-    exec(compile(code, "README.md", "exec"), scope)  # noqa: S102
+    exec(compile(code, "docs/operations.md", "exec"), scope)  # noqa: S102
     assert scope["frames"].ndim == 4 and scope["frames"].dtype == np.uint8
     assert scope["n_frames"] == Manifests(as_location(s3_demo["stores"]["s3"]) / "manifests").read("frames").num_rows
     assert scope["ds"][scope["videos"].array[0].rsplit("/", 1)[1]].shape[1:] == scope["frames"].shape[1:]

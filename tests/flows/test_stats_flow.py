@@ -167,6 +167,11 @@ def test_report_is_valid_self_contained_html_with_every_section(store, tmp_path)
     failures = Manifests(root / "manifests").read("failures").to_pylist()
     assert failures and all(f["path"] in text for f in failures)
     assert "objects were skipped" in text
+    # Readable tables: words break only where a line cannot hold them, and a hash is short with the full value
+    # on hover (a 64-character hash otherwise squeezes the other columns into mid-word breaks).
+    assert "overflow-wrap:anywhere" not in text
+    hashed = [f["sha256"] for f in failures if f.get("sha256")]
+    assert hashed and all(f'title="{h}">{h[:12]}…<' in text for h in hashed)
 
 
 def _chromium() -> str | None:
@@ -181,8 +186,8 @@ def test_report_renders_in_headless_chromium(store, tmp_path):
     browser = _chromium()
     if browser is None:
         if os.environ.get("CI"):
-            pytest.fail("Chromium is missing in CI: .ci/run installs Debian's chromium package")
-        pytest.skip("headless Chromium not installed (apt-get install chromium)")
+            pytest.fail("Chromium is missing in CI: make test installs it (.ci/install-chromium)")
+        pytest.skip("headless Chromium not installed: make test installs it as root (apt-get install chromium)")
     root, _ = store
     stats_in_process(root, StatsConfig(detect=DetectConfig(enabled=False)))
     page = write_report(root, tmp_path / "report.html")

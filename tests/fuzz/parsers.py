@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from piv3etl.decode.sniff import sniff
 from piv3etl.decode.svo2 import probe_svo2

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 
-
 pytest.importorskip("atheris", reason="atheris is not installed (pip install atheris; Linux, CPython ≤ 3.12)")
 SECONDS = int(os.environ.get("PIV3ETL_FUZZ_SECONDS", "15"))
 HARNESS = Path(__file__).with_name("atheris_parsers.py")

@@ -1,6 +1,6 @@
 """Hypothesis properties: naming rules, time parsing, schema round trips, shard alignment, sniffing robustness."""
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -60,7 +60,7 @@ failure_rows = st.fixed_dictionaries({
     "error_type": st.sampled_from(["CorruptInputError", "EmptyInputError"]), "message": st.text(min_size=1),
     "cache_key": st.one_of(st.none(), st.text(min_size=1, max_size=64)), "run_id": st.text(min_size=1, max_size=30),
     "failed_at": st.datetimes(min_value=datetime(2000, 1, 1), max_value=datetime(2100, 1, 1)).map(
-        lambda d: d.replace(tzinfo=timezone.utc)),
+        lambda d: d.replace(tzinfo=UTC)),
 })
 
 

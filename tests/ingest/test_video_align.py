@@ -6,8 +6,8 @@ import pytest
 from piv3etl.config import AlignConfig
 from piv3etl.derive.align import MotionTracker, Offset
 from piv3etl.errors import AlignmentError, ConfigError, InputError
-from piv3etl.sample.rig import Rig
 from piv3etl.ingest.alignment import Grid, _combine, align_set, alignment_key, common_grid, grid_positions
+from piv3etl.sample.rig import Rig
 
 CANON_FPS, P20_FPS = 30000 / 1001, 29.76
 NO_LIMITS = AlignConfig(min_clip_s=None, max_clip_s=None)
@@ -48,7 +48,7 @@ def test_three_cameras_aligned_and_trimmed_to_the_common_overlap():
     grid = by_cam["canon"]
     assert abs(grid["overlap_start_s"] - 6 / CANON_FPS) < 1.5 / CANON_FPS
     assert {r["grid_frames"] for r in rows} == {grid["grid_frames"]}
-    for cam, rows_of in new.items():
+    for rows_of in new.values():
         idx = [f["aligned_index"] for f in rows_of if f["aligned_index"] is not None]
         assert len(idx) == len(set(idx)) and min(idx) >= 0 and max(idx) < grid["grid_frames"]
         assert idx == sorted(idx), "aligned_index follows time"

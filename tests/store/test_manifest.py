@@ -1,4 +1,4 @@
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import pytest
 
@@ -9,7 +9,7 @@ from piv3etl.store.manifest import PENDING, Manifests
 def failure(path="a.CR2", run="r1"):
     return {"path": path, "sha256": "0" * 64, "stage": "inspect", "error_type": "EmptyInputError",
             "message": f"{path}: file is empty", "cache_key": None, "run_id": run,
-            "failed_at": datetime(2026, 1, 1, tzinfo=timezone.utc)}
+            "failed_at": datetime(2026, 1, 1, tzinfo=UTC)}
 
 
 def test_pending_rows_are_invisible_until_committed(tmp_path):

@@ -5,8 +5,8 @@ import pytest
 from piv3etl.config import IngestConfig
 from piv3etl.decode.timestamps import lookup_time, parse_exif_datetime, parse_time_txt
 from piv3etl.errors import ConfigError, CorruptInputError
-from piv3etl.ingest.units import unit_key
 from piv3etl.ingest.discovery import InputFile
+from piv3etl.ingest.units import unit_key
 
 
 def test_config_from_partial_dict_and_errors():

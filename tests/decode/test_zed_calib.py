@@ -2,8 +2,15 @@
 
 import pytest
 
-from piv3etl.decode.zed_calib import (CalibrationError, conf_for_size, read_calib_txt, read_calibration,
-                                      read_conf, resolution_for, write_calib_txt)
+from piv3etl.decode.zed_calib import (
+    CalibrationError,
+    conf_for_size,
+    read_calib_txt,
+    read_calibration,
+    read_conf,
+    resolution_for,
+    write_calib_txt,
+)
 from piv3etl.errors import CorruptInputError, InputError
 
 CONF = """[LEFT_CAM_HD]

@@ -40,7 +40,8 @@ def test_staged_group_round_trips_bit_exactly_and_is_invisible_until_commit(tmp_
     assert np.array_equal(back, data)
     assert info.sha256 == sha256_array(data) and info.shards == [1536, 1300] and info.stored_bytes > 0
     array_dir = tmp_path / "s" / "data.zarr" / "images/canon/000001/x-0123456789/mosaic"
-    assert info.stored_bytes == sum(f.stat().st_size for f in array_dir.rglob("*") if f.is_file() and f.name != "zarr.json")
+    assert info.stored_bytes == sum(f.stat().st_size for f in array_dir.rglob("*")
+                                    if f.is_file() and f.name != "zarr.json")
     assert [g.path for g in store.groups()] == ["images/canon/000001/x-0123456789"]
 
 

@@ -127,8 +127,8 @@ def test_folder_pairs_split_crop_and_intrinsics(rgbd):
 
 def test_store_pairs_in_multi_worker_loader(rgbd, tmp_path):
     """The sample's ZED recording through the store, with 2 DataLoader workers (arrays opened per worker)."""
-    from piv3etl.nvs.data import open_store_sequences, store_sequence_specs, store_sequences
     from piv3etl.ingest.run import ingest_in_process
+    from piv3etl.nvs.data import open_store_sequences, store_sequence_specs, store_sequences
     from piv3etl.sample import make_sample
 
     capture = tmp_path / "cap"

@@ -8,7 +8,7 @@ import json
 import math
 import shutil
 import threading
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import deltalake
@@ -50,7 +50,7 @@ def _value(v):
     if hasattr(v, "to_pydatetime"):
         v = v.to_pydatetime()
     if isinstance(v, datetime):
-        return (v.astimezone(timezone.utc) if v.tzinfo else v).isoformat()
+        return (v.astimezone(UTC) if v.tzinfo else v).isoformat()
     if hasattr(v, "item"):
         return v.item()
     return v
@@ -192,7 +192,7 @@ def test_a_commit_is_idempotent_under_concurrent_writers(tmp_path):
     tables = DeltaTables(tmp_path)
     rows = to_table("failures", [{"path": f"f{i}", "sha256": None, "stage": "inspect", "error_type": "E",
                                   "message": "m", "cache_key": None, "run_id": "r1",
-                                  "failed_at": datetime(2026, 1, 1, tzinfo=timezone.utc)} for i in range(3)])
+                                  "failed_at": datetime(2026, 1, 1, tzinfo=UTC)} for i in range(3)])
     tables.create("failures")
     barrier, results = threading.Barrier(4), []
 
@@ -252,7 +252,7 @@ def test_staged_rows_stay_invisible_until_the_commit(small_store, tmp_path):
     with StoreSession(store, "r-staging") as session:
         session.stage("u", {"failures": [{"path": "x", "sha256": None, "stage": "inspect", "error_type": "E",
                                           "message": "m", "cache_key": None, "run_id": "r-staging",
-                                          "failed_at": datetime(2026, 1, 1, tzinfo=timezone.utc)}]})
+                                          "failed_at": datetime(2026, 1, 1, tzinfo=UTC)}]})
         assert connect(store).execute("SELECT count(*) FROM failures WHERE path = 'x'").fetchone()[0] == 0
         assert not np.isin(["x"], pl.read_delta(str(store / "manifests" / "failures"))["path"].to_list()).any()
     # The session closed without a commit (as if the job died): the next session commits the staged rows.

@@ -7,8 +7,17 @@ import pytest
 
 from piv3etl.config import StereoConfig
 from piv3etl.decode.zed_calib import CalibrationError, Intrinsics, StereoCalibration
-from piv3etl.derive.stereo import (NO_MATCH, TOO_FAR, TOO_NEAR, VALID, compute_depth, depth_mm,
-                                   num_disparities_for, rectification, rectify_pair)
+from piv3etl.derive.stereo import (
+    NO_MATCH,
+    TOO_FAR,
+    TOO_NEAR,
+    VALID,
+    compute_depth,
+    depth_mm,
+    num_disparities_for,
+    rectification,
+    rectify_pair,
+)
 from piv3etl.sample.stereo import make_spec, render_pair
 
 CALIB = StereoCalibration(

@@ -96,9 +96,9 @@ def test_count_frames_agrees_with_the_stream(tmp_path):
 
 
 def test_output_size_scale_and_max_side():
-    from piv3etl.decode.video import VideoInfo, output_size
-
     import dataclasses
+
+    from piv3etl.decode.video import VideoInfo, output_size
 
     info = VideoInfo(codec="hevc", width=3840, height=2160, coded_width=3840, coded_height=2160, rotation=0.0,
                      fps=29.76, duration_s=1.0, has_audio=False, audio_codec=None, audio_rate=None, video_streams=1)

@@ -56,7 +56,7 @@ def test_export_command(sample_capture, tmp_path):
 
 
 def test_calib_command(tmp_path):
-    from tests.unit.test_zed_calib import CONF
+    from tests.decode.test_zed_calib import CONF
 
     (tmp_path / "SN1.conf").write_text(CONF)
     res = runner.invoke(app, ["calib", str(tmp_path / "SN1.conf")])

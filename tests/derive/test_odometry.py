@@ -5,7 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from piv3etl.derive.odometry import Odometry, TrackingError, rotation_error_deg
+from piv3etl.derive.odometry import Odometry, rotation_error_deg
+from piv3etl.errors import TrackingError
 
 K = np.array([[420.0, 0, 320.0], [0, 420.0, 180.0], [0, 0, 1.0]])
 SIZE = (640, 360)

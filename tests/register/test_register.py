@@ -19,8 +19,8 @@ from piv3etl.config import RegisterConfig
 from piv3etl.errors import ConfigError
 from piv3etl.register import homography
 from piv3etl.register.homography import corners_error, register_pair
-from piv3etl.register.refine import Refined, scaled
 from piv3etl.register.pairs import PatchPairs, export_pairs
+from piv3etl.register.refine import Refined, scaled
 from piv3etl.register.run import register_in_process
 from piv3etl.report import render_report
 from piv3etl.sample.views import photo, second_view

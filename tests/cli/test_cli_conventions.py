@@ -1,0 +1,126 @@
+"""The command line's conventions hold for every command: help on every argument and option, examples at the end
+of every help, the store first, one spelling per concept, several values after a repeatable option — and the old
+spellings still parse."""
+
+from __future__ import annotations
+
+import pytest
+from typer.main import get_command
+from typer.testing import CliRunner
+
+from piv3etl.cli import app
+from piv3etl.cli_common import spread_values
+
+runner = CliRunner()
+ROOT = get_command(app)
+
+
+def _commands(group=ROOT, path=("piv3etl",)):
+    for name, cmd in group.commands.items():
+        if hasattr(cmd, "commands"):
+            yield from _commands(cmd, (*path, name))
+        else:
+            yield (*path, name), cmd
+
+
+COMMANDS = dict(_commands())
+
+
+def test_every_command_and_option_has_help_and_every_help_ends_with_examples():
+    assert len(COMMANDS) >= 16
+    for path, cmd in COMMANDS.items():
+        name = " ".join(path)
+        assert cmd.help and cmd.help.strip(), name
+        examples = [line.strip()[2:] for line in (cmd.epilog or "").splitlines() if line.strip().startswith("$ ")]
+        assert examples and all(e.startswith(name + " ") or e == name for e in examples), (name, cmd.epilog)
+        for param in cmd.params:
+            if not getattr(param, "hidden", False):
+                assert (param.help or "").strip(), f"{name}: {param.name} has no help"
+        shown = runner.invoke(app, [*path[1:], "--help"], env={"COLUMNS": "200"})
+        text = " ".join(shown.output.split())  # as a reader sees it, whatever the terminal's width
+        assert shown.exit_code == 0 and "Examples:" in text and " ".join(examples[0].split()) in text, name
+
+
+def test_top_level_help_lists_every_command_and_the_exit_codes():
+    shown = runner.invoke(app, ["--help"], env={"COLUMNS": "200"}).output
+    for name in ROOT.commands:
+        assert f" {name} " in shown, name
+    assert "Exit codes:" in shown and all(f"{code} " in shown for code in range(5))
+    assert "``" not in shown  # no raw reST markup
+
+
+def test_the_store_is_the_first_argument_of_every_command_that_takes_one():
+    for path, cmd in COMMANDS.items():
+        arguments = [p for p in cmd.params if p.__class__.__name__ == "TyperArgument"]
+        named_store = [p for p in arguments if p.metavar == "STORE"]
+        if named_store:
+            assert arguments[0] is named_store[0], " ".join(path)
+    assert {"ingest", "serve"} <= {path[-1] for path, cmd in COMMANDS.items()
+                                   if any(p.metavar == "STORE" for p in cmd.params)}
+    nvs = {path[-1] for path, cmd in COMMANDS.items() if path[1] == "nvs" and cmd.params[0].metavar == "STORE"}
+    assert nvs == {"train", "eval"}
+
+
+@pytest.mark.parametrize(("command", "args", "spread"), [
+    (("nvs", "eval"), ["--runs", "a", "b", "--out", "x"], ["--runs", "a", "--runs", "b", "--out", "x"]),
+    (("register",), ["S", "--pair", "a:b", "c:d", "--serial"], ["S", "--pair", "a:b", "--pair", "c:d", "--serial"]),
+    (("register",), ["S", "--pair=a:b", "c:d"], ["S", "--pair=a:b", "--pair", "c:d"]),
+    # the store after the option (an old call) stays the store
+    (("register",), ["--pair", "a:b", "S"], ["--pair", "a:b", "S"]),
+    (("ingest",), ["S", "C", "--offset", "x", "y"], ["S", "C", "--offset", "x", "--offset", "y"]),
+    (("ingest",), ["S", "--offset", "x", "C"], ["S", "--offset", "x", "C"]),
+    # a single-valued option never takes a second value
+    (("ingest",), ["S", "C", "--workers", "2", "x"], ["S", "C", "--workers", "2", "x"]),
+])
+def test_a_repeatable_option_takes_several_values(command, args, spread):
+    assert spread_values(COMMANDS[("piv3etl", *command)], args) == spread
+
+
+def test_several_values_and_repeated_flags_parse_to_the_same_list(tmp_path):
+    runs = [tmp_path / "a", tmp_path / "b"]
+    for run in runs:
+        run.mkdir()
+    cmd = COMMANDS[("piv3etl", "nvs", "eval")]
+    spread = cmd.make_context("eval", ["--runs", str(runs[0]), str(runs[1])]).params
+    repeated = cmd.make_context("eval", ["--runs", str(runs[0]), "--runs", str(runs[1])]).params
+    assert spread["runs"] == repeated["runs"] and [str(r) for r in spread["runs"]] == [str(r) for r in runs]
+    assert spread["store"] is None
+
+
+def test_old_spellings_still_parse(tmp_path):
+    ingest = COMMANDS[("piv3etl", "ingest")]
+    old = ingest.make_context("ingest", ["capture", "--store", "store"]).params
+    new = ingest.make_context("ingest", ["store", "capture"]).params
+    assert (old["store"], old["input_root"], old["legacy_store"]) == ("capture", None, "store")
+    assert (new["store"], new["input_root"], new["legacy_store"]) == ("store", "capture", None)
+    status = COMMANDS[("piv3etl", "status")].make_context("status", ["store", "--json"]).params
+    assert status["as_json"] is True and status["fmt"] == "table"
+    pairs = COMMANDS[("piv3etl", "pairs")].make_context(
+        "pairs", ["store", "--from", "p20", "--to", "canon", "--out", str(tmp_path)]).params
+    assert (pairs["camera_from"], pairs["camera_to"], pairs["pair"]) == ("p20", "canon", None)
+    train = COMMANDS[("piv3etl", "nvs", "train")].make_context("train", ["--store", "s", "--out", str(tmp_path)])
+    assert train.params["legacy_store"] == "s" and train.params["store"] is None
+
+
+def test_store_and_input_resolve_the_same_from_both_spellings_and_a_swap_is_refused(tmp_path):
+    capture, store = tmp_path / "capture", tmp_path / "store"
+    (capture / "IMAGE_DATA").mkdir(parents=True)
+    missing = runner.invoke(app, ["ingest", str(store)])
+    assert missing.exit_code == 2 and "missing INPUT" in missing.output
+    twice = runner.invoke(app, ["ingest", str(store), str(capture), "--store", str(store)])
+    assert twice.exit_code == 2 and "give the store once" in twice.output
+    swapped = runner.invoke(app, ["ingest", str(capture), str(store)])
+    assert swapped.exit_code == 2 and "the store comes first" in swapped.output
+    assert not store.exists()
+    for args in (["ingest", str(store), str(capture)], ["ingest", str(capture), "--store", str(store)]):
+        bad = runner.invoke(app, [*args, "--config", str(tmp_path / "nope.json")])
+        assert bad.exit_code == 2 and "nope.json" in bad.output  # parsed as far as the options: both spellings
+
+
+def test_format_is_one_option_with_one_set_of_values():
+    for name in ("sql", "status"):
+        cmd = COMMANDS[("piv3etl", name)]
+        (fmt,) = [p for p in cmd.params if "--format" in getattr(p, "opts", [])]
+        assert fmt.metavar == "table|csv|json", name
+    bad = runner.invoke(app, ["status", "store", "--format", "yaml"])
+    assert bad.exit_code == 2 and "table, csv, json" in bad.output
