@@ -21,6 +21,16 @@ REPO = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("PIV3ETL_CORPUS", REPO.parent / "shared" / "corpus"))
 
 
+# Fixtures that ingest a whole capture: a test that uses one is `slow` (not in `make test-fast`) by that alone.
+INGESTING_FIXTURES = {"small_store", "lived_store", "s3", "s3_demo"}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if INGESTING_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
+
+
 def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(_PREFECT_HOME, ignore_errors=True)
 

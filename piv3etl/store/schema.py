@@ -154,7 +154,7 @@ def markdown_reference() -> str:
     for table in (*TABLES, *SUMMARY_TABLES):
         doc = json_schema(table)
         required = set(doc["required"])
-        lines += [f"#### `{table}` (v{doc['x-version']})", "", doc["description"], "",
+        lines += [f"## `{table}` (v{doc['x-version']})", "", doc["description"], "",
                   "| column | type | description |", "|---|---|---|"]
         for name, field in zip(doc["properties"], arrow_schema(table)):
             typ = str(field.type) + ("" if name in required or not field.nullable else ", nullable")

@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from piv3etl.cli import app
@@ -20,6 +21,7 @@ def test_bad_config_file_is_a_usage_error(tmp_path):
     assert result.exit_code == 2
 
 
+@pytest.mark.slow
 def test_sql_and_verify(sample_capture, tmp_path):
     capture, truth = sample_capture
     store = tmp_path / "store"
@@ -41,6 +43,7 @@ def test_offset_option_is_checked_and_recorded(tmp_path):
     assert res.exit_code == 2 and "gopro" in res.output
 
 
+@pytest.mark.slow
 def test_export_command(sample_capture, tmp_path):
     from piv3etl.config import IngestConfig
 

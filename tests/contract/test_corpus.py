@@ -16,7 +16,7 @@ from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
 from piv3etl.store.zarr_store import ArrayStore
 
-pytestmark = pytest.mark.corpus
+pytestmark = [pytest.mark.corpus, pytest.mark.slow]
 
 RAWS = {  # file → (format, camera, capture time from its own header)
     "dng/Blackmagic.dng": ("dng", "unknown", None),

@@ -6,7 +6,7 @@ import pytest
 
 from piv3etl.decode.video import VideoReader, count_frames, output_size
 
-pytestmark = pytest.mark.corpus
+pytestmark = [pytest.mark.corpus, pytest.mark.slow]
 ROTATED = {"with-gps.mov": (320, 568), "portrait_4k60.mp4": (2160, 3840), "dolbyVision-hdr.MOV": (720, 1280)}
 
 

@@ -7,6 +7,7 @@ import functools
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from piv3etl.config import NVSConfig
@@ -14,6 +15,8 @@ from piv3etl.nvs.data import RGBDPairs, folder_sequences, read_tum_trajectory
 from piv3etl.nvs.evaluate import evaluate
 from piv3etl.nvs.train import train
 from piv3etl.nvs.warp import inverse_warp
+
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
 
 K = [[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1.0]]
 

@@ -3,6 +3,7 @@
 import inspect
 from pathlib import Path
 
+import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[2]
@@ -15,6 +16,7 @@ def test_worker_config_file_matches_the_code():
     assert doc["distributed"]["nanny"]["pre-spawn-environ"] == WORKER_ENV
 
 
+@pytest.mark.slow
 def test_prefect_yaml_entrypoints_and_parameters_exist():
     import importlib
 

@@ -12,6 +12,8 @@ from piv3etl.sample.stereo import make_spec, render_pair
 from piv3etl.sample.svo2 import write_svo2
 from piv3etl.store.manifest import Manifests
 
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
+
 SIZE = (320, 180)
 
 

@@ -111,6 +111,7 @@ def test_output_size_scale_and_max_side():
     assert output_size(odd, None) == (1001, 563), "odd sizes are kept when nothing is resized"
 
 
+@pytest.mark.slow
 def test_a_stalled_decoder_is_stopped_and_the_frames_before_are_kept(tmp_path):
     """A source that stops delivering bytes without closing (a hung network mount, a recorder still writing)
     must not hang ingest: the watchdog kills the decoder and the frames decoded so far are kept."""

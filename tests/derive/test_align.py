@@ -12,6 +12,7 @@ from tests.helpers_video import encode
 CANON_FPS, P20_FPS, ZED_FPS = 30000 / 1001, 29.76, 30.0
 
 
+@pytest.mark.slow
 def test_every_offset_from_minus_15_to_15_frames_within_one_frame():
     rig = Rig.make(3, duration_s=8)
     reference = motion_signal(rig.record(start_s=1.0, fps=CANON_FPS, seconds=4.0))
@@ -31,6 +32,7 @@ def test_every_offset_from_minus_15_to_15_frames_within_one_frame():
     assert np.mean(errors < 0.5) >= 0.95
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k,codec", [(-11, "libx264"), (7, "libx265")])
 def test_through_real_encoding_at_different_resolutions(tmp_path, k, codec):
     rig = Rig.make(5, duration_s=8)

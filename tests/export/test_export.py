@@ -16,6 +16,8 @@ from piv3etl.store.manifest import Manifests
 from piv3etl.store.query import connect
 from piv3etl.store.verify import verify_store
 
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
+
 NO_LIMITS = {"min_clip_s": None, "max_clip_s": None}
 
 

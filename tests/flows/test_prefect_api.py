@@ -5,6 +5,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 CHILD = "from flows._server import configured_api_url; print(configured_api_url())"
 
 
@@ -16,6 +18,7 @@ def _configured(env):
     return proc.stdout.strip()
 
 
+@pytest.mark.slow
 def test_api_url_from_the_profile_and_from_the_environment(tmp_path):
     home = tmp_path / "prefect-home"
     home.mkdir()

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
+
 pytest.importorskip("atheris", reason="atheris is not installed (pip install atheris; Linux, CPython ≤ 3.12)")
 SECONDS = int(os.environ.get("PIV3ETL_FUZZ_SECONDS", "15"))
 HARNESS = Path(__file__).with_name("atheris_parsers.py")

@@ -3,12 +3,15 @@ generated video sets with exact offsets: every offset −15…+15 Canon frames f
 30 fps H.264 ZED-rate camera against a 29.97 fps H.264 Canon, each at its own resolution and framing."""
 
 import numpy as np
+import pytest
 
 from piv3etl.config import IngestConfig
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample.rig import Rig
 from piv3etl.sample.video import encode_video
 from piv3etl.store.manifest import Manifests
+
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
 
 CAMERAS = {  # name, fps, codec, size, zoom, mount shift
     "canon": ("Canon_{:02d}.MOV", "30000/1001", "libx264", (160, 90), 1.0, (0, 0)),

@@ -2,12 +2,15 @@
 
 import json
 
+import pytest
 from typer.testing import CliRunner
 
 from piv3etl.cli import app
 from piv3etl.ingest.run import ingest_in_process, store_status
 from piv3etl.sample import make_sample
 from piv3etl.store.manifest import Manifests
+
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
 
 
 def test_rerun_of_a_50_input_capture_recomputes_nothing(tmp_path):

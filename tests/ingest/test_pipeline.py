@@ -12,6 +12,8 @@ from piv3etl.store.verify import verify_store
 from tests.ground_truth import assert_store_matches_truth
 from tests.helpers import tiny_dng
 
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
+
 
 @pytest.fixture(scope="module")
 def ingested_once(sample_capture, tmp_path_factory):

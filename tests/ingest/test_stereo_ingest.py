@@ -4,6 +4,7 @@ tables; a missing or mismatched calibration and mismatched images are failure ro
 import shutil
 
 import cv2
+import pytest
 
 from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
 from piv3etl.ingest.run import ingest_in_process
@@ -76,6 +77,7 @@ def test_mismatched_images_and_calibration_are_failures(tmp_path):
     assert "no calibration for 640×360 images" in failure["message"]
 
 
+@pytest.mark.slow
 def test_zed_export_round_trips_through_ingest(tmp_path):
     import numpy as np
     import zarr

@@ -60,6 +60,7 @@ def test_every_variant_passes_gradients_to_every_branch(name, batch):
     assert all(p.grad is not None for p in disc.parameters())
 
 
+@pytest.mark.slow
 def test_a_tiny_batch_is_overfitted(batch):
     """Two pairs, 250 Adam steps: the L1 of the final output falls by more than 90 % (measured: 0.065 → ~0.005)."""
     tiny = {k: v[:2] if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
@@ -125,6 +126,7 @@ def test_folder_pairs_split_crop_and_intrinsics(rgbd):
     assert not torch.equal(rand[5]["src"], rand[5 + len(rand)]["src"])  # another epoch, another crop
 
 
+@pytest.mark.slow
 def test_store_pairs_in_multi_worker_loader(rgbd, tmp_path):
     """The sample's ZED recording through the store, with 2 DataLoader workers (arrays opened per worker)."""
     from piv3etl.ingest.run import ingest_in_process

@@ -18,6 +18,8 @@ from piv3etl.errors import CalibrationError, CorruptInputError, InputError, Pars
 from tests.conftest import CORPUS
 from tests.fuzz.parsers import TARGETS, seeds
 
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
+
 # ffmpeg runs once per example: fewer examples for it.
 EXAMPLES = {"ffmpeg_probe": 80}
 

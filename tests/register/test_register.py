@@ -29,6 +29,7 @@ from tests.known_store import registration_store
 from tests.registration_sweep import photos, run_sweep, score_agreement, table_by_scale
 
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
+@pytest.mark.slow
 def test_the_sweep_is_as_accurate_as_bare_opencv_and_the_score_tracks_the_error():
     """Issue 16: ok pairs within 0.5 px, never more than 1.5× the bare SIFT + MAGSAC error on the same pair, and a
     quality score that ranks the true error and is in the same pixels."""
@@ -75,6 +76,7 @@ def test_ecc_is_kept_only_when_an_independent_check_says_it_improved(monkeypatch
     assert not register_pair(image, b).ecc_refined
 
 
+@pytest.mark.slow
 def test_unrelated_and_textureless_pairs_fail_with_a_reason():
     for a, b in (("astronaut", "coffee"), ("chelsea", "rocket"), ("coffee", "motorcycle")):
         reg = register_pair(photo(a), photo(b))
@@ -89,6 +91,7 @@ def test_unrelated_and_textureless_pairs_fail_with_a_reason():
         assert register_pair(a, b).status != "ok", (name_a, name_b)
 
 
+@pytest.mark.slow
 def test_store_run_pairs_and_export(tmp_path):
     root = tmp_path / "store"
     H_true, high = registration_store(root)

@@ -8,6 +8,7 @@ from piv3etl.decode.sniff import sniff
 from piv3etl.sample import make_sample
 
 
+@pytest.mark.slow
 def test_sample_is_deterministic_and_writes_its_ground_truth(tmp_path):
     a = make_sample(tmp_path / "a", scenes=3, seed=5)
     b = make_sample(tmp_path / "b", scenes=3, seed=5)

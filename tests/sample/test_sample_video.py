@@ -2,12 +2,15 @@
 what the store holds (frames + container timestamps) and from the audio tracks."""
 
 import numpy as np
+import pytest
 import zarr
 
 from piv3etl.decode.video import read_audio
 from piv3etl.derive.align import LOW_CONFIDENCE, align_motion, gcc_phat, motion_signal
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
+
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
 
 
 def test_sample_video_set(sample_capture, tmp_path):

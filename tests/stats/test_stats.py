@@ -74,6 +74,7 @@ def counts_of(root, camera, media, statistic):
             if r["count"]}
 
 
+@pytest.mark.slow
 def test_colour_time_depth_and_flags_are_exact(known_store, detect_cfg):
     summary = stats_in_process(known_store, StatsConfig(detect=detect_cfg, plots=False))
     assert summary["counts"]["failures"] == 0
@@ -161,6 +162,7 @@ def test_rerun_computes_nothing_and_new_data_only_itself(known_store, detect_cfg
     assert counts_of(known_store, "canon", "image", "hue") == {0: 1800 + 100, 8: 600, 4: 900}
 
 
+@pytest.mark.slow
 def test_incremental_runs_equal_one_run_over_everything(tmp_path, detect_cfg):
     """Partials merged over runs give the same summary tables as computing everything at once."""
     images, videos = known_content()
@@ -206,6 +208,7 @@ def test_a_damaged_array_is_a_failure_row_and_the_run_goes_on(known_store, detec
     assert counts_of(known_store, "canon", "image", "red")[255] == 1800  # the others went on
 
 
+@pytest.mark.slow
 def test_summary_files_are_parquet_with_their_schema(known_store, detect_cfg):
     from piv3etl.store.schema import SUMMARY_TABLES, arrow_schema
 

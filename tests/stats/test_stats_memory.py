@@ -8,12 +8,15 @@ from concurrent.futures import ProcessPoolExecutor
 from datetime import datetime
 
 import numpy as np
+import pytest
 
 from piv3etl.config import DetectConfig, StatsConfig
 from piv3etl.stats.run import stats_in_process
 from piv3etl.stats.summary import read_summary
 from piv3etl.store.verify import verify_store
 from tests.known_store import KnownImage, KnownVideo, build_store
+
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
 
 T, H, W = 90, 720, 1280
 

@@ -76,6 +76,7 @@ def test_codec_choice_applies_to_8_bit_rgb_only():
                           serializer=JpegXLCodec(), compressors=None)
 
 
+@pytest.mark.slow
 def test_ingest_with_jpegxl_is_recorded_and_verified(sample_capture, tmp_path):
     capture, _ = sample_capture
     store = tmp_path / "store"

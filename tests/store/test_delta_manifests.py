@@ -110,6 +110,7 @@ def lived_store(small_store, small_capture, tmp_path_factory):
     return {"store": store, "first_run": first[0], "realign_run": realigned["run_id"], "crashed": pending}
 
 
+@pytest.mark.slow
 def test_every_reader_returns_the_same_live_rows(lived_store):
     store = lived_store["store"]
     for table in TABLES:
@@ -261,6 +262,7 @@ def test_staged_rows_stay_invisible_until_the_commit(small_store, tmp_path):
     assert connect(store).execute("SELECT count(*) FROM failures WHERE path = 'x'").fetchone()[0] == 1
 
 
+@pytest.mark.slow
 def test_a_crash_during_the_commit_loses_none_of_the_jobs_rows(small_store, small_capture, tmp_path):
     """The job's own rows (new inputs, planning failures) are staged before the commit: a crash between two
     tables leaves them to the next run, like the units' rows."""

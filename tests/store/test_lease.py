@@ -12,7 +12,7 @@ from piv3etl.store.location import as_location
 from piv3etl.store.lock import LEASE_NAME, StoreLease
 
 
-@pytest.fixture(params=["local", "s3"])
+@pytest.fixture(params=["local", pytest.param("s3", marks=pytest.mark.slow)])  # s3: a moto server
 def store(request, tmp_path):
     if request.param == "local":
         return as_location(tmp_path / "store")

@@ -6,6 +6,7 @@ import json
 import shutil
 
 import pyarrow.parquet as pq
+import pytest
 
 from piv3etl.config import IngestConfig, NVSConfig, RegisterConfig
 from piv3etl.ingest.run import ingest_in_process
@@ -15,6 +16,8 @@ from piv3etl.register.pairs import PatchPairs, export_pairs
 from piv3etl.register.run import register_in_process
 from piv3etl.store.manifest import Manifests
 from tests.conftest import SMALL_INGEST
+
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
 
 SMALL_NVS = {"image_size": 64, "base_channels": 8, "points": 16, "batch_size": 2, "short_side": 64,
              "held_out": 0.2, "vgg_weight": 0.0, "checkpoint_every": 2, "variant": "baseline"}

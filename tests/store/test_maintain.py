@@ -22,6 +22,8 @@ from piv3etl.store.verify import verify_store
 from piv3etl.store.zarr_store import ArrayStore
 from tests.conftest import SMALL_INGEST
 
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
+
 
 def _live(store) -> dict[str, list]:
     m = Manifests(store / "manifests")

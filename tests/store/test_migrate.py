@@ -26,6 +26,8 @@ from piv3etl.store.schema import TABLES, json_schema
 from piv3etl.store.verify import verify_store
 from tests.conftest import SMALL_INGEST
 
+pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
+
 FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "layout1"
 EXPECTED = json.loads((FIXTURE / "expected_rows.json").read_text())
 CLI = [sys.executable, "-m", "piv3etl.cli"]

@@ -9,7 +9,7 @@ from piv3etl.errors import ConfigError, StorageAccessError
 from piv3etl.store.location import Location, as_location
 
 
-@pytest.fixture(params=["local", "s3"])
+@pytest.fixture(params=["local", pytest.param("s3", marks=pytest.mark.slow)])  # s3: a moto server
 def root(request, tmp_path) -> Location:
     if request.param == "local":
         return as_location(tmp_path / "root")
