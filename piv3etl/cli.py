@@ -1,9 +1,9 @@
 """The ``piv3etl`` command line: one typer app, its commands declared through ``cli_common.command``.
 
-Conventions every command keeps (tests/cli/test_help.py checks them): the store is the first positional argument
-(``--store`` still works where it existed, hidden); camera pairs are ``--pair FROM:TO``; machine-readable output
-is ``--format table|csv|json``; a repeatable option also takes several values; every argument and option has help
-and every command's help ends with examples. Exit codes are listed in ``HELP``.
+Conventions every command keeps (tests/cli/test_cli_conventions.py checks them): the store is the first positional
+argument (``--store`` still works where it existed, hidden); camera pairs are ``--pair FROM:TO``; machine-readable
+output is ``--format table|csv|json``; a repeatable option also takes several values; every argument and option
+has help and every command's help ends with examples. Exit codes are listed in ``HELP``.
 """
 
 from __future__ import annotations
@@ -150,9 +150,10 @@ def ingest(
     scale: float | None = typer.Option(None, "--scale", min=0.01, max=1.0,
                                           help="Downscale video frames by this factor (recorded per video)."),
     no_clip_limits: bool = typer.Option(False, "--no-clip-limits",
-                                        help="Align video clips of any length. Without it only clips of 25–50 s "
-                                             "(the dataset's) get an aligned_index; shorter or longer ones are "
-                                             "stored but not aligned."),
+                                        help="Align video clips of any length. Without it a set is aligned only "
+                                             "when its clips overlap for at least 25 s, and at most 50 s of it "
+                                             "(the dataset's clip lengths); shorter sets are stored, not "
+                                             "aligned."),
     wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
 ) -> None:
@@ -242,8 +243,8 @@ def _print_alignment_warnings(store, run_id: str) -> None:
     for scene, camera, status, message in rows:
         console.print(f"[yellow]not aligned[/] {escape(scene)}/{camera} ({status}): {escape(message or '')}")
     if rows:
-        hint = ("; clips shorter than 25 s or longer than 50 s (the dataset's limits) are aligned with "
-                "--no-clip-limits" if any(status == "too_short" for _, _, status, _ in rows) else "")
+        hint = ("; clips shorter than the dataset's 25 s are aligned with --no-clip-limits"
+                if any(status == "too_short" for _, _, status, _ in rows) else "")
         console.print("these videos keep their frames but get no aligned_index; fix with --offset SET:CAMERA=S "
                       f"or the align section of --config{hint}")
 

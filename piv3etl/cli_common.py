@@ -177,6 +177,8 @@ def format_option(default: str = "table", formats: tuple[str, ...] = FORMATS):
                         help=f"Output: {', '.join(formats)}.")
 
 
+CAPTURE_FOLDERS = ("IMAGE_DATA", "VIDEO_DATA")  # what a capture has and a store never has
+
 
 def store_then_input(first: str, second: str | None, legacy_store: str | None, name: str) -> tuple[str, str]:
     """``(store, input)`` from ``COMMAND STORE INPUT`` or the old ``COMMAND INPUT --store STORE``.
@@ -197,6 +199,3 @@ def store_then_input(first: str, second: str | None, legacy_store: str | None, n
             _fail(f"{input_root!r} looks like a store and {store!r} like a capture: the store comes first "
                   f"(piv3etl {name} STORE INPUT)", 2)
     return store, input_root
-
-
-CAPTURE_FOLDERS = ("IMAGE_DATA", "VIDEO_DATA")

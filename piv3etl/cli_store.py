@@ -110,8 +110,9 @@ def _write_csv(columns: list[str], rows) -> None:
 
 def sql(
     store: str = store_argument("Store whose manifests to query (path or s3:// URL)."),
-    query: str = typer.Argument(..., help="DuckDB SQL. One view per manifest table and per statistics summary; "
-                                          "SHOW TABLES lists them all (docs/manifests.md describes each)."),
+    query: str = typer.Argument(..., metavar="QUERY",
+                                help="DuckDB SQL. One view per manifest table and per statistics summary; SHOW "
+                                     "TABLES lists them all (docs/manifests.md describes each)."),
     fmt: str = format_option(),
     max_rows: int = typer.Option(1000, "--max-rows", min=1, help="Rows to print at most (table format)."),
     as_of: str | None = typer.Option(None, "--as-of", metavar="RUN_ID",

@@ -34,10 +34,10 @@ _ALIASES = {
 }
 SECRET_KEYS = frozenset({"secret_access_key", "session_token"})
 ARRAY_CLIENTS = ("s3fs", "obstore")
-# Measured (bench/object_store.py, bench/README.md): s3fs wrote the arrays as fast as obstore or slightly
-# faster (47.3 s vs 50.0 s for the same ingest, 0.83× and 0.79× of local disk) at no more CPU, and it survives
-# fork() — obstore hangs in a forked child, e.g. a torch DataLoader worker. Store objects (leases, staged rows,
-# conditional writes) go through obstore in the process that runs the job.
+# s3fs because it survives fork(): obstore hangs in a forked child, e.g. a torch DataLoader worker. On speed
+# neither client is clearly ahead (bench/object_store.py, bench/README.md: their order changed between two
+# repetitions of the same ingest). Store objects (leases, staged rows, conditional writes) go through obstore in
+# the process that runs the job.
 DEFAULT_ARRAY_CLIENT = "s3fs"
 
 

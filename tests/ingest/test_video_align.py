@@ -128,6 +128,7 @@ def test_clip_limits():
     videos, frames = _set(Rig.make(4, duration_s=8), {"canon": (0, CANON_FPS), "p20": (3, P20_FPS)})
     rows, new = align_set("set01", videos, frames, limits, "k", "run")
     assert {r["status"] for r in rows} == {"too_short"} and "min_clip_s" in rows[0]["message"]
+    assert "--no-clip-limits" in rows[0]["message"]  # the message says how to align short clips
     assert all(f["aligned_index"] is None for fs in new.values() for f in fs)
     with pytest.raises(ConfigError):
         AlignConfig(min_clip_s=60, max_clip_s=50)
