@@ -252,7 +252,7 @@ def _print_alignment_warnings(store, run_id: str) -> None:
 @command(app, examples=("piv3etl stats demo/store --workers 2",
                         "piv3etl stats demo/store --serial --no-detect --every 30"))
 def stats(
-    store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
+    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
     workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
     dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
@@ -304,7 +304,7 @@ def stats(
 
 @command(app, examples=("piv3etl report demo/store", "piv3etl report s3://bucket/store --out report.html"))
 def report(
-    store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
+    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
     out_path: Path | None = typer.Option(None, "--out", dir_okay=False,
                                             help="HTML file (default STORE/report.html)."),
     storage_option: list[str] = storage_options_param(),
@@ -323,7 +323,7 @@ def report(
 @command(app, examples=("piv3etl register demo/store",
                         "piv3etl register demo/store --pair p20:canon zed:canon --serial"))
 def register(
-    store: str = typer.Argument(..., help="Store written by `piv3etl ingest` (path or s3:// URL)."),
+    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
     pairs: list[str] = typer.Option([], "--pair", metavar="FROM:TO", help="Camera pair, e.g. p20:canon; "
                                     "repeatable (default: p20:canon, zed:canon, zed:p20)."),
@@ -479,7 +479,7 @@ def calib(
 @command(app, examples=("piv3etl export demo/store demo/piv3cams --layout piv3cams",
                         "piv3etl export demo/store out/ --set set01 set02 --images camera-jpeg"))
 def export(
-    store: str = typer.Argument(..., help="Store to export (path or s3:// URL)."),
+    store: str = store_argument("Store to export (path or s3:// URL)."),
     out_dir: Path = typer.Argument(..., help="Local folder to write the layout into (created if missing)."),
     storage_option: list[str] = storage_options_param(),
     layout: str = typer.Option("piv3cams", "--layout", help="Target layout (piv3cams: the original dataset's)."),

@@ -52,9 +52,9 @@ def test_top_level_help_lists_every_command_and_the_exit_codes():
 def test_the_store_is_the_first_argument_of_every_command_that_takes_one():
     for path, cmd in COMMANDS.items():
         arguments = [p for p in cmd.params if p.__class__.__name__ == "TyperArgument"]
-        named_store = [p for p in arguments if p.metavar == "STORE"]
-        if named_store:
-            assert arguments[0] is named_store[0], " ".join(path)
+        stores = [p for p in arguments if p.name == "store"]
+        if stores:
+            assert arguments[0] is stores[0] and stores[0].metavar == "STORE", " ".join(path)
     assert {"ingest", "serve"} <= {path[-1] for path, cmd in COMMANDS.items()
                                    if any(p.metavar == "STORE" for p in cmd.params)}
     nvs = {path[-1] for path, cmd in COMMANDS.items() if path[1] == "nvs" and cmd.params[0].metavar == "STORE"}
