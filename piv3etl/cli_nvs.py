@@ -7,23 +7,28 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from piv3etl.cli_common import command, legacy_store_option, locate, storage_options_param, store_argument
+from piv3etl.cli_common import (
+    _fail,
+    command,
+    console,
+    legacy_store_option,
+    locate,
+    out,
+    storage_options_param,
+    store_argument,
+)
 from piv3etl.errors import Piv3Error
 
 nvs_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode="rich",
                       help="Novel-view synthesis: train a variant on a store or RGB-D folders; evaluate runs.")
-console = Console(stderr=True)
-out = Console()
 
 
 def _source(store: str | None, rgbd: list[Path], depth_scale: float,
             storage_option: list[str] | None = None) -> dict[str, Any]:
     if bool(store) == bool(rgbd):
-        console.print("[bold red]error:[/] give either a STORE or --rgbd (one or more folders)")
-        raise typer.Exit(2)
+        _fail("give either a STORE or --rgbd (one or more folders)", 2)
     if store:
         return {"store": locate(store, storage_option).url}  # a URL: options are never recorded
     return {"rgbd": [str(p.resolve()) for p in rgbd], "depth_scale": depth_scale}
@@ -54,8 +59,7 @@ def train_command(
         overrides = json.loads(config_file.read_text()) if config_file else {}
         cfg = NVSConfig.from_dict({**overrides, "variant": variant})
     except (ValueError, Piv3Error) as exc:
-        console.print(f"[bold red]error:[/] bad configuration: {exc}")
-        raise typer.Exit(2) from None
+        _fail(f"bad configuration: {exc}", 2)
     with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   TextColumn("{task.fields[loss]}"), console=console) as bar:
         task = bar.add_task(f"training {variant}", total=steps, loss="")
@@ -66,8 +70,7 @@ def train_command(
         try:
             summary = train(out_dir, source, cfg, steps, progress=progress)
         except Piv3Error as exc:
-            console.print(f"[bold red]error:[/] {exc}")
-            raise typer.Exit(1) from None
+            _fail(str(exc))
     out.print(json.dumps(summary))
 
 
@@ -95,7 +98,6 @@ def eval_command(
     try:
         evaluate(runs, out_dir, source)
     except (Piv3Error, FileNotFoundError) as exc:
-        console.print(f"[bold red]error:[/] {exc}")
-        raise typer.Exit(1) from None
+        _fail(str(exc))
     out.print((out_dir / "eval.md").read_text())
     out.print(f"wrote {out_dir / 'eval.parquet'}, {out_dir / 'eval.md'}, {out_dir / 'examples.png'}")

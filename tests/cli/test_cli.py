@@ -69,3 +69,13 @@ def test_calib_command(tmp_path):
     assert abs(doc["HD"]["rectified"]["baseline_mm"] - 119.9) < 1e-6
     res = runner.invoke(app, ["calib", str(tmp_path / "SN1.conf"), "--width", "1920"])
     assert res.exit_code == 1 and "calibration for FHD" in " ".join(res.output.split())
+
+
+def test_nvs_usage_errors_are_one_line_and_exit_2(tmp_path):
+    neither = runner.invoke(app, ["nvs", "train", "--out", str(tmp_path / "run")])
+    assert neither.exit_code == 2 and "give either a STORE or --rgbd" in neither.output
+    cfg = tmp_path / "nvs.json"
+    cfg.write_text(json.dumps({"no_such_field": 1}))
+    bad = runner.invoke(app, ["nvs", "train", str(tmp_path / "store"), "--out", str(tmp_path / "run"),
+                              "--config", str(cfg)])
+    assert bad.exit_code == 2 and "bad configuration" in bad.output and "Traceback" not in bad.output
