@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEMO   := demo
 
-.PHONY: install demo lint test test-fast bench fuzz clean
+.PHONY: install demo lint test test-fast soak bench fuzz clean
 
 # torch is installed first and exactly (the CPU wheel kept on this machine); any other spec pulls a CUDA build.
 $(STAMP): pyproject.toml
@@ -48,6 +48,11 @@ test: install
 # The tests that need no flow, no server and no full ingest: the loop to run while editing.
 test-fast: install
 	$(BIN)/python -m pytest -q -m "not slow and not flow"
+
+# The crash-safety tests with four times the kill points of make test (an hour or more on 2 cores).
+soak: install
+	PIV3ETL_CRASH_TRIALS=40 PIV3ETL_CRASH_VIDEO_TRIALS=12 PIV3ETL_CRASH_S3_TRIALS=20 \
+		$(BIN)/python -m pytest -q tests/flows/test_crash_safety.py
 
 bench: install
 	$(BIN)/python bench/raw_ingest.py

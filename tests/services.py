@@ -88,11 +88,11 @@ def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iter
         for i in range(n_workers):
             home = workdir / f"w{i}"
             (home / "tmp").mkdir(parents=True, exist_ok=True)
-            procs.append(subprocess.Popen(
-                [str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                 "--name", f"w{i}", "--local-directory", str(home)],
-                env={**env, "TMPDIR": str(home / "tmp")}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                cwd=home))
+            with open(home / "worker.log", "ab") as log:  # what the worker said, for the test that fails
+                procs.append(subprocess.Popen(
+                    [str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
+                     "--name", f"w{i}", "--local-directory", str(home)],
+                    env={**env, "TMPDIR": str(home / "tmp")}, stdout=log, stderr=subprocess.STDOUT, cwd=home))
         from distributed import Client
 
         deadline = time.monotonic() + timeout

@@ -20,10 +20,11 @@ from piv3etl.store.zarr_store import ArrayStore
 
 pytestmark = pytest.mark.slow
 # Kills land mostly in photo work on a photo-only capture and in frame streaming, depth and odometry on a
-# video set; the video trials are fewer because each one re-ingests a whole ZED recording.
-TRIALS = int(os.environ.get("PIV3ETL_CRASH_TRIALS", "20"))
-VIDEO_TRIALS = int(os.environ.get("PIV3ETL_CRASH_VIDEO_TRIALS", "5"))
-S3_TRIALS = int(os.environ.get("PIV3ETL_CRASH_S3_TRIALS", "10"))
+# video set; the video trials are fewer because each one re-ingests a whole ZED recording. These counts keep
+# make test within its budget; make soak runs four times as many kill points.
+TRIALS = int(os.environ.get("PIV3ETL_CRASH_TRIALS", "10"))
+VIDEO_TRIALS = int(os.environ.get("PIV3ETL_CRASH_VIDEO_TRIALS", "3"))
+S3_TRIALS = int(os.environ.get("PIV3ETL_CRASH_S3_TRIALS", "5"))
 CHILD = """
 import sys
 from piv3etl.ingest.run import ingest_in_process
@@ -91,4 +92,4 @@ def test_sigkill_at_random_points_then_verify_and_rerun(request, tmp_path, backe
         referenced = {r["path"].rsplit("/", 1)[0] for r in Manifests(as_location(store) / "manifests")
                       .read("arrays", ["path"]).to_pylist()}
         assert {g.path for g in ArrayStore(store).groups()} == referenced, "an array group was left behind"
-    assert killed_mid_run >= trials * 0.8, f"only {killed_mid_run} kills landed before the run finished"
+    assert killed_mid_run >= int(trials * 0.8), f"only {killed_mid_run} kills landed before the run finished"

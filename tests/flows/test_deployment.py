@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from piv3etl.store.manifest import Manifests
+from tests.flows.prefect_api import flow_runs_of_deployment
 
 pytestmark = [pytest.mark.flow, pytest.mark.slow]
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
@@ -76,8 +77,7 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
         assert nvs.parameters["runs"] == [str(nvs_run.resolve())]
 
         def scheduled():
-            runs = _api(lambda c: c.read_flow_runs())
-            return [r for r in runs if r.deployment_id == dep.id and r.state and r.state.is_scheduled()]
+            return [r for r in flow_runs_of_deployment(dep.id) if r.state and r.state.is_scheduled()]
 
         assert _wait(scheduled, 60, "scheduled runs"), "upcoming nightly runs exist"
 

@@ -1,6 +1,5 @@
 """The real Prefect flow on real Dask, reporting to a real Prefect server on 127.0.0.1."""
 
-import asyncio
 import json
 import os
 import subprocess
@@ -12,22 +11,12 @@ import pytest
 
 from piv3etl.store.lock import StoreLock
 from piv3etl.store.manifest import Manifests
+from tests.flows.prefect_api import flow_run_and_tasks
 from tests.ground_truth import assert_store_matches_truth
 from tests.services import dask_cluster
 
 pytestmark = [pytest.mark.flow, pytest.mark.slow]
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
-
-
-def _flow_runs_and_tasks():
-    from prefect.client.orchestration import get_client
-
-    async def read():
-        async with get_client() as client:
-            flows = await client.read_flow_runs()
-            return flows, await client.read_task_runs()
-
-    return asyncio.run(read())
 
 
 def _poll(predicate, timeout=30.0):
@@ -61,12 +50,11 @@ def test_flow_on_local_cluster_matches_truth_and_reports_to_the_server(prefect_a
     assert_store_matches_truth(store, truth, aligned=True)
 
     def completed():
-        flows, tasks = _flow_runs_and_tasks()
-        ours = [f for f in flows if f.parameters.get("run_id") == summary["run_id"]]
-        mine = [t for t in tasks if ours and t.flow_run_id == ours[0].id and t.state and t.state.is_completed()]
+        flow, tasks = flow_run_and_tasks(summary["run_id"])
+        mine = [t for t in tasks if t.state and t.state.is_completed()]
         groups = [t for t in mine if t.name.startswith("ingest-")]
         sets = [t for t in mine if t.name.startswith("align-")]
-        return (ours and ours[0].state.is_completed() and len(groups) == summary["counts"]["groups"]
+        return (flow and flow.state.is_completed() and len(groups) == summary["counts"]["groups"]
                 and len(sets) == len(truth["videos"]))
 
     assert _poll(completed), "flow run, one task per scene×camera group and one per video set on the server"

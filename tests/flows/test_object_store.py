@@ -83,7 +83,7 @@ def s3_demo(s3, small_capture, small_store, tmp_path_factory):
         verify = cli("verify", store)
         cli("export", store, work / f"export-{name}")
         cli("stats", store, "--serial", "--no-detect")
-        cli("register", store, "--serial")
+        cli("register", store, "--serial", "--pair", "p20:canon")  # one direction: what pairs exports below
         report = cli("report", store, "--out", work / f"report-{name}.html")
         sql = cli("sql", store, "SELECT camera, count(*) AS n FROM images GROUP BY camera ORDER BY camera",
                   "--format", "json")
@@ -310,7 +310,8 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
 
     from flows.ingest import ingest_on_dask
     from piv3etl.config import IngestConfig
-    from tests.flows.test_ingest_flow import _flow_runs_and_tasks, _poll
+    from tests.flows.prefect_api import flow_run_and_tasks
+    from tests.flows.test_ingest_flow import _poll
     from tests.services import dask_cluster, kill_a_busy_worker
 
     bucket = s3.bucket("cluster")
@@ -338,20 +339,15 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
     assert all(not any(d.iterdir()) for d in streamed if d.is_dir()), "workers left input copies behind"
 
     def on_server():
-        flows, tasks = _flow_runs_and_tasks()
-        ours = [f for f in flows if f.parameters.get("run_id") == outcome["run_id"]]
-        done = [t for t in tasks if ours and t.flow_run_id == ours[0].id and t.state and t.state.is_completed()
-                and t.name.startswith("ingest-")]
-        # The task of the worker killed above ran twice; the dead worker's last "Running" can reach the server
-        # after the rerun's "Completed" (suspected: this failed twice in the full suite, never alone), so one task
-        # may read as Running.
-        return ours and ours[0].state.is_completed() and len(done) >= outcome["counts"]["groups"] - 1
+        flow, tasks = flow_run_and_tasks(outcome["run_id"])
+        done = {t.name for t in tasks if t.state and t.state.is_completed() and t.name.startswith("ingest-")}
+        # The killed worker's task ran again on the other worker under the same task run, so every group ends
+        # Completed on the server.
+        return flow and flow.state.is_completed() and len(done) == outcome["counts"]["groups"]
 
     def seen():
-        flows, tasks = _flow_runs_and_tasks()
-        ours = [f for f in flows if f.parameters.get("run_id") == outcome["run_id"]]
-        return ([(f.name, f.state_name) for f in ours],
-                sorted((t.name, t.state_name) for t in tasks if ours and t.flow_run_id == ours[0].id))
+        flow, tasks = flow_run_and_tasks(outcome["run_id"])
+        return flow and flow.state_name, sorted((t.name, t.state_name) for t in tasks)
 
     assert _poll(on_server, timeout=180), ("the flow run and one completed task per group are on the server",
                                           outcome["counts"]["groups"], seen())

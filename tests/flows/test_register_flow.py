@@ -16,6 +16,7 @@ from piv3etl.config import RegisterConfig
 from piv3etl.register.homography import corners_error
 from piv3etl.register.run import register_in_process
 from piv3etl.store.manifest import Manifests
+from tests.flows.prefect_api import flow_run_and_tasks
 from tests.known_store import registration_store
 from tests.services import dask_cluster
 
@@ -30,8 +31,6 @@ def _rows(root: Path) -> dict[tuple, dict]:
 
 
 def test_flow_on_dask_equals_the_serial_run(prefect_api_url, tmp_path):
-    from prefect.client.orchestration import get_client
-
     from flows.register import register_on_dask
 
     root, serial = tmp_path / "store", tmp_path / "serial"
@@ -56,16 +55,12 @@ def test_flow_on_dask_equals_the_serial_run(prefect_api_url, tmp_path):
     inverse = np.reshape(flow_rows[("000001", "canon", "zed")]["homography"], (3, 3))
     assert corners_error(inverse, np.linalg.inv(H_true), 1024, 1024).max() < 1.0  # the other direction
 
-    import asyncio
-
-    async def task_names() -> list[str]:
-        async with get_client() as client:
-            runs = await client.read_task_runs()
-        return sorted(r.name for r in runs if r.name.startswith("register-"))
+    def task_names() -> list[str]:
+        return sorted(t.name for t in flow_run_and_tasks(summary["run_id"])[1] if t.name.startswith("register-"))
 
     expected = {f"register-{src}-{dst}-{scene}" for scene in ("000001", "000002") for src, dst in PAIRS.pairs}
     deadline = time.monotonic() + 180  # task states reach the server asynchronously: later on a loaded machine
-    while not expected <= set(names := asyncio.run(task_names())) and time.monotonic() < deadline:
+    while not expected <= set(names := task_names()) and time.monotonic() < deadline:
         time.sleep(2)
     assert expected <= set(names), ("one task per scene × camera pair, visible on the server", names)
 
