@@ -57,44 +57,11 @@ class PrefectDaskExecutor:
     def map(self, job: Job, phase: str, units: list[WorkUnit]) -> Iterator[tuple[WorkUnit, UnitResult | BaseException]]:
         named = unit_task.with_options(name=f"{job.kind}-{phase}")
         futures = {named.with_options(task_run_name=unit.name).submit(job, phase, unit): unit for unit in units}
-        try:
-            for future in as_completed(list(futures)):
-                try:
-                    yield futures[future], future.result()
-                except Exception as exc:  # the job decides: rows for a bad unit, or re-raise
-                    yield futures[future], exc
-        finally:
-            deliver_worker_events()
-
-
-def deliver_worker_events(timeout: float = 30.0) -> None:
-    """Wait until every Dask worker has sent its queued Prefect events (the task runs' states) to the server.
-
-    A task's final state leaves its worker through a background queue after the Dask future has resolved; a
-    worker stopped right after the run (a local cluster closing, a scaled-down cluster) drops what is still
-    queued, and the server shows task runs that never finished or never existed. Best effort, bounded: a worker
-    that has gone or cannot reach the server must not fail a run whose results are already committed."""
-    from prefect.context import FlowRunContext
-
-    context = FlowRunContext.get()
-    client = getattr(getattr(context, "task_runner", None), "client", None) if context else None
-    if client is None:
-        return
-    with contextlib.suppress(Exception):
-        client.run(_drain_events_in_thread, timeout)
-
-
-def _drain_events_in_thread(timeout: float) -> None:
-    # `client.run` calls us on the worker's event loop, where Prefect's drain would hand back a coroutine that
-    # nobody awaits; a plain thread has no loop, so the drain blocks until the queue is empty (or the timeout).
-    import threading
-
-    from prefect.events.worker import EventsWorker
-
-    drain = threading.Thread(target=EventsWorker.drain_all, kwargs={"timeout": timeout, "at_exit": False},
-                             name="piv3etl-drain-events", daemon=True)
-    drain.start()
-    drain.join(timeout)
+        for future in as_completed(list(futures)):
+            try:
+                yield futures[future], future.result()
+            except Exception as exc:  # the job decides: rows for a bad unit, or re-raise
+                yield futures[future], exc
 
 
 def task_runner(workers: int = 2, dask_address: str | None = None) -> DaskTaskRunner:

@@ -11,7 +11,7 @@ from prefect.artifacts import create_markdown_artifact
 
 from flows.executor import PrefectDaskExecutor, run_on_dask
 from piv3etl.config import IngestConfig
-from piv3etl.ingest.run import GROUPS, IngestJob
+from piv3etl.ingest.run import GROUPS, IngestJob, ingest_in_process, work_due
 from piv3etl.lifecycle import Planned, execute
 from piv3etl.records import new_run_id
 from piv3etl.store.location import as_location
@@ -48,12 +48,18 @@ def ingest_flow(input_root: str, store: str, config: dict[str, Any] | None = Non
 
 def ingest_on_dask(input_root: str | Path, store: str | Path, *, config: IngestConfig | None = None,
                    workers: int = 2, dask_address: str | None = None, run_id: str | None = None,
-                   wait_for_lock_s: float = 0.0, on_dashboard=None) -> dict[str, Any]:
+                   wait_for_lock_s: float = 0.0, on_dashboard=None, plan_first: bool = True) -> dict[str, Any]:
     """Run the ingest flow on a Dask cluster (local by default; ``on_dashboard(url)`` gets its dashboard).
-    Blocking; returns the summary."""
+    Blocking; returns the summary. A run with nothing to decode or align runs in this process instead
+    (``plan_first=False``: the caller has just checked that work is due)."""
+    config = config or IngestConfig()
+    if plan_first and not work_due(input_root, store, config):
+        # Planned first: a rerun with nothing to do is planned, recorded and committed here, through the same
+        # store session, without a Prefect server and a Dask cluster (their start-up was ~15 s of a 20 s rerun).
+        return ingest_in_process(input_root, store, config, run_id=run_id, wait_for_lock_s=wait_for_lock_s)
     return run_on_dask(
         ingest_flow, workers, dask_address, on_dashboard=on_dashboard, input_root=as_location(input_root).url,
-        store=as_location(store).url, config=(config or IngestConfig()).to_dict(), run_id=run_id or new_run_id(),
+        store=as_location(store).url, config=config.to_dict(), run_id=run_id or new_run_id(),
         workers=None if dask_address else workers, dask_address=dask_address, wait_for_lock_s=wait_for_lock_s)
 
 

@@ -10,10 +10,19 @@ from __future__ import annotations
 from typing import Any
 
 
-def ingest_on_dask(*args: Any, **kwargs: Any) -> Any:
+def ingest_on_dask(input_root: Any, store: Any, *, config: Any = None, run_id: str | None = None,
+                   wait_for_lock_s: float = 0.0, **kwargs: Any) -> Any:
+    """The ingest flow on Dask, unless nothing is due: then the run is planned, recorded and committed in this
+    process, before Prefect is even imported (importing it alone takes ~4 s; starting a server and a cluster
+    took ~15 s of a 20 s rerun with nothing to do)."""
+    from piv3etl.ingest.run import ingest_in_process, work_due
+
+    if not work_due(input_root, store, config):
+        return ingest_in_process(input_root, store, config, run_id=run_id, wait_for_lock_s=wait_for_lock_s)
     from flows.ingest import ingest_on_dask as run
 
-    return run(*args, **kwargs)
+    return run(input_root, store, config=config, run_id=run_id, wait_for_lock_s=wait_for_lock_s, plan_first=False,
+               **kwargs)
 
 
 def stats_on_dask(*args: Any, **kwargs: Any) -> Any:

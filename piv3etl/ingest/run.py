@@ -179,6 +179,13 @@ def ingest_in_process(input_root: str | Path, store_root: str | Path, cfg: Inges
         return execute(job, session, SerialExecutor())
 
 
+def work_due(input_root: str | Path, store_root: str | Path, cfg: IngestConfig | None = None) -> bool:
+    """Whether a run would decode or align anything now (read-only, as ``store_status``). When nothing is due, a
+    run's planning, bookkeeping rows and record need no cluster: ``flows.ingest`` then runs it in process."""
+    plan = plan_run(input_root, as_location(store_root), cfg or IngestConfig(), run_id="work-due-check")
+    return bool(plan.groups or plan.align_jobs)
+
+
 def store_status(store_root: str | Path, input_root: str | Path | None = None,
                  cfg: IngestConfig | None = None) -> dict[str, Any]:
     """What the store holds, and — given an input root — what a run would do now (writes nothing).

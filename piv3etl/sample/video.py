@@ -42,10 +42,7 @@ def encode_video(frames: Iterable[np.ndarray], path: str | Path, *, size: tuple[
         if codec == "libx264":
             quality = ["-qp", "0", "-pix_fmt", "yuv444p"] if lossless else ["-crf", "18", "-pix_fmt", "yuv420p"]
         else:
-            # info=0: no encoder-settings SEI. This x265 repeats it (~4.6 KB) on every frame, and the decoder's
-            # showinfo prints it byte by byte (~2,300 writes per frame): 0.9 s instead of 0.07 s for 120 tiny
-            # frames. Camera footage (the corpus's HEVC clips) carries it once if at all.
-            quality = ["-x265-params", ("lossless=1:" if lossless else "crf=20:") + "info=0:log-level=error",
+            quality = ["-x265-params", ("lossless=1:" if lossless else "crf=20:") + "log-level=error",
                        "-pix_fmt", "yuv420p", "-tag:v", "hvc1"]
         if creation_time is not None:  # what cameras write: the container's creation_time tag
             args += ["-metadata", f"creation_time={creation_time.isoformat(timespec='microseconds')}Z"]

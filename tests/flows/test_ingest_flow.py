@@ -141,3 +141,38 @@ def test_a_worker_killed_mid_run_does_not_change_the_result(local_fingerprint, s
         runner.join(600)
     assert outcome.get("status"), "the run finished"
     assert _store_fingerprint(store) == local_fingerprint
+
+
+def test_a_rerun_with_nothing_to_do_starts_no_cluster_and_is_recorded(small_capture, small_store, tmp_path,
+                                                                      monkeypatch):
+    """Issue 18: an unchanged rerun is planned first and, with nothing due, runs without a Prefect server or a
+    Dask cluster; it is still a run in the store's ``runs`` table. A new file takes the cluster path again."""
+    import shutil
+
+    import flows.ingest as ingest_module
+    from piv3etl.config import IngestConfig
+    from tests.conftest import SMALL_INGEST
+    from tests.helpers import tiny_dng
+
+    capture, store = tmp_path / "capture", tmp_path / "store"
+    shutil.copytree(small_capture, capture)
+    shutil.copytree(small_store, store)
+    started = []
+    monkeypatch.setattr(ingest_module, "run_on_dask", lambda *args, **kwargs: started.append(args) or {})
+    runs = Manifests(store / "manifests").read("runs").num_rows
+    config = IngestConfig.from_dict(SMALL_INGEST)
+    summary = ingest_module.ingest_on_dask(capture, store, config=config, workers=2)
+    assert not started, "a Prefect server and a Dask cluster were started for a run with nothing to do"
+    assert summary["counts"]["units"] == 0 and summary["counts"]["skipped_done"] > 0, summary["counts"]
+    assert Manifests(store / "manifests").read("runs").num_rows == runs + 1
+    # The command line's way in checks before it imports Prefect at all.
+    check = ("import sys; from piv3etl.config import IngestConfig; from piv3etl.orchestration import ingest_on_dask; "
+             f"s = ingest_on_dask(sys.argv[1], sys.argv[2], config=IngestConfig.from_dict({SMALL_INGEST!r})); "
+             "assert s['counts']['units'] == 0, s; assert 'prefect' not in sys.modules, 'prefect was imported'")
+    res = subprocess.run([sys.executable, "-c", check, str(capture), str(store)], capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert Manifests(store / "manifests").read("runs").num_rows == runs + 2
+    tiny_dng(capture / "IMAGE_DATA" / "RAW" / "Canon" / "Canon_000050.dng")
+    ingest_module.ingest_on_dask(capture, store, config=config, workers=2)
+    assert len(started) == 1, "a new file is work: the run goes to the cluster"
