@@ -55,7 +55,7 @@ def ingest_on_dask(input_root: str | Path, store: str | Path, *, config: IngestC
     config = config or IngestConfig()
     if plan_first and not work_due(input_root, store, config):
         # Planned first: a rerun with nothing to do is planned, recorded and committed here, through the same
-        # store session, without a Prefect server and a Dask cluster (their start-up was ~15 s of a 20 s rerun).
+        # store session, without a Prefect server and a Dask cluster (their start-up is most of a 30 s rerun).
         return ingest_in_process(input_root, store, config, run_id=run_id, wait_for_lock_s=wait_for_lock_s)
     return run_on_dask(
         ingest_flow, workers, dask_address, on_dashboard=on_dashboard, input_root=as_location(input_root).url,

@@ -13,8 +13,8 @@ from typing import Any
 def ingest_on_dask(input_root: Any, store: Any, *, config: Any = None, run_id: str | None = None,
                    wait_for_lock_s: float = 0.0, **kwargs: Any) -> Any:
     """The ingest flow on Dask, unless nothing is due: then the run is planned, recorded and committed in this
-    process, before Prefect is even imported (importing it alone takes ~4 s; starting a server and a cluster
-    took ~15 s of a 20 s rerun with nothing to do)."""
+    process, before Prefect is even imported. An unchanged rerun of the demo store took 30–33 s through Prefect
+    and Dask, and takes 3–5 s this way (most of it imports and DuckDB's Delta extension)."""
     from piv3etl.ingest.run import ingest_in_process, work_due
 
     if not work_due(input_root, store, config):

@@ -88,7 +88,7 @@ def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iter
         for i in range(n_workers):
             home = workdir / f"w{i}"
             (home / "tmp").mkdir(parents=True, exist_ok=True)
-            with open(home / "worker.log", "ab") as log:  # what the worker said, for the test that fails
+            with open(home / "worker.log", "ab") as log:  # kept in the test's folder: what the worker said
                 procs.append(subprocess.Popen(
                     [str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
                      "--name", f"w{i}", "--local-directory", str(home)],
