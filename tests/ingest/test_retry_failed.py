@@ -1,10 +1,14 @@
 """A file that fails for its content is not retried until it changes; ``retry_failed`` forces the retry."""
 
+import pytest
+
 from piv3etl.config import IngestConfig
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
 from tests.helpers import tiny_dng
+
+pytestmark = pytest.mark.slow  # four ingests (~4 s): not in make test-fast
 
 # The DNG's Compression entry (tag 259, SHORT, count 1) as little-endian bytes, value 1 (uncompressed).
 UNCOMPRESSED = b"\x03\x01\x03\x00\x01\x00\x00\x00\x01\x00"
