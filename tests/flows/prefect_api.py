@@ -8,18 +8,25 @@ server for exactly the rows of one run, page by page."""
 from __future__ import annotations
 
 import asyncio
+from collections.abc import AsyncIterator
 from typing import Any
 
 PAGE = 200
 
 
-async def _pages(read, **kwargs) -> list[Any]:
-    rows: list[Any] = []
+async def _pages(read, **kwargs) -> AsyncIterator[list[Any]]:
+    """The rows ``read`` returns, one page at a time, until a page comes back short."""
+    offset = 0
     while True:
-        page = await read(limit=PAGE, offset=len(rows), **kwargs)
-        rows.extend(page)
+        page = await read(limit=PAGE, offset=offset, **kwargs)
+        yield page
         if len(page) < PAGE:
-            return rows
+            return
+        offset += PAGE
+
+
+async def _all(read, **kwargs) -> list[Any]:
+    return [row async for page in _pages(read, **kwargs) for row in page]
 
 
 def flow_run_and_tasks(run_id: str) -> tuple[Any | None, list[Any]]:
@@ -31,19 +38,15 @@ def flow_run_and_tasks(run_id: str) -> tuple[Any | None, list[Any]]:
 
     async def read():
         async with get_client() as client:
-            offset = 0
-            while True:
-                flows = await client.read_flow_runs(sort=FlowRunSort.EXPECTED_START_TIME_DESC, limit=PAGE,
-                                                    offset=offset)
+            ours = None
+            async for flows in _pages(client.read_flow_runs, sort=FlowRunSort.EXPECTED_START_TIME_DESC):
                 ours = next((f for f in flows if f.parameters.get("run_id") == run_id), None)
-                if ours is not None or len(flows) < PAGE:
+                if ours is not None:
                     break
-                offset += PAGE
             if ours is None:
                 return None, []
-            tasks = await _pages(client.read_task_runs,
-                                 flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[ours.id])))
-            return ours, tasks
+            return ours, await _all(client.read_task_runs,
+                                    flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[ours.id])))
 
     return asyncio.run(read())
 
@@ -55,7 +58,7 @@ def flow_runs_of_deployment(deployment_id) -> list[Any]:
 
     async def read():
         async with get_client() as client:
-            return await _pages(client.read_flow_runs,
-                                deployment_filter=DeploymentFilter(id=DeploymentFilterId(any_=[deployment_id])))
+            return await _all(client.read_flow_runs,
+                              deployment_filter=DeploymentFilter(id=DeploymentFilterId(any_=[deployment_id])))
 
     return asyncio.run(read())
