@@ -36,9 +36,10 @@ demo: install
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT run_id, kind, status, json_extract(table_versions, '$$.frames') AS frames_version FROM runs ORDER BY finished_at"
 	@echo "report: $(DEMO)/store/report.html"
 
-# Style and layering, before the tests (.ci/run): ruff's rules in pyproject.toml and the import contracts.
+# Style and layering, before the tests (.ci/run): ruff's rules and format in pyproject.toml and the import contracts.
 lint: install
 	$(BIN)/python -m ruff check .
+	$(BIN)/python -m ruff format --check .
 	$(BIN)/lint-imports --no-cache
 
 test: install

@@ -44,9 +44,11 @@ from piv3etl.store.zarr_store import ArrayStore  # noqa: E402
 
 OLD_RELEASE = "8e440b3"
 T0 = datetime(2026, 1, 1, tzinfo=UTC)
-QUERY = ("SELECT f.scene, f.camera, count(*) AS frames, avg(f.pts_s) AS mean_pts FROM frames f "
-         "JOIN videos v USING (cache_key) WHERE f.aligned_index IS NOT NULL AND f.pts_s < 5 "
-         "GROUP BY ALL ORDER BY ALL")
+QUERY = (
+    "SELECT f.scene, f.camera, count(*) AS frames, avg(f.pts_s) AS mean_pts FROM frames f "
+    "JOIN videos v USING (cache_key) WHERE f.aligned_index IS NOT NULL AND f.pts_s < 5 "
+    "GROUP BY ALL ORDER BY ALL"
+)
 
 
 def clock() -> tuple[float, float]:
@@ -59,42 +61,151 @@ def since(start: tuple[float, float]) -> tuple[float, float]:
 
 
 def frames_rows(scene: str, key: str, n: int, run: str, aligned: bool) -> list[dict]:
-    return [{"scene": scene, "camera": "canon", "source_path": f"{scene}/Canon.MOV", "frame_index": i,
-             "pts_s": i / 29.97, "array": f"videos/canon/{scene}/Canon-{key[:10]}/frames", "array_index": i,
-             "aligned_index": i if aligned else None, "flags": [], "dropped_before": 0, "checksum": f"{i:08x}",
-             "motion_x": 0.1, "motion_y": -0.2, "cache_key": key, "run_id": run} for i in range(n)]
+    return [
+        {
+            "scene": scene,
+            "camera": "canon",
+            "source_path": f"{scene}/Canon.MOV",
+            "frame_index": i,
+            "pts_s": i / 29.97,
+            "array": f"videos/canon/{scene}/Canon-{key[:10]}/frames",
+            "array_index": i,
+            "aligned_index": i if aligned else None,
+            "flags": [],
+            "dropped_before": 0,
+            "checksum": f"{i:08x}",
+            "motion_x": 0.1,
+            "motion_y": -0.2,
+            "cache_key": key,
+            "run_id": run,
+        }
+        for i in range(n)
+    ]
 
 
 def small_run(n: int, run: str) -> dict[str, list[dict]]:
     scene, key = f"s{n:04d}", f"{n:064x}"
-    images = [{"scene": scene, "camera": cam, "pair_index": scene, "source_path": f"{scene}/{cam}.jpg",
-               "source_sha256": key, "source_format": "jpeg", "array": f"images/{cam}/{scene}/x-{key[:10]}/image",
-               "height": 8, "width": 8, "capture_time": None, "capture_time_source": "none", "flags": [],
-               "sharpness": 1.0, "clipped_fraction": 0.0, "color_cast": 0.0, "mean_luma": 0.5,
-               "cache_key": f"{cam}{key[2:]}", "run_id": run} for cam in ("canon", "p20")]
-    arrays = [{"path": f"images/{c}/{scene}/x-{key[:10]}/{a}", "kind": "image", "dtype": "uint8",
-               "shape": [8, 8, 3], "chunks": [8, 8, 3], "shards": None, "codec": "zstd", "sha256": key,
-               "nbytes": 192, "stored_bytes": 100, "lossy": False, "checksum_of": "values", "source_sha256": key,
-               "cache_key": key, "run_id": run} for c in ("canon", "p20") for a in ("image", "mosaic", "jpeg")]
-    inputs = [{"path": f"{scene}/{i}.jpg", "sha256": f"{n:060x}{i:04x}", "size_bytes": 10, "mtime_ns": n,
-               "format": "jpeg", "camera": "canon", "camera_source": "path", "scene": scene, "pair_index": scene,
-               "role": "jpeg", "status": "ok", "run_id": run} for i in range(4)]
-    video = {"scene": scene, "camera": "canon", "source_path": f"{scene}/Canon.MOV", "source_sha256": key,
-             "codec": "h264", "width": 64, "height": 36, "source_width": 64, "source_height": 36, "rotation": 0.0,
-             "frame_count": 300, "has_audio": False,
-             "array": f"videos/canon/{scene}/Canon-{key[:10]}/frames", "decoder_warnings": [], "cache_key": key,
-             "run_id": run}
-    alignment = {"scene": scene, "camera": "canon", "source_path": video["source_path"], "source_sha256": key,
-                 "cache_key": key, "reference_path": video["source_path"], "offset_s": 0.0, "offset_frames": 0.0,
-                 "method": "reference", "confidence": 1.0, "status": "ok", "flags": [], "grid_fps": 29.97,
-                 "grid_frames": 300, "alignment_key": key, "run_id": run, "aligned_at": T0}
-    return {"images": images, "arrays": arrays, "inputs": inputs, "videos": [video], "alignment": [alignment],
-            "frames": frames_rows(scene, key, 300, run, aligned=True)}
+    images = [
+        {
+            "scene": scene,
+            "camera": cam,
+            "pair_index": scene,
+            "source_path": f"{scene}/{cam}.jpg",
+            "source_sha256": key,
+            "source_format": "jpeg",
+            "array": f"images/{cam}/{scene}/x-{key[:10]}/image",
+            "height": 8,
+            "width": 8,
+            "capture_time": None,
+            "capture_time_source": "none",
+            "flags": [],
+            "sharpness": 1.0,
+            "clipped_fraction": 0.0,
+            "color_cast": 0.0,
+            "mean_luma": 0.5,
+            "cache_key": f"{cam}{key[2:]}",
+            "run_id": run,
+        }
+        for cam in ("canon", "p20")
+    ]
+    arrays = [
+        {
+            "path": f"images/{c}/{scene}/x-{key[:10]}/{a}",
+            "kind": "image",
+            "dtype": "uint8",
+            "shape": [8, 8, 3],
+            "chunks": [8, 8, 3],
+            "shards": None,
+            "codec": "zstd",
+            "sha256": key,
+            "nbytes": 192,
+            "stored_bytes": 100,
+            "lossy": False,
+            "checksum_of": "values",
+            "source_sha256": key,
+            "cache_key": key,
+            "run_id": run,
+        }
+        for c in ("canon", "p20")
+        for a in ("image", "mosaic", "jpeg")
+    ]
+    inputs = [
+        {
+            "path": f"{scene}/{i}.jpg",
+            "sha256": f"{n:060x}{i:04x}",
+            "size_bytes": 10,
+            "mtime_ns": n,
+            "format": "jpeg",
+            "camera": "canon",
+            "camera_source": "path",
+            "scene": scene,
+            "pair_index": scene,
+            "role": "jpeg",
+            "status": "ok",
+            "run_id": run,
+        }
+        for i in range(4)
+    ]
+    video = {
+        "scene": scene,
+        "camera": "canon",
+        "source_path": f"{scene}/Canon.MOV",
+        "source_sha256": key,
+        "codec": "h264",
+        "width": 64,
+        "height": 36,
+        "source_width": 64,
+        "source_height": 36,
+        "rotation": 0.0,
+        "frame_count": 300,
+        "has_audio": False,
+        "array": f"videos/canon/{scene}/Canon-{key[:10]}/frames",
+        "decoder_warnings": [],
+        "cache_key": key,
+        "run_id": run,
+    }
+    alignment = {
+        "scene": scene,
+        "camera": "canon",
+        "source_path": video["source_path"],
+        "source_sha256": key,
+        "cache_key": key,
+        "reference_path": video["source_path"],
+        "offset_s": 0.0,
+        "offset_frames": 0.0,
+        "method": "reference",
+        "confidence": 1.0,
+        "status": "ok",
+        "flags": [],
+        "grid_fps": 29.97,
+        "grid_frames": 300,
+        "alignment_key": key,
+        "run_id": run,
+        "aligned_at": T0,
+    }
+    return {
+        "images": images,
+        "arrays": arrays,
+        "inputs": inputs,
+        "videos": [video],
+        "alignment": [alignment],
+        "frames": frames_rows(scene, key, 300, run, aligned=True),
+    }
 
 
 def runs_row(run: str) -> dict:
-    return {"run_id": run, "kind": "ingest", "started_at": T0, "finished_at": T0, "code_version": "bench",
-            "pipeline_version": "bench", "params": "{}", "counts": "{}", "status": "completed", "duration_s": 0.0}
+    return {
+        "run_id": run,
+        "kind": "ingest",
+        "started_at": T0,
+        "finished_at": T0,
+        "code_version": "bench",
+        "pipeline_version": "bench",
+        "params": "{}",
+        "counts": "{}",
+        "status": "completed",
+        "duration_s": 0.0,
+    }
 
 
 def growth(runs: int) -> dict[str, dict[int, tuple[float, float]]]:
@@ -140,24 +251,41 @@ def big_frames(n_rows: int, repeat: int) -> dict[str, tuple[float, float]]:
         for part in range(n_rows // per_run):
             scenes = rng.integers(0, 82, per_run)
             cams = np.array(["canon", "p20", "zed"])[rng.integers(0, 3, per_run)]
-            table = pa.table({
-                "scene": pa.array([f"set{s:02d}" for s in scenes]), "camera": pa.array(cams),
-                "source_path": pa.array([f"set{s:02d}/{c}.mov" for s, c in zip(scenes, cams)]),
-                "frame_index": pa.array(np.arange(part * per_run, (part + 1) * per_run)),
-                "pts_s": pa.array(rng.uniform(0, 50, per_run)), "array": pa.array(["a"] * per_run),
-                "array_index": pa.array(np.arange(per_run)),
-                "aligned_index": pa.array(np.where(rng.uniform(size=per_run) < 0.9, np.arange(per_run), -1))})
-            table = table.set_column(7, "aligned_index", pa.array(
-                [None if v < 0 else int(v) for v in table.column("aligned_index").to_pylist()], pa.int64()))
+            table = pa.table(
+                {
+                    "scene": pa.array([f"set{s:02d}" for s in scenes]),
+                    "camera": pa.array(cams),
+                    "source_path": pa.array([f"set{s:02d}/{c}.mov" for s, c in zip(scenes, cams)]),
+                    "frame_index": pa.array(np.arange(part * per_run, (part + 1) * per_run)),
+                    "pts_s": pa.array(rng.uniform(0, 50, per_run)),
+                    "array": pa.array(["a"] * per_run),
+                    "array_index": pa.array(np.arange(per_run)),
+                    "aligned_index": pa.array(np.where(rng.uniform(size=per_run) < 0.9, np.arange(per_run), -1)),
+                }
+            )
+            table = table.set_column(
+                7,
+                "aligned_index",
+                pa.array([None if v < 0 else int(v) for v in table.column("aligned_index").to_pylist()], pa.int64()),
+            )
             rows = table.to_pylist()
             for r in rows:
-                r.update(flags=[], dropped_before=0, checksum="0", motion_x=None, motion_y=None,
-                         cache_key=f"k{r['scene']}{r['camera']}", run_id=f"r{part}")
+                r.update(
+                    flags=[],
+                    dropped_before=0,
+                    checksum="0",
+                    motion_x=None,
+                    motion_y=None,
+                    cache_key=f"k{r['scene']}{r['camera']}",
+                    run_id=f"r{part}",
+                )
             typed = to_table("frames", rows)
             m.tables.commit("frames", typed, f"r{part}")
             pq.write_table(typed, parquet_dir / f"part-{part:03d}.parquet")
-        query = ("SELECT scene, camera, count(*) AS n FROM {src} WHERE aligned_index IS NOT NULL "
-                 "AND pts_s BETWEEN 10 AND 40 GROUP BY scene, camera")
+        query = (
+            "SELECT scene, camera, count(*) AS n FROM {src} WHERE aligned_index IS NOT NULL "
+            "AND pts_s BETWEEN 10 AND 40 GROUP BY scene, camera"
+        )
         ours, ours_query, bare = [], [], []
         for _ in range(repeat):
             start = clock()
@@ -194,8 +322,13 @@ def ingest_once(tree: Path, capture: Path, store: Path) -> tuple[float, float]:
     shutil.rmtree(store, ignore_errors=True)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", INGEST, str(capture), str(store)], check=True, cwd=tree,
-                   env={**__import__("os").environ, "PYTHONPATH": str(tree)}, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-c", INGEST, str(capture), str(store)],
+        check=True,
+        cwd=tree,
+        env={**__import__("os").environ, "PYTHONPATH": str(tree)},
+        stdout=subprocess.DEVNULL,
+    )
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return time.perf_counter() - start, cpu
@@ -229,8 +362,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=1_000_000)
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--skip-ingest", action="store_true")
-    parser.add_argument("--small", action="store_true",
-                        help="a tiny smoke run (the test suite runs it), not the figure")
+    parser.add_argument(
+        "--small", action="store_true", help="a tiny smoke run (the test suite runs it), not the figure"
+    )
     args = parser.parse_args()
     if args.small:  # the ingest comparison unpacks and runs an old release: not a smoke test
         args.runs, args.frames, args.repeat, args.skip_ingest = 3, 5_000, 1, True
@@ -248,15 +382,19 @@ def main() -> None:
         print(f"growth of {what} {first} → {last}: wall {b[0] / a[0]:.2f}×, CPU {b[1] / a[1]:.2f}× (goal ≤ 1.5×)")
 
     f = big_frames(args.frames, args.repeat)
-    print(f"\n2. frames table of {args.frames:,} rows ({f['files']} data files), filtered aggregate, best of "
-          f"{args.repeat}")
+    print(
+        f"\n2. frames table of {args.frames:,} rows ({f['files']} data files), filtered aggregate, best of "
+        f"{args.repeat}"
+    )
     print("| path | wall s | CPU s |\n|---|---|---|")
     print(f"| piv3etl sql: connect (load extension, bind view) + query | {f['ours'][0]:.3f} | {f['ours'][1]:.3f} |")
     print(f"| of which the query over delta_scan | {f['ours_query'][0]:.3f} | {f['ours_query'][1]:.3f} |")
     print(f"| bare DuckDB read_parquet, same rows | {f['bare'][0]:.3f} | {f['bare'][1]:.3f} |")
     q, b = f["ours_query"], f["bare"]
-    print(f"query ratio ours ÷ bare: wall {q[0] / b[0]:.2f}×, CPU {q[1] / b[1]:.2f}×; with connect: wall "
-          f"{f['ours'][0] / b[0]:.2f}× (goal: ours ≤ 0.5 s with connect)")
+    print(
+        f"query ratio ours ÷ bare: wall {q[0] / b[0]:.2f}×, CPU {q[1] / b[1]:.2f}×; with connect: wall "
+        f"{f['ours'][0] / b[0]:.2f}× (goal: ours ≤ 0.5 s with connect)"
+    )
 
     if not args.skip_ingest:
         r = ingest_compare(args.repeat)
@@ -265,8 +403,10 @@ def main() -> None:
             print("| path | wall s | CPU s |\n|---|---|---|")
             print(f"| new (Delta commit) | {r['new'][0]:.2f} | {r['new'][1]:.2f} |")
             print(f"| old ({OLD_RELEASE}, part files) | {r['old'][0]:.2f} | {r['old'][1]:.2f} |")
-            print(f"throughput new ÷ old: wall {r['old'][0] / r['new'][0]:.2f}×, CPU {r['old'][1] / r['new'][1]:.2f}× "
-                  "(goal ≥ 0.95×)")
+            print(
+                f"throughput new ÷ old: wall {r['old'][0] / r['new'][0]:.2f}×, CPU {r['old'][1] / r['new'][1]:.2f}× "
+                "(goal ≥ 0.95×)"
+            )
 
 
 if __name__ == "__main__":

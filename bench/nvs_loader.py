@@ -49,10 +49,25 @@ def write_recording(root: Path, frames: int) -> tuple[Path, list[Path]]:
     pngs = []
     (root / "png").mkdir()
     with store.stage("videos/zed/set01/bench-0000000000", {}, StoreConfig(fsync=False)) as staged:
-        rgb_s = staged.stream("frames", (H, W, 3), kind="frames", dims=("t", "y", "x", "c"), frames_per_shard=10,
-                              attributes={}, writer=None)
-        depth_s = staged.stream("depth", (H, W), kind="depth", dims=("t", "y", "x"), frames_per_shard=10,
-                                attributes={}, writer=None, dtype=np.uint16)
+        rgb_s = staged.stream(
+            "frames",
+            (H, W, 3),
+            kind="frames",
+            dims=("t", "y", "x", "c"),
+            frames_per_shard=10,
+            attributes={},
+            writer=None,
+        )
+        depth_s = staged.stream(
+            "depth",
+            (H, W),
+            kind="depth",
+            dims=("t", "y", "x"),
+            frames_per_shard=10,
+            attributes={},
+            writer=None,
+            dtype=np.uint16,
+        )
         for k in range(frames):
             rgb, depth = render(camera_pose(k), K, (W, H), textures)
             rgb_s.append(rgb)
@@ -72,8 +87,15 @@ def zarr_sequence(store_root: Path, frames: int) -> Sequence:
     poses = tuple(camera_pose(k) @ np.diag([1, 1, 1, 1.0]) for k in range(frames))
     for p in poses:
         p[:3, 3] *= 1000  # m → mm, as the store's poses
-    return Sequence("bench", frames, (H, W), K, poses, lambda i, w, a=rgb: read_window(a, i, w),
-                    lambda i, w, a=depth: read_window(a, i, w))
+    return Sequence(
+        "bench",
+        frames,
+        (H, W),
+        K,
+        poses,
+        lambda i, w, a=rgb: read_window(a, i, w),
+        lambda i, w, a=depth: read_window(a, i, w),
+    )
 
 
 class ZarrFactory:
@@ -96,8 +118,7 @@ def step_fn(cfg: NVSConfig):
         opt_d.zero_grad()
         d.backward()
         opt_d.step()
-        terms = generator_losses(out, b["tgt"], disc(out["output"]), l1_weight=10, gan_weight=2, vgg_weight=0,
-                                 vgg=None)
+        terms = generator_losses(out, b["tgt"], disc(out["output"]), l1_weight=10, gan_weight=2, vgg_weight=0, vgg=None)
         opt_g.zero_grad()
         terms["total"].backward()
         opt_g.step()
@@ -120,8 +141,14 @@ def main() -> None:
         store_root, pngs = write_recording(work, args.frames)
         ds = RGBDPairs(ZarrFactory(store_root, args.frames), size=256, max_gap=3, random_crop=True)
         cfg = NVSConfig(variant="nd-tgt", batch_size=args.batch)
-        loader = DataLoader(ds, batch_size=args.batch, shuffle=True, num_workers=1, persistent_workers=True,
-                            generator=torch.Generator().manual_seed(0))
+        loader = DataLoader(
+            ds,
+            batch_size=args.batch,
+            shuffle=True,
+            num_workers=1,
+            persistent_workers=True,
+            generator=torch.Generator().manual_seed(0),
+        )
         batches = iter(loader)
         in_memory = [next(batches) for _ in range(args.steps)]  # also warms the worker up
         step = step_fn(cfg)
@@ -134,23 +161,29 @@ def main() -> None:
         for _ in range(args.steps):
             step(next(batches))
         zarr_s = (time.perf_counter() - t0) / args.steps
-        print(f"training step (batch {args.batch}, 256², nd-tgt): in memory {memory_s:.2f} s, from Zarr "
-              f"{zarr_s:.2f} s → {zarr_s / memory_s:.3f}× (goal ≤ 1.1×)")
+        print(
+            f"training step (batch {args.batch}, 256², nd-tgt): in memory {memory_s:.2f} s, from Zarr "
+            f"{zarr_s:.2f} s → {zarr_s / memory_s:.3f}× (goal ≤ 1.1×)"
+        )
 
         seq = zarr_sequence(store_root, args.frames)
         rng = np.random.default_rng(1)
-        windows = [(int(rng.integers(0, args.frames)), int(rng.integers(0, H - 256)), int(rng.integers(0, W - 256)))
-                   for _ in range(args.crops)]
+        windows = [
+            (int(rng.integers(0, args.frames)), int(rng.integers(0, H - 256)), int(rng.integers(0, W - 256)))
+            for _ in range(args.crops)
+        ]
         t0 = time.perf_counter()
         for i, y, x in windows:
             seq.read_rgb(i, (y, y + 256, x, x + 256))
         zarr_crop = (time.perf_counter() - t0) / len(windows)
         t0 = time.perf_counter()
         for i, y, x in windows:
-            cv2.cvtColor(cv2.imread(str(pngs[i]))[y:y + 256, x:x + 256], cv2.COLOR_BGR2RGB)
+            cv2.cvtColor(cv2.imread(str(pngs[i]))[y : y + 256, x : x + 256], cv2.COLOR_BGR2RGB)
         png_crop = (time.perf_counter() - t0) / len(windows)
-        print(f"random 256² crop of a 1080p frame: Zarr {zarr_crop * 1000:.1f} ms, PNG {png_crop * 1000:.1f} ms → "
-              f"{png_crop / zarr_crop:.1f}× faster (goal ≥ 5×)")
+        print(
+            f"random 256² crop of a 1080p frame: Zarr {zarr_crop * 1000:.1f} ms, PNG {png_crop * 1000:.1f} ms → "
+            f"{png_crop / zarr_crop:.1f}× faster (goal ≥ 5×)"
+        )
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

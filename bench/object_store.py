@@ -56,9 +56,13 @@ def free_port() -> int:
 
 def start_moto(home: Path) -> tuple[subprocess.Popen, str]:
     port = free_port()
-    proc = subprocess.Popen([str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)],
-                            env={**os.environ, "MOTO_ENABLE_RECORDING": "True"}, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, cwd=home)
+    proc = subprocess.Popen(
+        [str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)],
+        env={**os.environ, "MOTO_ENABLE_RECORDING": "True"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        cwd=home,
+    )
     url = f"http://127.0.0.1:{port}"
     for _ in range(100):
         try:
@@ -78,8 +82,12 @@ def recorder(endpoint: str, action: str) -> bytes:
 def run_child(capture: Path, store: str, env: dict, options: list[str]) -> dict:
     """One ingest in a fresh process: its wall time, CPU seconds and peak RSS (from ``wait4`` of that child)."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(capture), store, *options], stdout=subprocess.PIPE,
-                            env={**os.environ, **env}, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(capture), store, *options],
+        stdout=subprocess.PIPE,
+        env={**os.environ, **env},
+        text=True,
+    )
     out = proc.stdout.read()
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
@@ -94,8 +102,9 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=2)
     parser.add_argument("--scenes", type=int, default=2)
     parser.add_argument("--video-sets", type=int, default=1)
-    parser.add_argument("--small", action="store_true",
-                        help="a tiny smoke run (the test suite runs it), not the figure")
+    parser.add_argument(
+        "--small", action="store_true", help="a tiny smoke run (the test suite runs it), not the figure"
+    )
     args = parser.parse_args()
     if args.small:
         args.repeat, args.scenes, args.video_sets = 1, 1, 0
@@ -106,19 +115,30 @@ def main() -> None:
 
     work = Path(tempfile.mkdtemp(prefix="piv3etl-bench-s3-"))
     moto, endpoint = start_moto(work)
-    env = {"AWS_ENDPOINT_URL": endpoint, "AWS_ACCESS_KEY_ID": KEY, "AWS_SECRET_ACCESS_KEY": SECRET,
-           "AWS_REGION": "us-east-1"}
-    s3 = boto3.client("s3", endpoint_url=endpoint, aws_access_key_id=KEY, aws_secret_access_key=SECRET,
-                      region_name="us-east-1")
+    env = {
+        "AWS_ENDPOINT_URL": endpoint,
+        "AWS_ACCESS_KEY_ID": KEY,
+        "AWS_SECRET_ACCESS_KEY": SECRET,
+        "AWS_REGION": "us-east-1",
+    }
+    s3 = boto3.client(
+        "s3", endpoint_url=endpoint, aws_access_key_id=KEY, aws_secret_access_key=SECRET, region_name="us-east-1"
+    )
     try:
         capture = work / "capture"
-        make_sample(capture, scenes=args.scenes, seed=0, full_res=not args.small, video_sets=args.video_sets,
-                    zed_pairs=0)
+        make_sample(
+            capture, scenes=args.scenes, seed=0, full_res=not args.small, video_sets=args.video_sets, zed_pairs=0
+        )
         size = sum(p.stat().st_size for p in capture.rglob("*") if p.is_file())
-        print(f"capture: {sum(1 for p in capture.rglob('*') if p.is_file())} files, {size / 2**20:.0f} MiB "
-              f"(full resolution, {args.scenes} photo scenes, {args.video_sets} video set)")
-        configs = {"local disk": ("local", []), "S3, obstore arrays": ("s3", ["array_client=obstore"]),
-                   "S3, s3fs arrays": ("s3", ["array_client=s3fs"])}
+        print(
+            f"capture: {sum(1 for p in capture.rglob('*') if p.is_file())} files, {size / 2**20:.0f} MiB "
+            f"(full resolution, {args.scenes} photo scenes, {args.video_sets} video set)"
+        )
+        configs = {
+            "local disk": ("local", []),
+            "S3, obstore arrays": ("s3", ["array_client=obstore"]),
+            "S3, s3fs arrays": ("s3", ["array_client=s3fs"]),
+        }
         results: dict[str, list[dict]] = {name: [] for name in configs}
         recorded = None
         for rep in range(args.repeat):
@@ -139,8 +159,11 @@ def main() -> None:
                     recorder(endpoint, "stop-recording")
                     recorded = (store, recorder(endpoint, "download-recording").decode())
                 results[name].append(got)
-                print(f"  {name:20s} rep {rep}: {got['wall']:6.1f} s wall, {got['cpu']:6.1f} s CPU, "
-                      f"{got['arrays']} arrays", flush=True)
+                print(
+                    f"  {name:20s} rep {rep}: {got['wall']:6.1f} s wall, {got['cpu']:6.1f} s CPU, "
+                    f"{got['arrays']} arrays",
+                    flush=True,
+                )
                 if kind == "local":
                     shutil.rmtree(store)
         print("\n| store | best wall s | CPU s | peak RSS MiB | local ÷ this (wall) |\n|---|---|---|---|---|")
@@ -149,8 +172,10 @@ def main() -> None:
         local_best = min(r["wall"] for r in results["local disk"])
         for name, runs in results.items():
             best = min(runs, key=lambda r: r["wall"])
-            print(f"| {name} | {best['wall']:.1f} | {best['cpu']:.1f} | {max(r['rss_mib'] for r in runs):.0f} | "
-                  f"{local_best / best['wall']:.2f}× |")
+            print(
+                f"| {name} | {best['wall']:.1f} | {best['cpu']:.1f} | {max(r['rss_mib'] for r in runs):.0f} | "
+                f"{local_best / best['wall']:.2f}× |"
+            )
         per_unit(*recorded, env)
     finally:
         moto.terminate()
@@ -172,8 +197,12 @@ def per_unit(store: str, log: str, env: dict) -> None:
             continue
         entry, pos = decoder.raw_decode(log, pos)
         entries.append(entry)
-    print(f"\nrequests of one S3 ingest (s3fs arrays): {len(entries)}; by method: " + ", ".join(
-        f"{m} {sum(e.get('method') == m for e in entries)}" for m in ("GET", "HEAD", "PUT", "POST", "DELETE")))
+    print(
+        f"\nrequests of one S3 ingest (s3fs arrays): {len(entries)}; by method: "
+        + ", ".join(
+            f"{m} {sum(e.get('method') == m for e in entries)}" for m in ("GET", "HEAD", "PUT", "POST", "DELETE")
+        )
+    )
     for entry in entries:
         if entry.get("method") == "PUT" and "/data.zarr/" in entry["url"]:
             group = "/".join(entry["url"].split("/data.zarr/", 1)[1].split("?")[0].split("/")[:4])
@@ -185,18 +214,22 @@ def per_unit(store: str, log: str, env: dict) -> None:
         if r["kind"] == "frames" and r["shape"][1:3] == [1080, 1920]:
             group = r["path"].rsplit("/", 1)[0]
             n, stored = r["shape"][0], r["stored_bytes"]
-            print(f"| 1080p video, {n} frames | frames | {puts.get(group, 0)} | {stored / 2**20:.1f} | "
-                  f"{puts.get(group, 0) / n:.3f} PUT, {stored / n / 2**10:.0f} KiB | "
-                  f"{stored / max(1, puts.get(group, 0)) / 2**20:.2f} MiB |")
+            print(
+                f"| 1080p video, {n} frames | frames | {puts.get(group, 0)} | {stored / 2**20:.1f} | "
+                f"{puts.get(group, 0) / n:.3f} PUT, {stored / n / 2**10:.0f} KiB | "
+                f"{stored / max(1, puts.get(group, 0)) / 2**20:.2f} MiB |"
+            )
     photos: dict[str, list] = {}
     for r in arrays:
         if r["path"].startswith("images/canon/"):
             photos.setdefault(r["path"].rsplit("/", 1)[0], []).append(r)
     for group, rows in list(photos.items())[:1]:
         stored = sum(r["stored_bytes"] for r in rows)
-        print(f"| 30 MP Canon raw | {', '.join(sorted(r['kind'] for r in rows))} | {puts.get(group, 0)} | "
-              f"{stored / 2**20:.1f} | {puts.get(group, 0)} PUT, {stored / 2**20:.1f} MiB | "
-              f"{stored / max(1, puts.get(group, 0)) / 2**20:.2f} MiB |")
+        print(
+            f"| 30 MP Canon raw | {', '.join(sorted(r['kind'] for r in rows))} | {puts.get(group, 0)} | "
+            f"{stored / 2**20:.1f} | {puts.get(group, 0)} PUT, {stored / 2**20:.1f} MiB | "
+            f"{stored / max(1, puts.get(group, 0)) / 2**20:.2f} MiB |"
+        )
 
 
 if __name__ == "__main__":

@@ -60,8 +60,10 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
     rng = np.random.default_rng(7)
     div = 10 if small else 1
     master = render_scene(rng, 4480 // div, 6720 // div)
-    specs = [("Canon", "Canon", "Canon EOS 5D Mark IV", "RGGB", 512, 16383, (4480, 6720), 1.0),
-             ("P20", "HUAWEI", "EML-L29", "GRBG", 64, 1023, (3840, 5120), 1.25)]
+    specs = [
+        ("Canon", "Canon", "Canon EOS 5D Mark IV", "RGGB", 512, 16383, (4480, 6720), 1.0),
+        ("P20", "HUAWEI", "EML-L29", "GRBG", 64, 1023, (3840, 5120), 1.25),
+    ]
     out = []
     for i in range(n):
         folder, make, model, cfa, black, white, (h, w), zoom = specs[i % 2]
@@ -69,8 +71,17 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
         mosaic = mosaic_rggb_like(lin, cfa, (0.5, 1.0, 0.65), black, white, 0.75, rng)
         path = root / folder / f"{folder}_{i + 1:06d}.dng"
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_dng(path, mosaic, make=make, model=model, cfa=cfa, black=black, white=white,
-                  as_shot_neutral=(0.5, 1.0, 0.65), datetime_original="2019:07:12 10:00:00")
+        write_dng(
+            path,
+            mosaic,
+            make=make,
+            model=model,
+            cfa=cfa,
+            black=black,
+            white=white,
+            as_shot_neutral=(0.5, 1.0, 0.65),
+            datetime_original="2019:07:12 10:00:00",
+        )
         out.append(path)
     marker.touch()
     return sorted(out)
@@ -81,8 +92,13 @@ def bare_loop(files: list[Path], threads: int | None) -> float:
     env.pop("OMP_NUM_THREADS", None)
     if threads:
         env["OMP_NUM_THREADS"] = str(threads)
-    res = subprocess.run([sys.executable, "-c", BARE, json.dumps([str(f) for f in files])], env=env,
-                         capture_output=True, text=True, check=True)
+    res = subprocess.run(
+        [sys.executable, "-c", BARE, json.dumps([str(f) for f in files])],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return float(res.stdout.strip().splitlines()[-1])
 
 
@@ -131,8 +147,10 @@ def ours(files_root: Path, store: Path, workers: int) -> tuple[float, float, lis
     assert summary["counts"]["images_written"] == len(list(files_root.rglob("*.dng"))), summary
     run = Manifests(store / "manifests").read("runs").to_pylist()[-1]
     counts = json.loads(run["counts"])
-    print(f"  {workers} worker(s): discover {counts['discover_seconds']:.2f} s, sum of group tasks "
-          f"{counts['group_seconds']:.2f} s, flow body {run['duration_s']:.2f} s, wall {wall:.2f} s")
+    print(
+        f"  {workers} worker(s): discover {counts['discover_seconds']:.2f} s, sum of group tasks "
+        f"{counts['group_seconds']:.2f} s, flow body {run['duration_s']:.2f} s, wall {wall:.2f} s"
+    )
     return wall, run["duration_s"], rss.worker_peaks_mib()[:workers]
 
 
@@ -146,14 +164,24 @@ def codecs_table(path: Path) -> None:
     decoded = decode_raw(path, RawConfig())
     print(f"\ncodec table on {path.name} (single thread; write time of a sharded array, compression ratio)")
     for name, arr in (("image", decoded.image), ("mosaic", decoded.mosaic)):
-        for cname, level, shuffle in (("zstd", 1, "bitshuffle"), ("zstd", 1, "shuffle"), ("zstd", 3, "shuffle"),
-                                      ("lz4", 5, "shuffle")):
+        for cname, level, shuffle in (
+            ("zstd", 1, "bitshuffle"),
+            ("zstd", 1, "shuffle"),
+            ("zstd", 3, "shuffle"),
+            ("lz4", 5, "shuffle"),
+        ):
             d = Path(tempfile.mkdtemp())
             chunks = (512, 512, *arr.shape[2:])
             shards = (-(-arr.shape[0] // 512) * 512, -(-arr.shape[1] // 512) * 512, *arr.shape[2:])
-            z = zarr.create_array(store=d, shape=arr.shape, dtype=arr.dtype, chunks=chunks, shards=shards,
-                                  compressors=BloscCodec(cname=cname, clevel=level, shuffle=shuffle,
-                                                         typesize=arr.dtype.itemsize), fill_value=0)
+            z = zarr.create_array(
+                store=d,
+                shape=arr.shape,
+                dtype=arr.dtype,
+                chunks=chunks,
+                shards=shards,
+                compressors=BloscCodec(cname=cname, clevel=level, shuffle=shuffle, typesize=arr.dtype.itemsize),
+                fill_value=0,
+            )
             t = time.perf_counter()
             z[...] = arr
             dt = time.perf_counter() - t
@@ -176,8 +204,10 @@ def main() -> None:
     t = time.perf_counter()
     files = make_inputs(files_root, args.files, args.small)
     n_files = len(files)
-    print(f"{len(files)} DNGs ({'small' if args.small else 'full resolution'}) ready in "
-          f"{time.perf_counter() - t:.0f} s under {files_root}")
+    print(
+        f"{len(files)} DNGs ({'small' if args.small else 'full resolution'}) ready in "
+        f"{time.perf_counter() - t:.0f} s under {files_root}"
+    )
 
     from flows._server import prefect_api
 
@@ -190,16 +220,23 @@ def main() -> None:
     base = (bare1 + bare1_again) / 2
 
     print(f"\n{'path':38s} {'seconds':>8s} {'files/s':>8s} {'vs bare/1 thread':>17s}")
-    rows = [("bare rawpy loop, 1 thread (mean of 2)", base), ("bare rawpy loop, default threads", bare_mt),
-            ("ours, 1 worker (flow)", flow1), ("ours, 1 worker (wall)", wall1),
-            ("ours, 2 workers (flow)", flow2), ("ours, 2 workers (wall)", wall2)]
+    rows = [
+        ("bare rawpy loop, 1 thread (mean of 2)", base),
+        ("bare rawpy loop, default threads", bare_mt),
+        ("ours, 1 worker (flow)", flow1),
+        ("ours, 1 worker (wall)", wall1),
+        ("ours, 2 workers (flow)", flow2),
+        ("ours, 2 workers (wall)", wall2),
+    ]
     for name, sec in rows:
         print(f"{name:38s} {sec:8.2f} {n_files / sec:8.2f} {base / sec:16.2f}×")
     print(f"\nratio 1 worker  (bare/1 thread ÷ ours, flow): {base / flow1:.2f}×   goal ≥ 0.90×")
     print(f"scaling 2 vs 1 worker (flow):                 {flow1 / flow2:.2f}×   goal ≥ 1.80×")
     print(f"ratio 2 workers vs bare default threads:       {bare_mt / flow2:.2f}×")
-    print(f"peak RSS per worker: 1 worker {', '.join(f'{v:.0f}' for v in rss1)} MiB; "
-          f"2 workers {', '.join(f'{v:.0f}' for v in rss2)} MiB   goal ≤ 1536 MiB")
+    print(
+        f"peak RSS per worker: 1 worker {', '.join(f'{v:.0f}' for v in rss1)} MiB; "
+        f"2 workers {', '.join(f'{v:.0f}' for v in rss2)} MiB   goal ≤ 1536 MiB"
+    )
     if args.codecs:
         codecs_table(files[0])
 

@@ -53,19 +53,25 @@ def main() -> None:
     print(table_by_scale(results))
     ours = np.array([r.seconds for r in results])
     bare = np.array([r.bare_seconds for r in results])
-    print(f"ours: {ours[:, 0].sum():.1f} s wall, {ours[:, 1].sum():.1f} s CPU; bare: {bare[:, 0].sum():.1f} s wall, "
-          f"{bare[:, 1].sum():.1f} s CPU; ours/bare {ours[:, 0].sum() / bare[:, 0].sum():.2f}× wall, "
-          f"{ours[:, 1].sum() / bare[:, 1].sum():.2f}× CPU")
+    print(
+        f"ours: {ours[:, 0].sum():.1f} s wall, {ours[:, 1].sum():.1f} s CPU; bare: {bare[:, 0].sum():.1f} s wall, "
+        f"{bare[:, 1].sum():.1f} s CPU; ours/bare {ours[:, 0].sum() / bare[:, 0].sum():.2f}× wall, "
+        f"{ours[:, 1].sum() / bare[:, 1].sum():.2f}× CPU"
+    )
     ratio = np.array([r.error / r.bare_error for r in results])
-    print(f"ours/bare corner error per pair: median {np.median(ratio):.2f}, max {ratio.max():.2f}; "
-          f"statuses {dict(zip(*np.unique([r.ours.status for r in results], return_counts=True)))}")
+    print(
+        f"ours/bare corner error per pair: median {np.median(ratio):.2f}, max {ratio.max():.2f}; "
+        f"statuses {dict(zip(*np.unique([r.ours.status for r in results], return_counts=True)))}"
+    )
     print("quality score vs true error: " + ", ".join(f"{k} {v:.3f}" for k, v in score_agreement(results).items()))
     print("| photo | scale | JPEG | noise | status | ours px | uncertainty px | bare px | ours s | bare s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
-        print(f"| {r.photo} | {r.scale:g} | {r.quality} | {r.noise:.1f} | {r.ours.status} | {r.error:.3f} | "
-              f"{r.ours.uncertainty_px or float('nan'):.3f} | {r.bare_error:.3f} | {r.seconds[0]:.2f} | "
-              f"{r.bare_seconds[0]:.2f} |")
+        print(
+            f"| {r.photo} | {r.scale:g} | {r.quality} | {r.noise:.1f} | {r.ours.status} | {r.error:.3f} | "
+            f"{r.ours.uncertainty_px or float('nan'):.3f} | {r.bare_error:.3f} | {r.seconds[0]:.2f} | "
+            f"{r.bare_seconds[0]:.2f} |"
+        )
     patches(images["astronaut"])
 
 
@@ -98,9 +104,11 @@ def patches(a: np.ndarray) -> None:
         cv2.warpPerspective(a, S @ g.H, size)
         cv2.warpPerspective(b, S, size)
         whole = time.perf_counter() - t0
-        print(f"patch pairs on the fly: {per_patch * 1000:.1f} ms per 256² pair ({len(ds)} pairs); warping both "
-              f"whole images once: {whole * 1000:.0f} ms ({whole / max(len(ds), 1) * 1000:.1f} ms per pair), "
-              "plus storing them")
+        print(
+            f"patch pairs on the fly: {per_patch * 1000:.1f} ms per 256² pair ({len(ds)} pairs); warping both "
+            f"whole images once: {whole * 1000:.0f} ms ({whole / max(len(ds), 1) * 1000:.1f} ms per pair), "
+            "plus storing them"
+        )
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -41,7 +41,7 @@ class Frames:
         self._base = cv2.GaussianBlur(self._rng.integers(0, 256, (h, w + t, 3)).astype(np.uint8), (9, 9), 0)
 
     def __getitem__(self, k: int) -> np.ndarray:
-        return np.ascontiguousarray(self._base[:, k: k + self.shape[2]])
+        return np.ascontiguousarray(self._base[:, k : k + self.shape[2]])
 
 
 class Depth:
@@ -100,11 +100,16 @@ def main() -> None:
     try:
         rng = np.random.default_rng(0)
         photo = cv2.GaussianBlur(rng.integers(0, 256, (4480, 6720, 3)).astype(np.uint8), (5, 5), 0)
-        images = [KnownImage(f"{i:06d}", "canon", np.roll(photo, i * 7, axis=1), datetime(2019, 7, 12, 10 + i))
-                  for i in range(args.photos)]
+        images = [
+            KnownImage(f"{i:06d}", "canon", np.roll(photo, i * 7, axis=1), datetime(2019, 7, 12, 10 + i))
+            for i in range(args.photos)
+        ]
         source = work / "source"
-        build_store(source, images, [KnownVideo("set01", "zed", Frames(args.frames), datetime(2019, 7, 12, 14),
-                                                depth=Depth(args.frames))])
+        build_store(
+            source,
+            images,
+            [KnownVideo("set01", "zed", Frames(args.frames), datetime(2019, 7, 12, 14), depth=Depth(args.frames))],
+        )
         del photo, images
         data = sum(r["nbytes"] for r in Manifests(source / "manifests").read("arrays").to_pylist())
         cfg = StatsConfig(plots=False, detect=DetectConfig(enabled=False))
@@ -119,8 +124,10 @@ def main() -> None:
             bare_t.append(s)
             bare_peak = max(bare_peak, p)
             shutil.rmtree(run)
-        print(f"data read: {data / 2**20:.0f} MiB ({args.photos} × 6720×4480 photos, {args.frames} 1080p frames "
-              f"+ depth, colour on every {cfg.video_every}th frame)")
+        print(
+            f"data read: {data / 2**20:.0f} MiB ({args.photos} × 6720×4480 photos, {args.frames} 1080p frames "
+            f"+ depth, colour on every {cfg.video_every}th frame)"
+        )
         print(f"ours: {min(ours_t):.2f} s, peak traced {ours_peak / 2**20:.0f} MiB")
         print(f"bare: {min(bare_t):.2f} s, peak traced {bare_peak / 2**20:.0f} MiB")
         print(f"speed ours/bare: {min(bare_t) / min(ours_t):.2f}×; memory ours/bare: {ours_peak / bare_peak:.3f}×")
@@ -131,8 +138,10 @@ def main() -> None:
             t0 = time.perf_counter()
             for _ in range(5):
                 detector.detect(frame)
-            print(f"detector (SSD MobileNet v2, OpenCV DNN): {(time.perf_counter() - t0) / 5 * 1000:.0f} ms per "
-                  "1080p frame")
+            print(
+                f"detector (SSD MobileNet v2, OpenCV DNN): {(time.perf_counter() - t0) / 5 * 1000:.0f} ms per "
+                "1080p frame"
+            )
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

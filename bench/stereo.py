@@ -26,8 +26,17 @@ from piv3etl.config import StereoConfig  # noqa: E402
 from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration  # noqa: E402
 from piv3etl.derive.stereo import compute_depth, num_disparities_for, rectification, rectify_pair, sgbm_matcher  # noqa: E402
 
-FHD = StereoCalibration("FHD", 1920, 1080, Intrinsics(1060.0, 1060.0, 960.0, 540.0),
-                        Intrinsics(1060.0, 1060.0, 960.0, 540.0), 120.0, 0.0, 0.0, (0.0, 0.0, 0.0))
+FHD = StereoCalibration(
+    "FHD",
+    1920,
+    1080,
+    Intrinsics(1060.0, 1060.0, 960.0, 540.0),
+    Intrinsics(1060.0, 1060.0, 960.0, 540.0),
+    120.0,
+    0.0,
+    0.0,
+    (0.0, 0.0, 0.0),
+)
 
 
 def pair(seed: int, f: float, b: float) -> tuple[np.ndarray, np.ndarray]:
@@ -76,8 +85,10 @@ def main() -> None:
         return time.perf_counter() - t
 
     b, o = min(bare() for _ in range(2)), min(ours() for _ in range(2))
-    print(f"{args.frames} pairs of 1920×1080, {n} disparities (0.5 m at f={rect.focal_px:.0f} px, "
-          f"B={rect.baseline_mm:.0f} mm), mode {cfg.mode}, right depth by {cfg.right_depth}")
+    print(
+        f"{args.frames} pairs of 1920×1080, {n} disparities (0.5 m at f={rect.focal_px:.0f} px, "
+        f"B={rect.baseline_mm:.0f} mm), mode {cfg.mode}, right depth by {cfg.right_depth}"
+    )
     print(f"bare remap + StereoSGBM.compute: {b / args.frames:.2f} s/pair")
     print(f"ours (remap, SGBM, left+right depth mm, validity, confidence): {o / args.frames:.2f} s/pair")
     print(f"ours vs bare: {b / o:.2f}× (goal ≥ 0.9)")

@@ -48,7 +48,7 @@ BARE_ZARR = r"""
 import subprocess, sys, time, numpy as np, zarr
 from piv3etl.config import IngestConfig
 from piv3etl.decode.video import ffmpeg_exe
-from piv3etl.store.zarr_store import array_codecs, chunk_layout
+from piv3etl.store.chunking import array_codecs, chunk_layout
 path, out, w, h, config = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
 array_config = {"write_empty_chunks": sys.argv[6] == "1"}
 cfg = IngestConfig.from_dict(__import__("json").loads(config))
@@ -121,8 +121,13 @@ def ours(clip: Path, work: Path, config: dict, name: str) -> dict:
         os.link(clip, inputs / name)
     except OSError:
         shutil.copy(clip, inputs / name)
-    res = subprocess.run([sys.executable, "-c", OURS, str(inputs), str(store), json.dumps(config)],
-                         capture_output=True, text=True, check=True, env=ENV)
+    res = subprocess.run(
+        [sys.executable, "-c", OURS, str(inputs), str(store), json.dumps(config)],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=ENV,
+    )
     info = json.loads(res.stdout.strip().splitlines()[-1])
     info["stored_bytes"] = sum(p.stat().st_size for p in (store / "data.zarr" / "videos").rglob("*") if p.is_file())
     return info
@@ -130,10 +135,23 @@ def ours(clip: Path, work: Path, config: dict, name: str) -> dict:
 
 def bare_zarr(clip: Path, out: Path, config: dict, write_empty_chunks: bool, size: tuple[int, int]) -> float:
     shutil.rmtree(out, ignore_errors=True)
-    res = subprocess.run([sys.executable, "-c", BARE_ZARR, str(clip), str(out), str(size[0]), str(size[1]),
-                          json.dumps(config),
-                          "1" if write_empty_chunks else "0"],
-                         capture_output=True, text=True, check=True, env=ENV)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            BARE_ZARR,
+            str(clip),
+            str(out),
+            str(size[0]),
+            str(size[1]),
+            json.dumps(config),
+            "1" if write_empty_chunks else "0",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=ENV,
+    )
     return float(res.stdout.strip().splitlines()[-1])
 
 
@@ -141,8 +159,10 @@ CODECS = {
     "zstd": ("lossless default: Zstandard level 1", {}),
     "lz4": ("lossless, faster, larger: Blosc-LZ4 level 1", {"store": {"codec": "lz4"}}),
     "jpegxl": ("visually lossless: JPEG-XL distance 1", {"store": {"rgb_codec": "jpegxl"}}),
-    "jpegxl-lossless": ("lossless JPEG-XL, effort 1", {"store": {"rgb_codec": "jpegxl", "jpegxl_distance": 0.0,
-                                                                 "jpegxl_effort": 1}}),
+    "jpegxl-lossless": (
+        "lossless JPEG-XL, effort 1",
+        {"store": {"rgb_codec": "jpegxl", "jpegxl_distance": 0.0, "jpegxl_effort": 1}},
+    ),
 }
 
 
@@ -180,18 +200,27 @@ def main() -> None:
     png = png_export()
     png_bytes = sum(p.stat().st_size for p in png_dir.iterdir())
     n_png = len(list(png_dir.iterdir()))
-    print(f"{n_png} frames of {size[0]}×{size[1]} {'H.264' if codec == 'libx264' else 'H.265'} "
-          f"({short.stat().st_size / n_png / 1024:.0f} KiB/frame in the source); raw RGB "
-          f"{size[0] * size[1] * 3 / 1024:.0f} KiB/frame, PNG export {png_bytes / n_png / 1024:.0f} KiB/frame")
-    print(f"(a) bare ffmpeg decode → /dev/null: {bare_decode:.2f} s ({n_png / bare_decode:.0f} fps); "
-          f"(c) ffmpeg → one PNG per frame: {png:.2f} s ({n_png / png:.1f} fps)")
+    print(
+        f"{n_png} frames of {size[0]}×{size[1]} {'H.264' if codec == 'libx264' else 'H.265'} "
+        f"({short.stat().st_size / n_png / 1024:.0f} KiB/frame in the source); raw RGB "
+        f"{size[0] * size[1] * 3 / 1024:.0f} KiB/frame, PNG export {png_bytes / n_png / 1024:.0f} KiB/frame"
+    )
+    print(
+        f"(a) bare ffmpeg decode → /dev/null: {bare_decode:.2f} s ({n_png / bare_decode:.0f} fps); "
+        f"(c) ffmpeg → one PNG per frame: {png:.2f} s ({n_png / png:.1f} fps)"
+    )
     for codec_name in args.codecs.split(","):
         label, config = CODECS[codec_name]
         # Interleaved, best of N each: this VM's speed drifts by tens of percent within minutes.
-        runs = [(bare_zarr(short, args.workdir / f"bare-{codec_name}.zarr", config, False, size),
-                 bare_zarr(short, args.workdir / f"bare-{codec_name}.zarr", config, True, size),
-                 ours(short, args.workdir / f"ours-{codec_name}", config, name), png_export())
-                for _ in range(args.repeat)]
+        runs = [
+            (
+                bare_zarr(short, args.workdir / f"bare-{codec_name}.zarr", config, False, size),
+                bare_zarr(short, args.workdir / f"bare-{codec_name}.zarr", config, True, size),
+                ours(short, args.workdir / f"ours-{codec_name}", config, name),
+                png_export(),
+            )
+            for _ in range(args.repeat)
+        ]
         b_default = min(r[0] for r in runs)
         b = min(r[1] for r in runs)
         mine = min((r[2] for r in runs), key=lambda r: r["seconds"])
@@ -199,18 +228,26 @@ def main() -> None:
         mine_long = ours(long, args.workdir / f"ours-{codec_name}-long", config, name)
         frames, sec = mine["frames"], mine["seconds"]
         print(f"\n[{label}]")
-        print(f"  (b) bare decode + bare Zarr write, same chunks/codec, zarr's default array config: "
-              f"{b_default:.2f} s ({frames / b_default:.1f} fps)")
+        print(
+            f"  (b) bare decode + bare Zarr write, same chunks/codec, zarr's default array config: "
+            f"{b_default:.2f} s ({frames / b_default:.1f} fps)"
+        )
         print(f"  (b) the same with write_empty_chunks=True, as ours: {b:.2f} s ({frames / b:.1f} fps)")
-        print(f"  ours (ingest_in_process: decode+store+timestamps+motion+manifests): {sec:.2f} s "
-              f"({frames / sec:.1f} fps)")
+        print(
+            f"  ours (ingest_in_process: decode+store+timestamps+motion+manifests): {sec:.2f} s "
+            f"({frames / sec:.1f} fps)"
+        )
         print(f"  ours vs (b): {b / sec:.2f}× (goal ≥ 1.0; vs zarr's default config {b_default / sec:.2f}×)")
         print(f"  ours vs (c) PNG export: {png / sec:.2f}× (goal ≥ 3)")
-        print(f"  peak RSS: {mine['rss_mib']:.0f} MiB for {frames} frames, {mine_long['rss_mib']:.0f} MiB for "
-              f"{mine_long['frames']} frames ({mine_long['rss_mib'] / mine['rss_mib'] - 1:+.1%}; goal within 10 %)")
-        print(f"  stored: {mine['stored_bytes'] / frames / 1024:.0f} KiB/frame "
-              f"({mine['stored_bytes'] / png_bytes:.2f}× the PNG export, "
-              f"{mine['stored_bytes'] / short.stat().st_size:.1f}× the source video)")
+        print(
+            f"  peak RSS: {mine['rss_mib']:.0f} MiB for {frames} frames, {mine_long['rss_mib']:.0f} MiB for "
+            f"{mine_long['frames']} frames ({mine_long['rss_mib'] / mine['rss_mib'] - 1:+.1%}; goal within 10 %)"
+        )
+        print(
+            f"  stored: {mine['stored_bytes'] / frames / 1024:.0f} KiB/frame "
+            f"({mine['stored_bytes'] / png_bytes:.2f}× the PNG export, "
+            f"{mine['stored_bytes'] / short.stat().st_size:.1f}× the source video)"
+        )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,10 @@ def configure_prefect_env() -> None:
 # It must be in place before the worker process starts (glibc reads MALLOC_* at start-up), so it goes through
 # Dask's ``distributed.nanny.pre-spawn-environ``, not the Nanny's ``env`` (applied after start).
 WORKER_ENV = {
-    "OMP_NUM_THREADS": "1", "BLOSC_NTHREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "BLOSC_NTHREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
     # Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536, which also switches off glibc's dynamic mmap threshold:
     # every buffer above 128 KiB (zarr chunks, LibRaw rows) is then mmapped and page-faulted afresh. Measured here:
     # +33 % time per raw. Serve buffers below 32 MiB from the heap and trim it above 64 MiB free instead.

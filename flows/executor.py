@@ -66,9 +66,19 @@ class PrefectDaskExecutor:
 
 def task_runner(workers: int = 2, dask_address: str | None = None) -> DaskTaskRunner:
     """A Dask runner that joins ``dask_address`` (a scheduler, or the cluster ``local_cluster`` started)."""
-    return DaskTaskRunner(address=dask_address) if dask_address else DaskTaskRunner(cluster_kwargs={
-        "n_workers": workers, "threads_per_worker": 1, "processes": True, "host": "127.0.0.1",
-        "dashboard_address": None})
+    return (
+        DaskTaskRunner(address=dask_address)
+        if dask_address
+        else DaskTaskRunner(
+            cluster_kwargs={
+                "n_workers": workers,
+                "threads_per_worker": 1,
+                "processes": True,
+                "host": "127.0.0.1",
+                "dashboard_address": None,
+            }
+        )
+    )
 
 
 @contextlib.contextmanager
@@ -78,8 +88,9 @@ def local_cluster(workers: int, on_dashboard: Callable[[str], None] | None = Non
     from distributed import LocalCluster
 
     dask.config.update(dask.config.config, dask_worker_config(), priority="new")  # read by the nannies at spawn
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address="127.0.0.1:0") as cluster:
+    with LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
+    ) as cluster:
         if on_dashboard and cluster.dashboard_link:
             on_dashboard(cluster.dashboard_link)
         try:
@@ -101,6 +112,8 @@ def run_on_dask(flow_fn, workers: int, dask_address: str | None, /, on_dashboard
     """Call a flow with a Dask task runner against the configured Prefect API. Blocking. Without
     ``dask_address`` a local cluster of ``workers`` is started here, dashboard on (``on_dashboard(url)``).
     (Positional-only: a flow may take ``workers``/``dask_address`` parameters of its own.)"""
-    with prefect_api(), (contextlib.nullcontext(dask_address) if dask_address
-                         else local_cluster(workers, on_dashboard)) as address:
+    with (
+        prefect_api(),
+        contextlib.nullcontext(dask_address) if dask_address else local_cluster(workers, on_dashboard) as address,
+    ):
         return flow_fn.with_options(task_runner=task_runner(workers, address))(**params)

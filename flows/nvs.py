@@ -25,8 +25,9 @@ from piv3etl.nvs.train import train
 
 
 @task(name="nvs-train", cache_policy=NO_CACHE, task_run_name="train-{variant}")
-def train_task(run_dir: str, source: dict[str, Any], config: dict[str, Any], variant: str,
-               steps: int) -> dict[str, Any]:
+def train_task(
+    run_dir: str, source: dict[str, Any], config: dict[str, Any], variant: str, steps: int
+) -> dict[str, Any]:
     return train(run_dir, source, NVSConfig.from_dict({**config, "variant": variant}), steps)
 
 
@@ -36,8 +37,9 @@ def eval_task(runs: list[str], out_dir: str, source: dict[str, Any] | None) -> l
 
 
 @flow(name="piv3etl-nvs-train")
-def nvs_train_flow(source: dict[str, Any], out_root: str, variants: list[str], steps: int,
-                   config: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+def nvs_train_flow(
+    source: dict[str, Any], out_root: str, variants: list[str], steps: int, config: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """Train every variant into ``out_root/<variant>`` (resuming), then evaluate them together."""
     results = [train_task(str(Path(out_root) / v), source, config or {}, v, steps) for v in variants]
     rows = nvs_eval_flow([r["run"] for r in results], str(Path(out_root) / "eval"), source)
@@ -57,7 +59,8 @@ def run_nvs_eval(runs: list[str | Path], out_dir: str | Path, source: dict[str, 
         return nvs_eval_flow([str(r) for r in runs], str(out_dir), source)
 
 
-def run_nvs_train(source: dict[str, Any], out_root: str | Path, variants: list[str], steps: int,
-                  config: dict[str, Any] | None = None):
+def run_nvs_train(
+    source: dict[str, Any], out_root: str | Path, variants: list[str], steps: int, config: dict[str, Any] | None = None
+):
     with prefect_api():
         return nvs_train_flow(source, str(out_root), variants, steps, config)

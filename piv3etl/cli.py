@@ -19,6 +19,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn
 from rich.table import Table
 
 from piv3etl import __version__
+from piv3etl.cli_analysis import register_analysis_commands
 from piv3etl.cli_common import (
     EXIT_FAILED_INPUTS,
     _fail,
@@ -26,9 +27,11 @@ from piv3etl.cli_common import (
     _reported,
     command,
     console,
+    counts_table,
     legacy_store_option,
     locate,
     out,
+    print_dashboard,
     reflowed,
     storage_options_param,
     store_argument,
@@ -53,6 +56,8 @@ Start with: piv3etl sample demo/capture, then piv3etl ingest demo/store demo/cap
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, help=HELP, rich_markup_mode="rich")
 app.add_typer(nvs_app, name="nvs")
+
+
 def _version(value: bool) -> None:
     if value:
         out.print(f"piv3etl {__version__}")
@@ -60,31 +65,44 @@ def _version(value: bool) -> None:
 
 
 @app.callback()
-def main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
-                                      help="Print the version and exit.")) -> None:
+def main(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
     pass
 
 
-@command(app, examples=("piv3etl sample demo/capture --scenes 6 --seed 0",
-                        "piv3etl sample big/capture --full-res --video-sets 2"))
+@command(
+    app,
+    examples=(
+        "piv3etl sample demo/capture --scenes 6 --seed 0",
+        "piv3etl sample big/capture --full-res --video-sets 2",
+    ),
+)
 def sample(
     out_dir: Path = typer.Argument(..., help="Folder to write the sample capture into."),
     scenes: int = typer.Option(6, "--scenes", min=1, max=500, help="Number of photo scenes (pairing indices)."),
     seed: int = typer.Option(0, "--seed", help="Random seed; the same seed writes the same files."),
-    full_res: bool = typer.Option(False, "--full-res", help="Real sensor sizes (6720×4480, 5120×3840; video "
-                                                              "1920×1080 and 3840×2160)."),
+    full_res: bool = typer.Option(
+        False, "--full-res", help="Real sensor sizes (6720×4480, 5120×3840; video 1920×1080 and 3840×2160)."
+    ),
     video_sets: int = typer.Option(1, "--video-sets", min=0, max=50, help="VIDEO_DATA sets (Canon + P20 clip)."),
-    zed_pairs: int = typer.Option(2, "--zed-pairs", min=0, max=500,
-                                  help="Rendered ZED stereo pairs with exact depth (+ their calib.txt)."),
+    zed_pairs: int = typer.Option(
+        2, "--zed-pairs", min=0, max=500, help="Rendered ZED stereo pairs with exact depth (+ their calib.txt)."
+    ),
 ) -> None:
     """Write a synthetic PIV3CAMS-layout capture with known ground truth (OUT/ground_truth.json)."""
     from piv3etl.sample import make_sample
 
-    truth = make_sample(out_dir, scenes=scenes, seed=seed, full_res=full_res, video_sets=video_sets,
-                        zed_pairs=zed_pairs)
-    out.print(f"wrote {truth['counts']['images']} images ({zed_pairs} of them ZED stereo pairs), "
-              f"{truth['counts']['videos']} videos, "
-              f"{truth['counts']['failures']} deliberately broken files and ground truth to {out_dir}")
+    truth = make_sample(
+        out_dir, scenes=scenes, seed=seed, full_res=full_res, video_sets=video_sets, zed_pairs=zed_pairs
+    )
+    out.print(
+        f"wrote {truth['counts']['images']} images ({zed_pairs} of them ZED stereo pairs), "
+        f"{truth['counts']['videos']} videos, "
+        f"{truth['counts']['failures']} deliberately broken files and ground truth to {out_dir}"
+    )
 
 
 def _watch_progress(store, run_id: str, stop: threading.Event, failed: threading.Event) -> None:
@@ -92,8 +110,15 @@ def _watch_progress(store, run_id: str, stop: threading.Event, failed: threading
     from piv3etl.store.session import PLAN_FILE
 
     pending = store / "manifests" / PENDING / run_id
-    with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=False) as progress:
+    with Progress(
+        SpinnerColumn(),
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    ) as progress:
         bar = progress.add_task("discovering inputs", total=None)
         total = None
         while not stop.is_set():
@@ -111,49 +136,60 @@ def _watch_progress(store, run_id: str, stop: threading.Event, failed: threading
         if failed.is_set():
             progress.update(bar, description="stopped")
         else:
-            progress.update(bar, total=total or 1, completed=total or 1,
-                            description="committed" if total else "nothing new to ingest")
+            progress.update(
+                bar,
+                total=total or 1,
+                completed=total or 1,
+                description="committed" if total else "nothing new to ingest",
+            )
 
 
-def _print_dashboard(url: str) -> None:
-    console.print(f"Dask dashboard: {url}")
-
-
-def _counts_table(title: str, counts: dict) -> Table:
-    table = Table(title=title)
-    table.add_column("count")
-    table.add_column("value", justify="right")
-    for key, value in counts.items():
-        table.add_row(key, str(value))
-    return table
-
-
-@command(app, examples=("piv3etl ingest demo/store demo/capture --workers 2 --no-clip-limits",
-                        "piv3etl ingest s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786"))
+@command(
+    app,
+    examples=(
+        "piv3etl ingest demo/store demo/capture --workers 2 --no-clip-limits",
+        "piv3etl ingest s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786",
+    ),
+)
 def ingest(
     store: str = store_argument("Output store: a path or s3://bucket/prefix (created if missing)."),
-    input_root: str | None = typer.Argument(None, metavar="INPUT", show_default=False,
-                                            help="Capture folder or s3://bucket/prefix to ingest."),
+    input_root: str | None = typer.Argument(
+        None, metavar="INPUT", show_default=False, help="Capture folder or s3://bucket/prefix to ingest."
+    ),
     legacy_store: str | None = legacy_store_option(),
     storage_option: list[str] = storage_options_param(),
     workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
     dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
-    config_file: Path | None = typer.Option(None, "--config", exists=True, dir_okay=False,
-                                            help="JSON file with config overrides (docs/cli.md, Configuration)."),
+    config_file: Path | None = typer.Option(
+        None,
+        "--config",
+        exists=True,
+        dir_okay=False,
+        help="JSON file with config overrides (docs/cli.md, Configuration).",
+    ),
     linear16: bool = typer.Option(False, "--linear16", help="Also store linear 16-bit RGB of every raw."),
     retry_failed: bool = typer.Option(False, "--retry-failed", help="Retry inputs that failed before."),
-    offsets: list[str] = typer.Option([], "--offset", metavar="SET:CAMERA=SECONDS",
-                                      help="Hand-set start offset of a camera in a video set, e.g. "
-                                           "set01:p20=0.233 (t_reference = t_camera + offset); repeatable."),
-    max_side: int | None = typer.Option(None, "--max-side", min=16,
-                                           help="Downscale video frames so the long side is at most N px."),
-    scale: float | None = typer.Option(None, "--scale", min=0.01, max=1.0,
-                                          help="Downscale video frames by this factor (recorded per video)."),
-    no_clip_limits: bool = typer.Option(False, "--no-clip-limits",
-                                        help="Align video clips of any length. Without it a set is aligned only "
-                                             "when its clips overlap for at least 25 s, and at most 50 s of it "
-                                             "(the dataset's clip lengths); shorter sets are stored, not "
-                                             "aligned."),
+    offsets: list[str] = typer.Option(
+        [],
+        "--offset",
+        metavar="SET:CAMERA=SECONDS",
+        help="Hand-set start offset of a camera in a video set, e.g. "
+        "set01:p20=0.233 (t_reference = t_camera + offset); repeatable.",
+    ),
+    max_side: int | None = typer.Option(
+        None, "--max-side", min=16, help="Downscale video frames so the long side is at most N px."
+    ),
+    scale: float | None = typer.Option(
+        None, "--scale", min=0.01, max=1.0, help="Downscale video frames by this factor (recorded per video)."
+    ),
+    no_clip_limits: bool = typer.Option(
+        False,
+        "--no-clip-limits",
+        help="Align video clips of any length. Without it a set is aligned only "
+        "when its clips overlap for at least 25 s, and at most 50 s of it "
+        "(the dataset's clip lengths); shorter sets are stored, not "
+        "aligned.",
+    ),
     wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
 ) -> None:
@@ -199,29 +235,44 @@ def ingest(
     watcher.start()
     try:
         with _reported("ingest", verbose):
-            summary = ingest_on_dask(input_root, store, config=config, workers=workers, dask_address=dask_address,
-                                     run_id=run_id, wait_for_lock_s=wait, on_dashboard=_print_dashboard)
+            summary = ingest_on_dask(
+                input_root,
+                store,
+                config=config,
+                workers=workers,
+                dask_address=dask_address,
+                run_id=run_id,
+                wait_for_lock_s=wait,
+                on_dashboard=print_dashboard,
+            )
     except BaseException:
         failed.set()
         raise
     finally:
         stop.set()
         watcher.join()
-    out.print(_counts_table(f"run {summary['run_id']} — {summary['status']}", summary["counts"]))
+    out.print(counts_table(f"run {summary['run_id']} — {summary['status']}", summary["counts"]))
     _print_alignment_warnings(store, run_id)
     if summary["status"] == "completed_with_failures":
         from piv3etl.store.query import connect
 
-        rows = connect(store).execute(
-            "SELECT path, stage, error_type, message FROM failures WHERE run_id = ? ORDER BY path", [run_id]
-        ).fetchall()
+        rows = (
+            connect(store)
+            .execute("SELECT path, stage, error_type, message FROM failures WHERE run_id = ? ORDER BY path", [run_id])
+            .fetchall()
+        )
         for path, stage, etype, message in rows:
             console.print(f"[yellow]failed[/] {escape(path)} \\[{stage}] {etype}: {escape(message)}")
-        earlier = summary["counts"]["failed_inputs_inspect"] + summary["counts"]["skipped_failed_before"] - sum(
-            1 for r in rows if r[1] == "inspect")
+        earlier = (
+            summary["counts"]["failed_inputs_inspect"]
+            + summary["counts"]["skipped_failed_before"]
+            - sum(1 for r in rows if r[1] == "inspect")
+        )
         if earlier > 0:
-            console.print(f"{earlier} input(s) failed in earlier runs and still do (not retried without "
-                          f"--retry-failed); list them with: piv3etl sql {store} 'SELECT * FROM failures'")
+            console.print(
+                f"{earlier} input(s) failed in earlier runs and still do (not retried without "
+                f"--retry-failed); list them with: piv3etl sql {store} 'SELECT * FROM failures'"
+            )
         raise typer.Exit(EXIT_FAILED_INPUTS)
 
 
@@ -237,204 +288,68 @@ def _parse_offset(spec: str) -> tuple[str, str, float]:
 def _print_alignment_warnings(store, run_id: str) -> None:
     from piv3etl.store.query import connect
 
-    rows = connect(store).execute(
-        "SELECT scene, camera, status, message FROM alignment WHERE run_id = ? AND status <> 'ok' "
-        "ORDER BY scene, camera", [run_id]).fetchall()
+    rows = (
+        connect(store)
+        .execute(
+            "SELECT scene, camera, status, message FROM alignment WHERE run_id = ? AND status <> 'ok' "
+            "ORDER BY scene, camera",
+            [run_id],
+        )
+        .fetchall()
+    )
     for scene, camera, status, message in rows:
         console.print(f"[yellow]not aligned[/] {escape(scene)}/{camera} ({status}): {escape(message or '')}")
     if rows:
-        hint = ("; clips shorter than the dataset's 25 s are aligned with --no-clip-limits"
-                if any(status == "too_short" for _, _, status, _ in rows) else "")
-        console.print("these videos keep their frames but get no aligned_index; fix with --offset SET:CAMERA=S "
-                      f"or the align section of --config{hint}")
+        hint = (
+            "; clips shorter than the dataset's 25 s are aligned with --no-clip-limits"
+            if any(status == "too_short" for _, _, status, _ in rows)
+            else ""
+        )
+        console.print(
+            "these videos keep their frames but get no aligned_index; fix with --offset SET:CAMERA=S "
+            f"or the align section of --config{hint}"
+        )
 
 
-@command(app, examples=("piv3etl stats demo/store --workers 2",
-                        "piv3etl stats demo/store --serial --no-detect --every 30"))
-def stats(
-    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
-    storage_option: list[str] = storage_options_param(),
-    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
-    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
-    config_file: Path | None = typer.Option(None, "--config", exists=True, dir_okay=False,
-                                               help="JSON file with statistics config (StatsConfig fields)."),
-    every: int | None = typer.Option(None, "--every", min=1, help="Sample every Nth video frame (default 10)."),
-    model: Path | None = typer.Option(None, "--model", exists=True, dir_okay=False,
-                                         help="Detector: a TensorFlow .pb (with .pbtxt beside it) or an .onnx file."),
-    no_detect: bool = typer.Option(False, "--no-detect", help="Skip object detection."),
-    serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
-    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
-) -> None:
-    """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
-    STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
-    _quiet_orchestration(verbose)
-    store = locate(store, storage_option, exists=True)
-    from piv3etl.config import StatsConfig
-
-    try:
-        overrides = json.loads(config_file.read_text()) if config_file else {}
-        if every is not None:
-            overrides["video_every"] = every
-        if model is not None:
-            overrides.setdefault("detect", {})["model_path"] = str(model.resolve())
-        if no_detect:
-            overrides.setdefault("detect", {})["enabled"] = False
-        config = StatsConfig.from_dict(overrides)
-    except (ValueError, AttributeError, Piv3Error) as exc:
-        _fail(f"bad configuration: {exc}", 2)
-    with _reported("statistics", verbose):
-        from piv3etl.store.manifest import require_store
-
-        require_store(store)  # before a cluster starts
-        if serial:
-            from piv3etl.stats.run import stats_in_process
-
-            summary = stats_in_process(store, config, wait_for_lock_s=wait)
-        else:
-            from piv3etl.orchestration import stats_on_dask
-
-            summary = stats_on_dask(store, config=config, workers=workers, dask_address=dask_address,
-                                    wait_for_lock_s=wait, on_dashboard=_print_dashboard)
-    out.print(_counts_table(f"statistics {summary['run_id']}", summary["counts"]))
-    if summary["objects_skipped"]:
-        console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
-    out.print(f"tables in {store / 'stats'}, plots in {store / 'stats' / 'plots'}")
-
-
-@command(app, examples=("piv3etl report demo/store", "piv3etl report s3://bucket/store --out report.html"))
-def report(
-    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
-    out_path: Path | None = typer.Option(None, "--out", dir_okay=False,
-                                            help="HTML file (default STORE/report.html)."),
-    storage_option: list[str] = storage_options_param(),
-) -> None:
-    """Write one self-contained HTML page: run summary, failures, flagged shots, alignment and statistics."""
-    from piv3etl.report import write_report
-
-    store = locate(store, storage_option, exists=True)
-    try:
-        path = write_report(store, out_path)
-    except Piv3Error as exc:
-        _fail(str(exc))
-    out.print(f"wrote {path}")
-
-
-@command(app, examples=("piv3etl register demo/store",
-                        "piv3etl register demo/store --pair p20:canon zed:canon --serial"))
-def register(
-    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
-    storage_option: list[str] = storage_options_param(),
-    pairs: list[str] = typer.Option([], "--pair", metavar="FROM:TO", help="Camera pair, e.g. p20:canon; "
-                                    "repeatable (default: p20:canon, zed:canon, zed:p20)."),
-    config_file: Path | None = typer.Option(None, "--config", exists=True, dir_okay=False,
-                                               help="JSON with RegisterConfig fields."),
-    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
-    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
-    serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
-    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
-) -> None:
-    """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
-    (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""
-    _quiet_orchestration(verbose)
-    store = locate(store, storage_option, exists=True)
-    from piv3etl.config import RegisterConfig
-
-    try:
-        overrides = json.loads(config_file.read_text()) if config_file else {}
-        if pairs:
-            overrides["pairs"] = [p.split(":", 1) for p in pairs]
-            if any(len(p) != 2 for p in overrides["pairs"]):
-                raise ValueError("--pair takes FROM:TO, e.g. p20:canon")
-        cfg = RegisterConfig.from_dict(overrides)
-    except (ValueError, Piv3Error) as exc:
-        _fail(f"bad configuration: {exc}", 2)
-    with _reported("registration", verbose):
-        from piv3etl.store.manifest import require_store
-
-        require_store(store)  # before a cluster starts
-        if serial:
-            from piv3etl.register.run import register_in_process
-
-            with Progress(TextColumn("registering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                          console=console) as bar:
-                task = bar.add_task("", total=None)
-                summary = register_in_process(store, cfg, wait_for_lock_s=wait,
-                                       progress=lambda n, total: bar.update(task, completed=n, total=total))
-        else:
-            from piv3etl.orchestration import register_on_dask
-
-            summary = register_on_dask(store, config=cfg, workers=workers, dask_address=dask_address,
-                                       wait_for_lock_s=wait, on_dashboard=_print_dashboard)
-    counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
-    out.print(_counts_table(f"registration {summary['run_id']}", counts))
-
-
-@command(app, "pairs", examples=("piv3etl pairs demo/store --pair p20:canon --out pairs/",
-                                 "piv3etl pairs demo/store --pair p20:canon --out sr-pairs/ --mode sr --patch 128"))
-def pairs_command(
-    store: str = store_argument("Store with a registration table (path or s3:// URL)."),
-    storage_option: list[str] = storage_options_param(),
-    pair: str | None = typer.Option(None, "--pair", metavar="FROM:TO",
-                                    help="Low-quality / low-resolution camera, then the high-quality one, e.g. "
-                                         "p20:canon (as register's --pair)."),
-    camera_from: str | None = typer.Option(None, "--from", hidden=True, help="Old spelling of --pair's FROM."),
-    camera_to: str | None = typer.Option(None, "--to", hidden=True, help="Old spelling of --pair's TO."),
-    out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Folder for low/, high/ and pairs.csv."),
-    patch: int = typer.Option(256, "--patch", min=16, help="Patch side in pixels of the high camera."),
-    stride: int | None = typer.Option(None, "--stride", min=1, help="Default: the patch size."),
-    mode: str = typer.Option("enhance", "--mode", help="enhance (same size) or sr (low = patch / scale)."),
-    min_status: str = typer.Option("ok", "--min-status", help="ok, or weak to include weaker registrations."),
-    keep_parallax: bool = typer.Option(False, "--keep-parallax", help="Also cut patches where parallax remains."),
-    colour_normalise: bool = typer.Option(False, "--colour-normalise",
-                                          help="Map the low patches' colours to the high camera's (recorded)."),
-) -> None:
-    """Export pixel-aligned patch pairs of registered views as PNG (for tools that do not use our loader)."""
-    from piv3etl.register.pairs import PatchPairs, export_pairs
-
-    if pair is not None:
-        camera_from, _, camera_to = pair.partition(":")
-    if not camera_from or not camera_to:
-        _fail("--pair takes FROM:TO, e.g. --pair p20:canon", 2)
-
-    if min_status not in ("ok", "weak"):
-        _fail("--min-status is ok or weak", 2)
-    store = locate(store, storage_option, exists=True)
-    try:
-        dataset = PatchPairs(store, camera_from, camera_to, patch=patch, stride=stride, mode=mode,
-                             min_status=min_status, exclude_parallax=not keep_parallax,
-                             colour_normalise=colour_normalise)
-        n = export_pairs(dataset, out_dir)
-    except Piv3Error as exc:
-        _fail(str(exc))
-    out.print(f"wrote {n} pairs from {len(dataset.pairs)} registered views to {out_dir}")
-
-
-@command(app, examples=("piv3etl serve demo/store demo/capture --cron '0 2 * * *'",
-                        "piv3etl serve s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786"))
+@command(
+    app,
+    examples=(
+        "piv3etl serve demo/store demo/capture --cron '0 2 * * *'",
+        "piv3etl serve s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786",
+    ),
+)
 def serve(
     store: str = store_argument("Output store of the scheduled runs (path or s3:// URL)."),
-    input_root: str | None = typer.Argument(None, metavar="INPUT", show_default=False,
-                                            help="Capture folder or s3:// URL each run ingests."),
+    input_root: str | None = typer.Argument(
+        None, metavar="INPUT", show_default=False, help="Capture folder or s3:// URL each run ingests."
+    ),
     legacy_store: str | None = legacy_store_option(),
     cron: str = typer.Option("0 2 * * *", "--cron", help="Schedule (cron syntax, server time zone)."),
     workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes per run."),
-    dask_address: str | None = typer.Option(None, "--dask-address",
-                                            help="Runs join this Dask scheduler instead of starting workers."),
+    dask_address: str | None = typer.Option(
+        None, "--dask-address", help="Runs join this Dask scheduler instead of starting workers."
+    ),
     name: str = typer.Option("nightly", "--name", help="Deployment name (the statistics one gets '-stats')."),
     stats_cron: str = typer.Option("0 4 * * *", "--stats-cron", help="Schedule of the statistics of the store."),
     no_stats: bool = typer.Option(False, "--no-stats", help="Serve the ingest deployment alone."),
-    nvs_runs: list[Path] = typer.Option([], "--nvs-runs", exists=True, file_okay=False,
-                                        help="Also re-evaluate these NVS runs on the store (repeatable)."),
+    nvs_runs: list[Path] = typer.Option(
+        [],
+        "--nvs-runs",
+        exists=True,
+        file_okay=False,
+        help="Also re-evaluate these NVS runs on the store (repeatable).",
+    ),
     nvs_cron: str = typer.Option("0 6 * * 0", "--nvs-cron", help="Schedule of the NVS evaluation."),
 ) -> None:
     """Register scheduled ingest and statistics deployments on the Prefect server (PREFECT_API_URL) and serve
     their runs."""
     store, input_root = store_then_input(store, input_root, legacy_store, "serve")
     if not os.environ.get("PREFECT_API_URL"):
-        _fail("serve needs a Prefect server: start one (`prefect server start --host 127.0.0.1`) and set "
-              "PREFECT_API_URL=http://127.0.0.1:4200/api", 2)
+        _fail(
+            "serve needs a Prefect server: start one (`prefect server start --host 127.0.0.1`) and set "
+            "PREFECT_API_URL=http://127.0.0.1:4200/api",
+            2,
+        )
     from piv3etl.orchestration import serve_ingest
 
     served = f"piv3etl-ingest-job/{name} ({cron})"
@@ -443,9 +358,17 @@ def serve(
     if nvs_runs:
         served += f", piv3etl-nvs-eval/{name}-nvs-eval ({nvs_cron})"
     console.print(f"serving {served}; Ctrl-C stops it")
-    serve_ingest(locate(input_root, exists=True).url, locate(store).url, cron=cron, workers=workers,
-                 dask_address=dask_address, name=name,
-                 stats_cron=None if no_stats else stats_cron, nvs_runs=[str(p) for p in nvs_runs], nvs_cron=nvs_cron)
+    serve_ingest(
+        locate(input_root, exists=True).url,
+        locate(store).url,
+        cron=cron,
+        workers=workers,
+        dask_address=dask_address,
+        name=name,
+        stats_cron=None if no_stats else stats_cron,
+        nvs_runs=[str(p) for p in nvs_runs],
+        nvs_cron=nvs_cron,
+    )
 
 
 @command(app, examples=("piv3etl calib SN1234.conf", "piv3etl calib SN1234.conf --width 2208"))
@@ -470,25 +393,41 @@ def calib(
     doc = {}
     for name, c in calibs.items():
         rect = rectification(c)
-        doc[name] = {**c.to_dict(), "translation_mm": c.T.tolist(),
-                     "rectified": {"focal_px": rect.focal_px, "baseline_mm": rect.baseline_mm,
-                                   "cx": float(rect.P1[0, 2]), "cy": float(rect.P1[1, 2])}}
+        doc[name] = {
+            **c.to_dict(),
+            "translation_mm": c.T.tolist(),
+            "rectified": {
+                "focal_px": rect.focal_px,
+                "baseline_mm": rect.baseline_mm,
+                "cx": float(rect.P1[0, 2]),
+                "cy": float(rect.P1[1, 2]),
+            },
+        }
     out.print_json(json.dumps(doc))
 
 
-@command(app, examples=("piv3etl export demo/store demo/piv3cams --layout piv3cams",
-                        "piv3etl export demo/store out/ --set set01 set02 --images camera-jpeg"))
+@command(
+    app,
+    examples=(
+        "piv3etl export demo/store demo/piv3cams --layout piv3cams",
+        "piv3etl export demo/store out/ --set set01 set02 --images camera-jpeg",
+    ),
+)
 def export(
     store: str = store_argument("Store to export (path or s3:// URL)."),
     out_dir: Path = typer.Argument(..., help="Local folder to write the layout into (created if missing)."),
     storage_option: list[str] = storage_options_param(),
     layout: str = typer.Option("piv3cams", "--layout", help="Target layout (piv3cams: the original dataset's)."),
     sets: list[str] = typer.Option([], "--set", help="Only this video set (repeatable)."),
-    images: str = typer.Option("srgb", "--images", help="IMAGE_DATA JPEGs from our sRGB development (srgb) or "
-                                                        "the camera's own JPEG (camera-jpeg)."),
+    images: str = typer.Option(
+        "srgb",
+        "--images",
+        help="IMAGE_DATA JPEGs from our sRGB development (srgb) or the camera's own JPEG (camera-jpeg).",
+    ),
     jpeg_quality: int = typer.Option(95, "--jpeg-quality", min=1, max=100, help="Quality of the photo JPEGs."),
-    png_compression: int = typer.Option(1, "--png-compression", min=0, max=9,
-                                        help="zlib level of the frame PNGs (lossless at every level)."),
+    png_compression: int = typer.Option(
+        1, "--png-compression", min=0, max=9, help="zlib level of the frame PNGs (lossless at every level)."
+    ),
 ) -> None:
     """Write the store in the PIV3CAMS layout: aligned, trimmed video frames as PNG and the photos as JPEG."""
     from piv3etl.export.piv3cams import IMAGE_SOURCES, export_piv3cams
@@ -500,8 +439,14 @@ def export(
         _fail(f"--images {images!r}: choose {' or '.join(IMAGE_SOURCES)}", 2)
     try:
         with console.status("exporting"):
-            report = export_piv3cams(store, out_dir, sets=sets or None, images=images, jpeg_quality=jpeg_quality,
-                                     png_compression=png_compression)
+            report = export_piv3cams(
+                store,
+                out_dir,
+                sets=sets or None,
+                images=images,
+                jpeg_quality=jpeg_quality,
+                png_compression=png_compression,
+            )
     except Piv3Error as exc:
         _fail(str(exc))
     for where, why in report.skipped_sets.items():
@@ -518,6 +463,7 @@ def export(
         out.print(f"{len(report.skipped_existing)} folder(s)/file(s) already exported, kept")
 
 
+register_analysis_commands(app)
 register_store_commands(app)
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.table import Table
 from typer.core import TyperArgument, TyperCommand, TyperOption
 
 from piv3etl.errors import Piv3Error
@@ -59,8 +60,10 @@ def _reported(what: str, verbose: bool) -> Iterator[None]:
         _fail(f"{what} stopped by an internal error: {type(exc).__name__}: {exc} (rerun with --verbose)")
 
 
-STORAGE_OPTION_HELP = ("S3 setting KEY=VALUE (endpoint_url, region, profile, access_key_id, secret_access_key, "
-                       "session_token, allow_http, array_client); repeatable. Default: the AWS environment/profile.")
+STORAGE_OPTION_HELP = (
+    "S3 setting KEY=VALUE (endpoint_url, region, profile, access_key_id, secret_access_key, "
+    "session_token, allow_http, array_client); repeatable. Default: the AWS environment/profile."
+)
 
 
 def storage_options_param():
@@ -89,6 +92,7 @@ def locate(text: str | os.PathLike, storage_options: list[str] | None = None, *,
 
 # ---- one spelling per concept: every command is declared through `command` --------------------------------------
 
+
 class MultiValueCommand(TyperCommand):
     """A repeatable option also takes several values at once: ``--runs A B`` means ``--runs A --runs B``.
 
@@ -101,13 +105,20 @@ class MultiValueCommand(TyperCommand):
 
 def spread_values(command: TyperCommand, args: list[str]) -> list[str]:
     """``args`` with each extra value after a repeatable option preceded by that option again."""
-    valued = {name: p for p in command.params if isinstance(p, TyperOption) and not p.is_flag and not p.count
-              for name in p.opts}
+    valued = {
+        name: p
+        for p in command.params
+        if isinstance(p, TyperOption) and not p.is_flag and not p.count
+        for name in p.opts
+    }
     # Positionals the call must give before values are spread: the required ones, and INPUT where it is optional
     # only so that the old ``INPUT --store STORE`` spelling still parses.
     legacy = any(p.name == "legacy_store" for p in command.params)
-    positionals = sum(1 for p in command.params if isinstance(p, TyperArgument)
-                      and (p.required or (legacy and p.name == "input_root")))
+    positionals = sum(
+        1
+        for p in command.params
+        if isinstance(p, TyperArgument) and (p.required or (legacy and p.name == "input_root"))
+    )
     if any(isinstance(p, TyperArgument) and p.nargs == -1 for p in command.params):
         return args  # a variadic argument would be ambiguous with spread values
     spread: list[str] = []
@@ -123,7 +134,7 @@ def spread_values(command: TyperCommand, args: list[str]) -> list[str]:
             option = valued.get(name)
             repeating = name if option is not None and option.multiple else None
             takes_next = option is not None and not inline and i + 1 < len(args)
-            spread += args[i:i + 2] if takes_next else [token]
+            spread += args[i : i + 2] if takes_next else [token]
             i += 2 if takes_next else 1
             continue
         if repeating and seen_positionals >= positionals:
@@ -143,8 +154,7 @@ def command(app: typer.Typer, name: str | None = None, *, examples: tuple[str, .
     epilog = "Examples:\n\n" + "\n\n".join(f"  $ {line}" for line in examples)
 
     def declare(function):
-        return app.command(name, cls=MultiValueCommand, epilog=epilog, help=reflowed(function.__doc__ or ""))(
-            function)
+        return app.command(name, cls=MultiValueCommand, epilog=epilog, help=reflowed(function.__doc__ or ""))(function)
 
     return declare
 
@@ -173,8 +183,9 @@ def format_option(default: str = "table", formats: tuple[str, ...] = FORMATS):
             raise typer.BadParameter(f"{value!r}: use {', '.join(formats)}")
         return value
 
-    return typer.Option(default, "--format", metavar="|".join(formats), callback=check,
-                        help=f"Output: {', '.join(formats)}.")
+    return typer.Option(
+        default, "--format", metavar="|".join(formats), callback=check, help=f"Output: {', '.join(formats)}."
+    )
 
 
 CAPTURE_FOLDERS = ("IMAGE_DATA", "VIDEO_DATA")  # what a capture has and a store never has
@@ -196,6 +207,22 @@ def store_then_input(first: str, second: str | None, legacy_store: str | None, n
     if "://" not in store and "://" not in input_root:
         store_path, input_path = Path(store), Path(input_root)
         if (input_path / "manifests").is_dir() or any((store_path / d).is_dir() for d in CAPTURE_FOLDERS):
-            _fail(f"{input_root!r} looks like a store and {store!r} like a capture: the store comes first "
-                  f"(piv3etl {name} STORE INPUT)", 2)
+            _fail(
+                f"{input_root!r} looks like a store and {store!r} like a capture: the store comes first "
+                f"(piv3etl {name} STORE INPUT)",
+                2,
+            )
     return store, input_root
+
+
+def print_dashboard(url: str) -> None:
+    console.print(f"Dask dashboard: {url}")
+
+
+def counts_table(title: str, counts: dict) -> Table:
+    table = Table(title=title)
+    table.add_column("count")
+    table.add_column("value", justify="right")
+    for key, value in counts.items():
+        table.add_row(key, str(value))
+    return table

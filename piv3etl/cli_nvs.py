@@ -21,12 +21,17 @@ from piv3etl.cli_common import (
 )
 from piv3etl.errors import Piv3Error
 
-nvs_app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode="rich",
-                      help="Novel-view synthesis: train a variant on a store or RGB-D folders; evaluate runs.")
+nvs_app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode="rich",
+    help="Novel-view synthesis: train a variant on a store or RGB-D folders; evaluate runs.",
+)
 
 
-def _source(store: str | None, rgbd: list[Path], depth_scale: float,
-            storage_option: list[str] | None = None) -> dict[str, Any]:
+def _source(
+    store: str | None, rgbd: list[Path], depth_scale: float, storage_option: list[str] | None = None
+) -> dict[str, Any]:
     if bool(store) == bool(rgbd):
         _fail("give either a STORE or --rgbd (one or more folders)", 2)
     if store:
@@ -34,21 +39,30 @@ def _source(store: str | None, rgbd: list[Path], depth_scale: float,
     return {"rgbd": [str(p.resolve()) for p in rgbd], "depth_scale": depth_scale}
 
 
-@command(nvs_app, "train", examples=("piv3etl nvs train demo/store --out runs/baseline --steps 1000",
-                                     "piv3etl nvs train --rgbd tum/fr1_desk --depth-scale 5000 --out runs/tum"))
+@command(
+    nvs_app,
+    "train",
+    examples=(
+        "piv3etl nvs train demo/store --out runs/baseline --steps 1000",
+        "piv3etl nvs train --rgbd tum/fr1_desk --depth-scale 5000 --out runs/tum",
+    ),
+)
 def train_command(
-    store: str | None = store_argument("Store with ZED recordings (depth + poses): a path or s3:// URL. "
-                                       "Or give --rgbd.", required=False),
+    store: str | None = store_argument(
+        "Store with ZED recordings (depth + poses): a path or s3:// URL. Or give --rgbd.", required=False
+    ),
     out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Run directory (resumed if it exists)."),
     legacy_store: str | None = legacy_store_option(),
     storage_option: list[str] = storage_options_param(),
-    rgbd: list[Path] = typer.Option([], "--rgbd", exists=True, file_okay=False,
-                                    help="RGB-D folder (color/, depth/, trajectory); repeatable."),
+    rgbd: list[Path] = typer.Option(
+        [], "--rgbd", exists=True, file_okay=False, help="RGB-D folder (color/, depth/, trajectory); repeatable."
+    ),
     depth_scale: float = typer.Option(1000.0, "--depth-scale", help="Depth PNG units per metre (TUM: 5000)."),
     variant: str = typer.Option("baseline", "--variant", help="baseline, nd-tgt, nd-src, ndnm-tgt, ndvm-*."),
     steps: int = typer.Option(1000, "--steps", min=1, help="Train until this many steps in total."),
-    config_file: Path | None = typer.Option(None, "--config", exists=True, dir_okay=False,
-                                               help="JSON with NVSConfig fields."),
+    config_file: Path | None = typer.Option(
+        None, "--config", exists=True, dir_okay=False, help="JSON with NVSConfig fields."
+    ),
 ) -> None:
     """Train one variant; checkpoints and metrics.parquet go to --out, and a rerun resumes."""
     from piv3etl.config import NVSConfig
@@ -60,8 +74,14 @@ def train_command(
         cfg = NVSConfig.from_dict({**overrides, "variant": variant})
     except (ValueError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TextColumn("{task.fields[loss]}"), console=console) as bar:
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[loss]}"),
+        console=console,
+    ) as bar:
         task = bar.add_task(f"training {variant}", total=steps, loss="")
 
         def progress(step: int, row: dict) -> None:
@@ -74,21 +94,34 @@ def train_command(
     out.print(json.dumps(summary))
 
 
-@command(nvs_app, "eval", examples=("piv3etl nvs eval demo/store --runs runs/baseline runs/nd-tgt --out nvs-eval",
-                                    "piv3etl nvs eval --runs runs/tum --rgbd tum/fr1_desk --depth-scale 5000"))
+@command(
+    nvs_app,
+    "eval",
+    examples=(
+        "piv3etl nvs eval demo/store --runs runs/baseline runs/nd-tgt --out nvs-eval",
+        "piv3etl nvs eval --runs runs/tum --rgbd tum/fr1_desk --depth-scale 5000",
+    ),
+)
 def eval_command(
-    store: str | None = store_argument("Store to evaluate on (path or s3:// URL); default: each run's own "
-                                       "source.", required=False),
-    runs: list[Path] = typer.Option(..., "--runs", exists=True, file_okay=False,
-                                    help="Run directories of `piv3etl nvs train` (several, or repeat it)."),
+    store: str | None = store_argument(
+        "Store to evaluate on (path or s3:// URL); default: each run's own source.", required=False
+    ),
+    runs: list[Path] = typer.Option(
+        ...,
+        "--runs",
+        exists=True,
+        file_okay=False,
+        help="Run directories of `piv3etl nvs train` (several, or repeat it).",
+    ),
     legacy_store: str | None = legacy_store_option(),
     storage_option: list[str] = storage_options_param(),
-    rgbd: list[Path] = typer.Option([], "--rgbd", exists=True, file_okay=False,
-                                    help="Evaluate on these RGB-D folders instead of a store."),
-    depth_scale: float = typer.Option(1000.0, "--depth-scale", help="Depth PNG units per metre of --rgbd (TUM: "
-                                                                    "5000)."),
-    out_dir: Path = typer.Option(Path("nvs-eval"), "--out", file_okay=False, help="Where eval.parquet, eval.md and "
-                                                                                  "examples.png go."),
+    rgbd: list[Path] = typer.Option(
+        [], "--rgbd", exists=True, file_okay=False, help="Evaluate on these RGB-D folders instead of a store."
+    ),
+    depth_scale: float = typer.Option(1000.0, "--depth-scale", help="Depth PNG units per metre of --rgbd (TUM: 5000)."),
+    out_dir: Path = typer.Option(
+        Path("nvs-eval"), "--out", file_okay=False, help="Where eval.parquet, eval.md and examples.png go."
+    ),
 ) -> None:
     """Score runs on the held-out pairs: a variant × dataset table of L1, SSIM and PSNR, and an example grid."""
     from piv3etl.nvs.evaluate import evaluate

@@ -25,8 +25,10 @@ from piv3etl.errors import Piv3Error
 EXAMPLES = {
     "verify": ("piv3etl verify demo/store", "piv3etl verify s3://bucket/store --quick"),
     "status": ("piv3etl status demo/store demo/capture", "piv3etl status demo/store --format json"),
-    "sql": ('piv3etl sql demo/store "SELECT camera, count(*) AS images FROM images GROUP BY camera"',
-            'piv3etl sql demo/store "SHOW TABLES" --format csv'),
+    "sql": (
+        'piv3etl sql demo/store "SELECT camera, count(*) AS images FROM images GROUP BY camera"',
+        'piv3etl sql demo/store "SHOW TABLES" --format csv',
+    ),
     "migrate": ("piv3etl migrate old-store/",),
     "maintain": ("piv3etl maintain demo/store", "piv3etl maintain demo/store --vacuum-hours 0 --grace-hours 1"),
 }
@@ -63,8 +65,9 @@ def verify(
 
 def status(
     store: str = store_argument("Store to describe (path or s3:// URL)."),
-    input_root: str | None = typer.Argument(None, metavar="INPUT", show_default=False,
-                                            help="Capture folder or s3:// URL: also say what a run would do now."),
+    input_root: str | None = typer.Argument(
+        None, metavar="INPUT", show_default=False, help="Capture folder or s3:// URL: also say what a run would do now."
+    ),
     fmt: str = format_option(),
     as_json: bool = typer.Option(False, "--json", hidden=True, help="Old spelling of --format json."),
     storage_option: list[str] = storage_options_param(),
@@ -84,8 +87,9 @@ def status(
         out.print_json(json.dumps(info, default=str))
         return
     rows = [(f"{name} rows", str(n)) for name, n in info["rows"].items()]
-    rows += [(key, str(info[key])) for key in ("files", "new_files", "done", "pending", "failed", "ignored")
-             if key in info]
+    rows += [
+        (key, str(info[key])) for key in ("files", "new_files", "done", "pending", "failed", "ignored") if key in info
+    ]
     rows.append(("Delta versions", ", ".join(f"{t} {v}" for t, v in info["table_versions"].items())))
     if info["interrupted_runs"]:
         rows.append(("interrupted runs (committed by the next ingest)", ", ".join(info["interrupted_runs"])))
@@ -110,14 +114,20 @@ def _write_csv(columns: list[str], rows) -> None:
 
 def sql(
     store: str = store_argument("Store whose manifests to query (path or s3:// URL)."),
-    query: str = typer.Argument(..., metavar="QUERY",
-                                help="DuckDB SQL. One view per manifest table and per statistics summary; SHOW "
-                                     "TABLES lists them all (docs/manifests.md describes each)."),
+    query: str = typer.Argument(
+        ...,
+        metavar="QUERY",
+        help="DuckDB SQL. One view per manifest table and per statistics summary; SHOW "
+        "TABLES lists them all (docs/manifests.md describes each).",
+    ),
     fmt: str = format_option(),
     max_rows: int = typer.Option(1000, "--max-rows", min=1, help="Rows to print at most (table format)."),
-    as_of: str | None = typer.Option(None, "--as-of", metavar="RUN_ID",
-                                        help="Query the manifests as run RUN_ID left them (its recorded Delta "
-                                             "versions)."),
+    as_of: str | None = typer.Option(
+        None,
+        "--as-of",
+        metavar="RUN_ID",
+        help="Query the manifests as run RUN_ID left them (its recorded Delta versions).",
+    ),
     storage_option: list[str] = storage_options_param(),
 ) -> None:
     """Run DuckDB SQL over the store's Delta manifest tables (each a view over delta_scan)."""
@@ -160,17 +170,23 @@ def migrate(store: Path = store_argument("Store written by an older piv3etl (Par
         out.print(f"{report.store}: manifests are Delta tables already; nothing to do")
         return
     rows = ", ".join(f"{n} {t}" for t, n in report.rows.items() if n)
-    out.print(f"{report.store}: migrated ({rows or 'tables already converted'}); "
-              f"{report.removed_parts} old part file(s) removed")
+    out.print(
+        f"{report.store}: migrated ({rows or 'tables already converted'}); "
+        f"{report.removed_parts} old part file(s) removed"
+    )
 
 
 def maintain(
     store: str = store_argument("Store to maintain (path or s3:// URL)."),
-    vacuum_hours: float = typer.Option(168.0, "--vacuum-hours", min=0,
-                                       help="Keep data files that versions of the last H hours need (time travel "
-                                            "to older versions is given up)."),
-    grace_hours: float = typer.Option(24.0, "--grace-hours", min=0,
-                                      help="Remove unreferenced array groups only when older than this."),
+    vacuum_hours: float = typer.Option(
+        168.0,
+        "--vacuum-hours",
+        min=0,
+        help="Keep data files that versions of the last H hours need (time travel to older versions is given up).",
+    ),
+    grace_hours: float = typer.Option(
+        24.0, "--grace-hours", min=0, help="Remove unreferenced array groups only when older than this."
+    ),
     wait: float = typer.Option(0.0, "--wait", min=0, help="Seconds to wait for a store another run holds."),
     storage_option: list[str] = storage_options_param(),
 ) -> None:
@@ -180,6 +196,8 @@ def maintain(
     store = locate(store, storage_option)
     with console.status("maintaining"), _reported("maintain", False):
         report = maintain_store(store, vacuum_hours=vacuum_hours, grace_hours=grace_hours, wait_s=wait)
-    out.print(f"compacted {sum(report.files_compacted.values())} file(s), vacuumed "
-              f"{sum(report.files_vacuumed.values())} file(s), removed {len(report.orphan_groups)} orphaned "
-              "array group(s)")
+    out.print(
+        f"compacted {sum(report.files_compacted.values())} file(s), vacuumed "
+        f"{sum(report.files_vacuumed.values())} file(s), removed {len(report.orphan_groups)} orphaned "
+        "array group(s)"
+    )

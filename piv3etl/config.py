@@ -96,8 +96,9 @@ class StoreConfig:
         if self.rgb_codec not in ("blosc", "jpegxl"):
             raise ConfigError(f"store.rgb_codec={self.rgb_codec!r}: choose blosc or jpegxl")
         if not 0 <= self.jpegxl_distance <= 25 or not 1 <= self.jpegxl_effort <= 9:
-            raise ConfigError("store.jpegxl_distance must be 0–25 (1 = visually lossless, 0 = lossless) and "
-                              "store.jpegxl_effort 1–9")
+            raise ConfigError(
+                "store.jpegxl_distance must be 0–25 (1 = visually lossless, 0 = lossless) and store.jpegxl_effort 1–9"
+            )
 
 
 @dataclass(frozen=True)
@@ -224,8 +225,10 @@ class AlignConfig:
                 raise ConfigError(f"align.offsets[{scene!r}] must map camera → seconds")
             for camera, value in per_camera.items():
                 if camera not in CAMERA_ORDER or not isinstance(value, (int, float)):
-                    raise ConfigError(f"align.offsets[{scene!r}][{camera!r}]={value!r}: camera must be one of "
-                                      f"{', '.join(CAMERA_ORDER)} and the offset a number of seconds")
+                    raise ConfigError(
+                        f"align.offsets[{scene!r}][{camera!r}]={value!r}: camera must be one of "
+                        f"{', '.join(CAMERA_ORDER)} and the offset a number of seconds"
+                    )
                 if abs(value) > 3600:
                     raise ConfigError(f"align.offsets[{scene!r}][{camera!r}]={value}: more than an hour")
 
@@ -259,25 +262,39 @@ class IngestConfig:
     def output_params(self) -> dict[str, Any]:
         """The parameters that change what ingest writes for an image; they enter its cache key."""
         store = {k: v for k, v in dataclasses.asdict(self.store).items() if k != "fsync"}  # durability, not content
-        video = {k: v for k, v in dataclasses.asdict(self.video).items()
-                 if k not in ("stall_timeout_s", "decoder_threads")}  # speed, not content
-        return {"raw": dataclasses.asdict(self.raw), "quality": dataclasses.asdict(self.quality),
-                "store": store, "video": video, "time_tolerance_s": self.time_tolerance_s}
+        video = {
+            k: v for k, v in dataclasses.asdict(self.video).items() if k not in ("stall_timeout_s", "decoder_threads")
+        }  # speed, not content
+        return {
+            "raw": dataclasses.asdict(self.raw),
+            "quality": dataclasses.asdict(self.quality),
+            "store": store,
+            "video": video,
+            "time_tolerance_s": self.time_tolerance_s,
+        }
 
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None) -> IngestConfig:
         """Build from a (partial) nested dict; unknown keys are an error, not silently ignored."""
         data = dict(data or {})
-        sections = {"raw": RawConfig, "quality": QualityConfig, "store": StoreConfig, "video": VideoConfig,
-                    "align": AlignConfig, "stereo": StereoConfig}
+        sections = {
+            "raw": RawConfig,
+            "quality": QualityConfig,
+            "store": StoreConfig,
+            "video": VideoConfig,
+            "align": AlignConfig,
+            "stereo": StereoConfig,
+        }
         kwargs: dict[str, Any] = {}
         for name, klass in sections.items():
             if name in data:
                 kwargs[name] = _build(klass, data.pop(name), name)
         for key in list(data):
             if key not in {f.name for f in dataclasses.fields(cls)}:
-                raise ConfigError(f"unknown config key {key!r}; known: raw, quality, store, video, align, stereo, "
-                                  "time_tolerance_s, retry_failed")
+                raise ConfigError(
+                    f"unknown config key {key!r}; known: raw, quality, store, video, align, stereo, "
+                    "time_tolerance_s, retry_failed"
+                )
             kwargs[key] = data.pop(key)
         return cls(**kwargs)
 
@@ -361,16 +378,19 @@ class NVSVariant:
     visibility_from: str | None = None  # "tgt" (z-buffer test of the GT target depth) or "src" (splat coverage)
 
 
-NVS_VARIANTS: dict[str, NVSVariant] = {v.name: v for v in (
-    NVSVariant("baseline", "pred", None),
-    NVSVariant("nd-tgt", "tgt", None),
-    NVSVariant("nd-src", "src", None),
-    NVSVariant("ndnm-tgt", "mean", None),
-    NVSVariant("ndvm-tgt-sparse", "tgt", "sparse", "tgt"),
-    NVSVariant("ndvm-tgt-dense", "tgt", "dense", "tgt"),
-    NVSVariant("ndvm-src-sparse", "src", "sparse", "src"),
-    NVSVariant("ndvm-src-dense", "src", "dense", "src"),
-)}
+NVS_VARIANTS: dict[str, NVSVariant] = {
+    v.name: v
+    for v in (
+        NVSVariant("baseline", "pred", None),
+        NVSVariant("nd-tgt", "tgt", None),
+        NVSVariant("nd-src", "src", None),
+        NVSVariant("ndnm-tgt", "mean", None),
+        NVSVariant("ndvm-tgt-sparse", "tgt", "sparse", "tgt"),
+        NVSVariant("ndvm-tgt-dense", "tgt", "dense", "tgt"),
+        NVSVariant("ndvm-src-sparse", "src", "sparse", "src"),
+        NVSVariant("ndvm-src-dense", "src", "dense", "src"),
+    )
+}
 
 
 @dataclass(frozen=True)

@@ -119,8 +119,10 @@ def parser_boundary(where: str, parser: str, exc: BaseException) -> Piv3Error:
     if isinstance(exc, Piv3Error):
         return exc
     detail = str(exc) or type(exc).__name__
-    return ParserError(f"{where}: the {parser} failed on this file ({type(exc).__name__}: {detail}); the file "
-                       "is damaged or not what its name says")
+    return ParserError(
+        f"{where}: the {parser} failed on this file ({type(exc).__name__}: {detail}); the file "
+        "is damaged or not what its name says"
+    )
 
 
 def guarded_parser(parser: str):
@@ -137,8 +139,9 @@ def guarded_parser(parser: str):
             except (Piv3Error, OSError, MemoryError):
                 raise
             except Exception as exc:  # noqa: BLE001 - the boundary itself
-                where = kwargs.get("where") or (source if not isinstance(source, str) or len(source) < 300
-                                                else "input")
+                where = kwargs.get("where") or (source if not isinstance(source, str) or len(source) < 300 else "input")
                 raise parser_boundary(str(where), parser, exc) from exc
+
         return guarded
+
     return wrap

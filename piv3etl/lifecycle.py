@@ -80,8 +80,9 @@ class Job(Protocol):
     def params(self) -> str:
         """The fully resolved configuration as JSON (``runs.params``)."""
 
-    def summary(self, session: StoreSession, planned: Planned, commit: Commit,
-                committed: dict[str, int]) -> dict[str, Any]:
+    def summary(
+        self, session: StoreSession, planned: Planned, commit: Commit, committed: dict[str, int]
+    ) -> dict[str, Any]:
         """After the commit: derived outputs (e.g. statistics summaries) and the summary returned to the caller."""
 
 
@@ -116,14 +117,24 @@ class SerialExecutor:
 def run_row(kind: str, run_id: str, started_at: datetime, params: str, commit: Commit) -> dict[str, Any]:
     """The ``runs`` row of a job (``table_versions`` is filled in by the commit)."""
     finished = utcnow()
-    return {"run_id": run_id, "kind": kind, "started_at": started_at, "finished_at": finished,
-            "code_version": __version__, "pipeline_version": PIPELINE_VERSION, "params": params,
-            "counts": stable_json(commit.counts), "status": commit.status,
-            "duration_s": (finished - started_at).total_seconds(), **commit.run_fields}
+    return {
+        "run_id": run_id,
+        "kind": kind,
+        "started_at": started_at,
+        "finished_at": finished,
+        "code_version": __version__,
+        "pipeline_version": PIPELINE_VERSION,
+        "params": params,
+        "counts": stable_json(commit.counts),
+        "status": commit.status,
+        "duration_s": (finished - started_at).total_seconds(),
+        **commit.run_fields,
+    }
 
 
-def execute(job: Job, session: StoreSession, executor: Executor,
-            on_plan: Callable[[Planned], None] | None = None) -> dict[str, Any]:
+def execute(
+    job: Job, session: StoreSession, executor: Executor, on_plan: Callable[[Planned], None] | None = None
+) -> dict[str, Any]:
     """Plan, run every unit through ``executor``, stage each result as it arrives, commit, summarise."""
     started = utcnow()
     planned = executor.step("plan", job.plan, session.store_root)

@@ -10,8 +10,15 @@ from __future__ import annotations
 from typing import Any
 
 
-def ingest_on_dask(input_root: Any, store: Any, *, config: Any = None, run_id: str | None = None,
-                   wait_for_lock_s: float = 0.0, **kwargs: Any) -> Any:
+def ingest_on_dask(
+    input_root: Any,
+    store: Any,
+    *,
+    config: Any = None,
+    run_id: str | None = None,
+    wait_for_lock_s: float = 0.0,
+    **kwargs: Any,
+) -> Any:
     """The ingest flow on Dask, unless nothing is due: then the run is planned, recorded and committed in this
     process, before Prefect is even imported. An unchanged rerun of the demo store took 30–33 s through Prefect
     and Dask, and takes 3–5 s this way (most of it imports and DuckDB's Delta extension)."""
@@ -21,8 +28,9 @@ def ingest_on_dask(input_root: Any, store: Any, *, config: Any = None, run_id: s
         return ingest_in_process(input_root, store, config, run_id=run_id, wait_for_lock_s=wait_for_lock_s)
     from flows.ingest import ingest_on_dask as run
 
-    return run(input_root, store, config=config, run_id=run_id, wait_for_lock_s=wait_for_lock_s, plan_first=False,
-               **kwargs)
+    return run(
+        input_root, store, config=config, run_id=run_id, wait_for_lock_s=wait_for_lock_s, plan_first=False, **kwargs
+    )
 
 
 def stats_on_dask(*args: Any, **kwargs: Any) -> Any:

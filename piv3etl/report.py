@@ -28,9 +28,13 @@ from piv3etl.store.zarr_store import ArrayStore
 SECTIONS = ("run", "outputs", "failures", "flagged", "alignment", "registration", "statistics")
 THUMB_SIDE = 192
 MAX_ROWS = 500  # longer tables are cut, with a note saying how to query the rest
-PLOTS = (("time_of_day.png", "Scenes per hour of day"), ("colour.png", "Colour distributions per camera"),
-         ("depth.png", "Depth-map density and depth histogram"), ("classes_images.png", "Top object classes: images"),
-         ("classes_videos.png", "Top object classes: videos"))
+PLOTS = (
+    ("time_of_day.png", "Scenes per hour of day"),
+    ("colour.png", "Colour distributions per camera"),
+    ("depth.png", "Depth-map density and depth histogram"),
+    ("classes_images.png", "Top object classes: images"),
+    ("classes_videos.png", "Top object classes: videos"),
+)
 CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
@@ -63,8 +67,11 @@ def table_html(rows: list[dict[str, Any]], columns: list[str], *, empty: str = "
     body = []
     for r in rows[:MAX_ROWS]:
         body.append("<tr>" + "".join(_cell(c, r.get(c)) for c in columns) + "</tr>")
-    more = (f'<p class="note">{len(rows) - MAX_ROWS} more rows: query them with <code>piv3etl sql</code></p>'
-            if len(rows) > MAX_ROWS else "")
+    more = (
+        f'<p class="note">{len(rows) - MAX_ROWS} more rows: query them with <code>piv3etl sql</code></p>'
+        if len(rows) > MAX_ROWS
+        else ""
+    )
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>{more}"
 
 
@@ -86,8 +93,9 @@ def thumbnail_uri(image: np.ndarray, side: int = THUMB_SIDE) -> str:
     scale = side / max(h, w)
     if scale < 1:
         image = cv2.resize(image, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
-    ok, data = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR),
-                            [cv2.IMWRITE_JPEG_QUALITY, 85])
+    ok, data = cv2.imencode(
+        ".jpg", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85]
+    )
     if not ok:
         raise ValueError("JPEG encoding of a thumbnail failed")
     return "data:image/jpeg;base64," + base64.b64encode(data.tobytes()).decode()
@@ -100,15 +108,22 @@ def _run_section(manifests: Manifests) -> str:
     last = runs[-1]
     counts = json.loads(last["counts"])
     css = {"completed": "ok", "completed_with_warnings": "warn"}.get(last["status"], "bad")
-    facts = [{"field": "last run", "value": last["run_id"]}, {"field": "status", "value": last["status"]},
-             {"field": "input root", "value": last.get("input_root")},
-             {"field": "started (UTC)", "value": last["started_at"]},
-             {"field": "duration (s)", "value": round(last["duration_s"], 1)},
-             {"field": "code / pipeline version", "value": f"{last['code_version']} / {last['pipeline_version']}"},
-             {"field": "runs so far", "value": len(runs)}]
+    facts = [
+        {"field": "last run", "value": last["run_id"]},
+        {"field": "status", "value": last["status"]},
+        {"field": "input root", "value": last.get("input_root")},
+        {"field": "started (UTC)", "value": last["started_at"]},
+        {"field": "duration (s)", "value": round(last["duration_s"], 1)},
+        {"field": "code / pipeline version", "value": f"{last['code_version']} / {last['pipeline_version']}"},
+        {"field": "runs so far", "value": len(runs)},
+    ]
     count_rows = [{"count": k, "value": v} for k, v in counts.items()]
-    return (f'<p>Last ingest: <b class="{css}">{_e(last["status"])}</b></p>' + table_html(facts, ["field", "value"])
-            + "<h3>Counts of the last run</h3>" + table_html(count_rows, ["count", "value"]))
+    return (
+        f'<p>Last ingest: <b class="{css}">{_e(last["status"])}</b></p>'
+        + table_html(facts, ["field", "value"])
+        + "<h3>Counts of the last run</h3>"
+        + table_html(count_rows, ["count", "value"])
+    )
 
 
 def _outputs_section(manifests: Manifests, images: list[dict], videos: list[dict]) -> str:
@@ -122,19 +137,22 @@ def _outputs_section(manifests: Manifests, images: list[dict], videos: list[dict
         per[(r["camera"], "depth maps")] += r["kind"].startswith("depth")
     arrays = manifests.read("arrays", columns=["stored_bytes", "nbytes"]).to_pylist()
     cameras = sorted({c for c, _ in per})
-    rows = [{"camera": c, **{k: per.get((c, k), 0) for k in ("images", "videos", "frames", "depth maps")}}
-            for c in cameras]
+    rows = [
+        {"camera": c, **{k: per.get((c, k), 0) for k in ("images", "videos", "frames", "depth maps")}} for c in cameras
+    ]
     stored = sum(a["stored_bytes"] or 0 for a in arrays) / 2**20
     raw = sum(a["nbytes"] or 0 for a in arrays) / 2**20
-    return (table_html(rows, ["camera", "images", "videos", "frames", "depth maps"], empty="no outputs yet")
-            + f'<p>{len(arrays)} arrays, {stored:.1f} MiB stored ({raw:.1f} MiB uncompressed)</p>')
+    return (
+        table_html(rows, ["camera", "images", "videos", "frames", "depth maps"], empty="no outputs yet")
+        + f"<p>{len(arrays)} arrays, {stored:.1f} MiB stored ({raw:.1f} MiB uncompressed)</p>"
+    )
 
 
 def _failures_section(manifests: Manifests) -> str:
     rows = sorted(manifests.read("failures").to_pylist(), key=lambda r: (r["path"], r["stage"]))
-    return (f"<p>{len(rows)} failure rows: the files stay where they are, the run went on.</p>"
-            + table_html(rows, ["path", "stage", "error_type", "message", "sha256", "run_id"],
-                         empty="no failures"))
+    return f"<p>{len(rows)} failure rows: the files stay where they are, the run went on.</p>" + table_html(
+        rows, ["path", "stage", "error_type", "message", "sha256", "run_id"], empty="no failures"
+    )
 
 
 def _flagged_section(store: ArrayStore, images: list[dict]) -> str:
@@ -148,17 +166,34 @@ def _flagged_section(store: ArrayStore, images: list[dict]) -> str:
             img = f'<img alt="{_e(r["source_path"])}" src="{uri}">'
         except (OSError, ValueError, KeyError) as exc:  # a damaged array: say so, keep the report
             img = f'<p class="bad">thumbnail unavailable: {_e(type(exc).__name__)}: {_e(exc)}</p>'
-        figures.append(f"<figure>{img}<figcaption><b>{_e(r['flags'])}</b><br>{_e(r['source_path'])}<br>"
-                       f"sharpness {_e(r.get('sharpness'))}, clipped {_e(r.get('clipped_fraction'))}, "
-                       f"cast {_e(r.get('color_cast'))}</figcaption></figure>")
-    return f"<p>{len(flagged)} flagged photos.</p><div class=\"thumbs\">{''.join(figures)}</div>"
+        figures.append(
+            f"<figure>{img}<figcaption><b>{_e(r['flags'])}</b><br>{_e(r['source_path'])}<br>"
+            f"sharpness {_e(r.get('sharpness'))}, clipped {_e(r.get('clipped_fraction'))}, "
+            f"cast {_e(r.get('color_cast'))}</figcaption></figure>"
+        )
+    return f'<p>{len(flagged)} flagged photos.</p><div class="thumbs">{"".join(figures)}</div>'
 
 
 def _alignment_section(manifests: Manifests) -> str:
     rows = sorted(manifests.read("alignment").to_pylist(), key=lambda r: (r["scene"], r["camera"]))
-    return table_html(rows, ["scene", "camera", "offset_s", "offset_frames", "confidence", "method", "status",
-                             "flags", "overlap_s", "grid_frames", "aligned_frames", "message"],
-                      empty="no video sets aligned")
+    return table_html(
+        rows,
+        [
+            "scene",
+            "camera",
+            "offset_s",
+            "offset_frames",
+            "confidence",
+            "method",
+            "status",
+            "flags",
+            "overlap_s",
+            "grid_frames",
+            "aligned_frames",
+            "message",
+        ],
+        empty="no video sets aligned",
+    )
 
 
 def _median(values: list[Any]) -> float | None:
@@ -177,19 +212,42 @@ def _registration_section(manifests: Manifests, root: Path) -> str:
     for (media, cam_from, cam_to), group in sorted(groups.items()):
         status = Counter(r["status"] for r in group)
         usable = [r for r in group if r["status"] != "failed"]
-        summary.append({
-            "media": media, "pair": f"{cam_from} → {cam_to}", "pairs": len(group), "ok": status["ok"],
-            "weak": status["weak"], "failed": status["failed"],
-            "median_uncertainty_px": _median([r["uncertainty_px"] for r in usable]),
-            "median_reprojection_px": _median([r["reprojection_px"] for r in usable]),
-            "median_inliers": _median([r["inliers"] for r in usable]),
-            "median_overlap": _median([r["overlap"] for r in usable]),
-            "median_parallax_fraction": _median([r["parallax_fraction"] for r in usable])})
+        summary.append(
+            {
+                "media": media,
+                "pair": f"{cam_from} → {cam_to}",
+                "pairs": len(group),
+                "ok": status["ok"],
+                "weak": status["weak"],
+                "failed": status["failed"],
+                "median_uncertainty_px": _median([r["uncertainty_px"] for r in usable]),
+                "median_reprojection_px": _median([r["reprojection_px"] for r in usable]),
+                "median_inliers": _median([r["inliers"] for r in usable]),
+                "median_overlap": _median([r["overlap"] for r in usable]),
+                "median_parallax_fraction": _median([r["parallax_fraction"] for r in usable]),
+            }
+        )
     doubtful = sorted((r for r in rows if r["status"] != "ok"), key=lambda r: (r["status"], r["scene"], r["index"]))
-    return (table_html(summary, list(summary[0]))
-            + "<h3>Weak and failed pairs</h3>"
-            + table_html(doubtful, ["scene", "index", "media", "camera_from", "camera_to", "status", "reason",
-                                    "uncertainty_px", "inliers", "overlap"], empty="every pair registered ok"))
+    return (
+        table_html(summary, list(summary[0]))
+        + "<h3>Weak and failed pairs</h3>"
+        + table_html(
+            doubtful,
+            [
+                "scene",
+                "index",
+                "media",
+                "camera_from",
+                "camera_to",
+                "status",
+                "reason",
+                "uncertainty_px",
+                "inliers",
+                "overlap",
+            ],
+            empty="every pair registered ok",
+        )
+    )
 
 
 def _plot_uri(path: Location) -> str:
@@ -200,8 +258,11 @@ def _statistics_section(root: Path) -> str:
     summary = read_summary(root, "summary").to_pylist()
     if not summary:
         return f'<p class="note">no statistics yet: run <code>piv3etl stats {_e(root)}</code></p>'
-    parts = [table_html(summary, ["media", "scenes", "images_analysed", "instances", "instances_per_scene",
-                                  "model", "model_sha256"])]
+    parts = [
+        table_html(
+            summary, ["media", "scenes", "images_analysed", "instances", "instances_per_scene", "model", "model_sha256"]
+        )
+    ]
     if all(r["model"] is None for r in summary):
         parts.append('<p class="warn">objects were skipped (no detector model); the other statistics ran</p>')
     for name, title in PLOTS:
@@ -209,15 +270,21 @@ def _statistics_section(root: Path) -> str:
         if path.exists():
             parts.append(f'<h3>{_e(title)}</h3><img class="plot" alt="{_e(title)}" src="{_plot_uri(path)}">')
     classes = [r for r in read_summary(root, "class_counts").to_pylist() if r["top"]]
-    parts.append("<h3>Top classes</h3>" + table_html(classes, ["media", "rank", "class", "instances", "fraction"],
-                                                     empty="no detections"))
+    parts.append(
+        "<h3>Top classes</h3>"
+        + table_html(classes, ["media", "rank", "class", "instances", "fraction"], empty="no detections")
+    )
     density = read_summary(root, "depth_density_scene").to_pylist()
-    parts.append("<h3>Depth density per scene</h3>" + table_html(
-        density, ["scene", "camera", "media", "maps", "valid_fraction", "min_valid_fraction", "max_valid_fraction"],
-        empty="no depth maps"))
+    parts.append(
+        "<h3>Depth density per scene</h3>"
+        + table_html(
+            density,
+            ["scene", "camera", "media", "maps", "valid_fraction", "min_valid_fraction", "max_valid_fraction"],
+            empty="no depth maps",
+        )
+    )
     flags = read_summary(root, "flag_counts").to_pylist()
-    parts.append("<h3>Flags</h3>" + table_html(flags, ["source", "camera", "flag", "count", "total"],
-                                               empty="no flags"))
+    parts.append("<h3>Flags</h3>" + table_html(flags, ["source", "camera", "flag", "count", "total"], empty="no flags"))
     return "".join(parts)
 
 
@@ -239,12 +306,15 @@ def render_report(store_root: str | os.PathLike) -> str:
     assert tuple(body) == SECTIONS
     generated = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     nav = " · ".join(f'<a href="#{sid}">{_e(title)}</a>' for sid, (title, _) in body.items())
-    sections = "".join(f'<section id="{sid}"><h2>{_e(title)}</h2>{content}</section>'
-                       for sid, (title, content) in body.items())
-    return (f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>piv3etl report: {_e(root.name)}'
-            f'</title><style>{CSS}</style></head><body><h1>piv3etl report: {_e(root)}</h1>'
-            f'<p class="note">generated {generated} by piv3etl {__version__}</p><nav>{nav}</nav>{sections}'
-            "</body></html>\n")
+    sections = "".join(
+        f'<section id="{sid}"><h2>{_e(title)}</h2>{content}</section>' for sid, (title, content) in body.items()
+    )
+    return (
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>piv3etl report: {_e(root.name)}'
+        f"</title><style>{CSS}</style></head><body><h1>piv3etl report: {_e(root)}</h1>"
+        f'<p class="note">generated {generated} by piv3etl {__version__}</p><nav>{nav}</nav>{sections}'
+        "</body></html>\n"
+    )
 
 
 def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> Path | Location:

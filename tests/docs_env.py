@@ -50,14 +50,26 @@ def docs_env(docs_workdir):
 
 def run_shell(example) -> None:
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "COLUMNS": "200"}
-    done = subprocess.run(["bash", "-euo", "pipefail", "-c", example.parsed], cwd=example.namespace["docs_env"],
-                          capture_output=True, text=True, timeout=900, env=env)
+    done = subprocess.run(
+        ["bash", "-euo", "pipefail", "-c", example.parsed],
+        cwd=example.namespace["docs_env"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
     if done.returncode != 0:
-        raise AssertionError(f"{example.path}:{example.line}: exit {done.returncode}\n{example.parsed}\n"
-                             f"--- stdout\n{done.stdout[-3000:]}\n--- stderr\n{done.stderr[-3000:]}")
+        raise AssertionError(
+            f"{example.path}:{example.line}: exit {done.returncode}\n{example.parsed}\n"
+            f"--- stdout\n{done.stdout[-3000:]}\n--- stderr\n{done.stderr[-3000:]}"
+        )
 
 
 def collector():
-    return Sybil(parsers=[PythonCodeBlockParser(), CodeBlockParser("bash", evaluator=run_shell), SkipParser()],
-                 patterns=["README.md", "docs/*.md"], path=str(REPO), fixtures=["docs_env"],
-                 name="docs").pytest()
+    return Sybil(
+        parsers=[PythonCodeBlockParser(), CodeBlockParser("bash", evaluator=run_shell), SkipParser()],
+        patterns=["README.md", "docs/*.md"],
+        path=str(REPO),
+        fixtures=["docs_env"],
+        name="docs",
+    ).pytest()

@@ -36,8 +36,9 @@ def assert_store_matches_truth(store, truth: dict, *, aligned: bool = False) -> 
         assert inputs[path]["status"] == "ignored"
     assert inputs["IMAGE_DATA/RAW/notes.bin"]["format"] == "unknown"
     videos = {r["source_path"]: r for r in m.read("videos").to_pylist()}
-    expected_videos = {p: (s["frames"][cam], s["set"])
-                       for s in truth.get("videos", []) for cam, p in s["paths"].items()}
+    expected_videos = {
+        p: (s["frames"][cam], s["set"]) for s in truth.get("videos", []) for cam, p in s["paths"].items()
+    }
     assert {p: (v["frame_count"], v["scene"]) for p, v in videos.items()} == expected_videos
     alignment = {(r["scene"], r["camera"]): r for r in m.read("alignment").to_pylist()}
     for video_set in truth.get("videos", []):
@@ -74,8 +75,10 @@ def assert_stereo_matches_truth(store, truth: dict, images: list[dict]) -> None:
         rel = np.abs(got[valid] - expected[valid]) / expected[valid]
         fb = pair["spec"]["focal_px"] * pair["spec"]["baseline_mm"]
         disparity_error = np.abs(fb / got[valid] - fb / expected[valid])
-        print(f"stereo pair {pair['pair_index']}: median |rel. depth error| {np.median(rel):.4f}, median |disparity "
-              f"error| {np.median(disparity_error):.3f} px, {valid.mean():.0%} of pixels with depth")
+        print(
+            f"stereo pair {pair['pair_index']}: median |rel. depth error| {np.median(rel):.4f}, median |disparity "
+            f"error| {np.median(disparity_error):.3f} px, {valid.mean():.0%} of pixels with depth"
+        )
         # SGBM's sub-pixel step locks towards whole pixels: ~0.2 px, i.e. 1–2 % at this VGA geometry
         assert np.median(rel) < 0.02 and np.median(disparity_error) < 0.3, (np.median(rel), np.median(disparity_error))
         conf = root[depth[(pair["pair_index"], "confidence")]["array"]][...]

@@ -17,12 +17,31 @@ def known_mosaic(h: int = 64, w: int = 96, *, black: int = 512, white: int = 163
     return rng.integers(black, white // 2, size=(h, w)).astype(np.uint16)
 
 
-def tiny_dng(path: Path, *, make: str = "Canon", model: str = "Canon EOS 5D Mark IV", cfa: str = "RGGB",
-             mosaic: np.ndarray | None = None, when: str | None = "2019:07:12 15:32:10", subsec: str | None = "25",
-             black: int = 512, white: int = 16383) -> np.ndarray:
+def tiny_dng(
+    path: Path,
+    *,
+    make: str = "Canon",
+    model: str = "Canon EOS 5D Mark IV",
+    cfa: str = "RGGB",
+    mosaic: np.ndarray | None = None,
+    when: str | None = "2019:07:12 15:32:10",
+    subsec: str | None = "25",
+    black: int = 512,
+    white: int = 16383,
+) -> np.ndarray:
     mosaic = known_mosaic(black=black, white=white) if mosaic is None else mosaic
-    write_dng(path, mosaic, make=make, model=model, cfa=cfa, black=black, white=white,
-              as_shot_neutral=(0.5, 1.0, 0.7), datetime_original=when, subsec=subsec)
+    write_dng(
+        path,
+        mosaic,
+        make=make,
+        model=model,
+        cfa=cfa,
+        black=black,
+        white=white,
+        as_shot_neutral=(0.5, 1.0, 0.7),
+        datetime_original=when,
+        subsec=subsec,
+    )
     return mosaic
 
 

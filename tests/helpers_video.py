@@ -16,8 +16,16 @@ def distinct_frames(n: int, h: int = 64, w: int = 96, seed: int = 0) -> np.ndarr
     return np.stack([np.roll(base, 3 * i, axis=1) for i in range(n)])
 
 
-def encode(frames: np.ndarray, path: Path, *, fps: str = "30", codec: str = "libx264", vf: str | None = None,
-           extra: list[str] | None = None, audio: bool = False) -> Path:
+def encode(
+    frames: np.ndarray,
+    path: Path,
+    *,
+    fps: str = "30",
+    codec: str = "libx264",
+    vf: str | None = None,
+    extra: list[str] | None = None,
+    audio: bool = False,
+) -> Path:
     """Lossless encode of ``frames`` (T, H, W, 3); ``audio`` adds a 440 Hz tone."""
     n, h, w, _ = frames.shape
     tone = None
@@ -25,5 +33,6 @@ def encode(frames: np.ndarray, path: Path, *, fps: str = "30", codec: str = "lib
         rate = 16000
         t = np.arange(int(rate * (n / float(Fraction(fps)) + 1))) / rate
         tone = (0.3 * np.sin(2 * np.pi * 440 * t), rate)
-    return encode_video(frames, path, size=(w, h), fps=fps, codec=codec, lossless=True, vf=vf, audio=tone,
-                        extra=extra or ())
+    return encode_video(
+        frames, path, size=(w, h), fps=fps, codec=codec, lossless=True, vf=vf, audio=tone, extra=extra or ()
+    )

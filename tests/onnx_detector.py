@@ -19,9 +19,10 @@ def write_known_detector(path: Path, size: int = 32) -> Path:
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
-    fixed = np.array([[0, 17, 0.9, 0.1, 0.1, 0.5, 0.5],
-                      [0, 18, 0.85, 0.11, 0.11, 0.5, 0.5],
-                      [0, 16, 0.3, 0.6, 0.6, 0.9, 0.9]], np.float32)
+    fixed = np.array(
+        [[0, 17, 0.9, 0.1, 0.1, 0.5, 0.5], [0, 18, 0.85, 0.11, 0.11, 0.5, 0.5], [0, 16, 0.3, 0.6, 0.6, 0.9, 0.9]],
+        np.float32,
+    )
     inits = [
         numpy_helper.from_array(fixed, "fixed"),
         numpy_helper.from_array(np.array([[0, 1]], np.float32), "head"),
@@ -41,8 +42,12 @@ def write_known_detector(path: Path, size: int = 32) -> Path:
         helper.make_node("Reshape", ["rows", "out_shape"], ["detections"]),
     ]
     graph = helper.make_graph(
-        nodes, "known_detector", [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, size, size])],
-        [helper.make_tensor_value_info("detections", TensorProto.FLOAT, [1, 1, 4, 7])], initializer=inits)
+        nodes,
+        "known_detector",
+        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, size, size])],
+        [helper.make_tensor_value_info("detections", TensorProto.FLOAT, [1, 1, 4, 7])],
+        initializer=inits,
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
     model.ir_version = 8
     onnx.checker.check_model(model)

@@ -43,10 +43,12 @@ def _png(path: Path) -> np.ndarray:
 def photos() -> dict[str, np.ndarray]:
     """Name → RGB uint8: the corpus photos that exist here, then scikit-image's."""
     found: dict[str, np.ndarray] = {}
-    corpus = {"colorchart": (CORPUS / "dng" / "colorchart.dng", _developed),
-              "canon_eos_6d": (CORPUS / "dng" / "canon_eos_6d.dng", _developed),
-              "tum": (CORPUS / "rgbd" / "open3d_rgbd" / "other_formats" / "TUM_color.png", _png),
-              "teddy": (CORPUS / "stereo" / "middlebury" / "teddy" / "im2.png", _png)}
+    corpus = {
+        "colorchart": (CORPUS / "dng" / "colorchart.dng", _developed),
+        "canon_eos_6d": (CORPUS / "dng" / "canon_eos_6d.dng", _developed),
+        "tum": (CORPUS / "rgbd" / "open3d_rgbd" / "other_formats" / "TUM_color.png", _png),
+        "teddy": (CORPUS / "stereo" / "middlebury" / "teddy" / "im2.png", _png),
+    }
     for name, (path, load) in corpus.items():
         if path.is_file():
             found[name] = load(path)
@@ -67,8 +69,11 @@ def bare_homography(rgb_a: np.ndarray, rgb_b: np.ndarray) -> np.ndarray | None:
     kb, db = sift.detectAndCompute(cv2.cvtColor(rgb_b, cv2.COLOR_RGB2GRAY), None)
     if da is None or db is None or len(ka) < 4 or len(kb) < 4:
         return None
-    good = [p[0] for p in cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
-            if len(p) == 2 and p[0].distance < 0.75 * p[1].distance]
+    good = [
+        p[0]
+        for p in cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+        if len(p) == 2 and p[0].distance < 0.75 * p[1].distance
+    ]
     if len(good) < 4:
         return None
     pa = np.float64([ka[m.queryIdx].pt for m in good])
@@ -97,28 +102,50 @@ def _timed(fn, *args):
     return out, (time.perf_counter() - wall, time.process_time() - cpu)
 
 
-def run_sweep(seed: int = 0, scales: tuple[float, ...] = SCALES,
-              images: dict[str, np.ndarray] | None = None) -> list[SweepResult]:
+def run_sweep(
+    seed: int = 0, scales: tuple[float, ...] = SCALES, images: dict[str, np.ndarray] | None = None
+) -> list[SweepResult]:
     rng = np.random.default_rng(seed)
     results = []
     for name, a in (images or photos()).items():
         h, w = a.shape[:2]
         for scale in scales:
             quality, noise = int(rng.integers(60, 96)), float(rng.uniform(1, 8))
-            b, H = second_view(a, scale, rotation=rng.uniform(-0.05, 0.05), tilt=tuple(rng.uniform(-4e-5, 4e-5, 2)),
-                               quality=quality, noise=noise, gains=tuple(rng.uniform(0.85, 1.15, 3)), seed=seed)
+            b, H = second_view(
+                a,
+                scale,
+                rotation=rng.uniform(-0.05, 0.05),
+                tilt=tuple(rng.uniform(-4e-5, 4e-5, 2)),
+                quality=quality,
+                noise=noise,
+                gains=tuple(rng.uniform(0.85, 1.15, 3)),
+                seed=seed,
+            )
             ours, seconds = _timed(register_pair, a, b)
             features = register_pair(a, b, RegisterConfig(ecc=False))
             bare, bare_seconds = _timed(bare_homography, a, b)
-            results.append(SweepResult(name, scale, quality, noise, ours, features, corner_error(ours.H, H, w, h),
-                                       corner_error(features.H, H, w, h), corner_error(bare, H, w, h), seconds,
-                                       bare_seconds))
+            results.append(
+                SweepResult(
+                    name,
+                    scale,
+                    quality,
+                    noise,
+                    ours,
+                    features,
+                    corner_error(ours.H, H, w, h),
+                    corner_error(features.H, H, w, h),
+                    corner_error(bare, H, w, h),
+                    seconds,
+                    bare_seconds,
+                )
+            )
     return results
 
 
 def score_agreement(results: list[SweepResult]) -> dict[str, float]:
     """Spearman rank correlation of ``uncertainty_px`` with the true corner error: over the kept estimates, over
     the feature-only estimates, and pooled (one score has to rank both); and the median error ÷ uncertainty."""
+
     def pairs(which: str) -> list[tuple[float, float]]:
         out = []
         for r in results:
@@ -129,17 +156,21 @@ def score_agreement(results: list[SweepResult]) -> dict[str, float]:
 
     ours, feats = np.array(pairs("ours")), np.array(pairs("features"))
     both = np.vstack([ours, feats])
-    return {"spearman_kept": float(spearmanr(ours[:, 0], ours[:, 1]).statistic),
-            "spearman_features": float(spearmanr(feats[:, 0], feats[:, 1]).statistic),
-            "spearman_pooled": float(spearmanr(both[:, 0], both[:, 1]).statistic),
-            "error_per_uncertainty_kept": float(np.median(ours[:, 0] / ours[:, 1])),
-            "error_per_uncertainty_features": float(np.median(feats[:, 0] / feats[:, 1]))}
+    return {
+        "spearman_kept": float(spearmanr(ours[:, 0], ours[:, 1]).statistic),
+        "spearman_features": float(spearmanr(feats[:, 0], feats[:, 1]).statistic),
+        "spearman_pooled": float(spearmanr(both[:, 0], both[:, 1]).statistic),
+        "error_per_uncertainty_kept": float(np.median(ours[:, 0] / ours[:, 1])),
+        "error_per_uncertainty_features": float(np.median(feats[:, 0] / feats[:, 1])),
+    }
 
 
 def table_by_scale(results: list[SweepResult]) -> str:
     """Markdown: per scale, median and max corner error of ours, the feature estimate and bare OpenCV."""
-    lines = ["| scale | pairs | ours median | ours max | features median | features max | bare median | bare max |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| scale | pairs | ours median | ours max | features median | features max | bare median | bare max |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for scale in sorted({r.scale for r in results}):
         rows = [r for r in results if r.scale == scale]
         cols = [np.array([getattr(r, k) for r in rows]) for k in ("error", "features_error", "bare_error")]

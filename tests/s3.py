@@ -21,13 +21,22 @@ class S3Server:
         import boto3
 
         self.endpoint = endpoint
-        self.client = boto3.client("s3", endpoint_url=endpoint, aws_access_key_id=TEST_KEY_ID,
-                                   aws_secret_access_key=TEST_SECRET, region_name="us-east-1")
+        self.client = boto3.client(
+            "s3",
+            endpoint_url=endpoint,
+            aws_access_key_id=TEST_KEY_ID,
+            aws_secret_access_key=TEST_SECRET,
+            region_name="us-east-1",
+        )
 
     @property
     def env(self) -> dict[str, str]:
-        return {"AWS_ENDPOINT_URL": self.endpoint, "AWS_ACCESS_KEY_ID": TEST_KEY_ID,
-                "AWS_SECRET_ACCESS_KEY": TEST_SECRET, "AWS_REGION": "us-east-1"}
+        return {
+            "AWS_ENDPOINT_URL": self.endpoint,
+            "AWS_ACCESS_KEY_ID": TEST_KEY_ID,
+            "AWS_SECRET_ACCESS_KEY": TEST_SECRET,
+            "AWS_REGION": "us-east-1",
+        }
 
     def bucket(self, hint: str = "b") -> str:
         name = f"piv3etl-{hint}-{os.getpid()}-{next(_names)}".lower().replace("_", "-")[:63]

@@ -34,8 +34,9 @@ def _stop(proc: subprocess.Popen, timeout: float = 20) -> None:
 
 
 @contextlib.contextmanager
-def _service(name: str, cmd: list[str], env: dict, log_path: Path, health_url: str, timeout: float,
-             cwd: Path | None = None) -> Iterator[None]:
+def _service(
+    name: str, cmd: list[str], env: dict, log_path: Path, health_url: str, timeout: float, cwd: Path | None = None
+) -> Iterator[None]:
     """Start ``cmd``, wait until ``health_url`` answers 200, yield; stop it by PID afterwards."""
     log = open(log_path, "wb")
     proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=cwd)
@@ -63,12 +64,22 @@ def _service(name: str, cmd: list[str], env: dict, log_path: Path, health_url: s
 def prefect_server(home: Path, timeout: float = 120) -> Iterator[str]:
     """``prefect server start`` on a free loopback port; yields the API URL once /api/health answers."""
     port = free_port()
-    env = {**os.environ, "PREFECT_HOME": str(home), "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
-           "PREFECT_UI_ENABLED": "false"}
+    env = {
+        **os.environ,
+        "PREFECT_HOME": str(home),
+        "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+        "PREFECT_UI_ENABLED": "false",
+    }
     env.pop("PREFECT_API_URL", None)
     url = f"http://127.0.0.1:{port}/api"
-    with _service("prefect server", [str(BIN / "prefect"), "server", "start", "--host", "127.0.0.1", "--port",
-                                     str(port)], env, home / "server.log", f"{url}/health", timeout):
+    with _service(
+        "prefect server",
+        [str(BIN / "prefect"), "server", "start", "--host", "127.0.0.1", "--port", str(port)],
+        env,
+        home / "server.log",
+        f"{url}/health",
+        timeout,
+    ):
         yield url
 
 
@@ -81,18 +92,42 @@ def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iter
     address = f"tcp://127.0.0.1:{port}"
     # Workers are started as docs/operations.md tells users to: with the repository's Dask worker config.
     env = {**os.environ, "DASK_CONFIG": str(REPO / "infra" / "dask")}
-    procs = [subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                               "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                              cwd=workdir)]
+    procs = [
+        subprocess.Popen(
+            [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            cwd=workdir,
+        )
+    ]
     try:
         for i in range(n_workers):
             home = workdir / f"w{i}"
             (home / "tmp").mkdir(parents=True, exist_ok=True)
             with open(home / "worker.log", "ab") as log:  # kept in the test's folder: what the worker said
-                procs.append(subprocess.Popen(
-                    [str(BIN / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1", "--no-dashboard",
-                     "--name", f"w{i}", "--local-directory", str(home)],
-                    env={**env, "TMPDIR": str(home / "tmp")}, stdout=log, stderr=subprocess.STDOUT, cwd=home))
+                procs.append(
+                    subprocess.Popen(
+                        [
+                            str(BIN / "dask"),
+                            "worker",
+                            address,
+                            "--nthreads",
+                            "1",
+                            "--nworkers",
+                            "1",
+                            "--no-dashboard",
+                            "--name",
+                            f"w{i}",
+                            "--local-directory",
+                            str(home),
+                        ],
+                        env={**env, "TMPDIR": str(home / "tmp")},
+                        stdout=log,
+                        stderr=subprocess.STDOUT,
+                        cwd=home,
+                    )
+                )
         from distributed import Client
 
         deadline = time.monotonic() + timeout
@@ -118,9 +153,15 @@ def moto_server(home: Path, timeout: float = 60) -> Iterator[str]:
     endpoint URL once it answers. Requests can be recorded (``/moto-api/recorder``) to count what a run sends."""
     port = free_port()
     url = f"http://127.0.0.1:{port}"
-    with _service("moto_server", [str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)],
-                  {**os.environ, "MOTO_ENABLE_RECORDING": "True"}, home / "moto.log", f"{url}/moto-api/", timeout,
-                  cwd=home):
+    with _service(
+        "moto_server",
+        [str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)],
+        {**os.environ, "MOTO_ENABLE_RECORDING": "True"},
+        home / "moto.log",
+        f"{url}/moto-api/",
+        timeout,
+        cwd=home,
+    ):
         yield url
 
 

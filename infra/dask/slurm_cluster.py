@@ -15,8 +15,11 @@ WORKER_CONFIG = Path(__file__).resolve().parent  # piv3etl-worker.yaml: must rea
 
 if __name__ == "__main__":
     cluster = SLURMCluster(
-        cores=1, processes=1, memory="4GB",  # one single-threaded worker per job; ~0.8 GiB peak per 30 MP raw
-        walltime="04:00:00", job_script_prologue=[f"export DASK_CONFIG={WORKER_CONFIG}"],
+        cores=1,
+        processes=1,
+        memory="4GB",  # one single-threaded worker per job; ~0.8 GiB peak per 30 MP raw
+        walltime="04:00:00",
+        job_script_prologue=[f"export DASK_CONFIG={WORKER_CONFIG}"],
     )
     cluster.scale(jobs=32)
     print(cluster.scheduler_address, flush=True)

@@ -144,8 +144,9 @@ class RawReader:
             raise parser_boundary(self.path, "raw metadata (LibRaw)", exc) from exc
         if self.meta.white_level <= 0 or self.mosaic.size == 0:
             self.close()
-            raise NoRawDataError(f"{self.path}: LibRaw reports an empty raw image "
-                                 f"(white level {self.meta.white_level})")
+            raise NoRawDataError(
+                f"{self.path}: LibRaw reports an empty raw image (white level {self.meta.white_level})"
+            )
         return self
 
     def _develop(self, linear: bool) -> np.ndarray:
@@ -167,9 +168,11 @@ class RawReader:
 
     @property
     def params(self) -> dict[str, Any]:
-        return {"develop": develop_params(self.cfg),
-                "linear16": develop_params(self.cfg, linear=True) if self.cfg.linear16 else None,
-                "libraw": ".".join(str(v) for v in rawpy.libraw_version)}
+        return {
+            "develop": develop_params(self.cfg),
+            "linear16": develop_params(self.cfg, linear=True) if self.cfg.linear16 else None,
+            "libraw": ".".join(str(v) for v in rawpy.libraw_version),
+        }
 
     def close(self) -> None:
         if self._raw is not None:
@@ -185,5 +188,4 @@ def decode_raw(path: str | os.PathLike, cfg: RawConfig) -> DecodedRaw:
     with RawReader(path, cfg) as reader:
         image = reader.develop()
         linear = reader.develop_linear() if cfg.linear16 else None
-        return DecodedRaw(mosaic=reader.mosaic, image=image, linear16=linear, meta=reader.meta,
-                          params=reader.params)
+        return DecodedRaw(mosaic=reader.mosaic, image=image, linear16=linear, meta=reader.meta, params=reader.params)

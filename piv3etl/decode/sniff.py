@@ -137,8 +137,12 @@ def _tiff_info(fh, size: int, where: str, max_pixels: int) -> Sniffed:
     else:
         fmt = "tiff"
     base = dict(
-        make=info.make, model=info.model, exif_datetime=info.datetime_original or info.datetime,
-        exif_subsec=info.subsec_original, exif_offset=info.offset_time_original, orientation=info.orientation,
+        make=info.make,
+        model=info.model,
+        exif_datetime=info.datetime_original or info.datetime,
+        exif_subsec=info.subsec_original,
+        exif_offset=info.offset_time_original,
+        orientation=info.orientation,
     )
     largest = info.largest_image
     error: InputError | None = None
@@ -165,8 +169,10 @@ def _tiff_info(fh, size: int, where: str, max_pixels: int) -> Sniffed:
         )
     if error is None and fmt == "dng" and not info.raw_images:
         error = NoRawDataError(f"{where}: DNG without a CFA or LinearRaw image directory (no raw image data)")
-    if fmt == "tiff" and error is None and any(
-        i.photometric in (PHOTOMETRIC_CFA, PHOTOMETRIC_LINEAR_RAW) for i in info.images
+    if (
+        fmt == "tiff"
+        and error is None
+        and any(i.photometric in (PHOTOMETRIC_CFA, PHOTOMETRIC_LINEAR_RAW) for i in info.images)
     ):
         fmt = "raw_tiff"  # an unnamed TIFF-based raw (ARW, PEF, ...): LibRaw may still read it
     return Sniffed(
@@ -238,12 +244,18 @@ def sniff(path: str | os.PathLike, *, max_pixels: int = 250_000_000) -> Sniffed:
         result = Sniffed(format="svo")
     allowed = EXTENSION_FORMATS.get(ext)
     if allowed is not None and result.format not in allowed and result.format not in ("unknown", "text"):
-        described = "a plain TIFF (not a raw: no DNGVersion, no CFA data)" if result.format == "tiff" else (
-            f"{result.format.upper()}"
+        described = (
+            "a plain TIFF (not a raw: no DNGVersion, no CFA data)"
+            if result.format == "tiff"
+            else (f"{result.format.upper()}")
         )
         return Sniffed(
-            format=result.format, make=result.make, model=result.model, exif_datetime=result.exif_datetime,
-            width=result.width, height=result.height,
+            format=result.format,
+            make=result.make,
+            model=result.model,
+            exif_datetime=result.exif_datetime,
+            width=result.width,
+            height=result.height,
             error=ExtensionMismatchError(
                 f"{where}: named {ext} but its content is {described}; rename it to match its content or "
                 f"replace it with the real {ext.lstrip('.').upper()} file"
@@ -258,7 +270,11 @@ def sniff(path: str | os.PathLike, *, max_pixels: int = 250_000_000) -> Sniffed:
         )
     if result.format == "tiff" and result.error is None:
         result = Sniffed(
-            format="tiff", make=result.make, model=result.model, width=result.width, height=result.height,
+            format="tiff",
+            make=result.make,
+            model=result.model,
+            width=result.width,
+            height=result.height,
             error=UnsupportedFormatError(
                 f"{where}: plain TIFF image (no raw data); only raws (CR2/DNG/NEF), JPEG and PNG are ingested"
             ),

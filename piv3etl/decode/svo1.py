@@ -40,9 +40,14 @@ class Svo1Reader:
         resolution = getattr(config, "resolution", None) or info.camera_resolution
         fps = float(getattr(config, "fps", 0.0) or getattr(info, "camera_fps", 0.0))
         frames = self._camera.get_svo_number_of_frames()
-        self.info = SvoInfo(serial=int(info.serial_number), width=int(resolution.width),
-                            height=int(resolution.height), fps=fps, codec="svo1",
-                            frames=int(frames) if frames and frames > 0 else None)
+        self.info = SvoInfo(
+            serial=int(info.serial_number),
+            width=int(resolution.width),
+            height=int(resolution.height),
+            fps=fps,
+            codec="svo1",
+            frames=int(frames) if frames and frames > 0 else None,
+        )
         self.error: CorruptInputError | None = None
 
     def __enter__(self) -> Svo1Reader:

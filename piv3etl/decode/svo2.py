@@ -73,9 +73,10 @@ def _parse_message(data: bytes, where: str) -> _Packet:
         raise CorruptInputError(f"{where}: video message of {len(data)} bytes is too short")
     total, size = struct.unpack_from("<II", data, 0)
     if total != len(data) - 8 or size + FOOTER_BYTES != total:
-        raise CorruptInputError(f"{where}: video message sizes disagree (total {total}, payload {size}, "
-                                f"message {len(data)} bytes)")
-    footer = data[8 + size:]
+        raise CorruptInputError(
+            f"{where}: video message sizes disagree (total {total}, payload {size}, message {len(data)} bytes)"
+        )
+    footer = data[8 + size :]
     width, height = struct.unpack_from("<II", footer, 0)
     (timestamp,) = struct.unpack_from("<Q", footer, 0x18)
     (index,) = struct.unpack_from("<i", footer, 0x30)
@@ -119,11 +120,13 @@ def probe_svo2(path: str | Path) -> SvoInfo:
             # the mcap library's own parsing meets an absurd record length or a cut record
             raise CorruptInputError(f"{where}: unreadable SVO2 (MCAP) record ({type(exc).__name__}: {exc})") from None
         except MemoryError:  # a damaged chunk header claims an absurd uncompressed size
-            raise CorruptInputError(f"{where}: an MCAP chunk header claims an impossible uncompressed size; the "
-                                    "recording is damaged") from None
+            raise CorruptInputError(
+                f"{where}: an MCAP chunk header claims an impossible uncompressed size; the recording is damaged"
+            ) from None
         except (ZstdError, RuntimeError) as exc:  # zstandard's and lz4's errors for a damaged compressed chunk
-            raise CorruptInputError(f"{where}: an MCAP chunk does not decompress ({type(exc).__name__}: {exc}); "
-                                    "the recording is damaged") from None
+            raise CorruptInputError(
+                f"{where}: an MCAP chunk does not decompress ({type(exc).__name__}: {exc}); the recording is damaged"
+            ) from None
     if header is None:
         raise CorruptInputError(f"{where}: MCAP file without an svo_header message: not an SVO2 recording")
     if codec is None:
@@ -148,7 +151,6 @@ class Svo2Reader(DecoderProcess):
     def __enter__(self) -> Svo2Reader:
         return self
 
-
     def _packets(self) -> Iterator[_Packet]:
         from mcap.exceptions import McapError
 
@@ -158,15 +160,37 @@ class Svo2Reader(DecoderProcess):
                     if VIDEO_TOPIC.match(channel.topic):
                         yield _parse_message(message.data, self.path)
             except (McapError, struct.error, EOFError, ValueError) as exc:
-                self.error = exc if isinstance(exc, CorruptInputError) else CorruptInputError(
-                    f"{self.path}: recording damaged after the frames read so far ({type(exc).__name__}: {exc})")
+                self.error = (
+                    exc
+                    if isinstance(exc, CorruptInputError)
+                    else CorruptInputError(
+                        f"{self.path}: recording damaged after the frames read so far ({type(exc).__name__}: {exc})"
+                    )
+                )
 
     def frames(self) -> Iterator[StereoFrame]:
         w, h = self.info.width, self.info.height
-        args = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-f", self.info.codec, "-i",
-                "pipe:0", "-fps_mode", "passthrough", "-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"]
-        self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                      bufsize=0)
+        args = [
+            ffmpeg_exe(),
+            "-hide_banner",
+            "-nostdin",
+            "-loglevel",
+            "error",
+            "-f",
+            self.info.codec,
+            "-i",
+            "pipe:0",
+            "-fps_mode",
+            "passthrough",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "pipe:1",
+        ]
+        self._proc = subprocess.Popen(
+            args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0
+        )
         stamps: list[tuple[int, int]] = []
         lock = threading.Lock()
 
@@ -174,8 +198,10 @@ class Svo2Reader(DecoderProcess):
             try:
                 for packet in self._packets():
                     if (packet.width, packet.height) != (2 * w, h):
-                        self.error = CorruptInputError(f"{self.path}: frame {packet.index} is {packet.width}×"
-                                                       f"{packet.height}, the header says {2 * w}×{h}")
+                        self.error = CorruptInputError(
+                            f"{self.path}: frame {packet.index} is {packet.width}×"
+                            f"{packet.height}, the header says {2 * w}×{h}"
+                        )
                         break
                     with lock:
                         stamps.append((packet.index, packet.timestamp_ns))
@@ -213,8 +239,10 @@ class Svo2Reader(DecoderProcess):
             code = self._proc.wait(timeout=self.timeout_s)
             if code != 0 and self.error is None:
                 message = self._proc.stderr.read().decode("utf-8", "replace").strip().splitlines()
-                self.error = CorruptInputError(f"{self.path}: decoding stopped after {n} frames "
-                                               f"({message[-1] if message else f'ffmpeg exit {code}'})")
+                self.error = CorruptInputError(
+                    f"{self.path}: decoding stopped after {n} frames "
+                    f"({message[-1] if message else f'ffmpeg exit {code}'})"
+                )
         except subprocess.TimeoutExpired:
             self.error = CorruptInputError(f"{self.path}: decoder stalled after {n} frames and was stopped")
         finally:
@@ -227,7 +255,8 @@ def svo_v1_error(path: str | Path) -> SvoV1Unsupported:
     return SvoV1Unsupported(
         f"{path}: SVO v1 recordings can only be read by the ZED SDK (pyzed, needs CUDA), which is not installed; "
         "convert it to SVO2 (ZED Explorer, SDK ≥ 4) or export left|right side-by-side MP4 with the SDK's "
-        "ZED_SVO_Export sample, then ingest that")
+        "ZED_SVO_Export sample, then ingest that"
+    )
 
 
 class SideBySideReader:
@@ -240,8 +269,7 @@ class SideBySideReader:
         self.path = str(path)
         self._video = VideoReader(self.path, stall_timeout_s=timeout_s).__enter__()
         v = self._video.info
-        self.info = SvoInfo(serial=0, width=v.width // 2, height=v.height, fps=v.fps or 0.0, codec=v.codec,
-                            frames=None)
+        self.info = SvoInfo(serial=0, width=v.width // 2, height=v.height, fps=v.fps or 0.0, codec=v.codec, frames=None)
         self.error: CorruptInputError | None = None
 
     def __enter__(self) -> SideBySideReader:

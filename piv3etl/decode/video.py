@@ -100,8 +100,10 @@ def probe(path: str | os.PathLike, *, timeout_s: float = 60.0) -> VideoInfo:
         raise EmptyInputError(f"{path}: file is empty (0 bytes)")
     text = _run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-i", path], timeout_s).stderr.decode("utf-8", "replace")
     if "moov atom not found" in text:
-        raise CorruptInputError(f"{path}: truncated or unfinished recording (no moov atom: the index the camera "
-                                "writes last is missing); try `untrunc` with a good file from the same camera")
+        raise CorruptInputError(
+            f"{path}: truncated or unfinished recording (no moov atom: the index the camera "
+            "writes last is missing); try `untrunc` with a good file from the same camera"
+        )
     if "Invalid data found when processing input" in text or "Input #0" not in text:
         raise CorruptInputError(f"{path}: ffmpeg cannot read this container ({_last_line(text)})")
     video, audio, rotation = None, None, 0.0
@@ -136,11 +138,19 @@ def probe(path: str | os.PathLike, *, timeout_s: float = 60.0) -> VideoInfo:
     dur = _DURATION.search(text)
     rate = _AUDIO_RATE.search(audio[1]) if audio else None
     return VideoInfo(
-        codec=codec, width=ch if quarter_turn else cw, height=cw if quarter_turn else ch, coded_width=cw,
-        coded_height=ch, rotation=rotation, fps=float(fps.group(1)) if fps else None,
+        codec=codec,
+        width=ch if quarter_turn else cw,
+        height=cw if quarter_turn else ch,
+        coded_width=cw,
+        coded_height=ch,
+        rotation=rotation,
+        fps=float(fps.group(1)) if fps else None,
         duration_s=int(dur.group(1)) * 3600 + int(dur.group(2)) * 60 + float(dur.group(3)) if dur else None,
-        has_audio=audio is not None, audio_codec=audio[0] if audio else None,
-        audio_rate=int(rate.group(1)) if rate else None, video_streams=n_video, creation_time=_creation_time(text),
+        has_audio=audio is not None,
+        audio_codec=audio[0] if audio else None,
+        audio_rate=int(rate.group(1)) if rate else None,
+        video_streams=n_video,
+        creation_time=_creation_time(text),
     )
 
 
@@ -204,21 +214,42 @@ class VideoReader(DecoderProcess):
         self.info = self.info or probe(self.path, timeout_s=self.stall_timeout_s)
         return self
 
-    def frames(self, *, strict: bool = False,
-               buffer: Callable[[], np.ndarray] | None = None) -> Iterator[Frame]:
+    def frames(self, *, strict: bool = False, buffer: Callable[[], np.ndarray] | None = None) -> Iterator[Frame]:
         """Decoded frames in order. ``buffer`` returns a writable (H, W, 3) uint8 array to decode the next frame
         into (e.g. the next slot of a shard being filled; a frame's image is valid until the next is asked for);
         without it, every frame gets a new array."""
         width, height = output_size(self.info, self.max_side, self.scale)
-        vf = "showinfo" + (f",scale={width}:{height}:flags=area" if (width, height) != (self.info.width,
-                                                                                   self.info.height) else "")
+        vf = "showinfo" + (
+            f",scale={width}:{height}:flags=area" if (width, height) != (self.info.width, self.info.height) else ""
+        )
         threads = ["-threads", str(self.decoder_threads)] if self.decoder_threads else []
-        args = [ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "info", *threads, "-i", self.path,
-                "-map", "0:v:0",
-                "-an", "-sn", "-dn", "-vf", vf, "-fps_mode", "passthrough", "-f", "rawvideo", "-pix_fmt", "rgb24",
-                "pipe:1"]
-        self._proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                      bufsize=0)
+        args = [
+            ffmpeg_exe(),
+            "-hide_banner",
+            "-nostdin",
+            "-loglevel",
+            "info",
+            *threads,
+            "-i",
+            self.path,
+            "-map",
+            "0:v:0",
+            "-an",
+            "-sn",
+            "-dn",
+            "-vf",
+            vf,
+            "-fps_mode",
+            "passthrough",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "pipe:1",
+        ]
+        self._proc = subprocess.Popen(
+            args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0
+        )
         _widen_pipe(self._proc.stdout)
         stamps: deque[tuple[int, float, str]] = deque()
         tail: deque[str] = deque(maxlen=20)
@@ -276,14 +307,18 @@ class VideoReader(DecoderProcess):
             watchdog.stop()
             self.close()
         if unstamped:
-            self.error = CorruptInputError(f"{self.path}: frame {index} arrived without a timestamp (damaged "
-                                           f"stream); the {index} frames before it are kept")
+            self.error = CorruptInputError(
+                f"{self.path}: frame {index} arrived without a timestamp (damaged "
+                f"stream); the {index} frames before it are kept"
+            )
         elif returncode is None or returncode < 0:
-            self.error = CorruptInputError(f"{self.path}: decoder stalled for {self.stall_timeout_s:.0f} s after "
-                                           f"{index} frames and was stopped")
+            self.error = CorruptInputError(
+                f"{self.path}: decoder stalled for {self.stall_timeout_s:.0f} s after {index} frames and was stopped"
+            )
         elif returncode != 0:
-            self.error = CorruptInputError(f"{self.path}: decoding stopped after {index} frames "
-                                           f"({_last_line(chr(10).join(tail))})")
+            self.error = CorruptInputError(
+                f"{self.path}: decoding stopped after {index} frames ({_last_line(chr(10).join(tail))})"
+            )
         elif index == 0:
             self.error = CorruptInputError(f"{self.path}: the video stream decoded to no frames")
         if self.error is not None and strict:
@@ -341,8 +376,23 @@ def _read_into(stream, view: memoryview) -> int:
 
 def count_frames(path: str | os.PathLike, *, timeout_s: float = 300.0) -> int:
     """ffmpeg's own count of decoded frames of the first video track (an independent check)."""
-    res = _run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-i", str(path), "-map", "0:v:0", "-fps_mode",
-                "passthrough", "-f", "null", "-"], timeout_s)
+    res = _run(
+        [
+            ffmpeg_exe(),
+            "-hide_banner",
+            "-nostdin",
+            "-i",
+            str(path),
+            "-map",
+            "0:v:0",
+            "-fps_mode",
+            "passthrough",
+            "-f",
+            "null",
+            "-",
+        ],
+        timeout_s,
+    )
     found = re.findall(r"frame=\s*(\d+)", res.stderr.decode("utf-8", "replace"))
     if not found:
         raise CorruptInputError(f"{path}: ffmpeg reported no frame count")
@@ -351,8 +401,27 @@ def count_frames(path: str | os.PathLike, *, timeout_s: float = 300.0) -> int:
 
 def read_audio(path: str | os.PathLike, *, rate: int = 16000, timeout_s: float = 300.0) -> np.ndarray:
     """The first audio track, mixed to mono float32 at ``rate`` Hz (container start offsets respected)."""
-    res = _run([ffmpeg_exe(), "-hide_banner", "-nostdin", "-loglevel", "error", "-i", str(path), "-map", "0:a:0",
-                "-ac", "1", "-ar", str(rate), "-f", "f32le", "pipe:1"], timeout_s)
+    res = _run(
+        [
+            ffmpeg_exe(),
+            "-hide_banner",
+            "-nostdin",
+            "-loglevel",
+            "error",
+            "-i",
+            str(path),
+            "-map",
+            "0:a:0",
+            "-ac",
+            "1",
+            "-ar",
+            str(rate),
+            "-f",
+            "f32le",
+            "pipe:1",
+        ],
+        timeout_s,
+    )
     if res.returncode != 0:
         reason = _last_line(res.stderr.decode("utf-8", "replace"))
         raise CorruptInputError(f"{path}: no decodable audio track ({reason})")

@@ -89,8 +89,14 @@ class StereoCalibration:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> StereoCalibration:
-        return cls(**{**d, "left": Intrinsics(**d["left"]), "right": Intrinsics(**d["right"]),
-                      "rotation": tuple(d["rotation"])})
+        return cls(
+            **{
+                **d,
+                "left": Intrinsics(**d["left"]),
+                "right": Intrinsics(**d["right"]),
+                "rotation": tuple(d["rotation"]),
+            }
+        )
 
 
 def resolution_for(width: int, height: int | None = None) -> str:
@@ -98,8 +104,10 @@ def resolution_for(width: int, height: int | None = None) -> str:
     for name, (w, h) in RESOLUTIONS.items():
         if w == width and (height is None or h == height):
             return name
-    raise CalibrationError(f"no ZED resolution is {width} px wide per eye; known: "
-                           + ", ".join(f"{n} {w}×{h}" for n, (w, h) in RESOLUTIONS.items()))
+    raise CalibrationError(
+        f"no ZED resolution is {width} px wide per eye; known: "
+        + ", ".join(f"{n} {w}×{h}" for n, (w, h) in RESOLUTIONS.items())
+    )
 
 
 def _float(section: configparser.SectionProxy, key: str, where: str, default: float | None = None) -> float:
@@ -137,25 +145,44 @@ def read_conf(source: str | Path, *, text: str | None = None) -> dict[str, Stere
             continue
         eyes = []
         for section in (parser[left], parser[right]):
-            eyes.append(Intrinsics(*(_float(section, k, where) for k in ("fx", "fy", "cx", "cy")),
-                                   *(_float(section, k, where, 0.0) for k in DISTORTION_KEYS)))
+            eyes.append(
+                Intrinsics(
+                    *(_float(section, k, where) for k in ("fx", "fy", "cx", "cy")),
+                    *(_float(section, k, where, 0.0) for k in DISTORTION_KEYS),
+                )
+            )
         rotation = tuple(_float(stereo, f"{axis}_{name}", where, 0.0) for axis in ("rx", "cv", "rz"))
-        found[name] = StereoCalibration(name, w, h, eyes[0], eyes[1], baseline, _float(stereo, "ty", where, 0.0),
-                                        _float(stereo, "tz", where, 0.0), rotation, where)
+        found[name] = StereoCalibration(
+            name,
+            w,
+            h,
+            eyes[0],
+            eyes[1],
+            baseline,
+            _float(stereo, "ty", where, 0.0),
+            _float(stereo, "tz", where, 0.0),
+            rotation,
+            where,
+        )
     if not found:
-        raise CalibrationError(f"{where}: no LEFT_CAM_<RES>/RIGHT_CAM_<RES> section pair "
-                               f"(<RES> one of {', '.join(RESOLUTIONS)})")
+        raise CalibrationError(
+            f"{where}: no LEFT_CAM_<RES>/RIGHT_CAM_<RES> section pair (<RES> one of {', '.join(RESOLUTIONS)})"
+        )
     return found
 
 
-def calibration_for_size(calibs: dict[str, StereoCalibration], width: int, height: int,
-                         source: str | Path) -> StereoCalibration:
+def calibration_for_size(
+    calibs: dict[str, StereoCalibration], width: int, height: int, source: str | Path
+) -> StereoCalibration:
     """The one of ``calibs`` made for per-eye images of ``width`` × ``height``."""
     for calib in calibs.values():
         if (calib.width, calib.height) == (width, height):
             return calib
-    raise CalibrationError(f"{source}: no calibration for {width}×{height} images (it has "
-                           + ", ".join(f"{c.resolution} {c.width}×{c.height}" for c in calibs.values()) + ")")
+    raise CalibrationError(
+        f"{source}: no calibration for {width}×{height} images (it has "
+        + ", ".join(f"{c.resolution} {c.width}×{c.height}" for c in calibs.values())
+        + ")"
+    )
 
 
 def conf_for_size(source: str | Path, width: int, height: int | None = None) -> StereoCalibration:
@@ -163,8 +190,9 @@ def conf_for_size(source: str | Path, width: int, height: int | None = None) -> 
     name = resolution_for(width, height)
     all_res = read_conf(source)
     if name not in all_res:
-        raise CalibrationError(f"{source}: no calibration for {name} ({width} px per eye); the file has "
-                               f"{', '.join(all_res)}")
+        raise CalibrationError(
+            f"{source}: no calibration for {name} ({width} px per eye); the file has {', '.join(all_res)}"
+        )
     return all_res[name]
 
 
@@ -173,15 +201,21 @@ def write_calib_txt(calib: StereoCalibration) -> str:
         return " ".join(repr(float(getattr(e, k))) for k in ("fx", "fy", "cx", "cy", *DISTORTION_KEYS))
 
     t = calib.T
-    return "\n".join([
-        f"# ZED stereo calibration ({calib.resolution}), written by piv3etl; format: piv3etl/decode/zed_calib.py",
-        f"resolution {calib.width} {calib.height}",
-        f"left {eye(calib.left)}",
-        f"right {eye(calib.right)}",
-        f"baseline_mm {calib.baseline_mm!r}",
-        "translation_mm " + " ".join(repr(float(v)) for v in t),
-        "rotation_rodrigues " + " ".join(repr(float(v)) for v in calib.rotation),
-    ]) + "\n"
+    return (
+        "\n".join(
+            [
+                f"# ZED stereo calibration ({calib.resolution}), written by piv3etl; "
+                "format: piv3etl/decode/zed_calib.py",
+                f"resolution {calib.width} {calib.height}",
+                f"left {eye(calib.left)}",
+                f"right {eye(calib.right)}",
+                f"baseline_mm {calib.baseline_mm!r}",
+                "translation_mm " + " ".join(repr(float(v)) for v in t),
+                "rotation_rodrigues " + " ".join(repr(float(v)) for v in calib.rotation),
+            ]
+        )
+        + "\n"
+    )
 
 
 def write_conf(calibs: list[StereoCalibration]) -> str:
@@ -227,8 +261,18 @@ def read_calib_txt(source: str | Path, *, text: str | None = None) -> StereoCali
     if abs(-tx - values["baseline_mm"][0]) > 1e-6 * max(1.0, abs(tx)):
         raise CalibrationError(f"{where}: translation_mm x ({tx}) is not −baseline_mm ({values['baseline_mm'][0]})")
     name = next((n for n, size in RESOLUTIONS.items() if size == (w, h)), f"{w}x{h}")
-    return StereoCalibration(name, w, h, Intrinsics(*values["left"]), Intrinsics(*values["right"]),
-                             values["baseline_mm"][0], ty, tz, tuple(values["rotation_rodrigues"]), where)
+    return StereoCalibration(
+        name,
+        w,
+        h,
+        Intrinsics(*values["left"]),
+        Intrinsics(*values["right"]),
+        values["baseline_mm"][0],
+        ty,
+        tz,
+        tuple(values["rotation_rodrigues"]),
+        where,
+    )
 
 
 @guarded_parser("calibration parser")

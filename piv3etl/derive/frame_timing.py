@@ -61,5 +61,4 @@ def dropped_before(pts_s: Sequence[float], fps: float | None = None) -> list[int
     """Estimated number of frames missing before each frame (0 where there is no gap)."""
     step = nominal_interval(pts_s, fps)
     deltas, bad = _intervals(pts_s, step)
-    return [max(0, round(d / step) - 1) if step and not b and d > GAP_FACTOR * step else 0
-            for d, b in zip(deltas, bad)]
+    return [max(0, round(d / step) - 1) if step and not b and d > GAP_FACTOR * step else 0 for d, b in zip(deltas, bad)]

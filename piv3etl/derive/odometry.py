@@ -20,8 +20,11 @@ from piv3etl.errors import TrackingError
 MIN_INLIERS = 20
 MIN_FLOW_TRACKS = 60  # fewer LK tracks with depth than this → fall back to ORB matching
 FB_MAX_PX = 0.5  # forward-backward LK disagreement above this → the track is dropped
-LK_PARAMS = {"winSize": (21, 21), "maxLevel": 4,
-             "criteria": (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 0.01)}
+LK_PARAMS = {
+    "winSize": (21, 21),
+    "maxLevel": 4,
+    "criteria": (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 0.01),
+}
 
 
 @dataclass(frozen=True)
@@ -53,8 +56,16 @@ def _check(image: np.ndarray, depth: np.ndarray, K: np.ndarray) -> None:
 class Odometry:
     """Frame-to-frame tracking: ``track(frames)`` yields (camera-to-world pose, Step or None) per frame."""
 
-    def __init__(self, K: np.ndarray, *, features: int = 2000, ratio: float = 0.8,
-                 ransac_px: float = 2.0, min_depth_mm: float = 100.0, max_depth_mm: float = 20000.0):
+    def __init__(
+        self,
+        K: np.ndarray,
+        *,
+        features: int = 2000,
+        ratio: float = 0.8,
+        ransac_px: float = 2.0,
+        min_depth_mm: float = 100.0,
+        max_depth_mm: float = 20000.0,
+    ):
         self.K = np.asarray(K, dtype=np.float64)
         self.features = features
         self.orb = cv2.ORB_create(nfeatures=features)
@@ -71,14 +82,17 @@ class Odometry:
             return np.empty((0, 2)), np.empty((0, 2))
         pairs = self.matcher.knnMatch(des0, des1, k=2)
         good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
-        return (np.array([kp0[m.queryIdx].pt for m in good]).reshape(-1, 2),
-                np.array([kp1[m.trainIdx].pt for m in good]).reshape(-1, 2))
+        return (
+            np.array([kp0[m.queryIdx].pt for m in good]).reshape(-1, 2),
+            np.array([kp1[m.trainIdx].pt for m in good]).reshape(-1, 2),
+        )
 
     def _flow_tracks(self, grey0: np.ndarray, grey1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Corners of ``grey0`` and where LK finds them in ``grey1``, kept only if tracking back lands within
         ``FB_MAX_PX`` of the start (sub-pixel positions: ORB's pyramid-level keypoints are far coarser)."""
-        corners = cv2.goodFeaturesToTrack(grey0, maxCorners=self.features, qualityLevel=0.01, minDistance=7,
-                                          blockSize=7)
+        corners = cv2.goodFeaturesToTrack(
+            grey0, maxCorners=self.features, qualityLevel=0.01, minDistance=7, blockSize=7
+        )
         if corners is None or len(corners) < MIN_INLIERS:
             return np.empty((0, 2)), np.empty((0, 2))
         p0 = corners.astype(np.float32)
@@ -99,8 +113,12 @@ class Odometry:
         fx_, fy_ = np.clip(uv[:, 0] - x0, 0, 1), np.clip(uv[:, 1] - y0, 0, 1)
         d = depth.astype(np.float64)
         n = np.stack([d[y0, x0], d[y0, x0 + 1], d[y0 + 1, x0], d[y0 + 1, x0 + 1]], axis=1)
-        bilinear = ((1 - fx_) * (1 - fy_) * n[:, 0] + fx_ * (1 - fy_) * n[:, 1] + (1 - fx_) * fy_ * n[:, 2]
-                    + fx_ * fy_ * n[:, 3])
+        bilinear = (
+            (1 - fx_) * (1 - fy_) * n[:, 0]
+            + fx_ * (1 - fy_) * n[:, 1]
+            + (1 - fx_) * fy_ * n[:, 2]
+            + fx_ * fy_ * n[:, 3]
+        )
         smooth = (n.min(axis=1) > 0) & (n.max(axis=1) <= 1.02 * n.min(axis=1))
         near = d[np.clip(np.rint(uv[:, 1]).astype(int), 0, h - 1), np.clip(np.rint(uv[:, 0]).astype(int), 0, w - 1)]
         z = np.where(smooth, bilinear, near)
@@ -126,9 +144,16 @@ class Odometry:
         if usable.sum() < MIN_INLIERS:
             raise TrackingError(f"only {int(usable.sum())} matches with depth (need {MIN_INLIERS})")
         obj_a, img_a = points[usable], uv1[usable]
-        ok, rvec, tvec, inliers = cv2.solvePnPRansac(obj_a, img_a, self.K, None, reprojectionError=self.ransac_px,
-                                                     iterationsCount=500, confidence=0.999,
-                                                     flags=cv2.SOLVEPNP_EPNP)
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            obj_a,
+            img_a,
+            self.K,
+            None,
+            reprojectionError=self.ransac_px,
+            iterationsCount=500,
+            confidence=0.999,
+            flags=cv2.SOLVEPNP_EPNP,
+        )
         if not ok or inliers is None or len(inliers) < MIN_INLIERS:
             raise TrackingError(f"PnP found {0 if inliers is None else len(inliers)} inliers of {len(obj_a)}")
         idx = inliers[:, 0]

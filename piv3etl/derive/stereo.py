@@ -31,8 +31,12 @@ from piv3etl.decode.zed_calib import CalibrationError, StereoCalibration
 
 VALID, NO_MATCH, OCCLUDED, TOO_NEAR, TOO_FAR = 0, 1, 2, 3, 4
 VALIDITY = {VALID: "valid", NO_MATCH: "no_match", OCCLUDED: "occluded", TOO_NEAR: "too_near", TOO_FAR: "too_far"}
-_MODES = {"sgbm": cv2.STEREO_SGBM_MODE_SGBM, "sgbm3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-          "hh": cv2.STEREO_SGBM_MODE_HH, "hh4": cv2.STEREO_SGBM_MODE_HH4}
+_MODES = {
+    "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
+    "sgbm3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    "hh": cv2.STEREO_SGBM_MODE_HH,
+    "hh4": cv2.STEREO_SGBM_MODE_HH4,
+}
 
 
 @dataclass(frozen=True)
@@ -63,8 +67,9 @@ def rectification(calib: StereoCalibration) -> Rectification:
     size = (calib.width, calib.height)
     K1, D1, K2, D2 = calib.left.matrix, calib.left.distortion, calib.right.matrix, calib.right.distortion
     # OpenCV 5 wants T as a (3, 1) column (a (3,) vector fails inside gemm).
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K1, D1, K2, D2, size, calib.R, calib.T.reshape(3, 1),
-                                                flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        K1, D1, K2, D2, size, calib.R, calib.T.reshape(3, 1), flags=cv2.CALIB_ZERO_DISPARITY, alpha=0
+    )
     left = cv2.initUndistortRectifyMap(K1, D1, R1, P1, size, cv2.CV_32FC1)
     right = cv2.initUndistortRectifyMap(K2, D2, R2, P2, size, cv2.CV_32FC1)
     return Rectification(size, left, right, R1, R2, P1, P2, Q)
@@ -74,10 +79,11 @@ def rectify_pair(left: np.ndarray, right: np.ndarray, rect: Rectification) -> tu
     """Rectified (left, right), same shapes as the inputs (which must be ``rect.size``)."""
     for name, image in (("left", left), ("right", right)):
         if image.shape[1::-1] != rect.size:
-            raise CalibrationError(f"{name} image is {image.shape[1]}×{image.shape[0]}, the calibration is for "
-                                   f"{rect.size[0]}×{rect.size[1]}")
-    return (cv2.remap(left, *rect.left_maps, cv2.INTER_LINEAR),
-            cv2.remap(right, *rect.right_maps, cv2.INTER_LINEAR))
+            raise CalibrationError(
+                f"{name} image is {image.shape[1]}×{image.shape[0]}, the calibration is for "
+                f"{rect.size[0]}×{rect.size[1]}"
+            )
+    return (cv2.remap(left, *rect.left_maps, cv2.INTER_LINEAR), cv2.remap(right, *rect.right_maps, cv2.INTER_LINEAR))
 
 
 def num_disparities_for(focal_px: float, baseline_mm: float, cfg: StereoConfig) -> int:
@@ -91,11 +97,18 @@ def num_disparities_for(focal_px: float, baseline_mm: float, cfg: StereoConfig) 
 def sgbm_matcher(num_disparities: int, cfg: StereoConfig, channels: int) -> cv2.StereoSGBM:
     """OpenCV SGBM with the parameters of ``cfg`` (P1/P2 scaled to block size and channels)."""
     b = cfg.block_size
-    return cv2.StereoSGBM_create(minDisparity=0, numDisparities=num_disparities, blockSize=b,
-                                 P1=cfg.p1_factor * channels * b * b, P2=cfg.p2_factor * channels * b * b,
-                                 disp12MaxDiff=cfg.disp12_max_diff, uniquenessRatio=cfg.uniqueness_ratio,
-                                 speckleWindowSize=cfg.speckle_window_size, speckleRange=cfg.speckle_range,
-                                 mode=_MODES[cfg.mode])
+    return cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=num_disparities,
+        blockSize=b,
+        P1=cfg.p1_factor * channels * b * b,
+        P2=cfg.p2_factor * channels * b * b,
+        disp12MaxDiff=cfg.disp12_max_diff,
+        uniquenessRatio=cfg.uniqueness_ratio,
+        speckleWindowSize=cfg.speckle_window_size,
+        speckleRange=cfg.speckle_range,
+        mode=_MODES[cfg.mode],
+    )
 
 
 def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
@@ -105,8 +118,9 @@ def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
         raise ValueError(f"stereo images must be (H, W[, 3]) uint8, got {left.dtype}{left.shape}")
 
 
-def disparities(left: np.ndarray, right: np.ndarray, num_disparities: int,
-                cfg: StereoConfig) -> tuple[np.ndarray, np.ndarray]:
+def disparities(
+    left: np.ndarray, right: np.ndarray, num_disparities: int, cfg: StereoConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """(left-reference, right-reference) disparities of a rectified pair: (H, W) float32 px, NaN = none."""
     _check_pair(left, right)
     channels = 1 if left.ndim == 2 else left.shape[2]
@@ -185,8 +199,9 @@ def confidence(left: np.ndarray, right: np.ndarray, d_left: np.ndarray, d_right:
     return out
 
 
-def depth_mm(disparity: np.ndarray, focal_px: float, baseline_mm: float, cfg: StereoConfig,
-             lr_diff: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def depth_mm(
+    disparity: np.ndarray, focal_px: float, baseline_mm: float, cfg: StereoConfig, lr_diff: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(depth uint16 mm with 0 = invalid, validity uint8 codes) from a disparity in px."""
     validity = np.full(disparity.shape, VALID, np.uint8)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -212,8 +227,9 @@ class StereoResult:
     num_disparities: int
 
 
-def compute_depth(left: np.ndarray, right: np.ndarray, focal_px: float, baseline_mm: float,
-                  cfg: StereoConfig) -> StereoResult:
+def compute_depth(
+    left: np.ndarray, right: np.ndarray, focal_px: float, baseline_mm: float, cfg: StereoConfig
+) -> StereoResult:
     """Everything for one *rectified* pair. ``cfg.right_depth``: "warp" forward-warps the left disparity (one
     SGBM per pair; SGBM's own left-right check already ran), "match" runs SGBM with the right view as reference
     too (twice the time; also fills surfaces only the right camera sees, and adds an external LR check)."""

@@ -60,6 +60,6 @@ def nms_class_agnostic(boxes: np.ndarray, scores: np.ndarray, iou: float, limit:
         keep.append(int(i))
         if limit is not None and len(keep) >= limit:
             break
-        rest = order[rank + 1:]
-        suppressed[rank + 1:] |= box_iou(boxes[i], boxes[rest]) > iou
+        rest = order[rank + 1 :]
+        suppressed[rank + 1 :] |= box_iou(boxes[i], boxes[rest]) > iou
     return np.asarray(keep, np.int64)

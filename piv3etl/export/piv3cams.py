@@ -57,8 +57,9 @@ class ExportReport:
         return dict(vars(self))
 
 
-def _commit_folder(out: Path, rel: str, version: str, fill: Callable[[Path], dict[str, Any]],
-                   report: ExportReport) -> None:
+def _commit_folder(
+    out: Path, rel: str, version: str, fill: Callable[[Path], dict[str, Any]], report: ExportReport
+) -> None:
     """Write folder ``rel`` via a temporary sibling; an existing one of the same ``version`` is kept."""
     final = out / rel
     marker = final / "export.json"
@@ -94,8 +95,14 @@ def _blocks(array, indices: list[int], block: int) -> Iterator[tuple[int, np.nda
         yield i, cached[i - start]
 
 
-def grid_choice(pts_s: np.ndarray, aligned_index: list[int | None], offset_s: float, start_s: float,
-                grid_fps: float, grid_frames: int) -> tuple[np.ndarray, int]:
+def grid_choice(
+    pts_s: np.ndarray,
+    aligned_index: list[int | None],
+    offset_s: float,
+    start_s: float,
+    grid_fps: float,
+    grid_frames: int,
+) -> tuple[np.ndarray, int]:
     """Frame number (row position) for each grid point, and how many grid points were gap-filled."""
     chosen = np.full(grid_frames, -1, dtype=np.int64)
     for row, idx in enumerate(aligned_index):
@@ -112,28 +119,49 @@ def grid_choice(pts_s: np.ndarray, aligned_index: list[int | None], offset_s: fl
     return chosen, len(gaps)
 
 
-def _export_video(out: Path, store: ArrayStore, alignment: dict[str, Any], frames: list[dict[str, Any]],
-                  png_compression: int, pool: ThreadPoolExecutor, report: ExportReport,
-                  poses: dict[int, dict[str, Any]] | None = None) -> None:
+def _export_video(
+    out: Path,
+    store: ArrayStore,
+    alignment: dict[str, Any],
+    frames: list[dict[str, Any]],
+    png_compression: int,
+    pool: ThreadPoolExecutor,
+    report: ExportReport,
+    poses: dict[int, dict[str, Any]] | None = None,
+) -> None:
     folder = VIDEO_FOLDERS.get(alignment["camera"])
     if folder is None:
         report.skipped_sets[f"{alignment['scene']}/{alignment['camera']}"] = "camera has no PIV3CAMS folder"
         return
     frames = sorted(frames, key=lambda f: f["frame_index"])
-    chosen, filled = grid_choice(np.asarray([f["pts_s"] for f in frames]), [f["aligned_index"] for f in frames],
-                                 alignment["offset_s"], alignment["overlap_start_s"], alignment["grid_fps"],
-                                 alignment["grid_frames"])
+    chosen, filled = grid_choice(
+        np.asarray([f["pts_s"] for f in frames]),
+        [f["aligned_index"] for f in frames],
+        alignment["offset_s"],
+        alignment["overlap_start_s"],
+        alignment["grid_fps"],
+        alignment["grid_frames"],
+    )
     targets = [(folder, frames[0]["array"])]
     if alignment["camera"] == "zed":  # a ZED recording's per-frame depth, as 16-bit PNGs next to the left view
         depth = frames[0]["array"].rsplit("/", 1)[0] + "/depth"
         if store.has_array(depth):
             targets.append(("zed_frames/depth", depth))
     for sub, path in targets:
-        _write_frames(out, store.open_array(path), frames, chosen, filled, alignment,
-                      f"VIDEO_DATA/Frames/{alignment['scene']}/{sub}", png_compression, pool, report)
+        _write_frames(
+            out,
+            store.open_array(path),
+            frames,
+            chosen,
+            filled,
+            alignment,
+            f"VIDEO_DATA/Frames/{alignment['scene']}/{sub}",
+            png_compression,
+            pool,
+            report,
+        )
     if poses and alignment["camera"] == "zed":
-        _write_poses(out / "VIDEO_DATA" / "Frames" / alignment["scene"] / "zed_frames", frames, chosen, poses,
-                     report)
+        _write_poses(out / "VIDEO_DATA" / "Frames" / alignment["scene"] / "zed_frames", frames, chosen, poses, report)
 
 
 def _write_text_atomic(path: Path, text: str, report: ExportReport, rel: str) -> None:
@@ -147,8 +175,13 @@ def _write_text_atomic(path: Path, text: str, report: ExportReport, rel: str) ->
     report.written[rel] = 1
 
 
-def _write_poses(folder: Path, frames: list[dict[str, Any]], chosen: np.ndarray, poses: dict[int, dict[str, Any]],
-                 report: ExportReport) -> None:
+def _write_poses(
+    folder: Path,
+    frames: list[dict[str, Any]],
+    chosen: np.ndarray,
+    poses: dict[int, dict[str, Any]],
+    report: ExportReport,
+) -> None:
     first = np.linalg.inv(np.asarray(poses[frames[chosen[0]]["frame_index"]]["pose"]).reshape(4, 4))
     lines = []
     for n, r in enumerate(chosen, start=1):
@@ -158,9 +191,18 @@ def _write_poses(folder: Path, frames: list[dict[str, Any]], chosen: np.ndarray,
     _write_text_atomic(folder / "pose.txt", "\n".join(lines) + "\n", report, rel)
 
 
-def _write_frames(out: Path, array, frames: list[dict[str, Any]], chosen: np.ndarray, filled: int,
-                  alignment: dict[str, Any], rel: str, png_compression: int, pool: ThreadPoolExecutor,
-                  report: ExportReport) -> None:
+def _write_frames(
+    out: Path,
+    array,
+    frames: list[dict[str, Any]],
+    chosen: np.ndarray,
+    filled: int,
+    alignment: dict[str, Any],
+    rel: str,
+    png_compression: int,
+    pool: ThreadPoolExecutor,
+    report: ExportReport,
+) -> None:
     block = array.shards[0] if array.shards else array.chunks[0]
     params = [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
 
@@ -180,10 +222,16 @@ def _write_frames(out: Path, array, frames: list[dict[str, Any]], chosen: np.nda
                 pending = pending[32:]
         for f in pending:
             f.result()
-        return {"files": int(len(chosen)), "source_path": alignment["source_path"],
-                "source_sha256": alignment["source_sha256"], "offset_s": alignment["offset_s"],
-                "grid_fps": alignment["grid_fps"], "overlap_start_s": alignment["overlap_start_s"],
-                "gap_filled": filled, "frame_index": [int(frames[r]["frame_index"]) for r in chosen]}
+        return {
+            "files": int(len(chosen)),
+            "source_path": alignment["source_path"],
+            "source_sha256": alignment["source_sha256"],
+            "offset_s": alignment["offset_s"],
+            "grid_fps": alignment["grid_fps"],
+            "overlap_start_s": alignment["overlap_start_s"],
+            "gap_filled": filled,
+            "frame_index": [int(frames[r]["frame_index"]) for r in chosen],
+        }
 
     _commit_folder(out, rel, f"{alignment['alignment_key']}:{png_compression}", fill, report)
 
@@ -193,8 +241,15 @@ def _write_png(path: Path, bgr: np.ndarray, params: list[int]) -> None:
         raise OSError(f"could not write {path}")
 
 
-def _export_images(out: Path, store: ArrayStore, images: list[dict[str, Any]], source: str, quality: int,
-                   pool: ThreadPoolExecutor, report: ExportReport) -> None:
+def _export_images(
+    out: Path,
+    store: ArrayStore,
+    images: list[dict[str, Any]],
+    source: str,
+    quality: int,
+    pool: ThreadPoolExecutor,
+    report: ExportReport,
+) -> None:
     """One JPEG per image, each written to a temporary name and renamed; existing files are kept."""
     jobs = []
     for camera, (folder, prefix, ext) in IMAGE_FOLDERS.items():
@@ -227,8 +282,10 @@ def _export_images(out: Path, store: ArrayStore, images: list[dict[str, Any]], s
 
 
 ZED_FILES = {  # array name in the pair's group → (folder under ZED/, file stem prefix)
-    "image": ("color/left", "ZED_left"), "right": ("color/right", "ZED_right"),
-    "depth_left": ("depth/left", "ZED_depth_left"), "depth_right": ("depth/right", "ZED_depth_right"),
+    "image": ("color/left", "ZED_left"),
+    "right": ("color/right", "ZED_right"),
+    "depth_left": ("depth/left", "ZED_depth_left"),
+    "depth_right": ("depth/right", "ZED_depth_right"),
     "confidence": ("confidence", "ZED_confidence"),
 }
 
@@ -240,8 +297,14 @@ def _write_png_atomic(final: Path, data: np.ndarray) -> None:
     tmp.rename(final)
 
 
-def _export_zed(out: Path, store: ArrayStore, images: list[dict[str, Any]], depth: list[dict[str, Any]],
-                pool: ThreadPoolExecutor, report: ExportReport) -> None:
+def _export_zed(
+    out: Path,
+    store: ArrayStore,
+    images: list[dict[str, Any]],
+    depth: list[dict[str, Any]],
+    pool: ThreadPoolExecutor,
+    report: ExportReport,
+) -> None:
     """Every stereo pair's images and maps, 16-bit depth PNGs exact (lossless); one calib.txt per capture."""
     from piv3etl.decode.zed_calib import StereoCalibration, write_calib_txt
 
@@ -263,10 +326,13 @@ def _export_zed(out: Path, store: ArrayStore, images: list[dict[str, Any]], dept
                 jobs.append((rel, f"{group}/{name}"))
         calibrations.add(maps["depth_left"]["calibration"])
     if len(calibrations) > 1:
-        report.skipped_images.append(f"IMAGE_DATA/RAW/calib.txt: the pairs use {len(calibrations)} calibrations; "
-                                     "written from the first (pairs with another one need their own export)")
-    for (rel, _), _done in zip(jobs, pool.map(lambda job: _write_png_atomic(out / job[0],
-                                                                             store.open_array(job[1])[...]), jobs)):
+        report.skipped_images.append(
+            f"IMAGE_DATA/RAW/calib.txt: the pairs use {len(calibrations)} calibrations; "
+            "written from the first (pairs with another one need their own export)"
+        )
+    for (rel, _), _done in zip(
+        jobs, pool.map(lambda job: _write_png_atomic(out / job[0], store.open_array(job[1])[...]), jobs)
+    ):
         folder = rel.rsplit("/", 1)[0]
         report.written[folder] = report.written.get(folder, 0) + 1
     if calibrations:
@@ -282,9 +348,16 @@ def _export_zed(out: Path, store: ArrayStore, images: list[dict[str, Any]], dept
             report.written["IMAGE_DATA/RAW"] = 1
 
 
-def export_piv3cams(store_root: str | Path, out: str | Path, *, sets: list[str] | None = None,
-                    images: str = "srgb", jpeg_quality: int = 95, png_compression: int = 1,
-                    threads: int = 2) -> ExportReport:
+def export_piv3cams(
+    store_root: str | Path,
+    out: str | Path,
+    *,
+    sets: list[str] | None = None,
+    images: str = "srgb",
+    jpeg_quality: int = 95,
+    png_compression: int = 1,
+    threads: int = 2,
+) -> ExportReport:
     """Write the PIV3CAMS layout of ``store_root`` under ``out`` (see module doc). Returns what was written."""
     if images not in IMAGE_SOURCES:
         raise ValueError(f"images={images!r}: choose {' or '.join(IMAGE_SOURCES)}")
@@ -316,8 +389,16 @@ def export_piv3cams(store_root: str | Path, out: str | Path, *, sets: list[str] 
                 report.skipped_sets[f"{scene}/{a['camera']}"] = f"{a['status']}: {a['message']}"
             for a in rows:
                 if a["status"] == "ok" and a["grid_frames"]:
-                    _export_video(out, store, a, by_video[a["cache_key"]], png_compression, pool, report,
-                                  poses=poses_by_video.get(a["cache_key"]))
+                    _export_video(
+                        out,
+                        store,
+                        a,
+                        by_video[a["cache_key"]],
+                        png_compression,
+                        pool,
+                        report,
+                        poses=poses_by_video.get(a["cache_key"]),
+                    )
         image_rows = manifests.read("images").to_pylist()
         _export_images(out, store, image_rows, images, jpeg_quality, pool, report)
         _export_zed(out, store, image_rows, manifests.read("depth").to_pylist(), pool, report)

@@ -59,8 +59,7 @@ class Estimate:
 def alignment_key(scene: str, video_keys: Sequence[str], cfg: AlignConfig) -> str:
     """Changes when the set's videos or the align config (this set's overrides only) change."""
     params = {k: v for k, v in vars(cfg).items() if k != "offsets"}
-    payload = {"scene": scene, "videos": sorted(video_keys), "align": params,
-               "offsets": cfg.offsets.get(scene, {})}
+    payload = {"scene": scene, "videos": sorted(video_keys), "align": params, "offsets": cfg.offsets.get(scene, {})}
     return hashlib.sha256(stable_json(payload).encode()).hexdigest()
 
 
@@ -74,35 +73,51 @@ def _shifts(frames: list[dict[str, Any]]) -> list[tuple[float, float] | None]:
     return [None if f["motion_x"] is None else (f["motion_x"], f["motion_y"]) for f in frames]
 
 
-def _combine(motion: Offset | None, audio: Offset | None, notes: list[str], cfg: AlignConfig,
-             grid_fps: float) -> Estimate:
+def _combine(
+    motion: Offset | None, audio: Offset | None, notes: list[str], cfg: AlignConfig, grid_fps: float
+) -> Estimate:
     trusted = [e for e in (audio, motion) if e is not None and e.confidence >= cfg.min_confidence]
     extra = {"motion": motion, "audio": audio}
     if len(trusted) == 2:
         apart = abs(audio.offset_s - motion.offset_s) * grid_fps
         if apart > cfg.max_disagreement_frames:
-            return Estimate(audio.offset_s, min(audio.confidence, motion.confidence), "audio", "low_confidence",
-                            ["low_confidence", "methods_disagree"],
-                            f"audio ({audio.offset_s:+.4f} s) and motion ({motion.offset_s:+.4f} s) disagree by "
-                            f"{apart:.1f} frames; check the set and set align.offsets", **extra)
-        return Estimate(audio.offset_s, max(audio.confidence, motion.confidence), "audio+motion", "ok", [],
-                        None, **extra)
+            return Estimate(
+                audio.offset_s,
+                min(audio.confidence, motion.confidence),
+                "audio",
+                "low_confidence",
+                ["low_confidence", "methods_disagree"],
+                f"audio ({audio.offset_s:+.4f} s) and motion ({motion.offset_s:+.4f} s) disagree by "
+                f"{apart:.1f} frames; check the set and set align.offsets",
+                **extra,
+            )
+        return Estimate(
+            audio.offset_s, max(audio.confidence, motion.confidence), "audio+motion", "ok", [], None, **extra
+        )
     if trusted:
         best = trusted[0]
         return Estimate(best.offset_s, best.confidence, best.method, "ok", [], "; ".join(notes) or None, **extra)
     found = [e for e in (audio, motion) if e is not None]
     if found:
         best = max(found, key=lambda e: e.confidence)
-        notes.append(f"best estimate {best.offset_s:+.4f} s ({best.method}) has confidence {best.confidence:.2f} "
-                     f"< align.min_confidence {cfg.min_confidence}; not used — set align.offsets to accept it")
-        return Estimate(best.offset_s, best.confidence, best.method, "low_confidence", ["low_confidence"],
-                        "; ".join(notes), **extra)
-    return Estimate(None, None, "none", "unaligned", ["low_confidence"], "; ".join(notes) or "no estimate",
-                    **extra)
+        notes.append(
+            f"best estimate {best.offset_s:+.4f} s ({best.method}) has confidence {best.confidence:.2f} "
+            f"< align.min_confidence {cfg.min_confidence}; not used — set align.offsets to accept it"
+        )
+        return Estimate(
+            best.offset_s, best.confidence, best.method, "low_confidence", ["low_confidence"], "; ".join(notes), **extra
+        )
+    return Estimate(None, None, "none", "unaligned", ["low_confidence"], "; ".join(notes) or "no estimate", **extra)
 
 
-def estimate_offsets(scene: str, videos: list[dict[str, Any]], frames: dict[str, list[dict[str, Any]]],
-                     cfg: AlignConfig, grid_fps: float, audio: AudioLoader | None) -> list[Estimate]:
+def estimate_offsets(
+    scene: str,
+    videos: list[dict[str, Any]],
+    frames: dict[str, list[dict[str, Any]]],
+    cfg: AlignConfig,
+    grid_fps: float,
+    audio: AudioLoader | None,
+) -> list[Estimate]:
     """One estimate per video of ``videos`` (reference first, see ``order_videos``)."""
     reference = videos[0]
     overrides = cfg.offsets.get(scene, {})
@@ -110,8 +125,9 @@ def estimate_offsets(scene: str, videos: list[dict[str, Any]], frames: dict[str,
     ref_signal = ref_sound = None
     ref_notes: list[str] = []
     try:
-        ref_signal = signal_from_shifts([f["pts_s"] for f in frames[reference["cache_key"]]],
-                                        _shifts(frames[reference["cache_key"]]))
+        ref_signal = signal_from_shifts(
+            [f["pts_s"] for f in frames[reference["cache_key"]]], _shifts(frames[reference["cache_key"]])
+        )
     except AlignmentError as exc:
         ref_notes.append(f"reference motion: {exc}")
     if audio is not None and reference["has_audio"]:
@@ -121,15 +137,24 @@ def estimate_offsets(scene: str, videos: list[dict[str, Any]], frames: dict[str,
             ref_notes.append(f"reference audio: {exc}")
     for video in videos[1:]:
         if video["camera"] in overrides:
-            out.append(Estimate(float(overrides[video["camera"]]), 1.0, "override", "ok", [],
-                                f"align.offsets[{scene!r}][{video['camera']!r}]"))
+            out.append(
+                Estimate(
+                    float(overrides[video["camera"]]),
+                    1.0,
+                    "override",
+                    "ok",
+                    [],
+                    f"align.offsets[{scene!r}][{video['camera']!r}]",
+                )
+            )
             continue
         notes = list(ref_notes)
         motion = sound = None
         if ref_signal is not None:
             try:
-                signal = signal_from_shifts([f["pts_s"] for f in frames[video["cache_key"]]],
-                                            _shifts(frames[video["cache_key"]]))
+                signal = signal_from_shifts(
+                    [f["pts_s"] for f in frames[video["cache_key"]]], _shifts(frames[video["cache_key"]])
+                )
                 motion = align_motion(ref_signal, signal, max_offset_s=cfg.max_offset_s)
             except AlignmentError as exc:
                 notes.append(f"motion: {exc}")
@@ -181,9 +206,15 @@ def grid_positions(pts_s: np.ndarray, offset_s: float, grid: Grid, grid_fps: flo
     return idx
 
 
-def align_set(scene: str, videos: list[dict[str, Any]], frames: dict[str, list[dict[str, Any]]],
-              cfg: AlignConfig, key: str, run_id: str, audio: AudioLoader | None = None
-              ) -> tuple[list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
+def align_set(
+    scene: str,
+    videos: list[dict[str, Any]],
+    frames: dict[str, list[dict[str, Any]]],
+    cfg: AlignConfig,
+    key: str,
+    run_id: str,
+    audio: AudioLoader | None = None,
+) -> tuple[list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
     """Alignment rows and rewritten frames rows (``aligned_index``, ``off_grid``) of one set.
 
     ``videos``: its ``videos`` rows; ``frames``: cache_key → that video's ``frames`` rows in frame order;
@@ -195,24 +226,32 @@ def align_set(scene: str, videos: list[dict[str, Any]], frames: dict[str, list[d
     reference = videos[0]
     grid_fps = float(cfg.grid_fps or reference["fps"] or 30.0)
     estimates = estimate_offsets(scene, videos, frames, cfg, grid_fps, audio)
-    pts = {v["cache_key"]: np.asarray([f["pts_s"] for f in frames[v["cache_key"]]], dtype=np.float64)
-           for v in videos}
+    pts = {v["cache_key"]: np.asarray([f["pts_s"] for f in frames[v["cache_key"]]], dtype=np.float64) for v in videos}
     usable = [(v, e) for v, e in zip(videos, estimates) if e.status == "ok" and len(pts[v["cache_key"]])]
-    grid = common_grid([(pts[v["cache_key"]].min() + e.offset_s, pts[v["cache_key"]].max() + e.offset_s)
-                        for v, e in usable], grid_fps, cfg)
+    grid = common_grid(
+        [(pts[v["cache_key"]].min() + e.offset_s, pts[v["cache_key"]].max() + e.offset_s) for v, e in usable],
+        grid_fps,
+        cfg,
+    )
     if grid.frames == 0:
         for _, e in usable:
             e.status = "too_short" if "clip_too_short" in grid.flags else "unaligned"
-            e.message = (f"common overlap {grid.seconds:.2f} s < align.min_clip_s {cfg.min_clip_s} s "
-                         "(piv3etl ingest --no-clip-limits, or align.min_clip_s null in --config, aligns short "
-                         "clips)" if grid.seconds is not None
-                         else "the videos do not overlap in time")
+            e.message = (
+                f"common overlap {grid.seconds:.2f} s < align.min_clip_s {cfg.min_clip_s} s "
+                "(piv3etl ingest --no-clip-limits, or align.min_clip_s null in --config, aligns short "
+                "clips)"
+                if grid.seconds is not None
+                else "the videos do not overlap in time"
+            )
     now = utcnow()
     alignment_rows, new_frames = [], {}
     for video, est in zip(videos, estimates):
         rows = [dict(f) for f in frames[video["cache_key"]]]
-        positions = (grid_positions(pts[video["cache_key"]], est.offset_s, grid, grid_fps)
-                     if est.status == "ok" and grid.frames else np.full(len(rows), -1))
+        positions = (
+            grid_positions(pts[video["cache_key"]], est.offset_s, grid, grid_fps)
+            if est.status == "ok" and grid.frames
+            else np.full(len(rows), -1)
+        )
         for row, p in zip(rows, positions):
             row["aligned_index"] = int(p) if p >= 0 else None
             row["flags"] = [f for f in row["flags"] if f != FLAG_OFF_GRID] + ([FLAG_OFF_GRID] if p == -2 else [])
@@ -221,21 +260,36 @@ def align_set(scene: str, videos: list[dict[str, Any]], frames: dict[str, list[d
         aligned = int(np.sum(positions >= 0))
         gaps = grid.frames - aligned if est.status == "ok" and grid.frames else None
         flags = list(est.flags) + list(grid.flags) + (["grid_gaps"] if gaps else [])
-        alignment_rows.append({
-            "scene": scene, "camera": video["camera"], "source_path": video["source_path"],
-            "source_sha256": video["source_sha256"], "cache_key": video["cache_key"],
-            "reference_path": reference["source_path"], "offset_s": est.offset_s,
-            "offset_frames": None if est.offset_s is None else est.offset_s * grid_fps,
-            "confidence": est.confidence, "method": est.method, "status": est.status,
-            "flags": sorted(set(flags)), "message": est.message,
-            "motion_offset_s": est.motion.offset_s if est.motion else None,
-            "motion_confidence": est.motion.confidence if est.motion else None,
-            "audio_offset_s": est.audio.offset_s if est.audio else None,
-            "audio_confidence": est.audio.confidence if est.audio else None,
-            "grid_fps": grid_fps, "overlap_start_s": grid.start_s, "overlap_s": grid.seconds,
-            "grid_frames": grid.frames, "aligned_frames": aligned, "grid_gaps": gaps,
-            "alignment_key": key, "run_id": run_id, "aligned_at": now,
-        })
+        alignment_rows.append(
+            {
+                "scene": scene,
+                "camera": video["camera"],
+                "source_path": video["source_path"],
+                "source_sha256": video["source_sha256"],
+                "cache_key": video["cache_key"],
+                "reference_path": reference["source_path"],
+                "offset_s": est.offset_s,
+                "offset_frames": None if est.offset_s is None else est.offset_s * grid_fps,
+                "confidence": est.confidence,
+                "method": est.method,
+                "status": est.status,
+                "flags": sorted(set(flags)),
+                "message": est.message,
+                "motion_offset_s": est.motion.offset_s if est.motion else None,
+                "motion_confidence": est.motion.confidence if est.motion else None,
+                "audio_offset_s": est.audio.offset_s if est.audio else None,
+                "audio_confidence": est.audio.confidence if est.audio else None,
+                "grid_fps": grid_fps,
+                "overlap_start_s": grid.start_s,
+                "overlap_s": grid.seconds,
+                "grid_frames": grid.frames,
+                "aligned_frames": aligned,
+                "grid_gaps": gaps,
+                "alignment_key": key,
+                "run_id": run_id,
+                "aligned_at": now,
+            }
+        )
     return alignment_rows, new_frames
 
 
@@ -251,8 +305,9 @@ def _rows_for(manifests: Manifests, run_id: str, table: str, keys: set[str]) -> 
     return pending.drop_columns(["_unit"]).to_pylist() + committed.to_pylist(), units
 
 
-def align_scene(job: dict[str, Any], input_root: str | Path, store_root: str | Path, cfg: IngestConfig,
-                run_id: str) -> UnitResult:
+def align_scene(
+    job: dict[str, Any], input_root: str | Path, store_root: str | Path, cfg: IngestConfig, run_id: str
+) -> UnitResult:
     """Align the videos of one set (``plan.align_jobs`` entry): its alignment rows and rewritten frames rows.
 
     Runs after the set's videos were ingested and staged; their frames rows (staged in this run, or committed
@@ -281,10 +336,16 @@ def align_scene(job: dict[str, Any], input_root: str | Path, store_root: str | P
 
     rows, new_frames = align_set(job["scene"], videos, frames, cfg.align, job["key"], run_id, audio)
     supersedes: dict[str, list[str]] = {unit: ["frames"] for unit in sorted(set(frame_units.values()))}
-    counts.update(ok=sum(r["status"] == "ok" for r in rows), not_ok=sum(r["status"] != "ok" for r in rows),
-                  seconds=time.perf_counter() - started)
-    return UnitResult(rows={"alignment": rows, "frames": [f for fs in new_frames.values() for f in fs]},
-                      counts=counts, supersedes=supersedes)
+    counts.update(
+        ok=sum(r["status"] == "ok" for r in rows),
+        not_ok=sum(r["status"] != "ok" for r in rows),
+        seconds=time.perf_counter() - started,
+    )
+    return UnitResult(
+        rows={"alignment": rows, "frames": [f for fs in new_frames.values() for f in fs]},
+        counts=counts,
+        supersedes=supersedes,
+    )
 
 
 def align_unit_name(scene: str) -> str:

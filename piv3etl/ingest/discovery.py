@@ -126,8 +126,9 @@ def role_of(fmt: str, has_error: bool) -> str:
     return "unknown"
 
 
-def describe_file(root: Path, abspath: Path, *, known: dict[str, tuple[int, int, str]] | None = None,
-                  max_pixels: int = 250_000_000) -> InputFile:
+def describe_file(
+    root: Path, abspath: Path, *, known: dict[str, tuple[int, int, str]] | None = None, max_pixels: int = 250_000_000
+) -> InputFile:
     """Identify one file. ``known`` maps relpath → (size, mtime_ns, sha256) to skip re-hashing unchanged files."""
     rel = abspath.relative_to(root).as_posix()
     st = abspath.stat()
@@ -147,12 +148,24 @@ def describe_file(root: Path, abspath: Path, *, known: dict[str, tuple[int, int,
         role = "zed_map"  # depth/confidence maps of an earlier export: outputs, not captures to ingest
     status = "failed" if error is not None else ("ignored" if role in ("text", "unknown", "zed_map") else "ok")
     return InputFile(
-        path=rel, sha256=digest, size_bytes=st.st_size, mtime_ns=st.st_mtime_ns, format=sniffed.format,
-        camera=camera, camera_source=source, scene=scene_of(rel, index), pair_index=index, role=role,
-        status=status, make=sniffed.make, model=sniffed.model,
+        path=rel,
+        sha256=digest,
+        size_bytes=st.st_size,
+        mtime_ns=st.st_mtime_ns,
+        format=sniffed.format,
+        camera=camera,
+        camera_source=source,
+        scene=scene_of(rel, index),
+        pair_index=index,
+        role=role,
+        status=status,
+        make=sniffed.make,
+        model=sniffed.model,
         capture_time=parse_exif_datetime(sniffed.exif_datetime, sniffed.exif_subsec),
-        exif_offset=sniffed.exif_offset, orientation=sniffed.orientation,
-        error_type=type(error).__name__ if error else None, error_message=str(error) if error else None,
+        exif_offset=sniffed.exif_offset,
+        orientation=sniffed.orientation,
+        error_type=type(error).__name__ if error else None,
+        error_message=str(error) if error else None,
     )
 
 
@@ -197,8 +210,9 @@ def _link_problem(path: Path, root: Path, excluded: list[Path]) -> tuple[Path | 
     return target, None
 
 
-def walk_files(root: Path, *, exclude: list[Path] | None = None,
-               on_skip: Callable[[Skipped], None] | None = None) -> Iterator[tuple[Path, Path | None]]:
+def walk_files(
+    root: Path, *, exclude: list[Path] | None = None, on_skip: Callable[[Skipped], None] | None = None
+) -> Iterator[tuple[Path, Path | None]]:
     """(path, link target) for every regular file under ``root`` in sorted order; the target is set for a symlink
     to a file inside ``root`` (read once, under the target's own name). Whatever cannot or should not be read (see
     ``UnreadableEntryError``) goes to ``on_skip`` and the walk goes on. Iterative: any depth."""
@@ -212,18 +226,30 @@ def walk_files(root: Path, *, exclude: list[Path] | None = None,
             with os.scandir(here) as it:
                 entries = sorted(it, key=lambda e: e.name)
         except OSError as exc:
-            skip(Skipped(_shown(here, root), UnreadableEntryError(
-                f"{_shown(here, root)}/: directory cannot be read ({exc.strerror or exc}); nothing under it was "
-                "ingested")))
+            skip(
+                Skipped(
+                    _shown(here, root),
+                    UnreadableEntryError(
+                        f"{_shown(here, root)}/: directory cannot be read ({exc.strerror or exc}); "
+                        "nothing under it was ingested"
+                    ),
+                )
+            )
             continue
         subdirs = []
         for entry in entries:
             path = Path(entry.path)
             shown = _shown(path, root)
             if not _valid_name(entry.name):
-                skip(Skipped(shown, UnreadableEntryError(
-                    f"{shown}: the name is not valid UTF-8 (undecodable bytes shown as \\xNN); rename the file "
-                    "to ingest it")))
+                skip(
+                    Skipped(
+                        shown,
+                        UnreadableEntryError(
+                            f"{shown}: the name is not valid UTF-8 (undecodable bytes shown as \\xNN); rename the file "
+                            "to ingest it"
+                        ),
+                    )
+                )
                 continue
             try:
                 if entry.is_symlink():
@@ -246,17 +272,26 @@ def walk_files(root: Path, *, exclude: list[Path] | None = None,
 
 
 def _special_kind(mode: int) -> str:
-    for test, name in ((stat.S_ISFIFO, "FIFO (named pipe)"), (stat.S_ISSOCK, "socket"),
-                       (stat.S_ISCHR, "character device"), (stat.S_ISBLK, "block device")):
+    for test, name in (
+        (stat.S_ISFIFO, "FIFO (named pipe)"),
+        (stat.S_ISSOCK, "socket"),
+        (stat.S_ISCHR, "character device"),
+        (stat.S_ISBLK, "block device"),
+    ):
         if test(mode):
             return name
     return "special file"
 
 
-def discover(root: str | os.PathLike, *, exclude: list[Path] | None = None,
-             known: dict[str, tuple[int, int, str]] | None = None, max_pixels: int = 250_000_000,
-             on_file: Callable[[InputFile], None] | None = None,
-             on_skip: Callable[[Skipped], None] | None = None) -> list[InputFile]:
+def discover(
+    root: str | os.PathLike,
+    *,
+    exclude: list[Path] | None = None,
+    known: dict[str, tuple[int, int, str]] | None = None,
+    max_pixels: int = 250_000_000,
+    on_file: Callable[[InputFile], None] | None = None,
+    on_skip: Callable[[Skipped], None] | None = None,
+) -> list[InputFile]:
     """Describe every file under ``root`` (see module doc). ``on_file`` is called after each file (progress);
     ``on_skip`` for each entry that was not read (see ``walk_files``), and for files that cannot be opened. A
     symlink to a file inside the capture is listed as ``ignored`` with its target's description: the content is
@@ -284,9 +319,18 @@ def discover(root: str | os.PathLike, *, exclude: list[Path] | None = None,
         described = by_target.get(target)
         rel = path.relative_to(root).as_posix()
         if described is None:
-            skip(Skipped(rel, UnreadableEntryError(f"{rel}: symlink to {target.relative_to(root).as_posix()}, "
-                                                   "which was not read: not followed")))
+            skip(
+                Skipped(
+                    rel,
+                    UnreadableEntryError(
+                        f"{rel}: symlink to {target.relative_to(root).as_posix()}, which was not read: not followed"
+                    ),
+                )
+            )
             continue
-        found.append(dataclasses.replace(described, path=rel, status="ignored", role="unknown",
-                                         error_type=None, error_message=None))
+        found.append(
+            dataclasses.replace(
+                described, path=rel, status="ignored", role="unknown", error_type=None, error_message=None
+            )
+        )
     return found

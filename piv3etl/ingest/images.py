@@ -25,60 +25,105 @@ from piv3etl.records import failure_row
 from piv3etl.store.zarr_store import ArrayStore
 
 
-def _ingest_raw(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
-                run_id: str) -> dict[str, list[dict[str, Any]]]:
+def _ingest_raw(
+    unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig, run_id: str
+) -> dict[str, list[dict[str, Any]]]:
     """Raw (+ companion). Array writes run on a writer thread, overlapping LibRaw's development (which releases
     the GIL) and the scoring, so storage costs little wall time. Raises ``InputError`` if the raw is unusable."""
     p, c = unit.primary, unit.companion
     failures: list[dict[str, Any]] = []
-    with RawReader(input_root / p.path, cfg.raw) as reader, \
-            store.stage(group_path("images", unit, group), group_attrs(unit, group, run_id), cfg.store) as staged, \
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="piv3etl-writer") as writer:
+    with (
+        RawReader(input_root / p.path, cfg.raw) as reader,
+        store.stage(group_path("images", unit, group), group_attrs(unit, group, run_id), cfg.store) as staged,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="piv3etl-writer") as writer,
+    ):
         mosaic, meta = reader.mosaic, reader.meta
-        writes = {"mosaic": writer.submit(staged.write, "mosaic", mosaic, kind="mosaic",
-                                          dims=("y", "x") if mosaic.ndim == 2 else IMAGE_DIMS,
-                                          attributes={"units": "sensor DN"})}
+        writes = {
+            "mosaic": writer.submit(
+                staged.write,
+                "mosaic",
+                mosaic,
+                kind="mosaic",
+                dims=("y", "x") if mosaic.ndim == 2 else IMAGE_DIMS,
+                attributes={"units": "sensor DN"},
+            )
+        }
         image = reader.develop()
-        writes["image"] = writer.submit(staged.write, "image", image, kind="image", dims=IMAGE_DIMS,
-                                        attributes={"units": "sRGB 8-bit"})
+        writes["image"] = writer.submit(
+            staged.write, "image", image, kind="image", dims=IMAGE_DIMS, attributes={"units": "sRGB 8-bit"}
+        )
         if cfg.raw.linear16:
-            writes["linear16"] = writer.submit(staged.write, "linear16", reader.develop_linear(), kind="linear16",
-                                               dims=IMAGE_DIMS, attributes={"units": "linear 16-bit"})
+            writes["linear16"] = writer.submit(
+                staged.write,
+                "linear16",
+                reader.develop_linear(),
+                kind="linear16",
+                dims=IMAGE_DIMS,
+                attributes={"units": "linear 16-bit"},
+            )
         companion_ok = False
         if c is not None:
             try:
                 jpeg = decode_image(input_root / c.path)
-                writes["jpeg"] = writer.submit(staged.write, "jpeg", jpeg, kind="jpeg", dims=IMAGE_DIMS,
-                                               attributes={"units": "sRGB 8-bit"})
+                writes["jpeg"] = writer.submit(
+                    staged.write, "jpeg", jpeg, kind="jpeg", dims=IMAGE_DIMS, attributes={"units": "sRGB 8-bit"}
+                )
                 companion_ok = True
             except InputError as exc:
                 failures.append(failure_row(c.path, c.sha256, "decode_image", exc, None, run_id))
-        scores = score_image(image, cfg.quality, mosaic=mosaic if mosaic.ndim == 2 else None,
-                             white_level=meta.white_level)
+        scores = score_image(
+            image, cfg.quality, mosaic=mosaic if mosaic.ndim == 2 else None, white_level=meta.white_level
+        )
         arrays = {name: future.result() for name, future in writes.items()}
         staged.commit()
         develop = reader.params
-    row = image_row(unit, group, height=image.shape[0], width=image.shape[1], scores=scores,
-                    flags=flags_for(scores, cfg.quality), arrays=arrays, meta=meta, develop=develop, run_id=run_id,
-                    tolerance_s=cfg.time_tolerance_s, companion_ok=companion_ok)
+    row = image_row(
+        unit,
+        group,
+        height=image.shape[0],
+        width=image.shape[1],
+        scores=scores,
+        flags=flags_for(scores, cfg.quality),
+        arrays=arrays,
+        meta=meta,
+        develop=develop,
+        run_id=run_id,
+        tolerance_s=cfg.time_tolerance_s,
+        companion_ok=companion_ok,
+    )
     return {"images": [row], "arrays": array_rows(arrays.values(), unit, run_id), "failures": failures}
 
 
-def _ingest_still(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
-                  run_id: str) -> dict[str, list[dict[str, Any]]]:
+def _ingest_still(
+    unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig, run_id: str
+) -> dict[str, list[dict[str, Any]]]:
     """A JPEG or PNG on its own. Raises ``InputError`` if it cannot be decoded."""
     image = decode_image(input_root / unit.primary.path)
     if image.ndim != 3 or image.dtype != np.uint8:
-        raise UnsupportedFormatError(f"{unit.primary.path}: {image.dtype} image of shape {image.shape}; only 8-bit "
-                                     "RGB stills are ingested as images (16-bit/grey PNGs are depth or masks)")
+        raise UnsupportedFormatError(
+            f"{unit.primary.path}: {image.dtype} image of shape {image.shape}; only 8-bit "
+            "RGB stills are ingested as images (16-bit/grey PNGs are depth or masks)"
+        )
     scores = score_image(image, cfg.quality)
     with store.stage(group_path("images", unit, group), group_attrs(unit, group, run_id), cfg.store) as staged:
-        arrays = {"image": staged.write("image", image, kind="image", dims=IMAGE_DIMS,
-                                        attributes={"units": "sRGB 8-bit"})}
+        arrays = {
+            "image": staged.write("image", image, kind="image", dims=IMAGE_DIMS, attributes={"units": "sRGB 8-bit"})
+        }
         staged.commit()
-    row = image_row(unit, group, height=image.shape[0], width=image.shape[1], scores=scores,
-                    flags=flags_for(scores, cfg.quality), arrays=arrays, meta=None, develop=None, run_id=run_id,
-                    tolerance_s=cfg.time_tolerance_s, companion_ok=False)
+    row = image_row(
+        unit,
+        group,
+        height=image.shape[0],
+        width=image.shape[1],
+        scores=scores,
+        flags=flags_for(scores, cfg.quality),
+        arrays=arrays,
+        meta=None,
+        develop=None,
+        run_id=run_id,
+        tolerance_s=cfg.time_tolerance_s,
+        companion_ok=False,
+    )
     return {"images": [row], "arrays": array_rows(arrays.values(), unit, run_id), "failures": []}
 
 
@@ -90,8 +135,9 @@ def _side_by_side(path: Path) -> bool:
     return is_side_by_side(info.width, info.height)
 
 
-def ingest_unit(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
-                run_id: str) -> dict[str, list[dict[str, Any]]]:
+def ingest_unit(
+    unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig, run_id: str
+) -> dict[str, list[dict[str, Any]]]:
     """Decode, score and store one unit. Input problems become failure rows; store IO errors propagate."""
     p, c = unit.primary, unit.companion
     if p.role == "zed_video" or (p.role == "video" and unit.stereo and _side_by_side(input_root / p.path)):
@@ -104,8 +150,11 @@ def ingest_unit(unit: Unit, group: Group, input_root: Path, store: ArrayStore, c
         try:
             return _ingest_still(unit, group, input_root, store, cfg, run_id)
         except InputError as exc:
-            return {"images": [], "arrays": [], "failures": [
-                failure_row(p.path, p.sha256, "decode_image", exc, unit.key, run_id)]}
+            return {
+                "images": [],
+                "arrays": [],
+                "failures": [failure_row(p.path, p.sha256, "decode_image", exc, unit.key, run_id)],
+            }
     try:
         return _ingest_raw(unit, group, input_root, store, cfg, run_id)
     except InputError as exc:

@@ -41,8 +41,12 @@ class LocalInputs:
 
     For a local root this is the root itself (nothing copied). ``tmp_dir`` defaults to the process's ``TMPDIR``."""
 
-    def __init__(self, root: str | os.PathLike | Location, files: Iterable[tuple[str, str | None, int | None]],
-                 tmp_dir: str | os.PathLike | None = None):
+    def __init__(
+        self,
+        root: str | os.PathLike | Location,
+        files: Iterable[tuple[str, str | None, int | None]],
+        tmp_dir: str | os.PathLike | None = None,
+    ):
         self.root = as_location(root)
         self.files = list(files)
         self._tmp_parent = Path(tmp_dir or tempfile.gettempdir()) / TEMP_PARENT
@@ -80,14 +84,18 @@ def fetch_checked(obj: Location, target: Path, rel: str, sha256: str | None, siz
                 n += len(block)
                 fh.write(block)
     except FileNotFoundError as exc:
-        raise InputReadError(f"{obj}: the input object disappeared after it was planned; the next run retries "
-                             "it if it comes back") from exc
+        raise InputReadError(
+            f"{obj}: the input object disappeared after it was planned; the next run retries it if it comes back"
+        ) from exc
     if size is not None and n != size:
-        raise InputReadError(f"{obj}: read {n} bytes, the object had {size} when the run was planned (truncated "
-                             "or replaced while the run ran)")
+        raise InputReadError(
+            f"{obj}: read {n} bytes, the object had {size} when the run was planned (truncated "
+            "or replaced while the run ran)"
+        )
     if sha256 is not None and h.hexdigest() != sha256:
-        raise InputReadError(f"{obj}: content changed since the run was planned (sha256 differs); the next run "
-                             "ingests the new content")
+        raise InputReadError(
+            f"{obj}: content changed since the run was planned (sha256 differs); the next run ingests the new content"
+        )
 
 
 def unit_files(unit) -> list[tuple[str, str | None, int | None]]:

@@ -59,11 +59,18 @@ def _pair_units(files: list[InputFile]) -> list[tuple[InputFile, InputFile | Non
     pairs: list[tuple[InputFile, InputFile | None]] = []
     for raw in raws:
         stem = PurePosixPath(raw.path).stem.lower()
-        match = next((j for j in others if j.path not in used and j.role == "jpeg"
-                      and PurePosixPath(j.path).stem.lower() == stem), None)
+        match = next(
+            (
+                j
+                for j in others
+                if j.path not in used and j.role == "jpeg" and PurePosixPath(j.path).stem.lower() == stem
+            ),
+            None,
+        )
         if match is None and raw.pair_index:
-            match = next((j for j in others if j.path not in used and j.role == "jpeg"
-                          and j.pair_index == raw.pair_index), None)
+            match = next(
+                (j for j in others if j.path not in used and j.role == "jpeg" and j.pair_index == raw.pair_index), None
+            )
         if match is not None:
             used.add(match.path)
         pairs.append((raw, match))
@@ -72,7 +79,7 @@ def _pair_units(files: list[InputFile]) -> list[tuple[InputFile, InputFile | Non
 
 
 def _stereo_side(path: str) -> str | None:
-    """"left"/"right" from the nearest folder or file-name token that says so (ZED_left_000001.png, color/right/…)."""
+    """ "left"/"right" from the nearest folder or file-name token that says so (ZED_left_000001.png, color/right/…)."""
     parts = PurePosixPath(path).parts
     for part in reversed([PurePosixPath(parts[-1]).stem, *parts[:-1]]):
         tokens = set(re.split(r"[_\-\s.]+", part.lower()))
@@ -123,11 +130,23 @@ def calibration_rows(f: InputFile, root: Path, run_id: str) -> list[dict[str, An
     for calib in read_calibration(root / f.path).values():
         rect = rectification(calib)
         eye = lambda e: [e.fx, e.fy, e.cx, e.cy, e.k1, e.k2, e.p1, e.p2, e.k3]  # noqa: E731
-        rows.append({"path": f.path, "sha256": f.sha256, "resolution": calib.resolution, "width": calib.width,
-                     "height": calib.height, "left": eye(calib.left), "right": eye(calib.right),
-                     "baseline_mm": calib.baseline_mm, "translation_mm": calib.T.tolist(),
-                     "rotation_rodrigues": list(calib.rotation), "rectified_focal_px": rect.focal_px,
-                     "rectified_baseline_mm": rect.baseline_mm, "run_id": run_id})
+        rows.append(
+            {
+                "path": f.path,
+                "sha256": f.sha256,
+                "resolution": calib.resolution,
+                "width": calib.width,
+                "height": calib.height,
+                "left": eye(calib.left),
+                "right": eye(calib.right),
+                "baseline_mm": calib.baseline_mm,
+                "translation_mm": calib.T.tolist(),
+                "rotation_rodrigues": list(calib.rotation),
+                "rectified_focal_px": rect.focal_px,
+                "rectified_baseline_mm": rect.baseline_mm,
+                "run_id": run_id,
+            }
+        )
     return rows
 
 
@@ -140,7 +159,8 @@ def _time_tables(inputs: list[InputFile], root: Path, run_id: str) -> tuple[dict
             continue
         try:
             tables[str(PurePosixPath(f.path).parent)] = parse_time_txt(
-                (root / f.path).read_text(errors="replace"), where=f.path)
+                (root / f.path).read_text(errors="replace"), where=f.path
+            )
         except InputError as exc:
             failures.append(failure_row(f.path, f.sha256, "inspect", exc, None, run_id))
     return tables, failures
@@ -159,31 +179,59 @@ def _time_for(f: InputFile, tables: dict[str, dict]) -> datetime | None:
 
 
 def input_row(f: InputFile, run_id: str) -> dict[str, Any]:
-    keep = ("path", "sha256", "size_bytes", "mtime_ns", "format", "camera", "camera_source", "scene", "pair_index",
-            "role", "make", "model", "capture_time", "status")
+    keep = (
+        "path",
+        "sha256",
+        "size_bytes",
+        "mtime_ns",
+        "format",
+        "camera",
+        "camera_source",
+        "scene",
+        "pair_index",
+        "role",
+        "make",
+        "model",
+        "capture_time",
+        "status",
+    )
     row = {k: getattr(f, k) for k in keep}
     row["run_id"] = run_id
     return row
 
 
-def _discover(root: Location, store_root: Location, manifests: Manifests, known: dict, cfg: IngestConfig,
-              on_file: Callable[[InputFile], None] | None) -> tuple[list[InputFile], list[Skipped]]:
+def _discover(
+    root: Location,
+    store_root: Location,
+    manifests: Manifests,
+    known: dict,
+    cfg: IngestConfig,
+    on_file: Callable[[InputFile], None] | None,
+) -> tuple[list[InputFile], list[Skipped]]:
     """(described inputs, tree entries that were not read)."""
     max_pixels = int(cfg.raw.max_megapixels * 1e6)
     skipped: list[Skipped] = []
     if root.is_local:
         exclude = [store_root.path] if store_root.is_local else []
-        return discover(root.path, exclude=exclude, known=known, max_pixels=max_pixels, on_file=on_file,
-                        on_skip=skipped.append), skipped
+        return discover(
+            root.path, exclude=exclude, known=known, max_pixels=max_pixels, on_file=on_file, on_skip=skipped.append
+        ), skipped
     cache = cache_object(manifests.dir, root)
-    inputs, entries = discover_objects(root, exclude=[store_root], cache=read_cache(cache), max_pixels=max_pixels,
-                                       on_file=on_file)
+    inputs, entries = discover_objects(
+        root, exclude=[store_root], cache=read_cache(cache), max_pixels=max_pixels, on_file=on_file
+    )
     write_cache(cache, root, entries)
     return inputs, skipped
 
 
-def plan_run(input_root: str | Path | Location, store_root: str | Path | Location, cfg: IngestConfig, *,
-             run_id: str | None = None, on_file: Callable[[InputFile], None] | None = None) -> RunPlan:
+def plan_run(
+    input_root: str | Path | Location,
+    store_root: str | Path | Location,
+    cfg: IngestConfig,
+    *,
+    run_id: str | None = None,
+    on_file: Callable[[InputFile], None] | None = None,
+) -> RunPlan:
     """Discover inputs and decide which units need work (see module doc)."""
     root = as_location(input_root)
     if root.is_local and not root.path.is_dir():
@@ -196,11 +244,9 @@ def plan_run(input_root: str | Path | Location, store_root: str | Path | Locatio
     seen_inputs = {(r["path"], r["sha256"]) for r in previous}
     started_at, clock = utcnow(), time.perf_counter()
     inputs, skipped = _discover(root, store_root, manifests, known, cfg, on_file)
-    small = [(f.path, f.sha256, f.size_bytes) for f in inputs if f.status == "ok" and f.role in ("time",
-                                                                                               "calibration")]
+    small = [(f.path, f.sha256, f.size_bytes) for f in inputs if f.status == "ok" and f.role in ("time", "calibration")]
     with LocalInputs(root, small) as local_root:  # time.txt and calibration files, read here while planning
-        plan = _plan_units(root, local_root, store_root, manifests, inputs, seen_inputs, started_at, clock, cfg,
-                           run_id)
+        plan = _plan_units(root, local_root, store_root, manifests, inputs, seen_inputs, started_at, clock, cfg, run_id)
     plan.failure_rows.extend(_skipped_rows(manifests, skipped, run_id))
     return plan
 
@@ -208,15 +254,30 @@ def plan_run(input_root: str | Path | Location, store_root: str | Path | Locatio
 def _skipped_rows(manifests: Manifests, skipped: list[Skipped], run_id: str) -> list[dict[str, Any]]:
     """``failures`` rows (stage ``discover``) for tree entries that were not read, once: an entry recorded with the
     same message by an earlier run is not recorded again."""
-    earlier = {(r["path"], r["message"]) for r in manifests.read("failures", columns=["path", "stage", "message"])
-               .to_pylist() if r["stage"] == "discover"}
-    return [failure_row(s.path, None, "discover", s.error, None, run_id) for s in skipped
-            if (s.path, str(s.error)) not in earlier]
+    earlier = {
+        (r["path"], r["message"])
+        for r in manifests.read("failures", columns=["path", "stage", "message"]).to_pylist()
+        if r["stage"] == "discover"
+    }
+    return [
+        failure_row(s.path, None, "discover", s.error, None, run_id)
+        for s in skipped
+        if (s.path, str(s.error)) not in earlier
+    ]
 
 
-def _plan_units(root: Location, local_root: Path, store_root: Location, manifests: Manifests,
-                inputs: list[InputFile], seen_inputs: set, started_at, clock: float, cfg: IngestConfig,
-                run_id: str) -> RunPlan:
+def _plan_units(
+    root: Location,
+    local_root: Path,
+    store_root: Location,
+    manifests: Manifests,
+    inputs: list[InputFile],
+    seen_inputs: set,
+    started_at,
+    clock: float,
+    cfg: IngestConfig,
+    run_id: str,
+) -> RunPlan:
     done = set(manifests.read("images", columns=["cache_key"]).column("cache_key").to_pylist())
     done |= set(manifests.read("videos", columns=["cache_key"]).column("cache_key").to_pylist())
     old_failures = manifests.read("failures", columns=["path", "sha256", "stage", "cache_key"]).to_pylist()
@@ -226,14 +287,31 @@ def _plan_units(root: Location, local_root: Path, store_root: Location, manifest
     tables, time_failures = _time_tables(inputs, local_root, run_id)
     unreadable_times = {r["path"] for r in time_failures}
     inputs = [dataclasses.replace(f, status="failed") if f.path in unreadable_times else f for f in inputs]
-    plan = RunPlan(run_id=run_id, input_root=root.url, store_root=store_root.url, config=cfg,
-                   inputs=inputs, groups=[], started_at=started_at, discover_seconds=time.perf_counter() - clock)
+    plan = RunPlan(
+        run_id=run_id,
+        input_root=root.url,
+        store_root=store_root.url,
+        config=cfg,
+        inputs=inputs,
+        groups=[],
+        started_at=started_at,
+        discover_seconds=time.perf_counter() - clock,
+    )
     plan.new_input_rows = [input_row(f, run_id) for f in inputs if (f.path, f.sha256) not in seen_inputs]
     for f in inputs:
         if f.status == "failed" and f.error_type and (f.path, f.sha256) not in failed_inspect:
-            plan.failure_rows.append({
-                "path": f.path, "sha256": f.sha256, "stage": "inspect", "error_type": f.error_type,
-                "message": f.error_message, "cache_key": None, "run_id": run_id, "failed_at": utcnow()})
+            plan.failure_rows.append(
+                {
+                    "path": f.path,
+                    "sha256": f.sha256,
+                    "stage": "inspect",
+                    "error_type": f.error_type,
+                    "message": f.error_message,
+                    "cache_key": None,
+                    "run_id": run_id,
+                    "failed_at": utcnow(),
+                }
+            )
     plan.failure_rows.extend(r for r in time_failures if (r["path"], r["sha256"]) not in failed_inspect)
 
     by_group: dict[tuple[str, str], list[InputFile]] = {}
@@ -272,8 +350,16 @@ def _plan_units(root: Location, local_root: Path, store_root: Location, manifest
             if key in failed_keys and not cfg.retry_failed:
                 plan.skipped_failed += 1
                 continue
-            units.append(Unit(primary, companion, key, _time_for(primary, tables), calibration=calib,
-                              stereo=zed_recording and primary.role == "video"))
+            units.append(
+                Unit(
+                    primary,
+                    companion,
+                    key,
+                    _time_for(primary, tables),
+                    calibration=calib,
+                    stereo=zed_recording and primary.role == "video",
+                )
+            )
         if units:
             plan.groups.append(Group(scene=scene, camera=camera, units=tuple(units)))
     known = {(r["path"], r["sha256"]) for r in manifests.read("calibration", columns=["path", "sha256"]).to_pylist()}

@@ -41,9 +41,14 @@ def write_cache(obj: Location, root: Location, entries: dict[str, dict]) -> None
     obj.write_bytes(json.dumps({"input_root": root.url, "files": entries}, default=str, sort_keys=True).encode())
 
 
-def discover_objects(root: Location, *, exclude: list[Location] | None = None, cache: dict[str, dict] | None = None,
-                     max_pixels: int = 250_000_000,
-                     on_file: Callable[[InputFile], None] | None = None) -> tuple[list[InputFile], dict[str, dict]]:
+def discover_objects(
+    root: Location,
+    *,
+    exclude: list[Location] | None = None,
+    cache: dict[str, dict] | None = None,
+    max_pixels: int = 250_000_000,
+    on_file: Callable[[InputFile], None] | None = None,
+) -> tuple[list[InputFile], dict[str, dict]]:
     """Describe every object under ``root`` (see module doc). Returns the files and the updated cache."""
     excluded = [e.key.rstrip("/") + "/" for e in exclude or [] if e.bucket == root.bucket]
     cache = cache or {}
@@ -63,11 +68,11 @@ def discover_objects(root: Location, *, exclude: list[Location] | None = None, c
                 message = described.error_message
                 if message:  # name the object, not this machine's temporary copy
                     message = message.replace(str(tmp), root.url)
-                item = dataclasses.replace(described, size_bytes=meta.size, mtime_ns=meta.mtime_ns,
-                                           error_message=message)
+                item = dataclasses.replace(
+                    described, size_bytes=meta.size, mtime_ns=meta.mtime_ns, error_message=message
+                )
                 local.unlink()
-            new_cache[rel] = {"size": meta.size, "mtime_ns": meta.mtime_ns, "etag": meta.etag,
-                              "file": item.to_dict()}
+            new_cache[rel] = {"size": meta.size, "mtime_ns": meta.mtime_ns, "etag": meta.etag, "file": item.to_dict()}
             found.append(item)
             if on_file:
                 on_file(item)

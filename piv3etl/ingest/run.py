@@ -32,8 +32,9 @@ GROUPS, ALIGN = "ingest", "align"
 
 
 def _decode_stage(unit) -> str:
-    return {"raw": "decode_raw", "video": "decode_video", "zed_video": "decode_video"}.get(unit.primary.role,
-                                                                                        "decode_image")
+    return {"raw": "decode_raw", "video": "decode_video", "zed_video": "decode_video"}.get(
+        unit.primary.role, "decode_image"
+    )
 
 
 def group_failure_rows(group: Group, exc: BaseException, run_id: str) -> list[dict[str, Any]]:
@@ -43,21 +44,32 @@ def group_failure_rows(group: Group, exc: BaseException, run_id: str) -> list[di
     rows = []
     for unit in group.units:
         stage = _decode_stage(unit)
-        message = (f"{unit.primary.path}: the task ingesting group {group.name} failed ({reason}); nothing of "
-                   "this group was committed and the next run retries it")
-        rows.append({**failure_row(unit.primary.path, unit.primary.sha256, stage, exc, None, run_id),
-                     "message": message})
+        message = (
+            f"{unit.primary.path}: the task ingesting group {group.name} failed ({reason}); nothing of "
+            "this group was committed and the next run retries it"
+        )
+        rows.append(
+            {**failure_row(unit.primary.path, unit.primary.sha256, stage, exc, None, run_id), "message": message}
+        )
     return rows
 
 
-def ingest_group(group: Group, input_root: str | Path | Location, store_root: str | Path | Location,
-                 cfg: IngestConfig, run_id: str) -> UnitResult:
+def ingest_group(
+    group: Group, input_root: str | Path | Location, store_root: str | Path | Location, cfg: IngestConfig, run_id: str
+) -> UnitResult:
     """Ingest every unit of a group: its arrays are written, its rows returned (to be staged). Inputs on object
     storage are streamed to this worker one unit at a time (``ingest.inputs``)."""
     input_root = as_location(input_root)
     store = ArrayStore(store_root)
-    rows: dict[str, list[dict[str, Any]]] = {"images": [], "videos": [], "frames": [], "depth": [], "poses": [],
-                                             "arrays": [], "failures": []}
+    rows: dict[str, list[dict[str, Any]]] = {
+        "images": [],
+        "videos": [],
+        "frames": [],
+        "depth": [],
+        "poses": [],
+        "arrays": [],
+        "failures": [],
+    }
     started = time.perf_counter()
     for unit in group.units:
         try:
@@ -66,8 +78,9 @@ def ingest_group(group: Group, input_root: str | Path | Location, store_root: st
                 if not input_root.is_local:
                     got_rows = _rebased(got_rows, str(local_root), input_root.url)
         except InputReadError as exc:  # the object vanished, was truncated or replaced since planning
-            got_rows = {"failures": [failure_row(unit.primary.path, unit.primary.sha256, "discover", exc,
-                                                 unit.key, run_id)]}
+            got_rows = {
+                "failures": [failure_row(unit.primary.path, unit.primary.sha256, "discover", exc, unit.key, run_id)]
+            }
         except (OSError, MemoryError, StoreError):
             raise  # the store, the disk or the machine: the task fails and is retried
         except Exception as exc:  # noqa: BLE001 - this input's bytes broke a decoder: the file is bad, not the task
@@ -75,20 +88,32 @@ def ingest_group(group: Group, input_root: str | Path | Location, store_root: st
             # group's other units are still committed.
             log.warning("%s: %s: %s", unit.primary.path, type(exc).__name__, exc)
             error = parser_boundary(unit.primary.path, "decoder", exc)
-            got_rows = {"failures": [failure_row(unit.primary.path, unit.primary.sha256, _decode_stage(unit), error,
-                                                 unit.key, run_id)]}
+            got_rows = {
+                "failures": [
+                    failure_row(unit.primary.path, unit.primary.sha256, _decode_stage(unit), error, unit.key, run_id)
+                ]
+            }
         for table, got in got_rows.items():
             rows[table].extend(got)
-    return UnitResult(rows=rows, counts={
-        "units": len(group.units), "images": len(rows["images"]), "videos": len(rows["videos"]),
-        "depth_maps": sum(r["kind"].startswith("depth") for r in rows["depth"]),
-        "frames": len(rows["frames"]), "failures": len(rows["failures"]), "arrays": len(rows["arrays"]),
-        "seconds": time.perf_counter() - started})
+    return UnitResult(
+        rows=rows,
+        counts={
+            "units": len(group.units),
+            "images": len(rows["images"]),
+            "videos": len(rows["videos"]),
+            "depth_maps": sum(r["kind"].startswith("depth") for r in rows["depth"]),
+            "frames": len(rows["frames"]),
+            "failures": len(rows["failures"]),
+            "arrays": len(rows["arrays"]),
+            "seconds": time.perf_counter() - started,
+        },
+    )
 
 
 def _rebased(rows: dict[str, list[dict[str, Any]]], local: str, url: str) -> dict[str, list[dict[str, Any]]]:
     """Rows with the worker's temporary copy of the inputs (in messages, a calibration's ``source``) named by
     their object URL instead: no worker-local path is recorded."""
+
     def fix(value: Any) -> Any:
         return value.replace(local, url) if isinstance(value, str) and local in value else value
 
@@ -112,9 +137,13 @@ class IngestJob:
 
     def plan(self, store_root: Location) -> Planned:
         plan = plan_run(self.input_root, store_root, self.config, run_id=self.run_id)
-        return Planned(phases=[(GROUPS, [WorkUnit(f"ingest-{g.name}", g) for g in plan.groups]),
-                               (ALIGN, [WorkUnit(align_unit_name(j["scene"]), j) for j in plan.align_jobs])],
-                       state=plan)
+        return Planned(
+            phases=[
+                (GROUPS, [WorkUnit(f"ingest-{g.name}", g) for g in plan.groups]),
+                (ALIGN, [WorkUnit(align_unit_name(j["scene"]), j) for j in plan.align_jobs]),
+            ],
+            state=plan,
+        )
 
     def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:
         if phase == GROUPS:
@@ -124,8 +153,9 @@ class IngestJob:
 
     def unit_failed(self, phase: str, unit: WorkUnit, exc: BaseException) -> UnitResult | None:
         if phase == GROUPS:  # a bad group must not stop the run: record it, carry on
-            return UnitResult(rows={"failures": group_failure_rows(unit.payload, exc, self.run_id)},
-                              counts={"failed_group": 1})
+            return UnitResult(
+                rows={"failures": group_failure_rows(unit.payload, exc, self.run_id)}, counts={"failed_group": 1}
+            )
         # The set stays unaligned (its frames are committed); the next run retries it.
         log.error("alignment of set %s failed: %s: %s", unit.payload["scene"], type(exc).__name__, exc)
         return None
@@ -137,14 +167,17 @@ class IngestJob:
         plan: RunPlan = planned.state
         group_counts = [r.counts for r in results.get(GROUPS, []) if "failed_group" not in r.counts]
         align_counts = [r.counts for r in results.get(ALIGN, [])]
-        extra_failures = sum(len(r.rows.get("failures", [])) for r in results.get(GROUPS, [])
-                             if "failed_group" in r.counts)
+        extra_failures = sum(
+            len(r.rows.get("failures", [])) for r in results.get(GROUPS, []) if "failed_group" in r.counts
+        )
         failed_now = sum(c["failures"] for c in group_counts) + len(plan.failure_rows) + extra_failures
         failed_inputs = sum(1 for f in plan.inputs if f.status == "failed")
         counts = {
-            "inputs": len(plan.inputs), "new_inputs": len(plan.new_input_rows),
+            "inputs": len(plan.inputs),
+            "new_inputs": len(plan.new_input_rows),
             "ignored_inputs": sum(1 for f in plan.inputs if f.status == "ignored"),
-            "groups": len(plan.groups), "units": sum(len(g.units) for g in plan.groups),
+            "groups": len(plan.groups),
+            "units": sum(len(g.units) for g in plan.groups),
             "images_written": sum(c["images"] for c in group_counts),
             "videos_written": sum(c.get("videos", 0) for c in group_counts),
             "frames_written": sum(c.get("frames", 0) for c in group_counts),
@@ -152,27 +185,48 @@ class IngestJob:
             "arrays_written": sum(c["arrays"] for c in group_counts),
             "sets_aligned": len(align_counts),
             "videos_not_aligned": sum(c["not_ok"] for c in align_counts),
-            "failures_new": failed_now, "failed_inputs_inspect": failed_inputs,
-            "skipped_done": plan.skipped_done, "skipped_failed_before": plan.skipped_failed,
+            "failures_new": failed_now,
+            "failed_inputs_inspect": failed_inputs,
+            "skipped_done": plan.skipped_done,
+            "skipped_failed_before": plan.skipped_failed,
             "discover_seconds": round(plan.discover_seconds, 3),
             "group_seconds": round(sum(c.get("seconds", 0.0) for c in group_counts), 3),
         }
         status = "completed_with_failures" if (failed_now or failed_inputs or plan.skipped_failed) else "completed"
         if status == "completed" and counts["videos_not_aligned"]:
             status = "completed_with_warnings"
-        return Commit(counts=counts, status=status, run_fields={
-            "input_root": plan.input_root, "store": plan.store_root, "workers": self.workers,
-            "dask_address": self.dask_address}, extra={
-            "inputs": plan.new_input_rows, "calibration": plan.calibration_rows, "failures": plan.failure_rows})
+        return Commit(
+            counts=counts,
+            status=status,
+            run_fields={
+                "input_root": plan.input_root,
+                "store": plan.store_root,
+                "workers": self.workers,
+                "dask_address": self.dask_address,
+            },
+            extra={"inputs": plan.new_input_rows, "calibration": plan.calibration_rows, "failures": plan.failure_rows},
+        )
 
-    def summary(self, session: StoreSession, planned: Planned, commit: Commit,
-                committed: dict[str, int]) -> dict[str, Any]:
-        return {"run_id": self.run_id, "status": commit.status, "counts": commit.counts,
-                "committed_rows": committed, "host": socket.gethostname()}
+    def summary(
+        self, session: StoreSession, planned: Planned, commit: Commit, committed: dict[str, int]
+    ) -> dict[str, Any]:
+        return {
+            "run_id": self.run_id,
+            "status": commit.status,
+            "counts": commit.counts,
+            "committed_rows": committed,
+            "host": socket.gethostname(),
+        }
 
 
-def ingest_in_process(input_root: str | Path, store_root: str | Path, cfg: IngestConfig | None = None, *,
-                      run_id: str | None = None, wait_for_lock_s: float = 0.0) -> dict[str, Any]:
+def ingest_in_process(
+    input_root: str | Path,
+    store_root: str | Path,
+    cfg: IngestConfig | None = None,
+    *,
+    run_id: str | None = None,
+    wait_for_lock_s: float = 0.0,
+) -> dict[str, Any]:
     """The whole ingest in this process, one group after another (``flows.ingest`` spreads it over Dask)."""
     job = IngestJob(as_location(input_root), as_location(store_root), cfg or IngestConfig(), run_id or new_run_id())
     with StoreSession(job.store_root, job.run_id, wait_s=wait_for_lock_s) as session:
@@ -186,8 +240,9 @@ def work_due(input_root: str | Path, store_root: str | Path, cfg: IngestConfig |
     return bool(plan.groups or plan.align_jobs)
 
 
-def store_status(store_root: str | Path, input_root: str | Path | None = None,
-                 cfg: IngestConfig | None = None) -> dict[str, Any]:
+def store_status(
+    store_root: str | Path, input_root: str | Path | None = None, cfg: IngestConfig | None = None
+) -> dict[str, Any]:
     """What the store holds, and — given an input root — what a run would do now (writes nothing).
 
     ``pending`` counts units a run would ingest; ``done`` units already in the store; ``failed`` units and files
@@ -204,10 +259,16 @@ def store_status(store_root: str | Path, input_root: str | Path | None = None,
     if input_root is not None:
         plan = plan_run(input_root, root, cfg or IngestConfig(), run_id="status-dry-run")
         pending = [u.primary.path for g in plan.groups for u in g.units]
-        status.update({
-            "input_root": plan.input_root, "files": len(plan.inputs),
-            "new_files": len(plan.new_input_rows), "pending": len(pending), "done": plan.skipped_done,
-            "failed": plan.skipped_failed + sum(1 for f in plan.inputs if f.status == "failed"),
-            "ignored": sum(1 for f in plan.inputs if f.status == "ignored"), "pending_paths": pending[:50],
-        })
+        status.update(
+            {
+                "input_root": plan.input_root,
+                "files": len(plan.inputs),
+                "new_files": len(plan.new_input_rows),
+                "pending": len(pending),
+                "done": plan.skipped_done,
+                "failed": plan.skipped_failed + sum(1 for f in plan.inputs if f.status == "failed"),
+                "ignored": sum(1 for f in plan.inputs if f.status == "ignored"),
+                "pending_paths": pending[:50],
+            }
+        )
     return status

@@ -17,6 +17,7 @@ from piv3etl.records import safe_name
 
 IMAGE_DIMS = ("y", "x", "c")  # dimension names of an (H, W, 3) image array
 
+
 @dataclass(frozen=True)
 class Unit:
     """One image to ingest: a raw with its optional JPEG companion, or a JPEG/PNG on its own."""
@@ -30,16 +31,25 @@ class Unit:
     calibration: InputFile | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"primary": self.primary.to_dict(), "companion": self.companion.to_dict() if self.companion else None,
-                "key": self.key, "time_txt_time": self.time_txt_time, "stereo": self.stereo,
-                "calibration": self.calibration.to_dict() if self.calibration else None}
+        return {
+            "primary": self.primary.to_dict(),
+            "companion": self.companion.to_dict() if self.companion else None,
+            "key": self.key,
+            "time_txt_time": self.time_txt_time,
+            "stereo": self.stereo,
+            "calibration": self.calibration.to_dict() if self.calibration else None,
+        }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Unit:
-        return cls(primary=InputFile.from_dict(d["primary"]),
-                   companion=InputFile.from_dict(d["companion"]) if d["companion"] else None,
-                   key=d["key"], time_txt_time=d["time_txt_time"], stereo=d.get("stereo", False),
-                   calibration=InputFile.from_dict(d["calibration"]) if d.get("calibration") else None)
+        return cls(
+            primary=InputFile.from_dict(d["primary"]),
+            companion=InputFile.from_dict(d["companion"]) if d["companion"] else None,
+            key=d["key"],
+            time_txt_time=d["time_txt_time"],
+            stereo=d.get("stereo", False),
+            calibration=InputFile.from_dict(d["calibration"]) if d.get("calibration") else None,
+        )
 
 
 @dataclass(frozen=True)
@@ -60,8 +70,14 @@ class Group:
         return cls(scene=d["scene"], camera=d["camera"], units=tuple(Unit.from_dict(u) for u in d["units"]))
 
 
-def unit_key(primary: InputFile, companion: InputFile | None, cfg: IngestConfig, *,
-             calibration: InputFile | None = None, stereo: bool = False) -> str:
+def unit_key(
+    primary: InputFile,
+    companion: InputFile | None,
+    cfg: IngestConfig,
+    *,
+    calibration: InputFile | None = None,
+    stereo: bool = False,
+) -> str:
     """Content + place: the same bytes under another path are another input (each path gets its own row).
 
     The stage is the input's role, so a video and a photo never share a key; a stereo pair's key also covers its
@@ -84,12 +100,20 @@ def group_path(kind: str, unit: Unit, group: Group) -> str:
 
 def group_attrs(unit: Unit, group: Group, run_id: str) -> dict[str, Any]:
     """Provenance stored as the attributes of a unit's array group."""
-    return {"camera": group.camera, "scene": group.scene, "source_path": unit.primary.path,
-            "source_sha256": unit.primary.sha256, "cache_key": unit.key, "run_id": run_id,
-            "piv3etl_version": __version__}
+    return {
+        "camera": group.camera,
+        "scene": group.scene,
+        "source_path": unit.primary.path,
+        "source_sha256": unit.primary.sha256,
+        "cache_key": unit.key,
+        "run_id": run_id,
+        "piv3etl_version": __version__,
+    }
 
 
 def array_rows(infos: Iterable[Any], unit: Unit, run_id: str) -> list[dict[str, Any]]:
     """``arrays`` manifest rows for the ``ArrayInfo`` records a unit wrote."""
-    return [{**asdict(info), "source_sha256": unit.primary.sha256, "cache_key": unit.key, "run_id": run_id}
-            for info in infos]
+    return [
+        {**asdict(info), "source_sha256": unit.primary.sha256, "cache_key": unit.key, "run_id": run_id}
+        for info in infos
+    ]

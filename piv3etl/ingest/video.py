@@ -26,14 +26,19 @@ def _expected_frames(info) -> int | None:
     return None
 
 
-def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig,
-                 run_id: str) -> dict[str, list[dict[str, Any]]]:
+def ingest_video(
+    unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig, run_id: str
+) -> dict[str, list[dict[str, Any]]]:
     """Decode, store and describe one video. Input problems become failure rows; store IO errors propagate."""
     p = unit.primary
     rows: dict[str, list[dict[str, Any]]] = {"videos": [], "frames": [], "arrays": [], "failures": []}
     try:
-        reader = VideoReader(str(input_root / p.path), max_side=cfg.video.max_side, scale=cfg.video.scale,
-                             stall_timeout_s=cfg.video.stall_timeout_s).__enter__()
+        reader = VideoReader(
+            str(input_root / p.path),
+            max_side=cfg.video.max_side,
+            scale=cfg.video.scale,
+            stall_timeout_s=cfg.video.stall_timeout_s,
+        ).__enter__()
     except InputError as exc:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", exc, unit.key, run_id))
         return rows
@@ -43,11 +48,21 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
     pts, checksums, shifts = [], [], []
     tracker = MotionTracker()  # the set alignment's ego-motion cue, computed while the frame is at hand
     staging = store.stage(group_path("videos", unit, group), group_attrs(unit, group, run_id), cfg.store)
-    with reader, staging as staged, \
-            ThreadPoolExecutor(max_workers=2, thread_name_prefix="piv3etl-writer") as writer:  # 2 shards at once
-        stream = staged.stream("frames", (height, width, 3), kind="frames", dims=FRAME_DIMS, writer=writer,
-                               frames_per_shard=cfg.video.frames_per_shard(width * height * 3),
-                               attributes={"units": "sRGB 8-bit"}, expected_frames=_expected_frames(info))
+    with (
+        reader,
+        staging as staged,
+        ThreadPoolExecutor(max_workers=2, thread_name_prefix="piv3etl-writer") as writer,
+    ):  # 2 shards at once
+        stream = staged.stream(
+            "frames",
+            (height, width, 3),
+            kind="frames",
+            dims=FRAME_DIMS,
+            writer=writer,
+            frames_per_shard=cfg.video.frames_per_shard(width * height * 3),
+            attributes={"units": "sRGB 8-bit"},
+            expected_frames=_expected_frames(info),
+        )
         for frame in reader.frames(buffer=stream.slot):  # decoded straight into the shard buffer
             stream.append(frame.image)
             pts.append(frame.pts_s)
@@ -62,15 +77,34 @@ def ingest_video(unit: Unit, group: Group, input_root: Path, store: ArrayStore, 
         staged.commit()
     if reader.error is not None:
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", reader.error, unit.key, run_id))
-    rows["videos"].append(video_row(
-        unit, group, codec=info.codec, width=width, height=height, source_width=info.width,
-        source_height=info.height, rotation=info.rotation, fps=info.fps, duration_s=info.duration_s,
-        frame_count=len(pts), has_audio=info.has_audio, audio_codec=info.audio_codec, audio_rate=info.audio_rate,
-        array=array.path, max_side=cfg.video.max_side, scale=cfg.video.scale,
-        decode_error=str(reader.error) if reader.error else None, decoder_warnings=list(reader.warnings),
-        recorded_at=info.creation_time, recorded_at_source="container" if info.creation_time else None,
-        run_id=run_id))
-    rows["frames"] = frame_rows(unit, group, pts=pts, checksums=checksums, shifts=shifts, fps=info.fps,
-                                array=array.path, run_id=run_id)
+    rows["videos"].append(
+        video_row(
+            unit,
+            group,
+            codec=info.codec,
+            width=width,
+            height=height,
+            source_width=info.width,
+            source_height=info.height,
+            rotation=info.rotation,
+            fps=info.fps,
+            duration_s=info.duration_s,
+            frame_count=len(pts),
+            has_audio=info.has_audio,
+            audio_codec=info.audio_codec,
+            audio_rate=info.audio_rate,
+            array=array.path,
+            max_side=cfg.video.max_side,
+            scale=cfg.video.scale,
+            decode_error=str(reader.error) if reader.error else None,
+            decoder_warnings=list(reader.warnings),
+            recorded_at=info.creation_time,
+            recorded_at_source="container" if info.creation_time else None,
+            run_id=run_id,
+        )
+    )
+    rows["frames"] = frame_rows(
+        unit, group, pts=pts, checksums=checksums, shifts=shifts, fps=info.fps, array=array.path, run_id=run_id
+    )
     rows["arrays"] = array_rows([array], unit, run_id)
     return rows

@@ -60,8 +60,9 @@ def crop_window(h: int, w: int, size: int, rng: np.random.Generator | None) -> t
     return int(rng.integers(0, h - size + 1)), int(rng.integers(0, w - size + 1))
 
 
-def view(seq: Sequence, i: int, size: int, short_side: int | None,
-         rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def view(
+    seq: Sequence, i: int, size: int, short_side: int | None, rng: np.random.Generator | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rgb, depth mm, K) of frame i: scaled so the short side is ``short_side`` (and at least ``size``), then a
     size × size crop; K follows (pixel centres). Without scaling only the crop window is read."""
     h, w = seq.frame_shape
@@ -83,7 +84,7 @@ def view(seq: Sequence, i: int, size: int, short_side: int | None,
     y0, x0 = crop_window(nh, nw, size, rng)
     K[0, 2] -= x0
     K[1, 2] -= y0
-    return rgb[y0:y0 + size, x0:x0 + size], depth_mm[y0:y0 + size, x0:x0 + size], K
+    return rgb[y0 : y0 + size, x0 : x0 + size], depth_mm[y0 : y0 + size, x0 : x0 + size], K
 
 
 class RGBDPairs(Dataset):
@@ -93,9 +94,17 @@ class RGBDPairs(Dataset):
     callable returning the sequences, called lazily in each process (arrays are not pickled to workers).
     """
 
-    def __init__(self, sequences: Callable[[], list[Sequence]], *, size: int = 256, max_gap: int = 3,
-                 random_crop: bool = False, short_side: int | None = None, seed: int = 0,
-                 frames: Callable[[Sequence], set[int]] | None = None):
+    def __init__(
+        self,
+        sequences: Callable[[], list[Sequence]],
+        *,
+        size: int = 256,
+        max_gap: int = 3,
+        random_crop: bool = False,
+        short_side: int | None = None,
+        seed: int = 0,
+        frames: Callable[[Sequence], set[int]] | None = None,
+    ):
         self._factory, self._sequences, self._pid = sequences, None, None
         self.size, self.max_gap, self.random_crop, self.short_side = size, max_gap, random_crop, short_side
         self.seed = seed
@@ -104,8 +113,7 @@ class RGBDPairs(Dataset):
             keep = frames(seq) if frames else set(range(seq.length))
             ok = [i for i in range(seq.length) if seq.poses[i] is not None and i in keep]
             okset = set(ok)
-            self.pairs += [(s, i, j) for i in ok for j in range(i - max_gap, i + max_gap + 1)
-                           if j != i and j in okset]
+            self.pairs += [(s, i, j) for i in ok for j in range(i - max_gap, i + max_gap + 1) if j != i and j in okset]
 
     @property
     def sequences(self) -> list[Sequence]:
@@ -135,19 +143,30 @@ class RGBDPairs(Dataset):
         (rgb_s, d_s, K), (rgb_t, d_t, _) = views
         T = relative_pose(seq.poses[i], seq.poses[j])
         T[:3, 3] /= 1000.0  # mm → m
+
         def rgb(x):
             return torch.from_numpy(np.ascontiguousarray(x)).permute(2, 0, 1).float() / 255.0
 
         def depth(x):
             return torch.from_numpy(x.astype(np.float32) / 1000.0)[None]
 
-        return {"src": rgb(rgb_s), "tgt": rgb(rgb_t), "depth_src": depth(d_s), "depth_tgt": depth(d_t),
-                "valid_src": torch.from_numpy(d_s > 0)[None], "valid_tgt": torch.from_numpy(d_t > 0)[None],
-                "K": torch.from_numpy(K.astype(np.float32)), "T_src_to_tgt": torch.from_numpy(T.astype(np.float32)),
-                "sequence": seq.name, "src_index": i, "tgt_index": j}
+        return {
+            "src": rgb(rgb_s),
+            "tgt": rgb(rgb_t),
+            "depth_src": depth(d_s),
+            "depth_tgt": depth(d_t),
+            "valid_src": torch.from_numpy(d_s > 0)[None],
+            "valid_tgt": torch.from_numpy(d_t > 0)[None],
+            "K": torch.from_numpy(K.astype(np.float32)),
+            "T_src_to_tgt": torch.from_numpy(T.astype(np.float32)),
+            "sequence": seq.name,
+            "src_index": i,
+            "tgt_index": j,
+        }
 
 
 # -- sources -----------------------------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class StoreSequence:
@@ -163,8 +182,7 @@ class StoreSequence:
     poses: tuple[np.ndarray | None, ...]
 
 
-def store_sequence_specs(store_root: str | os.PathLike,
-                         versions: dict[str, int] | None = None) -> list[StoreSequence]:
+def store_sequence_specs(store_root: str | os.PathLike, versions: dict[str, int] | None = None) -> list[StoreSequence]:
     """ZED recordings of a store that have per-frame depth and poses (the left, rectified view), from the manifest
     tables at ``versions`` (``{table: Delta version}``; default the current ones). Call it in the main process:
     the Delta reader cannot run in a forked DataLoader worker."""
@@ -177,12 +195,16 @@ def store_sequence_specs(store_root: str | os.PathLike,
     manifests = Manifests(root / "manifests")
     store = ArrayStore(root)
     versions = versions or {}
-    depth_rows = {r["cache_key"]: r for r in manifests.read("depth", version=versions.get("depth")).to_pylist()
-                  if r["kind"] == "depth_left" and r["index"] is None}
+    depth_rows = {
+        r["cache_key"]: r
+        for r in manifests.read("depth", version=versions.get("depth")).to_pylist()
+        if r["kind"] == "depth_left" and r["index"] is None
+    }
     poses: dict[str, dict[int, np.ndarray | None]] = {}
     for r in manifests.read("poses", version=versions.get("poses")).to_pylist():
         poses.setdefault(r["cache_key"], {})[r["frame_index"]] = (
-            np.asarray(r["pose"], np.float64).reshape(4, 4) if r["tracked"] else None)
+            np.asarray(r["pose"], np.float64).reshape(4, 4) if r["tracked"] else None
+        )
     out = []
     videos = manifests.read("videos", version=versions.get("videos")).to_pylist()
     for video in sorted(videos, key=lambda v: (v["scene"], v["source_path"])):
@@ -196,10 +218,17 @@ def store_sequence_specs(store_root: str | os.PathLike,
         K[0] *= sx
         K[1] *= sy
         by_frame = poses[video["cache_key"]]
-        out.append(StoreSequence(
-            name=f"{video['scene']}/{Path(video['source_path']).stem}", frames=video["array"], depth=d["array"],
-            length=min(frames.shape[0], depth.shape[0]), frame_shape=tuple(frames.shape[1:3]), K=K,
-            poses=tuple(by_frame.get(i) for i in range(frames.shape[0]))))
+        out.append(
+            StoreSequence(
+                name=f"{video['scene']}/{Path(video['source_path']).stem}",
+                frames=video["array"],
+                depth=d["array"],
+                length=min(frames.shape[0], depth.shape[0]),
+                frame_shape=tuple(frames.shape[1:3]),
+                K=K,
+                poses=tuple(by_frame.get(i) for i in range(frames.shape[0])),
+            )
+        )
     return out
 
 
@@ -208,9 +237,18 @@ def open_store_sequences(store_root: str | os.PathLike, specs: list[StoreSequenc
     from piv3etl.store.zarr_store import ArrayStore, read_window
 
     store = ArrayStore(store_root)
-    return [Sequence(name=s.name, length=s.length, frame_shape=s.frame_shape, K=s.K, poses=s.poses,
-                     read_rgb=functools.partial(read_window, store.open_array(s.frames)),
-                     read_depth_mm=functools.partial(read_window, store.open_array(s.depth))) for s in specs]
+    return [
+        Sequence(
+            name=s.name,
+            length=s.length,
+            frame_shape=s.frame_shape,
+            K=s.K,
+            poses=s.poses,
+            read_rgb=functools.partial(read_window, store.open_array(s.frames)),
+            read_depth_mm=functools.partial(read_window, store.open_array(s.depth)),
+        )
+        for s in specs
+    ]
 
 
 def store_sequences(store_root: str | os.PathLike, versions: dict[str, int] | None = None) -> list[Sequence]:
@@ -220,7 +258,7 @@ def store_sequences(store_root: str | os.PathLike, versions: dict[str, int] | No
 
 
 def _cut(image: np.ndarray, window: tuple[int, int, int, int] | None) -> np.ndarray:
-    return image if window is None else image[window[0]:window[1], window[2]:window[3]]
+    return image if window is None else image[window[0] : window[1], window[2] : window[3]]
 
 
 def read_open3d_log(path: Path) -> list[np.ndarray]:
@@ -228,7 +266,7 @@ def read_open3d_log(path: Path) -> list[np.ndarray]:
     rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
     if len(rows) % 5:
         raise InputError(f"{path}: a .log trajectory has 5 lines per frame, found {len(rows)} lines")
-    return [np.asarray(rows[k + 1:k + 5], np.float64) for k in range(0, len(rows), 5)]
+    return [np.asarray(rows[k + 1 : k + 5], np.float64) for k in range(0, len(rows), 5)]
 
 
 def read_tum_trajectory(path: Path) -> list[np.ndarray]:
@@ -240,9 +278,13 @@ def read_tum_trajectory(path: Path) -> list[np.ndarray]:
         _, tx, ty, tz, qx, qy, qz, qw = map(float, line.split()[:8])
         norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         x, y, z, w = qx / norm, qy / norm, qz / norm, qw / norm
-        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        R = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, (tx, ty, tz)
         poses.append(T)
@@ -254,16 +296,18 @@ def _frames_in(folder: Path) -> list[Path]:
     return sorted(files, key=lambda p: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.stem)])
 
 
-def folder_sequence(root: str | os.PathLike, *, K: np.ndarray | None = None, depth_scale: float = 1000.0,
-                    trajectory: str | None = None) -> Sequence:
+def folder_sequence(
+    root: str | os.PathLike, *, K: np.ndarray | None = None, depth_scale: float = 1000.0, trajectory: str | None = None
+) -> Sequence:
     """An RGB-D folder: ``color/`` and ``depth/`` (16-bit, ``depth_scale`` units per metre: 1000 Open3D/Redwood,
     5000 TUM), a trajectory (``odometry.log``/``trajectory.log`` Open3D, or TUM ``groundtruth.txt``; first found
     unless named) and intrinsics ``K`` or ``intrinsics.json`` ({"fx", "fy", "cx", "cy"})."""
     root = Path(root)
     colour, depth = _frames_in(root / "color"), _frames_in(root / "depth")
     if not colour or len(colour) != len(depth):
-        raise InputError(f"{root}: need color/ and depth/ with the same number of frames "
-                         f"({len(colour)} and {len(depth)})")
+        raise InputError(
+            f"{root}: need color/ and depth/ with the same number of frames ({len(colour)} and {len(depth)})"
+        )
     names = [trajectory] if trajectory else ["odometry.log", "trajectory.log", "groundtruth.txt"]
     path = next((root / n for n in names if (root / n).is_file()), None)
     if path is None:
@@ -277,7 +321,7 @@ def folder_sequence(root: str | os.PathLike, *, K: np.ndarray | None = None, dep
             raise InputError(f"{root}: pass K or write intrinsics.json with fx, fy, cx, cy")
         k = json.loads(meta.read_text())
         K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
-    mm = [p.copy() for p in poses[:len(colour)]]
+    mm = [p.copy() for p in poses[: len(colour)]]
     for p in mm:
         p[:3, 3] *= 1000.0  # metres → mm, as the store's poses
 
@@ -286,8 +330,9 @@ def folder_sequence(root: str | os.PathLike, *, K: np.ndarray | None = None, dep
         if raw is None or raw.dtype != np.uint16:
             raise InputError(f"{depth[i]}: not a 16-bit depth PNG")
         raw = _cut(raw, window)
-        return raw if depth_scale == 1000.0 else np.clip(np.rint(raw * (1000.0 / depth_scale)), 0,
-                                                         65535).astype(np.uint16)
+        return (
+            raw if depth_scale == 1000.0 else np.clip(np.rint(raw * (1000.0 / depth_scale)), 0, 65535).astype(np.uint16)
+        )
 
     def read_rgb(i: int, window=None) -> np.ndarray:
         bgr = cv2.imread(str(colour[i]), cv2.IMREAD_COLOR)
@@ -298,8 +343,15 @@ def folder_sequence(root: str | os.PathLike, *, K: np.ndarray | None = None, dep
     first = cv2.imread(str(colour[0]), cv2.IMREAD_COLOR)
     if first is None:
         raise InputError(f"{colour[0]}: unreadable image")
-    return Sequence(name=root.name, length=len(colour), frame_shape=first.shape[:2], K=np.asarray(K, np.float64),
-                    poses=tuple(mm), read_rgb=read_rgb, read_depth_mm=read_depth)
+    return Sequence(
+        name=root.name,
+        length=len(colour),
+        frame_shape=first.shape[:2],
+        K=np.asarray(K, np.float64),
+        poses=tuple(mm),
+        read_rgb=read_rgb,
+        read_depth_mm=read_depth,
+    )
 
 
 def folder_sequences(roots: list[str | os.PathLike], **kwargs: Any) -> list[Sequence]:

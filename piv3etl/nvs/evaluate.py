@@ -40,12 +40,19 @@ def load_run(run: str | os.PathLike) -> tuple[NVSConfig, dict[str, Any], torch.n
 @torch.no_grad()
 def predict(gen: torch.nn.Module, batch: dict[str, Any]) -> torch.Tensor:
     b = batch_to(batch)
-    return gen(b["src"], b["T_src_to_tgt"], b["K"], b["depth_src"] * b["valid_src"],
-               b["depth_tgt"] * b["valid_tgt"])["output"].clamp(0, 1)
+    return gen(b["src"], b["T_src_to_tgt"], b["K"], b["depth_src"] * b["valid_src"], b["depth_tgt"] * b["valid_tgt"])[
+        "output"
+    ].clamp(0, 1)
 
 
-def evaluate(runs: list[str | os.PathLike], out_dir: str | os.PathLike, source: dict[str, Any] | None = None,
-             *, batch_size: int = 8, grid_examples: int = 4) -> list[dict[str, Any]]:
+def evaluate(
+    runs: list[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    source: dict[str, Any] | None = None,
+    *,
+    batch_size: int = 8,
+    grid_examples: int = 4,
+) -> list[dict[str, Any]]:
     """Score each run on the held-out pairs of ``source`` (default: each run's own training source)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -64,10 +71,19 @@ def evaluate(runs: list[str | os.PathLike], out_dir: str | os.PathLike, source: 
             psnrs += [psnr(p[None], t[None]) for p, t in zip(pred, batch["tgt"])]
             if len(examples) < grid_examples:
                 examples += [(s, p, t) for s, p, t in zip(batch["src"], pred, batch["tgt"])]
-        rows.append({"variant": cfg.variant, "dataset": dataset_name(data), "run": str(run), "steps": steps,
-                     "pairs": len(test), "l1": float(np.mean(l1s)), "ssim": float(np.mean(ssims)),
-                     "psnr": float(np.mean(psnrs)),
-                     "manifest_versions": json.dumps(versions, sort_keys=True) if versions else None})
+        rows.append(
+            {
+                "variant": cfg.variant,
+                "dataset": dataset_name(data),
+                "run": str(run),
+                "steps": steps,
+                "pairs": len(test),
+                "l1": float(np.mean(l1s)),
+                "ssim": float(np.mean(ssims)),
+                "psnr": float(np.mean(psnrs)),
+                "manifest_versions": json.dumps(versions, sort_keys=True) if versions else None,
+            }
+        )
         examples = examples[:grid_examples]
         if grid_base is None:
             grid_base = [(s, t) for s, _, t in examples]
@@ -82,14 +98,18 @@ def evaluate(runs: list[str | os.PathLike], out_dir: str | os.PathLike, source: 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     lines = ["| variant | dataset | steps | pairs | L1 ↓ | SSIM ↑ | PSNR ↑ |", "|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: (r["dataset"], r["l1"])):
-        lines.append(f"| {r['variant']} | {r['dataset']} | {r['steps']} | {r['pairs']} | {r['l1']:.4f} | "
-                     f"{r['ssim']:.4f} | {r['psnr']:.2f} |")
+        lines.append(
+            f"| {r['variant']} | {r['dataset']} | {r['steps']} | {r['pairs']} | {r['l1']:.4f} | "
+            f"{r['ssim']:.4f} | {r['psnr']:.2f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
-def write_grid(path: Path, base: list[tuple[torch.Tensor, torch.Tensor]],
-               columns: list[tuple[str, list[torch.Tensor]]]) -> None:
+def write_grid(
+    path: Path, base: list[tuple[torch.Tensor, torch.Tensor]], columns: list[tuple[str, list[torch.Tensor]]]
+) -> None:
     """Rows = examples; columns = source, each variant's prediction, target; titles on top."""
+
     def img(t: torch.Tensor) -> np.ndarray:
         return (t.permute(1, 2, 0).clamp(0, 1).numpy() * 255).round().astype(np.uint8)
 
@@ -101,6 +121,5 @@ def write_grid(path: Path, base: list[tuple[torch.Tensor, torch.Tensor]],
     cell = base[0][0].shape[-1]
     header = np.full((24, grid.shape[1], 3), 255, np.uint8)
     for i, title in enumerate(titles):
-        cv2.putText(header, title[:18], (i * cell + 3, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
-                    cv2.LINE_AA)
+        cv2.putText(header, title[:18], (i * cell + 3, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.imwrite(str(path), cv2.cvtColor(np.vstack([header, grid]), cv2.COLOR_RGB2BGR))

@@ -31,10 +31,17 @@ class PatchDiscriminator(nn.Module):
         super().__init__()
         c = [base, base * 2, base * 4, base * 8]
         self.net = nn.Sequential(
-            nn.Conv2d(in_channels, c[0], 4, 2, 1), nn.LeakyReLU(0.2, inplace=True),
-            nn.Conv2d(c[0], c[1], 4, 2, 1), nn.BatchNorm2d(c[1]), nn.LeakyReLU(0.2, inplace=True),
-            nn.Conv2d(c[1], c[2], 4, 2, 1), nn.BatchNorm2d(c[2]), nn.LeakyReLU(0.2, inplace=True),
-            nn.Conv2d(c[2], c[3], 4, 1, 1), nn.BatchNorm2d(c[3]), nn.LeakyReLU(0.2, inplace=True),
+            nn.Conv2d(in_channels, c[0], 4, 2, 1),
+            nn.LeakyReLU(0.2, inplace=True),
+            nn.Conv2d(c[0], c[1], 4, 2, 1),
+            nn.BatchNorm2d(c[1]),
+            nn.LeakyReLU(0.2, inplace=True),
+            nn.Conv2d(c[1], c[2], 4, 2, 1),
+            nn.BatchNorm2d(c[2]),
+            nn.LeakyReLU(0.2, inplace=True),
+            nn.Conv2d(c[2], c[3], 4, 1, 1),
+            nn.BatchNorm2d(c[3]),
+            nn.LeakyReLU(0.2, inplace=True),
             nn.Conv2d(c[3], 1, 4, 1, 1),
         )
 
@@ -43,7 +50,7 @@ class PatchDiscriminator(nn.Module):
 
 
 def lsgan_d_loss(real_scores: torch.Tensor, fake_scores: torch.Tensor) -> torch.Tensor:
-    return 0.5 * (((real_scores - 1) ** 2).mean() + (fake_scores ** 2).mean())
+    return 0.5 * (((real_scores - 1) ** 2).mean() + (fake_scores**2).mean())
 
 
 def lsgan_g_loss(fake_scores: torch.Tensor) -> torch.Tensor:
@@ -92,9 +99,11 @@ class VGG16Features(nn.Module):
 def load_vgg(path: str | None) -> VGG16Features | None:
     """The perceptual network, or None (with a warning: λ_VGG becomes 0) when no weights file is given/found."""
     if path is None or not Path(path).is_file():
-        warnings.warn(f"no VGG16 weights ({'not set' if path is None else path + ' not found'}): the perceptual "
-                      "loss is off (λ_VGG = 0). Set nvs.vgg_weights to a local torchvision-layout VGG16 state dict.",
-                      stacklevel=2)
+        warnings.warn(
+            f"no VGG16 weights ({'not set' if path is None else path + ' not found'}): the perceptual "
+            "loss is off (λ_VGG = 0). Set nvs.vgg_weights to a local torchvision-layout VGG16 state dict.",
+            stacklevel=2,
+        )
         return None
     return VGG16Features.from_file(path)
 
@@ -103,8 +112,16 @@ def perceptual_loss(vgg: VGG16Features, output: torch.Tensor, target: torch.Tens
     return sum(F.l1_loss(a, b) for a, b in zip(vgg(output), vgg(target)))
 
 
-def generator_losses(out: dict, target: torch.Tensor, fake_scores: torch.Tensor | None, *, l1_weight: float,
-                     gan_weight: float, vgg_weight: float, vgg: VGG16Features | None) -> dict[str, torch.Tensor]:
+def generator_losses(
+    out: dict,
+    target: torch.Tensor,
+    fake_scores: torch.Tensor | None,
+    *,
+    l1_weight: float,
+    gan_weight: float,
+    vgg_weight: float,
+    vgg: VGG16Features | None,
+) -> dict[str, torch.Tensor]:
     """The weighted terms and their sum (``total``). The warped term counts only pixels the warp reached."""
     valid = out["warp_valid"]
     terms = {

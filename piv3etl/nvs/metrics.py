@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 
 SIGMA, TRUNCATE = 1.5, 3.5
-C1, C2 = 0.01 ** 2, 0.03 ** 2
+C1, C2 = 0.01**2, 0.03**2
 
 
 def _as_batch(x) -> tuple[torch.Tensor, bool]:

@@ -50,7 +50,7 @@ def _layers(size: int) -> int:
 
 
 def _channels(n: int, base: int, cap: int = 512) -> list[int]:
-    return [min(base * 2 ** i, cap) for i in range(n)]
+    return [min(base * 2**i, cap) for i in range(n)]
 
 
 class Encoder(nn.Module):
@@ -105,8 +105,13 @@ def densify(depth: torch.Tensor, visible: torch.Tensor, k: int = 3) -> tuple[tor
     return torch.where(closed > 0, filled, torch.zeros_like(depth)), closed
 
 
-def target_visibility(depth_tgt: torch.Tensor, depth_src: torch.Tensor, T_src_to_tgt: torch.Tensor,
-                      K: torch.Tensor, tolerance: float = 0.05) -> torch.Tensor:
+def target_visibility(
+    depth_tgt: torch.Tensor,
+    depth_src: torch.Tensor,
+    T_src_to_tgt: torch.Tensor,
+    K: torch.Tensor,
+    tolerance: float = 0.05,
+) -> torch.Tensor:
     """Target pixels whose ground-truth depth agrees (within ``tolerance``, relative) with the nearest source point
     splatted there: what the source camera sees of the target view."""
     splat, landed, _ = forward_splat(depth_src, T_src_to_tgt, K)
@@ -117,8 +122,15 @@ def target_visibility(depth_tgt: torch.Tensor, depth_src: torch.Tensor, T_src_to
 class NVSGenerator(nn.Module):
     """``forward(src, T_src_to_tgt, K, depth_src=None, depth_tgt=None)`` → dict of outputs (see module doc)."""
 
-    def __init__(self, variant_name: str = "baseline", *, size: int = 256, base_channels: int = 32,
-                 points: int = 200, use_translation: bool = True):
+    def __init__(
+        self,
+        variant_name: str = "baseline",
+        *,
+        size: int = 256,
+        base_channels: int = 32,
+        points: int = 200,
+        use_translation: bool = True,
+    ):
         super().__init__()
         self.variant = variant(variant_name)
         self.size, self.use_translation = size, use_translation
@@ -132,8 +144,14 @@ class NVSGenerator(nn.Module):
         inv = torch.sigmoid(logits) * (1 / MIN_DEPTH_M - 1 / MAX_DEPTH_M) + 1 / MAX_DEPTH_M
         return 1 / inv
 
-    def forward(self, src: torch.Tensor, T_src_to_tgt: torch.Tensor, K: torch.Tensor,
-                depth_src: torch.Tensor | None = None, depth_tgt: torch.Tensor | None = None) -> dict:
+    def forward(
+        self,
+        src: torch.Tensor,
+        T_src_to_tgt: torch.Tensor,
+        K: torch.Tensor,
+        depth_src: torch.Tensor | None = None,
+        depth_tgt: torch.Tensor | None = None,
+    ) -> dict:
         b, _, h, w = src.shape
         if (h, w) != (self.size, self.size):
             raise ValueError(f"images must be {self.size}×{self.size}, got {h}×{w}")
@@ -146,8 +164,10 @@ class NVSGenerator(nn.Module):
         v = self.variant
         need = {"tgt": depth_tgt, "mean": depth_tgt, "src": depth_src}.get(v.depth, 0)
         if need is None or (v.visibility_from == "tgt" and depth_src is None):
-            raise ValueError(f"variant {v.name} needs {'depth_src and ' if v.visibility_from else ''}"
-                             f"{'depth_tgt' if v.depth in ('tgt', 'mean') else 'depth_src'}")
+            raise ValueError(
+                f"variant {v.name} needs {'depth_src and ' if v.visibility_from else ''}"
+                f"{'depth_tgt' if v.depth in ('tgt', 'mean') else 'depth_src'}"
+            )
         visible = None
         if v.depth == "pred":
             depth = predicted
@@ -173,5 +193,13 @@ class NVSGenerator(nn.Module):
         fused = (1 - mask) * warped + mask * pixels
         if visible is not None:
             fused = visible * fused + (1 - visible) * pixels
-        return {"output": fused, "warped": warped, "warp_valid": valid, "pixels": pixels, "mask": mask,
-                "depth": predicted, "warp_depth": depth, "visible": visible}
+        return {
+            "output": fused,
+            "warped": warped,
+            "warp_valid": valid,
+            "pixels": pixels,
+            "mask": mask,
+            "depth": predicted,
+            "warp_depth": depth,
+            "visible": visible,
+        }

@@ -19,8 +19,9 @@ def _check(name: str, t: torch.Tensor, shape: tuple) -> None:
 
 def pixel_grid(h: int, w: int, device=None, dtype=torch.float32) -> torch.Tensor:
     """(3, H·W) homogeneous pixel centres [u, v, 1] (u = column, v = row)."""
-    v, u = torch.meshgrid(torch.arange(h, device=device, dtype=dtype), torch.arange(w, device=device, dtype=dtype),
-                          indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(h, device=device, dtype=dtype), torch.arange(w, device=device, dtype=dtype), indexing="ij"
+    )
     return torch.stack([u.reshape(-1), v.reshape(-1), torch.ones(h * w, device=device, dtype=dtype)])
 
 
@@ -43,8 +44,9 @@ def transform(points: torch.Tensor, T: torch.Tensor) -> torch.Tensor:
     return T[:, :3, :3] @ points + T[:, :3, 3:]
 
 
-def inverse_warp(src: torch.Tensor, depth_tgt: torch.Tensor, T_tgt_to_src: torch.Tensor,
-                 K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def inverse_warp(
+    src: torch.Tensor, depth_tgt: torch.Tensor, T_tgt_to_src: torch.Tensor, K: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Render the target view by sampling ``src`` where each target pixel lands in the source camera.
 
     src (B, C, H, W); depth_tgt (B, 1, H, W) metres; T_tgt_to_src (B, 4, 4); K (B, 3, 3).
@@ -66,8 +68,9 @@ def inverse_warp(src: torch.Tensor, depth_tgt: torch.Tensor, T_tgt_to_src: torch
     return warped, inside.reshape(b, 1, h, w).to(src.dtype)
 
 
-def forward_splat(depth_src: torch.Tensor, T_src_to_tgt: torch.Tensor, K: torch.Tensor,
-                  values: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+def forward_splat(
+    depth_src: torch.Tensor, T_src_to_tgt: torch.Tensor, K: torch.Tensor, values: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
     """Splat source pixels into the target view with a z-buffer (the nearest point wins each target pixel).
 
     depth_src (B, 1, H, W) metres (0 = no point); T_src_to_tgt (B, 4, 4); K (B, 3, 3); optional values
@@ -82,8 +85,9 @@ def forward_splat(depth_src: torch.Tensor, T_src_to_tgt: torch.Tensor, K: torch.
     u, v, z = torch.round(uv[:, 0]).long(), torch.round(uv[:, 1]).long(), z[:, 0]
     ok = (depth_src.reshape(b, -1) > 0) & (z > 1e-6) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     out_depth = torch.zeros(b, h * w, dtype=depth_src.dtype, device=depth_src.device)
-    out_values = None if values is None else torch.zeros(b, values.shape[1], h * w, dtype=values.dtype,
-                                                          device=values.device)
+    out_values = (
+        None if values is None else torch.zeros(b, values.shape[1], h * w, dtype=values.dtype, device=values.device)
+    )
     for i in range(b):  # per image: scatter_reduce "amin" is the z-buffer
         idx = (v[i] * w + u[i])[ok[i]]
         zi = z[i][ok[i]]

@@ -95,8 +95,14 @@ def _residual_parallax(warped_a: np.ndarray, grey_b: np.ndarray, mask: np.ndarra
     return float((magnitude[inside] > cfg.parallax_px).mean()) if inside.any() else 0.0
 
 
-def _refined(rgb_a: np.ndarray, rgb_b: np.ndarray, grey_a: np.ndarray, H: np.ndarray, feature_u: float | None,
-             cfg: RegisterConfig) -> tuple[np.ndarray, float | None, float | None, bool, list[str]]:
+def _refined(
+    rgb_a: np.ndarray,
+    rgb_b: np.ndarray,
+    grey_a: np.ndarray,
+    H: np.ndarray,
+    feature_u: float | None,
+    cfg: RegisterConfig,
+) -> tuple[np.ndarray, float | None, float | None, bool, list[str]]:
     """(H kept, its uncertainty, the ECC uncertainty, whether ECC was kept, notes): the ECC result when an
     independent check says it is better than the feature estimate ``H``, else ``H``."""
     if not cfg.ecc:
@@ -111,9 +117,16 @@ def _refined(rgb_a: np.ndarray, rgb_b: np.ndarray, grey_a: np.ndarray, H: np.nda
     if feature_u is not None and refined.uncertainty_px < feature_u and moved <= bound:
         return refined.H, refined.uncertainty_px, refined.uncertainty_px, True, []
     shown = "n/a" if feature_u is None else f"{feature_u:.3f} px"
-    return H, feature_u, refined.uncertainty_px, False, [
-        f"ECC refinement not kept (uncertainty {refined.uncertainty_px:.3f} px vs features {shown}, "
-        f"moved A's corners {moved:.2f} px)"]
+    return (
+        H,
+        feature_u,
+        refined.uncertainty_px,
+        False,
+        [
+            f"ECC refinement not kept (uncertainty {refined.uncertainty_px:.3f} px vs features {shown}, "
+            f"moved A's corners {moved:.2f} px)"
+        ],
+    )
 
 
 def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | None = None) -> Registration:
@@ -126,24 +139,36 @@ def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | No
     kp_a, des_a = sift.detectAndCompute(small_a, None)
     kp_b, des_b = sift.detectAndCompute(small_b, None)
     if des_a is None or des_b is None or len(kp_a) < cfg.min_inliers or len(kp_b) < cfg.min_inliers:
-        return Registration(None, "failed", f"too few features ({0 if des_a is None else len(kp_a)} and "
-                                            f"{0 if des_b is None else len(kp_b)}): textureless or blurred")
+        return Registration(
+            None,
+            "failed",
+            f"too few features ({0 if des_a is None else len(kp_a)} and "
+            f"{0 if des_b is None else len(kp_b)}): textureless or blurred",
+        )
     pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(des_a, des_b, k=2)
     good = [m for m, n in (p for p in pairs if len(p) == 2) if m.distance < cfg.ratio * n.distance]
     if len(good) < cfg.min_inliers:
-        return Registration(None, "failed", f"only {len(good)} distinctive matches (need {cfg.min_inliers}): "
-                                            "different scenes, too little overlap or too blurred",
-                            matches=len(good))
+        return Registration(
+            None,
+            "failed",
+            f"only {len(good)} distinctive matches (need {cfg.min_inliers}): "
+            "different scenes, too little overlap or too blurred",
+            matches=len(good),
+        )
     pa = np.float64([kp_a[m.queryIdx].pt for m in good])
     pb = np.float64([kp_b[m.trainIdx].pt for m in good])
-    H_s, inlier_mask = cv2.findHomography(pa, pb, cv2.USAC_MAGSAC, cfg.ransac_px, maxIters=10000,
-                                          confidence=0.9999)
+    H_s, inlier_mask = cv2.findHomography(pa, pb, cv2.USAC_MAGSAC, cfg.ransac_px, maxIters=10000, confidence=0.9999)
     if H_s is None:
         return Registration(None, "failed", "RANSAC found no homography", matches=len(good))
     inl = inlier_mask.ravel().astype(bool)
     if inl.sum() < cfg.min_inliers:
-        return Registration(None, "failed", f"{int(inl.sum())} RANSAC inliers of {len(good)} matches "
-                                            f"(need {cfg.min_inliers})", matches=len(good), inliers=int(inl.sum()))
+        return Registration(
+            None,
+            "failed",
+            f"{int(inl.sum())} RANSAC inliers of {len(good)} matches (need {cfg.min_inliers})",
+            matches=len(good),
+            inliers=int(inl.sum()),
+        )
     full_a, full_b = map_points(np.linalg.inv(Sa), pa[inl]), map_points(np.linalg.inv(Sb), pb[inl])
     # MAGSAC++ returns its best sample's model, not a fit to all its inliers: least squares over them was up to 3×
     # more accurate in the sweep (bench/register.py), and it is the estimator the split-half score describes.
@@ -155,7 +180,7 @@ def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | No
     feature_u = match_uncertainty(full_a, full_b, width, height)
     H, uncertainty, ecc_u, ecc, notes = _refined(rgb_a, rgb_b, grey_a, H, feature_u, cfg)
     residual = np.linalg.norm(map_points(H, full_a) - full_b, axis=1)
-    rms = float(np.sqrt(np.mean(residual ** 2)))
+    rms = float(np.sqrt(np.mean(residual**2)))
     mask = _overlap_mask(H, grey_a.shape, grey_b.shape)
     overlap = float(mask.mean())
     warped = cv2.warpPerspective(grey_a, H, (grey_b.shape[1], grey_b.shape[0]), flags=cv2.INTER_LINEAR)
@@ -167,23 +192,44 @@ def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | No
     if overlap < cfg.min_overlap:
         status, reason = "failed", f"overlap {overlap:.1%} below {cfg.min_overlap:.0%}"
     elif ncc is None or ncc < cfg.min_photometric:
-        status, reason = "failed", f"photometric agreement {ncc if ncc is None else round(ncc, 3)} below " \
-                                   f"{cfg.min_photometric}: the warped views do not show the same content"
+        status, reason = (
+            "failed",
+            f"photometric agreement {ncc if ncc is None else round(ncc, 3)} below "
+            f"{cfg.min_photometric}: the warped views do not show the same content",
+        )
     elif not 1 / cfg.max_scale <= scale <= cfg.max_scale:
         status, reason = "failed", f"implausible scale {scale:.2f}"
     elif uncertainty is not None and uncertainty > cfg.max_uncertainty_px:
         status, reason = "failed", f"corner uncertainty {uncertainty:.2f} px above {cfg.max_uncertainty_px} px"
     else:
-        why = ["too few inliers to measure the corner uncertainty" if uncertainty is None else
-               f"corner uncertainty {uncertainty:.2f} px above {cfg.weak_uncertainty_px} px"
-               if uncertainty > cfg.weak_uncertainty_px else None,
-               f"{int(inl.sum())} inliers" if inl.sum() < cfg.weak_inliers else None,
-               f"photometric {ncc:.3f}" if ncc < cfg.weak_photometric else None,
-               f"{parallax:.0%} of the overlap off the plane (parallax)"
-               if (parallax or 0) > cfg.max_parallax_fraction else None]
+        why = [
+            "too few inliers to measure the corner uncertainty"
+            if uncertainty is None
+            else f"corner uncertainty {uncertainty:.2f} px above {cfg.weak_uncertainty_px} px"
+            if uncertainty > cfg.weak_uncertainty_px
+            else None,
+            f"{int(inl.sum())} inliers" if inl.sum() < cfg.weak_inliers else None,
+            f"photometric {ncc:.3f}" if ncc < cfg.weak_photometric else None,
+            f"{parallax:.0%} of the overlap off the plane (parallax)"
+            if (parallax or 0) > cfg.max_parallax_fraction
+            else None,
+        ]
         if any(why):
             status, reason = "weak", ", ".join(w for w in why if w)
-    return Registration(H, status, reason, matches=len(good), inliers=int(inl.sum()),
-                        reprojection_px=rms, uncertainty_px=uncertainty, feature_uncertainty_px=feature_u,
-                        ecc_uncertainty_px=ecc_u, overlap=overlap, photometric=ncc, ecc_refined=ecc,
-                        parallax_fraction=parallax, scale=scale, notes=tuple(notes))
+    return Registration(
+        H,
+        status,
+        reason,
+        matches=len(good),
+        inliers=int(inl.sum()),
+        reprojection_px=rms,
+        uncertainty_px=uncertainty,
+        feature_uncertainty_px=feature_u,
+        ecc_uncertainty_px=ecc_u,
+        overlap=overlap,
+        photometric=ncc,
+        ecc_refined=ecc,
+        parallax_fraction=parallax,
+        scale=scale,
+        notes=tuple(notes),
+    )

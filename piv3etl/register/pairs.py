@@ -46,15 +46,24 @@ class PairGeometry:
     colour: tuple[tuple[float, float], ...] | None = None  # per channel (gain, offset) applied to low patches
 
 
-def registrations(store_root: str | os.PathLike, camera_from: str, camera_to: str,
-                  min_status: str = "ok", version: int | None = None) -> list[dict[str, Any]]:
+def registrations(
+    store_root: str | os.PathLike, camera_from: str, camera_to: str, min_status: str = "ok", version: int | None = None
+) -> list[dict[str, Any]]:
     """Registration rows of a camera pair at or above ``min_status``, at the table's Delta ``version`` (default:
     current). The table holds one live row per pair: a re-registration replaced the older row."""
     rows = Manifests(require_store(store_root) / "manifests").read("registration", version=version).to_pylist()
     floor = STATUS_RANK[min_status]
-    return sorted((r for r in rows if r["camera_from"] == camera_from and r["camera_to"] == camera_to
-                   and r["homography"] is not None and STATUS_RANK[r["status"]] >= floor),
-                  key=lambda r: (r["scene"], r["index"]))
+    return sorted(
+        (
+            r
+            for r in rows
+            if r["camera_from"] == camera_from
+            and r["camera_to"] == camera_to
+            and r["homography"] is not None
+            and STATUS_RANK[r["status"]] >= floor
+        ),
+        key=lambda r: (r["scene"], r["index"]),
+    )
 
 
 def warp_patch(arr, frame: int | None, M: np.ndarray, size: int, shape: tuple[int, int]) -> np.ndarray:
@@ -67,8 +76,13 @@ def warp_patch(arr, frame: int | None, M: np.ndarray, size: int, shape: tuple[in
     x1, y1 = min(x1, shape[1]), min(y1, shape[0])
     window = read_window(arr, frame, (y0, y1, x0, x1))
     shift = np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])
-    return cv2.warpPerspective(window, M @ shift, (size, size), flags=cv2.INTER_AREA if np.linalg.det(M[:2, :2]) < 1
-                               else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return cv2.warpPerspective(
+        window,
+        M @ shift,
+        (size, size),
+        flags=cv2.INTER_AREA if np.linalg.det(M[:2, :2]) < 1 else cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REFLECT,
+    )
 
 
 def _valid_origins(valid: np.ndarray, size: int, stride: int) -> list[tuple[int, int]]:
@@ -77,8 +91,10 @@ def _valid_origins(valid: np.ndarray, size: int, stride: int) -> list[tuple[int,
     out = []
     for y in range(0, valid.shape[0] - size + 1, stride):
         for x in range(0, valid.shape[1] - size + 1, stride):
-            if integral[y + size, x + size] - integral[y, x + size] - integral[y + size, x] + integral[y, x] \
-                    == size * size:
+            if (
+                integral[y + size, x + size] - integral[y, x + size] - integral[y + size, x] + integral[y, x]
+                == size * size
+            ):
                 out.append((y, x))
     return out
 
@@ -89,9 +105,20 @@ class PatchPairs(Dataset):
     low/high are (3, h, w) float tensors in [0, 1]. Safe with multi-worker DataLoaders (arrays opened per worker).
     """
 
-    def __init__(self, store_root: str | os.PathLike, camera_from: str, camera_to: str, *, patch: int = 256,
-                 stride: int | None = None, mode: str = "enhance", min_status: str = "ok",
-                 exclude_parallax: bool = True, colour_normalise: bool = False, cfg: RegisterConfig | None = None):
+    def __init__(
+        self,
+        store_root: str | os.PathLike,
+        camera_from: str,
+        camera_to: str,
+        *,
+        patch: int = 256,
+        stride: int | None = None,
+        mode: str = "enhance",
+        min_status: str = "ok",
+        exclude_parallax: bool = True,
+        colour_normalise: bool = False,
+        cfg: RegisterConfig | None = None,
+    ):
         if mode not in ("enhance", "sr"):
             raise ConfigError(f"mode must be enhance or sr, got {mode!r}")
         self.root, self.patch, self.mode, self.colour_normalise = as_location(store_root), patch, mode, colour_normalise
@@ -101,8 +128,9 @@ class PatchPairs(Dataset):
         # Lineage: the manifest state these pairs come from (every table's Delta version when the set was made).
         self.manifest_versions = Manifests(require_store(store_root) / "manifests").versions()
         self.pairs: list[PairGeometry] = []
-        for row in registrations(store_root, camera_from, camera_to, min_status,
-                                 version=self.manifest_versions.get("registration")):
+        for row in registrations(
+            store_root, camera_from, camera_to, min_status, version=self.manifest_versions.get("registration")
+        ):
             geometry = self._geometry(row, exclude_parallax)
             if geometry is not None:
                 self.pairs.append(geometry)
@@ -125,8 +153,10 @@ class PatchPairs(Dataset):
         else:
             low = int(round(scale))
             if low < 2:
-                raise ConfigError(f"{row['camera_from']} → {row['camera_to']} has scale {scale:.2f}: super-resolution "
-                                  "needs the to camera at ≥ 2× the from camera's pixel density")
+                raise ConfigError(
+                    f"{row['camera_from']} → {row['camera_to']} has scale {scale:.2f}: super-resolution "
+                    "needs the to camera at ≥ 2× the from camera's pixel density"
+                )
             frame_scale = 1.0
             if self.patch % low:
                 raise ConfigError(f"patch {self.patch} is not a multiple of the scale factor {low}")
@@ -145,8 +175,9 @@ class PatchPairs(Dataset):
         return PairGeometry(row, H, frame_scale, low, tuple(origins), colour)
 
     @staticmethod
-    def _colour(a: np.ndarray, b: np.ndarray, M: np.ndarray, shape: tuple[int, int],
-                valid: np.ndarray) -> tuple[tuple[float, float], ...]:
+    def _colour(
+        a: np.ndarray, b: np.ndarray, M: np.ndarray, shape: tuple[int, int], valid: np.ndarray
+    ) -> tuple[tuple[float, float], ...]:
         """Per-channel (gain, offset) taking the warped from image's mean and std over the overlap to the to's."""
         warped = cv2.warpPerspective(a, M, shape[::-1]).astype(np.float64)
         target = cv2.resize(b, shape[::-1], interpolation=cv2.INTER_AREA).astype(np.float64)
@@ -159,8 +190,10 @@ class PatchPairs(Dataset):
         return tuple(out)
 
     def _whole_images(self, row: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-        return (read_window(self.store.open_array(row["array_from"]), row["frame_from"]),
-                read_window(self.store.open_array(row["array_to"]), row["frame_to"]))
+        return (
+            read_window(self.store.open_array(row["array_from"]), row["frame_from"]),
+            read_window(self.store.open_array(row["array_to"]), row["frame_to"]),
+        )
 
     def _parallax(self, a: np.ndarray, b: np.ndarray, M: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """Pixels of the common frame where residual flow after warping exceeds parallax_px (dilated a little)."""
@@ -185,14 +218,28 @@ class PatchPairs(Dataset):
             low = warp_patch(arr_f, row["frame_from"], to_patch @ g.H, P, (row["height_from"], row["width_from"]))
         else:
             down = np.diag([1 / g.low_factor, 1 / g.low_factor, 1.0])
-            low = warp_patch(arr_f, row["frame_from"], down @ to_patch @ g.H, P // g.low_factor,
-                             (row["height_from"], row["width_from"]))
+            low = warp_patch(
+                arr_f,
+                row["frame_from"],
+                down @ to_patch @ g.H,
+                P // g.low_factor,
+                (row["height_from"], row["width_from"]),
+            )
         if g.colour is not None:
             gains, offsets = np.array([c[0] for c in g.colour]), np.array([c[1] for c in g.colour])
             low = np.clip(np.rint(low * gains + offsets), 0, 255).astype(np.uint8)
-        meta = {"scene": row["scene"], "index": row["index"], "media": row["media"],
-                "camera_from": row["camera_from"], "camera_to": row["camera_to"], "y": y, "x": x,
-                "status": row["status"], "photometric": row["photometric"], "frame_scale": g.frame_scale}
+        meta = {
+            "scene": row["scene"],
+            "index": row["index"],
+            "media": row["media"],
+            "camera_from": row["camera_from"],
+            "camera_to": row["camera_to"],
+            "y": y,
+            "x": x,
+            "status": row["status"],
+            "photometric": row["photometric"],
+            "frame_scale": g.frame_scale,
+        }
         if g.colour is not None:  # (gain, offset) per channel; absent without normalisation (collates cleanly)
             meta["colour"] = [list(c) for c in g.colour]
 
@@ -217,10 +264,22 @@ def export_pairs(dataset: PatchPairs, out: str | os.PathLike) -> int:
         p, k = dataset.index[i]
         g = dataset.pairs[p]
         y, x = g.origins[k]
-        rows.append({"pair": name, "scene": g.row["scene"], "index": g.row["index"], "media": g.row["media"],
-                     "camera_from": g.row["camera_from"], "camera_to": g.row["camera_to"], "y": y, "x": x,
-                     "frame_scale": g.frame_scale, "status": g.row["status"], "photometric": g.row["photometric"],
-                     "colour_gain_offset": json.dumps(g.colour) if g.colour else ""})
+        rows.append(
+            {
+                "pair": name,
+                "scene": g.row["scene"],
+                "index": g.row["index"],
+                "media": g.row["media"],
+                "camera_from": g.row["camera_from"],
+                "camera_to": g.row["camera_to"],
+                "y": y,
+                "x": x,
+                "frame_scale": g.frame_scale,
+                "status": g.row["status"],
+                "photometric": g.row["photometric"],
+                "colour_gain_offset": json.dumps(g.colour) if g.colour else "",
+            }
+        )
         if low_path.exists() and high_path.exists():
             continue
         low, high, _ = dataset[i]
@@ -233,6 +292,7 @@ def export_pairs(dataset: PatchPairs, out: str | os.PathLike) -> int:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["pair"])
         writer.writeheader()
         writer.writerows(rows)
-    (out / "lineage.json").write_text(json.dumps({"store": dataset.root.url,
-                                                  "manifest_versions": dataset.manifest_versions}, indent=2))
+    (out / "lineage.json").write_text(
+        json.dumps({"store": dataset.root.url, "manifest_versions": dataset.manifest_versions}, indent=2)
+    )
     return len(rows)

@@ -56,8 +56,9 @@ def local_scale(H: np.ndarray, x: float, y: float) -> float:
 
 def probe_points(width: int, height: int) -> np.ndarray:
     """(5, 2) A's four corner pixels and its centre: where the accuracy of a homography is judged."""
-    return np.float64([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1],
-                       [(width - 1) / 2, (height - 1) / 2]])
+    return np.float64(
+        [[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1], [(width - 1) / 2, (height - 1) / 2]]
+    )
 
 
 def map_points(H: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -77,7 +78,7 @@ def match_uncertainty(pa: np.ndarray, pb: np.ndarray, width: int, height: int) -
     if len(pa) < 16:
         return None
     order = np.random.default_rng(SPLIT_SEED).permutation(len(pa))
-    halves = order[: len(pa) // 2], order[len(pa) // 2:]
+    halves = order[: len(pa) // 2], order[len(pa) // 2 :]
     fits = [cv2.findHomography(pa[i], pb[i], 0)[0] for i in halves]
     if any(H is None for H in fits):
         return None
@@ -95,8 +96,9 @@ def matched_grey(rgb_a: np.ndarray, rgb_b: np.ndarray, H: np.ndarray, long_side:
     small_b, Sb = scaled(rgb_b, long_side)
     small_a, Sa = scaled(cv2.cvtColor(rgb_a, cv2.COLOR_RGB2GRAY), long_side)
     size = (small_b.shape[1], small_b.shape[0])
-    warped = cv2.warpPerspective(small_a.astype(np.float32), Sb @ H @ np.linalg.inv(Sa), size,
-                                 flags=cv2.INTER_LINEAR, borderValue=-1.0)
+    warped = cv2.warpPerspective(
+        small_a.astype(np.float32), Sb @ H @ np.linalg.inv(Sa), size, flags=cv2.INTER_LINEAR, borderValue=-1.0
+    )
     inside = cv2.erode((warped >= 0).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
     colours = small_b[inside].astype(np.float64)
     weights = np.array([0.299, 0.587, 0.114])
@@ -105,7 +107,7 @@ def matched_grey(rgb_a: np.ndarray, rgb_b: np.ndarray, H: np.ndarray, long_side:
         fit, *_ = np.linalg.lstsq(design, warped[inside].astype(np.float64), rcond=None)
         if np.all(np.isfinite(fit)) and fit[:3].sum() > 0:
             weights = fit[:3]
-    return (rgb_b.astype(np.float32) @ weights.astype(np.float32))
+    return rgb_b.astype(np.float32) @ weights.astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -115,18 +117,21 @@ class Refined:
     level_px: int  # long side of the images the final ECC ran on
 
 
-def _ecc(template: np.ndarray, image: np.ndarray, warp: np.ndarray, mask: np.ndarray | None,
-         cfg: RegisterConfig) -> np.ndarray | None:
+def _ecc(
+    template: np.ndarray, image: np.ndarray, warp: np.ndarray, mask: np.ndarray | None, cfg: RegisterConfig
+) -> np.ndarray | None:
     """One ECC run (MOTION_HOMOGRAPHY) from ``warp`` (template → image coordinates); None if it fails."""
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.ecc_iterations, 1e-7)
     ones = np.full(image.shape, 255, np.uint8)
     try:
         if mask is None:
-            _, out = cv2.findTransformECC(template, image, warp.astype(np.float32), cv2.MOTION_HOMOGRAPHY,
-                                          criteria, None, 5)
+            _, out = cv2.findTransformECC(
+                template, image, warp.astype(np.float32), cv2.MOTION_HOMOGRAPHY, criteria, None, 5
+            )
         else:
-            _, out = cv2.findTransformECCWithMask(template, image, mask, ones, warp.astype(np.float32),
-                                                  cv2.MOTION_HOMOGRAPHY, criteria, 5)
+            _, out = cv2.findTransformECCWithMask(
+                template, image, mask, ones, warp.astype(np.float32), cv2.MOTION_HOMOGRAPHY, criteria, 5
+            )
     except cv2.error:
         return None
     out = out.astype(np.float64)
@@ -150,8 +155,9 @@ def _mean_of(estimates: list[np.ndarray], width: int, height: int) -> np.ndarray
     return H / H[2, 2]
 
 
-def _level_factors(shape_a: tuple[int, ...], shape_b: tuple[int, ...], H: np.ndarray,
-                   long_side: int) -> tuple[float, float]:
+def _level_factors(
+    shape_a: tuple[int, ...], shape_b: tuple[int, ...], H: np.ndarray, long_side: int
+) -> tuple[float, float]:
     """Resize factors for A and B at one ECC level: both at the pixel density of the coarser image (around A's
     centre), neither above ``long_side``. Warping the finer image down inside ECC would alias (a bias in the
     sweep at scale 0.5); warping it up only costs time, as the coarser image holds all the shared detail."""
@@ -181,5 +187,5 @@ def refine_ecc(grey_a: np.ndarray, grey_b: np.ndarray, H: np.ndarray, cfg: Regis
         found = [np.linalg.inv(Sb) @ np.linalg.inv(x) @ Sa for x in runs]
         H = _mean_of(found, w, h) if fine else found[0] / found[0][2, 2]
     gaps = [map_points(found[k], probes) - map_points(found[k + 1], probes) for k in range(0, len(found), 2)]
-    spread = np.sqrt(np.mean([np.sum(g ** 2, axis=1) for g in gaps], axis=0))  # per probe point, RMS over splits
+    spread = np.sqrt(np.mean([np.sum(g**2, axis=1) for g in gaps], axis=0))  # per probe point, RMS over splits
     return Refined(H, float(spread.max()) / 2, max(b.shape))

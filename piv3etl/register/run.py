@@ -44,9 +44,16 @@ class RegisterPair:
 
 
 def _key(sha: dict[str, str], job: dict[str, Any], cfg: RegisterConfig) -> str:
-    payload = stable_json({"from": sha[job["array_from"]], "to": sha[job["array_to"]],
-                           "frames": [job["frame_from"], job["frame_to"]], "params": cfg.params(),
-                           "version": REGISTER_VERSION, "pipeline": PIPELINE_VERSION})
+    payload = stable_json(
+        {
+            "from": sha[job["array_from"]],
+            "to": sha[job["array_to"]],
+            "frames": [job["frame_from"], job["frame_to"]],
+            "params": cfg.params(),
+            "version": REGISTER_VERSION,
+            "pipeline": PIPELINE_VERSION,
+        }
+    )
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
@@ -59,13 +66,24 @@ def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[Reg
     for (scene, camera), array in sorted(photos.items()):
         for src, dst in cfg.pairs:
             if camera == src and (scene, dst) in photos:
-                specs.append({"scene": scene, "index": 0, "media": "image", "camera_from": src, "camera_to": dst,
-                              "array_from": array, "array_to": photos[(scene, dst)], "frame_from": None,
-                              "frame_to": None})
+                specs.append(
+                    {
+                        "scene": scene,
+                        "index": 0,
+                        "media": "image",
+                        "camera_from": src,
+                        "camera_to": dst,
+                        "array_from": array,
+                        "array_to": photos[(scene, dst)],
+                        "frame_from": None,
+                        "frame_to": None,
+                    }
+                )
     videos = {v["cache_key"] for v in newest_per_source(manifests, "videos")}
     grid: dict[tuple[str, str], dict[int, tuple[str, int]]] = defaultdict(dict)
-    for r in manifests.read("frames", columns=["scene", "camera", "array", "array_index", "aligned_index",
-                                                "cache_key"]).to_pylist():
+    for r in manifests.read(
+        "frames", columns=["scene", "camera", "array", "array_index", "aligned_index", "cache_key"]
+    ).to_pylist():
         if r["aligned_index"] is not None and r["cache_key"] in videos and r["aligned_index"] % cfg.video_every == 0:
             grid[(r["scene"], r["camera"])][r["aligned_index"]] = (r["array"], r["array_index"])
     for (scene, camera), frames in sorted(grid.items()):
@@ -74,9 +92,19 @@ def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[Reg
             if camera != src or other is None:
                 continue
             for g in sorted(set(frames) & set(other)):
-                specs.append({"scene": scene, "index": g, "media": "video", "camera_from": src, "camera_to": dst,
-                              "array_from": frames[g][0], "array_to": other[g][0], "frame_from": frames[g][1],
-                              "frame_to": other[g][1]})
+                specs.append(
+                    {
+                        "scene": scene,
+                        "index": g,
+                        "media": "video",
+                        "camera_from": src,
+                        "camera_to": dst,
+                        "array_from": frames[g][0],
+                        "array_to": other[g][0],
+                        "frame_from": frames[g][1],
+                        "frame_to": other[g][1],
+                    }
+                )
     done = set(manifests.read("registration", columns=["register_key"]).column("register_key").to_pylist())
     jobs = [RegisterPair(**s, key=_key(sha, s, cfg)) for s in specs if s["array_from"] in sha and s["array_to"] in sha]
     pending = [j for j in jobs if j.key not in done]
@@ -84,22 +112,38 @@ def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[Reg
 
 
 def registration_row(job: RegisterPair, reg: Registration, a: np.ndarray, b: np.ndarray, run_id: str) -> dict:
-    return {**{k: v for k, v in asdict(job).items() if k != "key"}, "width_from": a.shape[1],
-            "height_from": a.shape[0], "width_to": b.shape[1], "height_to": b.shape[0],
-            "homography": None if reg.H is None else reg.H.ravel().tolist(), "matches": reg.matches,
-            "inliers": reg.inliers, "reprojection_px": reg.reprojection_px, "overlap": reg.overlap,
-            "photometric": reg.photometric, "scale": reg.scale, "parallax_fraction": reg.parallax_fraction,
-            "ecc_refined": reg.ecc_refined, "status": reg.status,
-            "reason": "; ".join(x for x in (reg.reason, *reg.notes) if x) or None, "register_key": job.key,
-            "run_id": run_id, "uncertainty_px": reg.uncertainty_px,
-            "feature_uncertainty_px": reg.feature_uncertainty_px, "ecc_uncertainty_px": reg.ecc_uncertainty_px}
+    return {
+        **{k: v for k, v in asdict(job).items() if k != "key"},
+        "width_from": a.shape[1],
+        "height_from": a.shape[0],
+        "width_to": b.shape[1],
+        "height_to": b.shape[0],
+        "homography": None if reg.H is None else reg.H.ravel().tolist(),
+        "matches": reg.matches,
+        "inliers": reg.inliers,
+        "reprojection_px": reg.reprojection_px,
+        "overlap": reg.overlap,
+        "photometric": reg.photometric,
+        "scale": reg.scale,
+        "parallax_fraction": reg.parallax_fraction,
+        "ecc_refined": reg.ecc_refined,
+        "status": reg.status,
+        "reason": "; ".join(x for x in (reg.reason, *reg.notes) if x) or None,
+        "register_key": job.key,
+        "run_id": run_id,
+        "uncertainty_px": reg.uncertainty_px,
+        "feature_uncertainty_px": reg.feature_uncertainty_px,
+        "ecc_uncertainty_px": reg.ecc_uncertainty_px,
+    }
 
 
 def register_pair_rows(job: RegisterPair, store: ArrayStore, cfg: RegisterConfig, run_id: str) -> dict[str, list[dict]]:
     """The rows of one pair: its ``registration`` row, or a ``failures`` row when its arrays cannot be read."""
     try:
-        a, b = read_window(store.open_array(job.array_from), job.frame_from), \
-            read_window(store.open_array(job.array_to), job.frame_to)
+        a, b = (
+            read_window(store.open_array(job.array_from), job.frame_from),
+            read_window(store.open_array(job.array_to), job.frame_to),
+        )
         return {"registration": [registration_row(job, register_pair(a, b, cfg), a, b, run_id)]}
     except (OSError, ValueError, RuntimeError) as exc:  # a damaged chunk: record it, go on
         log.error("registration of %s → %s failed: %s", job.array_from, job.array_to, exc)
@@ -124,8 +168,10 @@ class RegisterJob:
         groups: dict[tuple[str, str, str], list[RegisterPair]] = defaultdict(list)
         for pair in pairs:
             groups[(pair.scene, pair.camera_from, pair.camera_to)].append(pair)
-        units = [WorkUnit(safe_name(f"register-{src}-{dst}-{scene}"), group)
-                 for (scene, src, dst), group in sorted(groups.items())]
+        units = [
+            WorkUnit(safe_name(f"register-{src}-{dst}-{scene}"), group)
+            for (scene, src, dst), group in sorted(groups.items())
+        ]
         return Planned(phases=[("register", units)], state=(pairs, done))
 
     def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:
@@ -153,17 +199,26 @@ class RegisterJob:
             for key, n in result.counts.items():
                 counts[key] += n
         counts = {"pairs": len(pairs), "skipped_done": done, **{k: v for k, v in sorted(counts.items()) if v}}
-        return Commit(counts=counts, status="completed_with_failures" if counts.get("errors") else "completed",
-                      run_fields={"store": self.store_root.url})
+        return Commit(
+            counts=counts,
+            status="completed_with_failures" if counts.get("errors") else "completed",
+            run_fields={"store": self.store_root.url},
+        )
 
-    def summary(self, session: StoreSession, planned: Planned, commit: Commit,
-                committed: dict[str, int]) -> dict[str, Any]:
+    def summary(
+        self, session: StoreSession, planned: Planned, commit: Commit, committed: dict[str, int]
+    ) -> dict[str, Any]:
         return {"run_id": self.run_id, **commit.counts, "committed_rows": committed}
 
 
-def register_in_process(store_root: str | Path, cfg: RegisterConfig | None = None, *, run_id: str | None = None,
-                        wait_for_lock_s: float = 0.0,
-                        progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+def register_in_process(
+    store_root: str | Path,
+    cfg: RegisterConfig | None = None,
+    *,
+    run_id: str | None = None,
+    wait_for_lock_s: float = 0.0,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
     """Register every pending pair in this process; returns counts per status (``flows.register`` runs the same
     job as one Prefect task per scene × camera pair on Dask). ``progress(units_done, units)``."""
     root = require_store(store_root)

@@ -38,12 +38,36 @@ from piv3etl.sample.rig import Rig, rig_audio
 from piv3etl.sample.video import encode_video
 
 CAMERAS = {
-    "canon": dict(folder="Canon", prefix="Canon", raw_ext=".dng", jpg_ext=".JPG", make="Canon",
-                  model="Canon EOS 5D Mark IV", cfa="RGGB", black=512, white=16383, neutral=(0.48, 1.0, 0.62),
-                  size=(4480, 6720), zoom=1.0, shift=(0.0, 0.0)),
-    "p20": dict(folder="P20", prefix="P20", raw_ext=".dng", jpg_ext=".jpg", make="HUAWEI", model="EML-L29",
-                cfa="GRBG", black=64, white=1023, neutral=(0.55, 1.0, 0.70),
-                size=(3840, 5120), zoom=1.25, shift=(0.03, -0.02)),
+    "canon": dict(
+        folder="Canon",
+        prefix="Canon",
+        raw_ext=".dng",
+        jpg_ext=".JPG",
+        make="Canon",
+        model="Canon EOS 5D Mark IV",
+        cfa="RGGB",
+        black=512,
+        white=16383,
+        neutral=(0.48, 1.0, 0.62),
+        size=(4480, 6720),
+        zoom=1.0,
+        shift=(0.0, 0.0),
+    ),
+    "p20": dict(
+        folder="P20",
+        prefix="P20",
+        raw_ext=".dng",
+        jpg_ext=".jpg",
+        make="HUAWEI",
+        model="EML-L29",
+        cfa="GRBG",
+        black=64,
+        white=1023,
+        neutral=(0.55, 1.0, 0.70),
+        size=(3840, 5120),
+        zoom=1.25,
+        shift=(0.03, -0.02),
+    ),
 }
 SMALL_DIVISOR = 10
 BASE_TIME = datetime(2019, 7, 12, 10, 0, 0)
@@ -83,10 +107,28 @@ def _patch_dimensions(path: Path, width: int, height: int) -> None:
 
 
 VIDEO_CAMERAS = {
-    "canon": dict(name="Canon_{:02d}.MOV", fps="30000/1001", codec="libx264", audio_codec="pcm_s16le",
-                  size=(320, 180), full_size=(1920, 1080), zoom=1.0, shift=(0.0, 0.0), gain=1.0),
-    "p20": dict(name="P20_{:02d}.mp4", fps="2976/100", codec="libx265", audio_codec="aac",
-                size=(256, 144), full_size=(3840, 2160), zoom=1.3, shift=(25.0, -12.0), gain=0.6),
+    "canon": dict(
+        name="Canon_{:02d}.MOV",
+        fps="30000/1001",
+        codec="libx264",
+        audio_codec="pcm_s16le",
+        size=(320, 180),
+        full_size=(1920, 1080),
+        zoom=1.0,
+        shift=(0.0, 0.0),
+        gain=1.0,
+    ),
+    "p20": dict(
+        name="P20_{:02d}.mp4",
+        fps="2976/100",
+        codec="libx265",
+        audio_codec="aac",
+        size=(256, 144),
+        full_size=(3840, 2160),
+        zoom=1.3,
+        shift=(25.0, -12.0),
+        gain=0.6,
+    ),
 }
 VIDEO_SECONDS = 8.0
 AUDIO_RATE = 48000
@@ -95,8 +137,9 @@ AUDIO_RATE = 48000
 ZED_VIDEO = dict(name="ZED_{:02d}.svo2", fps=30, size=(336, 188), zoom=0.9, shift=(-30.0, 10.0), eye_shift=6.0)
 
 
-def _write_zed_video(folder: Path, n: int, rig: Rig, canon_fps: float, k: int, out: Path,
-                     entry: dict[str, Any]) -> None:
+def _write_zed_video(
+    folder: Path, n: int, rig: Rig, canon_fps: float, k: int, out: Path, entry: dict[str, Any]
+) -> None:
     """An SVO2-style ZED recording of the same rig, starting k Canon frames after the Canon (no audio)."""
     from piv3etl.sample.svo2 import write_svo2
 
@@ -104,26 +147,38 @@ def _write_zed_video(folder: Path, n: int, rig: Rig, canon_fps: float, k: int, o
     start, fps = 1.0 + k / canon_fps, spec["fps"]
     count = int(VIDEO_SECONDS * fps)
     dx, dy = spec["shift"]
-    pairs = [(rig.view(start + j / fps, spec["size"], spec["zoom"], (dx, dy)),
-              rig.view(start + j / fps, spec["size"], spec["zoom"], (dx + spec["eye_shift"], dy)))
-             for j in range(count)]
+    pairs = [
+        (
+            rig.view(start + j / fps, spec["size"], spec["zoom"], (dx, dy)),
+            rig.view(start + j / fps, spec["size"], spec["zoom"], (dx + spec["eye_shift"], dy)),
+        )
+        for j in range(count)
+    ]
     path = folder / spec["name"].format(n)
     recorded = datetime.fromisoformat(entry["recorded_at"]) + timedelta(seconds=start - 1.0)
-    write_svo2(path, pairs, size=spec["size"], fps=fps, serial=20000000 + n,
-               start_ns=round((recorded - datetime(1970, 1, 1)).total_seconds() * 1e6) * 1000)
+    write_svo2(
+        path,
+        pairs,
+        size=spec["size"],
+        fps=fps,
+        serial=20000000 + n,
+        start_ns=round((recorded - datetime(1970, 1, 1)).total_seconds() * 1e6) * 1000,
+    )
     from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
 
     w, h = spec["size"]
     eye = Intrinsics(0.8 * w, 0.8 * w, w / 2, h / 2)  # rendered views: already rectified, so no distortion
-    (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration(f"{w}x{h}", w, h, eye, eye, 120.0, 0.0, 0.0,
-                                                                        (0.0, 0.0, 0.0))))
+    (folder / "calib.txt").write_text(
+        write_calib_txt(StereoCalibration(f"{w}x{h}", w, h, eye, eye, 120.0, 0.0, 0.0, (0.0, 0.0, 0.0)))
+    )
     entry["offset_frames"]["zed"], entry["offset_s"]["zed"] = k, start - 1.0
     entry["paths"]["zed"] = path.relative_to(out).as_posix()
     entry["frames"]["zed"], entry["fps"]["zed"] = count, float(fps)
 
 
-def _write_video_sets(out: Path, n_sets: int, seed: int, full_res: bool, truth: dict[str, Any],
-                      rng: np.random.Generator, zed: bool = True) -> None:
+def _write_video_sets(
+    out: Path, n_sets: int, seed: int, full_res: bool, truth: dict[str, Any], rng: np.random.Generator, zed: bool = True
+) -> None:
     """Rigid-rig recordings with exactly known start offsets: t_reference = t_camera + offset_s."""
     canon_fps = float(Fraction(VIDEO_CAMERAS["canon"]["fps"]))
     for n in range(1, n_sets + 1):
@@ -135,9 +190,16 @@ def _write_video_sets(out: Path, n_sets: int, seed: int, full_res: bool, truth: 
         starts = {"canon": 1.0, "p20": 1.0 + k / canon_fps}  # the P20 started k Canon frames later
         # Sets are recorded in the afternoon, 40 min apart (the photos are taken in the morning).
         recorded = BASE_TIME + timedelta(hours=4, minutes=40 * (n - 1))
-        entry: dict[str, Any] = {"set": f"set{n:02d}", "reference": "canon", "offset_frames": {"canon": 0, "p20": k},
-                                 "offset_s": {}, "paths": {}, "frames": {}, "fps": {},
-                                 "recorded_at": recorded.isoformat()}
+        entry: dict[str, Any] = {
+            "set": f"set{n:02d}",
+            "reference": "canon",
+            "offset_frames": {"canon": 0, "p20": k},
+            "offset_s": {},
+            "paths": {},
+            "frames": {},
+            "fps": {},
+            "recorded_at": recorded.isoformat(),
+        }
         for cam, spec in VIDEO_CAMERAS.items():
             fps = float(Fraction(spec["fps"]))
             size = spec["full_size"] if full_res else spec["size"]
@@ -147,9 +209,16 @@ def _write_video_sets(out: Path, n_sets: int, seed: int, full_res: bool, truth: 
             mic = spec["gain"] * sound[a0 : a0 + int(VIDEO_SECONDS * AUDIO_RATE)]
             mic = mic + 0.01 * rng.normal(size=mic.shape).astype(np.float32)
             path = folder / spec["name"].format(n)
-            encode_video(frames, path, size=size, fps=spec["fps"], codec=spec["codec"], audio=(mic, AUDIO_RATE),
-                         audio_codec=spec["audio_codec"],
-                         creation_time=recorded + timedelta(seconds=starts[cam] - starts["canon"]))
+            encode_video(
+                frames,
+                path,
+                size=size,
+                fps=spec["fps"],
+                codec=spec["codec"],
+                audio=(mic, AUDIO_RATE),
+                audio_codec=spec["audio_codec"],
+                creation_time=recorded + timedelta(seconds=starts[cam] - starts["canon"]),
+            )
             entry["offset_s"][cam] = starts[cam] - starts["canon"]
             entry["paths"][cam] = path.relative_to(out).as_posix()
             entry["frames"][cam], entry["fps"][cam] = count, fps
@@ -189,8 +258,9 @@ def _write_zed_pairs(out: Path, n_pairs: int, seed: int, truth: dict[str, Any]) 
     (out / "IMAGE_DATA" / "RAW" / "ZED" / "SN20000000.conf").write_text(write_conf([calib]))
 
 
-def make_sample(out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bool = False,
-                video_sets: int = 1, zed_pairs: int = 2) -> dict[str, Any]:
+def make_sample(
+    out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bool = False, video_sets: int = 1, zed_pairs: int = 2
+) -> dict[str, Any]:
     """Write the sample capture under ``out`` and return (and write) its ground truth."""
     if scenes < 1 or video_sets < 0 or zed_pairs < 0:
         raise ValueError("scenes must be ≥ 1, video_sets and zed_pairs ≥ 0")
@@ -204,8 +274,17 @@ def make_sample(out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bo
 
     bad = {(2, "canon"): "blur", (3, "p20"): "saturated", (4, "canon"): "color_cast"}
     clock_off = {(5, "p20"): timedelta(hours=1)}
-    truth: dict[str, Any] = {"seed": seed, "scenes": scenes, "full_res": full_res, "images": [], "failures": [],
-                             "ignored": [], "time_txt": {}, "videos": [], "stereo": []}
+    truth: dict[str, Any] = {
+        "seed": seed,
+        "scenes": scenes,
+        "full_res": full_res,
+        "images": [],
+        "failures": [],
+        "ignored": [],
+        "time_txt": {},
+        "videos": [],
+        "stereo": [],
+    }
     time_lines = ["# pairing index   trigger time (camera clock)"]
     for index in range(1, scenes + 2):
         tag = f"{index:06d}"
@@ -230,47 +309,79 @@ def make_sample(out: str | Path, *, scenes: int = 6, seed: int = 0, full_res: bo
                 exposure = 9.0
             elif kind == "color_cast":
                 linear = np.clip(linear * np.array([1.9, 1.0, 0.45], np.float32), 0, 1)
-            when = trigger + timedelta(milliseconds=int(rng.integers(-400, 400))) + clock_off.get((index, cam),
-                                                                                                  timedelta())
+            when = (
+                trigger
+                + timedelta(milliseconds=int(rng.integers(-400, 400)))
+                + clock_off.get((index, cam), timedelta())
+            )
             stem = f"{spec['prefix']}_{tag}"
             raw_path = raw_dirs[cam] / f"{stem}{spec['raw_ext']}"
             jpg_path = jpg_dirs[cam] / f"{stem}{spec['jpg_ext']}"
             if not jpeg_only:
-                mosaic = mosaic_rggb_like(linear, spec["cfa"], spec["neutral"], spec["black"], spec["white"],
-                                          exposure, rng)
+                mosaic = mosaic_rggb_like(
+                    linear, spec["cfa"], spec["neutral"], spec["black"], spec["white"], exposure, rng
+                )
                 stamp, subsec = _exif_stamp(when)
-                write_dng(raw_path, mosaic, make=spec["make"], model=spec["model"], cfa=spec["cfa"],
-                          black=spec["black"], white=spec["white"], as_shot_neutral=spec["neutral"],
-                          datetime_original=stamp, subsec=subsec)
-            _write_jpeg(jpg_path, encode_srgb(np.clip(linear * exposure / 0.75, 0, 1)), spec["make"],
-                        spec["model"], when)
+                write_dng(
+                    raw_path,
+                    mosaic,
+                    make=spec["make"],
+                    model=spec["model"],
+                    cfa=spec["cfa"],
+                    black=spec["black"],
+                    white=spec["white"],
+                    as_shot_neutral=spec["neutral"],
+                    datetime_original=stamp,
+                    subsec=subsec,
+                )
+            _write_jpeg(
+                jpg_path, encode_srgb(np.clip(linear * exposure / 0.75, 0, 1)), spec["make"], spec["model"], when
+            )
             flags = [kind] if kind else []
             if (index, cam) in clock_off:
                 flags.append("time_mismatch")
-            truth["images"].append({
-                "scene": tag, "camera": cam, "pair_index": tag,
-                "source_path": (raw_path if not jpeg_only else jpg_path).relative_to(out).as_posix(),
-                "companion_path": jpg_path.relative_to(out).as_posix() if not jpeg_only else None,
-                "height": h, "width": w, "flags": flags,
-                "exif_time": when.replace(microsecond=(when.microsecond // 10000) * 10000).isoformat(),
-            })
+            truth["images"].append(
+                {
+                    "scene": tag,
+                    "camera": cam,
+                    "pair_index": tag,
+                    "source_path": (raw_path if not jpeg_only else jpg_path).relative_to(out).as_posix(),
+                    "companion_path": jpg_path.relative_to(out).as_posix() if not jpeg_only else None,
+                    "height": h,
+                    "width": w,
+                    "flags": flags,
+                    "exif_time": when.replace(microsecond=(when.microsecond // 10000) * 10000).isoformat(),
+                }
+            )
     (image_root / "time.txt").write_text("\n".join(time_lines) + "\n")
     _write_broken(out, raw_dirs, jpg_dirs, truth, rng)
     _write_video_sets(out, video_sets, seed, full_res, truth, rng)
     _write_zed_pairs(out, zed_pairs, seed, truth)
     # images: every images row a full ingest writes (photos + one per ZED stereo pair)
-    truth["counts"] = {"images": len(truth["images"]) + zed_pairs, "failures": len(truth["failures"]),
-                       "ignored": len(truth["ignored"]), "videos": 3 * video_sets, "stereo_pairs": zed_pairs}
+    truth["counts"] = {
+        "images": len(truth["images"]) + zed_pairs,
+        "failures": len(truth["failures"]),
+        "ignored": len(truth["ignored"]),
+        "videos": 3 * video_sets,
+        "stereo_pairs": zed_pairs,
+    }
     (out / "ground_truth.json").write_text(json.dumps(truth, indent=2) + "\n")
     truth["ignored"].append("ground_truth.json")
     return truth
 
 
-def _write_broken(out: Path, raw_dirs: dict[str, Path], jpg_dirs: dict[str, Path], truth: dict[str, Any],
-                  rng: np.random.Generator) -> None:
+def _write_broken(
+    out: Path, raw_dirs: dict[str, Path], jpg_dirs: dict[str, Path], truth: dict[str, Any], rng: np.random.Generator
+) -> None:
     def record(path: Path, error_type: str, stage: str, says: str) -> None:
-        truth["failures"].append({"path": path.relative_to(out).as_posix(), "error_type": error_type,
-                                  "stage": stage, "message_contains": says})
+        truth["failures"].append(
+            {
+                "path": path.relative_to(out).as_posix(),
+                "error_type": error_type,
+                "stage": stage,
+                "message_contains": says,
+            }
+        )
 
     empty = raw_dirs["canon"] / "Canon_000090.CR2"
     empty.write_bytes(b"")
@@ -284,8 +395,9 @@ def _write_broken(out: Path, raw_dirs: dict[str, Path], jpg_dirs: dict[str, Path
     record(renamed, "ExtensionMismatchError", "inspect", "JPEG")
 
     whole = raw_dirs["p20"] / "_whole.dng"
-    write_dng(whole, np.full((256, 384), 300, np.uint16), make="HUAWEI", model="EML-L29", cfa="GRBG", black=64,
-              white=1023)
+    write_dng(
+        whole, np.full((256, 384), 300, np.uint16), make="HUAWEI", model="EML-L29", cfa="GRBG", black=64, white=1023
+    )
     truncated = raw_dirs["p20"] / "P20_000092.dng"
     data = whole.read_bytes()
     truncated.write_bytes(data[: len(data) // 3])

@@ -16,9 +16,19 @@ def _srational(values) -> tuple[int, ...]:
     return tuple(x for v in values for x in (int(round(v * 10000)), 10000))
 
 
-def write_dng(path: str | Path, mosaic: np.ndarray, *, make: str, model: str, cfa: str = "RGGB", black: int = 0,
-              white: int = 65535, as_shot_neutral: tuple[float, float, float] = (1.0, 1.0, 1.0),
-              datetime_original: str | None = None, subsec: str | None = None) -> None:
+def write_dng(
+    path: str | Path,
+    mosaic: np.ndarray,
+    *,
+    make: str,
+    model: str,
+    cfa: str = "RGGB",
+    black: int = 0,
+    white: int = 65535,
+    as_shot_neutral: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    datetime_original: str | None = None,
+    subsec: str | None = None,
+) -> None:
     """Write a (H, W) uint16 CFA mosaic as a DNG 1.4 with the given camera identity and sensor levels.
 
     ``datetime_original`` is EXIF style ("YYYY:MM:DD HH:MM:SS"). The colour matrix is chosen consistent with
@@ -28,10 +38,15 @@ def write_dng(path: str | Path, mosaic: np.ndarray, *, make: str, model: str, cf
         raise ValueError(f"mosaic must be (H, W) uint16, got {mosaic.shape} {mosaic.dtype}")
     color_matrix = np.diag(as_shot_neutral) @ XYZ_TO_SRGB
     tags = [
-        (271, "s", 0, make, True), (272, "s", 0, model, True), (50708, "s", 0, f"{make} {model}", True),
-        (50706, "B", 4, (1, 4, 0, 0), True), (50707, "B", 4, (1, 1, 0, 0), True),
-        (33421, "H", 2, (2, 2), True), (33422, "B", 4, tuple(_CFA_CODES[c] for c in cfa), True),
-        (50714, "I", 1, (int(black),), True), (50717, "I", 1, (int(white),), True),
+        (271, "s", 0, make, True),
+        (272, "s", 0, model, True),
+        (50708, "s", 0, f"{make} {model}", True),
+        (50706, "B", 4, (1, 4, 0, 0), True),
+        (50707, "B", 4, (1, 1, 0, 0), True),
+        (33421, "H", 2, (2, 2), True),
+        (33422, "B", 4, tuple(_CFA_CODES[c] for c in cfa), True),
+        (50714, "I", 1, (int(black),), True),
+        (50717, "I", 1, (int(white),), True),
         (50721, "2i", 9, _srational(color_matrix.ravel()), True),
         (50778, "H", 1, (21,), True),  # CalibrationIlluminant1 = D65
         (50728, "2I", 3, _srational(as_shot_neutral), True),

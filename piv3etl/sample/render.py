@@ -41,16 +41,18 @@ def render_scene(rng: np.random.Generator, height: int, width: int) -> np.ndarra
     step = max(8, scale // 24)
     checker = (((xx // step) + (yy // step)) % 2).astype(np.float32)
     x0, y0 = int(width * 0.62), int(height * 0.08)
-    img[y0 : y0 + scale // 4, x0 : x0 + scale // 4] = (0.08 + 0.5 * checker[y0 : y0 + scale // 4,
-                                                                              x0 : x0 + scale // 4])[..., None]
+    img[y0 : y0 + scale // 4, x0 : x0 + scale // 4] = (
+        0.08 + 0.5 * checker[y0 : y0 + scale // 4, x0 : x0 + scale // 4]
+    )[..., None]
     # Re-centre colours on neutral: the scene as a whole is grey-balanced.
     means = img.reshape(-1, 3).mean(axis=0)
     img *= (means.mean() / means)[None, None, :]
     return np.clip(img, 0.0, 1.0)
 
 
-def view(scene: np.ndarray, height: int, width: int, *, zoom: float = 1.0,
-         shift: tuple[float, float] = (0, 0)) -> np.ndarray:
+def view(
+    scene: np.ndarray, height: int, width: int, *, zoom: float = 1.0, shift: tuple[float, float] = (0, 0)
+) -> np.ndarray:
     """Another camera's view of ``scene``: centre crop of 1/zoom of it, shifted (fractions), resized to H×W."""
     sh, sw = scene.shape[:2]
     aspect = width / height
@@ -69,8 +71,15 @@ def encode_srgb(linear: np.ndarray) -> np.ndarray:
     return np.round(srgb * 255).astype(np.uint8)
 
 
-def mosaic_rggb_like(linear: np.ndarray, pattern: str, neutral: tuple[float, float, float], black: int, white: int,
-                     exposure: float, rng: np.random.Generator) -> np.ndarray:
+def mosaic_rggb_like(
+    linear: np.ndarray,
+    pattern: str,
+    neutral: tuple[float, float, float],
+    black: int,
+    white: int,
+    exposure: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """Sample a linear RGB image through a 2×2 CFA (``pattern`` like "RGGB") into uint16 sensor values."""
     if len(pattern) != 4 or set(pattern) - set("RGB"):
         raise ValueError(f"CFA pattern must be 4 letters of R, G, B, got {pattern!r}")

@@ -53,8 +53,9 @@ def render(pose: np.ndarray, K: np.ndarray, size: tuple[int, int], textures: lis
     return rgb, depth
 
 
-def write_rgbd_sequence(out: str | Path, *, frames: int = 24, size: tuple[int, int] = (160, 120),
-                        seed: int = 0) -> Path:
+def write_rgbd_sequence(
+    out: str | Path, *, frames: int = 24, size: tuple[int, int] = (160, 120), seed: int = 0
+) -> Path:
     out = Path(out)
     (out / "color").mkdir(parents=True, exist_ok=True)
     (out / "depth").mkdir(parents=True, exist_ok=True)

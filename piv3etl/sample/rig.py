@@ -30,8 +30,13 @@ class Rig:
         noise = rng.normal(0, 1, size=(int(duration_s * 200) + 400, 2))
         kernel = np.hanning(21) / np.hanning(21).sum()
         jitter = np.stack([np.convolve(noise[:, k], kernel, mode="same") for k in range(2)], axis=1)
-        return cls(scene=scene, amps=rng.uniform(20, 60, size=(2, 4)), freqs=rng.uniform(0.3, 1.6, size=(2, 4)),
-                   phases=rng.uniform(0, 2 * np.pi, size=(2, 4)), jitter=jitter * (3.0 / jitter.std()))
+        return cls(
+            scene=scene,
+            amps=rng.uniform(20, 60, size=(2, 4)),
+            freqs=rng.uniform(0.3, 1.6, size=(2, 4)),
+            phases=rng.uniform(0, 2 * np.pi, size=(2, 4)),
+            jitter=jitter * (3.0 / jitter.std()),
+        )
 
     def centre(self, t: float) -> tuple[float, float]:
         """Where the rig points at scene time ``t`` (s), in scene pixels."""
@@ -42,16 +47,25 @@ class Rig:
         jx, jy = self.jitter[int(i)] * (1 - frac) + self.jitter[int(i) + 1] * frac
         return x + jx, y + jy
 
-    def view(self, t: float, size: tuple[int, int], zoom: float = 1.0,
-             shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    def view(
+        self, t: float, size: tuple[int, int], zoom: float = 1.0, shift: tuple[float, float] = (0.0, 0.0)
+    ) -> np.ndarray:
         """(H, W, 3) uint8 image of a camera of ``size`` = (W, H) mounted ``shift`` scene pixels off the rig axis."""
         cx, cy = self.centre(t)
         crop = (int(BASE_CROP / zoom), int(BASE_CROP / zoom * size[1] / size[0]))
         patch = cv2.getRectSubPix(self.scene, crop, (cx + shift[0], cy + shift[1]))
         return cv2.resize(patch, size, interpolation=cv2.INTER_AREA)
 
-    def record(self, *, start_s: float, fps: float, seconds: float, size: tuple[int, int] = (160, 90),
-               zoom: float = 1.0, shift: tuple[float, float] = (0.0, 0.0)) -> list[tuple[float, np.ndarray]]:
+    def record(
+        self,
+        *,
+        start_s: float,
+        fps: float,
+        seconds: float,
+        size: tuple[int, int] = (160, 90),
+        zoom: float = 1.0,
+        shift: tuple[float, float] = (0.0, 0.0),
+    ) -> list[tuple[float, np.ndarray]]:
         """One camera's recording that starts at scene time ``start_s``: (own pts from 0, image) per frame."""
         return [(j / fps, self.view(start_s + j / fps, size, zoom, shift)) for j in range(int(seconds * fps))]
 

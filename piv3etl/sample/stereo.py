@@ -13,8 +13,9 @@ import cv2
 import numpy as np
 
 
-def make_spec(seed: int, size: tuple[int, int] = (672, 376), focal_px: float = 350.0,
-              baseline_mm: float = 120.0) -> dict[str, Any]:
+def make_spec(
+    seed: int, size: tuple[int, int] = (672, 376), focal_px: float = 350.0, baseline_mm: float = 120.0
+) -> dict[str, Any]:
     """A background wall at 2.5–5 m and two boxes at 0.8–2 m, placed from ``seed``."""
     rng = np.random.default_rng(seed)
     w, h = size

@@ -30,23 +30,52 @@ def _access_units(stream: bytes, codec: str) -> list[bytes]:
     return [stream[a:b] for a, b in zip(starts, [*starts[1:], len(stream)])]
 
 
-def encode_side_by_side(pairs: Iterable[tuple[np.ndarray, np.ndarray]], size: tuple[int, int], fps: int,
-                        codec: str = "hevc") -> list[bytes]:
+def encode_side_by_side(
+    pairs: Iterable[tuple[np.ndarray, np.ndarray]], size: tuple[int, int], fps: int, codec: str = "hevc"
+) -> list[bytes]:
     """Annex-B access units of the left|right frames (no B-frames, as the ZED records)."""
     w, h = size
-    encoder = {"hevc": ["-c:v", "libx265", "-x265-params", "aud=1:bframes=0:log-level=error", "-f", "hevc"],
-               "h264": ["-c:v", "libx264", "-bf", "0", "-x264-params", "aud=1", "-f", "h264"]}[codec]
-    args = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
-            "-s", f"{2 * w}x{h}", "-r", str(fps), "-i", "pipe:0", "-pix_fmt", "yuv420p", "-crf", "18", *encoder,
-            "pipe:1"]
+    encoder = {
+        "hevc": ["-c:v", "libx265", "-x265-params", "aud=1:bframes=0:log-level=error", "-f", "hevc"],
+        "h264": ["-c:v", "libx264", "-bf", "0", "-x264-params", "aud=1", "-f", "h264"],
+    }[codec]
+    args = [
+        ffmpeg_exe(),
+        "-hide_banner",
+        "-loglevel",
+        "error",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "rgb24",
+        "-s",
+        f"{2 * w}x{h}",
+        "-r",
+        str(fps),
+        "-i",
+        "pipe:0",
+        "-pix_fmt",
+        "yuv420p",
+        "-crf",
+        "18",
+        *encoder,
+        "pipe:1",
+    ]
     raw = b"".join(np.ascontiguousarray(np.concatenate([left, right], axis=1)).tobytes() for left, right in pairs)
     out = subprocess.run(args, input=raw, capture_output=True, timeout=600, check=True).stdout
     return _access_units(out, codec)
 
 
-def write_svo2(path: str | Path, pairs: Iterable[tuple[np.ndarray, np.ndarray]], *, size: tuple[int, int],
-               fps: int = 30, serial: int = 12345678, codec: str = "hevc", start_ns: int = 1_560_000_000_000_000_000
-               ) -> list[int]:
+def write_svo2(
+    path: str | Path,
+    pairs: Iterable[tuple[np.ndarray, np.ndarray]],
+    *,
+    size: tuple[int, int],
+    fps: int = 30,
+    serial: int = 12345678,
+    codec: str = "hevc",
+    start_ns: int = 1_560_000_000_000_000_000,
+) -> list[int]:
     """Write the recording; returns the frame timestamps (ns) it holds."""
     from mcap.writer import Writer
 
@@ -60,8 +89,12 @@ def write_svo2(path: str | Path, pairs: Iterable[tuple[np.ndarray, np.ndarray]],
         meta = writer.register_channel("svo_header", "json", 0)
         video = writer.register_channel(f"Camera_SN{serial}/side_by_side", "", 0)
         end = writer.register_channel("svo_footer", "json", 0)
-        writer.add_message(meta, stamps[0], json.dumps({"header": base64.b64encode(header).decode(),
-                                                        "zed_sdk_version": "piv3etl-sample"}).encode(), stamps[0])
+        writer.add_message(
+            meta,
+            stamps[0],
+            json.dumps({"header": base64.b64encode(header).decode(), "zed_sdk_version": "piv3etl-sample"}).encode(),
+            stamps[0],
+        )
         for k, (unit, stamp) in enumerate(zip(units, stamps)):
             footer = bytearray(FOOTER_BYTES)
             struct.pack_into("<II", footer, 0, 2 * w, h)
@@ -70,8 +103,11 @@ def write_svo2(path: str | Path, pairs: Iterable[tuple[np.ndarray, np.ndarray]],
             struct.pack_into("<i", footer, 0x30, k)
             payload = struct.pack("<II", len(unit) + FOOTER_BYTES, len(unit)) + unit + bytes(footer)
             writer.add_message(video, stamp, payload, stamp, sequence=k)
-        footer_json = {f"Camera_SN{serial}/side_by_side": base64.b64encode(
-            np.asarray([s // 1_000_000 for s in stamps], "<u8").tobytes()).decode()}
+        footer_json = {
+            f"Camera_SN{serial}/side_by_side": base64.b64encode(
+                np.asarray([s // 1_000_000 for s in stamps], "<u8").tobytes()
+            ).decode()
+        }
         writer.add_message(end, stamps[-1], json.dumps(footer_json).encode(), stamps[-1])
         writer.finish()
     return stamps

@@ -23,16 +23,42 @@ def _write_wav(path: Path, samples: np.ndarray, rate: int) -> None:
         w.writeframes(pcm.tobytes())
 
 
-def encode_video(frames: Iterable[np.ndarray], path: str | Path, *, size: tuple[int, int], fps: str,
-                 codec: str = "libx264", lossless: bool = False, vf: str | None = None,
-                 audio: tuple[np.ndarray, int] | None = None, audio_codec: str = "aac",
-                 extra: Iterable[str] = (), creation_time: datetime | None = None, timeout_s: float = 600) -> Path:
+def encode_video(
+    frames: Iterable[np.ndarray],
+    path: str | Path,
+    *,
+    size: tuple[int, int],
+    fps: str,
+    codec: str = "libx264",
+    lossless: bool = False,
+    vf: str | None = None,
+    audio: tuple[np.ndarray, int] | None = None,
+    audio_codec: str = "aac",
+    extra: Iterable[str] = (),
+    creation_time: datetime | None = None,
+    timeout_s: float = 600,
+) -> Path:
     """Encode (H, W, 3) uint8 frames of ``size`` = (W, H) at ``fps`` (e.g. "30000/1001"). Returns ``path``."""
     path = Path(path)
     w, h = size
     with tempfile.TemporaryDirectory() as tmp:
-        args = [ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
-                "-s", f"{w}x{h}", "-r", fps, "-i", "pipe:0"]
+        args = [
+            ffmpeg_exe(),
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-y",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-s",
+            f"{w}x{h}",
+            "-r",
+            fps,
+            "-i",
+            "pipe:0",
+        ]
         if audio is not None:
             wav = Path(tmp) / "audio.wav"
             _write_wav(wav, *audio)
@@ -42,8 +68,14 @@ def encode_video(frames: Iterable[np.ndarray], path: str | Path, *, size: tuple[
         if codec == "libx264":
             quality = ["-qp", "0", "-pix_fmt", "yuv444p"] if lossless else ["-crf", "18", "-pix_fmt", "yuv420p"]
         else:
-            quality = ["-x265-params", ("lossless=1:" if lossless else "crf=20:") + "log-level=error",
-                       "-pix_fmt", "yuv420p", "-tag:v", "hvc1"]
+            quality = [
+                "-x265-params",
+                ("lossless=1:" if lossless else "crf=20:") + "log-level=error",
+                "-pix_fmt",
+                "yuv420p",
+                "-tag:v",
+                "hvc1",
+            ]
         if creation_time is not None:  # what cameras write: the container's creation_time tag
             args += ["-metadata", f"creation_time={creation_time.isoformat(timespec='microseconds')}Z"]
         args += ["-c:v", codec, *quality, *extra, str(path)]

@@ -13,9 +13,17 @@ def photo(name: str) -> np.ndarray:
     return skimage.data.stereo_motorcycle()[0] if name == "motorcycle" else getattr(skimage.data, name)()
 
 
-def second_view(image: np.ndarray, scale: float, rotation: float = 0.03, tilt: tuple[float, float] = (2e-5, 2e-5),
-                quality: int = 80, noise: float = 2.0, gains: tuple[float, float, float] = (1.1, 1.0, 0.9),
-                crop: float = 0.85, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def second_view(
+    image: np.ndarray,
+    scale: float,
+    rotation: float = 0.03,
+    tilt: tuple[float, float] = (2e-5, 2e-5),
+    quality: int = 80,
+    noise: float = 2.0,
+    gains: tuple[float, float, float] = (1.1, 1.0, 0.9),
+    crop: float = 0.85,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
     """(second camera's RGB view, H mapping ``image`` pixels to it): rotated by ``rotation`` rad about the centre,
     tilted in perspective by ``tilt`` (x, y per pixel), scaled by ``scale``, cropped to ``crop`` of the scaled
     size around the centre (so no border is black), a gain per channel, Gaussian noise of σ = ``noise`` (drawn

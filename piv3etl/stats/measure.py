@@ -20,7 +20,7 @@ def image_bands(arr: zarr.Array) -> Iterator[np.ndarray]:
     """(h, W, …) bands of an (H, W, …) array, each a whole row of (inner) chunks."""
     step = arr.chunks[0]  # inner chunks of a shard are readable on their own
     for y in range(0, arr.shape[0], step):
-        yield np.asarray(arr[y: y + step])
+        yield np.asarray(arr[y : y + step])
 
 
 def sampled_frames(arr: zarr.Array, every: int) -> Iterator[tuple[int, np.ndarray]]:
@@ -41,7 +41,7 @@ def time_blocks(arr: zarr.Array) -> Iterator[tuple[int, np.ndarray]]:
     """(t0, block) over a (T, …) array, one time-chunk at a time."""
     step = arr.chunks[0]  # inner chunks of a shard are readable on their own
     for t0 in range(0, arr.shape[0], step):
-        yield t0, np.asarray(arr[t0: t0 + step])
+        yield t0, np.asarray(arr[t0 : t0 + step])
 
 
 def colour_of_image(arr: zarr.Array, cfg: StatsConfig) -> Partial:

@@ -44,8 +44,9 @@ def colour_partial(rgb: np.ndarray, cfg: StatsConfig) -> Partial:
     if rgb.dtype != np.uint8 or rgb.shape[-1] != 3:
         raise ValueError(f"colour statistics need uint8 RGB (…, 3), got {rgb.dtype} {rgb.shape}")
     flat = rgb.reshape(-1, 3)
-    out = {name: np.bincount(flat[:, c], minlength=256).astype(np.int64)
-           for c, name in enumerate(("red", "green", "blue"))}
+    out = {
+        name: np.bincount(flat[:, c], minlength=256).astype(np.int64) for c, name in enumerate(("red", "green", "blue"))
+    }
     # Float HSV (H in degrees 0–360, S and V 0–1): OpenCV's 8-bit HSV quantises hue to 1.4° or 2° steps.
     scaled = flat.reshape(1, -1, 3).astype(np.float32) * np.float32(1 / 255)
     hsv = cv2.cvtColor(scaled, cv2.COLOR_RGB2HSV).reshape(-1, 3)
@@ -80,8 +81,10 @@ def merge(parts: Iterable[Mapping[str, np.ndarray]]) -> Partial:
             counts = np.asarray(counts, np.int64)
             if name in out:
                 if out[name].shape != counts.shape:
-                    raise ValueError(f"cannot merge {name!r} histograms of {out[name].size} and {counts.size} bins "
-                                     "(computed with different bin settings)")
+                    raise ValueError(
+                        f"cannot merge {name!r} histograms of {out[name].size} and {counts.size} bins "
+                        "(computed with different bin settings)"
+                    )
                 out[name] = out[name] + counts
             else:
                 out[name] = counts.copy()

@@ -58,8 +58,9 @@ def colour_figure(table: pa.Table) -> plt.Figure:
     for r in table.to_pylist():
         groups[(r["camera"], r["media"])][r["statistic"]].append(r)
     keys = sorted(groups, key=lambda k: (CAMERA_ORDER.index(k[0]) if k[0] in CAMERA_ORDER else 9, k[1]))
-    fig, axes = plt.subplots(max(len(keys), 1), 4, figsize=(14, 2.4 * max(len(keys), 1)), squeeze=False,
-                             layout="constrained")
+    fig, axes = plt.subplots(
+        max(len(keys), 1), 4, figsize=(14, 2.4 * max(len(keys), 1)), squeeze=False, layout="constrained"
+    )
     if not keys:
         for ax in axes[0]:
             _empty(ax, "no colour statistics")
@@ -79,8 +80,9 @@ def colour_figure(table: pa.Table) -> plt.Figure:
             lo = np.array([b["lo"] for b in bins])
             width = bins[0]["hi"] - bins[0]["lo"]
             if statistic == "hue":
-                colours = matplotlib.colors.hsv_to_rgb(np.stack([(lo + width / 2) / 360, np.ones(len(lo)),
-                                                                 np.ones(len(lo))], axis=1))
+                colours = matplotlib.colors.hsv_to_rgb(
+                    np.stack([(lo + width / 2) / 360, np.ones(len(lo)), np.ones(len(lo))], axis=1)
+                )
             else:
                 colours = "0.45"
             ax.bar(lo, [b["fraction"] for b in bins], width=width, align="edge", color=colours)

@@ -103,8 +103,9 @@ def model_info(cfg: DetectConfig) -> tuple[ModelInfo | None, str | None]:
 
 
 def _key(part: str, array_sha: str, extra: dict[str, Any]) -> str:
-    payload = stable_json({"part": part, "array": array_sha, **extra, "version": STATS_VERSION,
-                           "pipeline": PIPELINE_VERSION})
+    payload = stable_json(
+        {"part": part, "array": array_sha, **extra, "version": STATS_VERSION, "pipeline": PIPELINE_VERSION}
+    )
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
@@ -118,8 +119,11 @@ def plan_stats(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id
         if r["kind"] in ("depth_left", "depth_right") and r["array"] in sha:
             depth_by_key.setdefault(r["cache_key"], []).append((r["kind"], r["array"]))
     model, message = model_info(cfg.detect)
-    detect_params = {k: v for k, v in asdict(cfg.detect).items() if k in ("input_size", "score_threshold", "nms_iou",
-                                                                         "max_detections", "labels_path")}
+    detect_params = {
+        k: v
+        for k, v in asdict(cfg.detect).items()
+        if k in ("input_size", "score_threshold", "nms_iou", "max_detections", "labels_path")
+    }
     measure_params = cfg.measure_params()
     candidates: list[StatsUnit] = []
     for media, table in (("image", "images"), ("video", "videos")):
@@ -127,21 +131,54 @@ def plan_stats(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id
             if r["array"] not in sha:
                 continue  # e.g. a recording that decoded no frames
             depth = tuple(sorted(depth_by_key.get(r["cache_key"], [])))
-            common = dict(media=media, scene=r["scene"], camera=r["camera"], source_path=r["source_path"],
-                          array=r["array"], array_sha256=sha[r["array"]],
-                          frames_total=r["frame_count"] if media == "video" else 1)
+            common = dict(
+                media=media,
+                scene=r["scene"],
+                camera=r["camera"],
+                source_path=r["source_path"],
+                array=r["array"],
+                array_sha256=sha[r["array"]],
+                frames_total=r["frame_count"] if media == "video" else 1,
+            )
             depth_shas = [sha[p] for _, p in depth]
-            candidates.append(StatsUnit(part="measure", depth=depth, **common, stats_key=_key(
-                "measure", sha[r["array"]], {"depth": depth_shas, "params": measure_params})))
+            candidates.append(
+                StatsUnit(
+                    part="measure",
+                    depth=depth,
+                    **common,
+                    stats_key=_key("measure", sha[r["array"]], {"depth": depth_shas, "params": measure_params}),
+                )
+            )
             if model is not None:
-                candidates.append(StatsUnit(part="detect", depth=(), **common, stats_key=_key(
-                    "detect", sha[r["array"]], {"model": model.sha256, "params": detect_params,
-                                                "every": cfg.video_every if media == "video" else 1})))
+                candidates.append(
+                    StatsUnit(
+                        part="detect",
+                        depth=(),
+                        **common,
+                        stats_key=_key(
+                            "detect",
+                            sha[r["array"]],
+                            {
+                                "model": model.sha256,
+                                "params": detect_params,
+                                "every": cfg.video_every if media == "video" else 1,
+                            },
+                        ),
+                    )
+                )
     done = set(manifests.read("stats_units", columns=["stats_key"]).column("stats_key").to_pylist())
     jobs = [j for j in candidates if j.stats_key not in done]
     keys = {part: {j.stats_key for j in candidates if j.part == part} for part in PARTS}
-    return StatsPlan(run_id=run_id or new_run_id(), store_root=root.url, config=cfg, jobs=jobs,
-                     keys=keys, skipped_done=len(candidates) - len(jobs), model=model, model_message=message)
+    return StatsPlan(
+        run_id=run_id or new_run_id(),
+        store_root=root.url,
+        config=cfg,
+        jobs=jobs,
+        keys=keys,
+        skipped_done=len(candidates) - len(jobs),
+        model=model,
+        model_message=message,
+    )
 
 
 @functools.lru_cache(maxsize=2)
@@ -166,32 +203,65 @@ def _measure_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: s
             hist, valid, total = measure.depth_of_map(darr, cfg)
             per_frame = [(0, valid, total)]
         depth_hists.append(hist)
-        density += [{**common, "source_path": job.source_path, "array": path, "kind": kind, "index": t,
-                     "valid_pixels": v, "total_pixels": n, "valid_fraction": v / n if n else 0.0, "run_id": run_id}
-                    for t, v, n in per_frame]
+        density += [
+            {
+                **common,
+                "source_path": job.source_path,
+                "array": path,
+                "kind": kind,
+                "index": t,
+                "valid_pixels": v,
+                "total_pixels": n,
+                "valid_fraction": v / n if n else 0.0,
+                "run_id": run_id,
+            }
+            for t, v, n in per_frame
+        ]
     merged = {**colour, **merge(depth_hists)} if depth_hists else colour
-    hist_rows = [{**common, "statistic": name, "counts": counts.tolist(), "samples": int(counts.sum()),
-                  "run_id": run_id} for name, counts in merged.items()]
+    hist_rows = [
+        {**common, "statistic": name, "counts": counts.tolist(), "samples": int(counts.sum()), "run_id": run_id}
+        for name, counts in merged.items()
+    ]
     return {"stats_histograms": hist_rows, "depth_density": density}, analysed
 
 
-def _detect_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str,
-                 model: ModelInfo) -> tuple[dict, int]:
+def _detect_rows(
+    job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str, model: ModelInfo
+) -> tuple[dict, int]:
     detector = cached_detector(cfg.detect)
     arr = store.open_array(job.array)
     if job.media == "video":
         found, analysed = measure.detect_frames(arr, detector, cfg.video_every)
     else:
         found, analysed = [(0, d) for d in detector.detect(arr[...])], 1
-    rows = [{"stats_key": job.stats_key, "scene": job.scene, "camera": job.camera, "media": job.media,
-             "source_path": job.source_path, "array": job.array, "index": t, "class": d.label,
-             "class_id": d.class_id, "score": d.score, "x0": d.x0, "y0": d.y0, "x1": d.x1, "y1": d.y1,
-             "model": model.name, "model_sha256": model.sha256, "run_id": run_id} for t, d in found]
+    rows = [
+        {
+            "stats_key": job.stats_key,
+            "scene": job.scene,
+            "camera": job.camera,
+            "media": job.media,
+            "source_path": job.source_path,
+            "array": job.array,
+            "index": t,
+            "class": d.label,
+            "class_id": d.class_id,
+            "score": d.score,
+            "x0": d.x0,
+            "y0": d.y0,
+            "x1": d.x1,
+            "y1": d.y1,
+            "model": model.name,
+            "model_sha256": model.sha256,
+            "run_id": run_id,
+        }
+        for t, d in found
+    ]
     return {"detections": rows}, analysed
 
 
-def stats_unit_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str,
-                    model: ModelInfo | None) -> tuple[dict[str, list[dict]], dict[str, Any]]:
+def stats_unit_rows(
+    job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str, model: ModelInfo | None
+) -> tuple[dict[str, list[dict]], dict[str, Any]]:
     """Compute one unit: its rows and counts. A bad array becomes a failures row."""
     t0 = time.perf_counter()
     try:
@@ -203,19 +273,35 @@ def stats_unit_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id:
             rows, analysed = _detect_rows(job, store, cfg, run_id, model)
     except (OSError, ValueError, RuntimeError) as exc:  # a damaged chunk, an unreadable model: record, go on
         log.error("statistics of %s (%s) failed: %s: %s", job.array, job.part, type(exc).__name__, exc)
-        return {"failures": [failure_row(job.array, job.array_sha256, f"stats_{job.part}", exc, job.stats_key,
-                                         run_id)]}, {"part": job.part, "failures": 1,
-                                                     "seconds": time.perf_counter() - t0}
+        return {
+            "failures": [failure_row(job.array, job.array_sha256, f"stats_{job.part}", exc, job.stats_key, run_id)]
+        }, {"part": job.part, "failures": 1, "seconds": time.perf_counter() - t0}
     params = cfg.measure_params() if job.part == "measure" else asdict(cfg.detect)
-    rows["stats_units"] = [{
-        "stats_key": job.stats_key, "part": job.part, "scene": job.scene, "camera": job.camera, "media": job.media,
-        "source_path": job.source_path, "array": job.array, "array_sha256": job.array_sha256,
-        "frames_total": job.frames_total, "frames_analysed": analysed,
-        "model": model.name if job.part == "detect" and model else None,
-        "model_sha256": model.sha256 if job.part == "detect" and model else None,
-        "params": stable_json(params), "run_id": run_id, "computed_at": utcnow()}]
-    return rows, {"part": job.part, "failures": 0, "detections": len(rows.get("detections", [])),
-                  "seconds": time.perf_counter() - t0}
+    rows["stats_units"] = [
+        {
+            "stats_key": job.stats_key,
+            "part": job.part,
+            "scene": job.scene,
+            "camera": job.camera,
+            "media": job.media,
+            "source_path": job.source_path,
+            "array": job.array,
+            "array_sha256": job.array_sha256,
+            "frames_total": job.frames_total,
+            "frames_analysed": analysed,
+            "model": model.name if job.part == "detect" and model else None,
+            "model_sha256": model.sha256 if job.part == "detect" and model else None,
+            "params": stable_json(params),
+            "run_id": run_id,
+            "computed_at": utcnow(),
+        }
+    ]
+    return rows, {
+        "part": job.part,
+        "failures": 0,
+        "detections": len(rows.get("detections", [])),
+        "seconds": time.perf_counter() - t0,
+    }
 
 
 @dataclass
@@ -238,8 +324,10 @@ class StatsJob:
         groups: dict[tuple[str, str], list[StatsUnit]] = defaultdict(list)
         for unit in plan.jobs:
             groups[(unit.scene, unit.camera)].append(unit)
-        units = [WorkUnit(safe_name(f"stats-{camera}-{scene}"), (group, plan.model))
-                 for (scene, camera), group in sorted(groups.items())]
+        units = [
+            WorkUnit(safe_name(f"stats-{camera}-{scene}"), (group, plan.model))
+            for (scene, camera), group in sorted(groups.items())
+        ]
         return Planned(phases=[("stats", units)], state=plan)
 
     def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:
@@ -263,18 +351,23 @@ class StatsJob:
         plan: StatsPlan = planned.state
         done = [c for r in results.get("stats", []) for c in r.counts["results"]]
         counts = {
-            "units_planned": len(plan.jobs), "units_skipped_done": plan.skipped_done,
+            "units_planned": len(plan.jobs),
+            "units_skipped_done": plan.skipped_done,
             "measure_units": sum(1 for r in done if r["part"] == "measure" and not r["failures"]),
             "detect_units": sum(1 for r in done if r["part"] == "detect" and not r["failures"]),
             "detections": sum(r.get("detections", 0) for r in done),
             "failures": sum(r["failures"] for r in done),
             "seconds": round(sum(r["seconds"] for r in done), 3),
         }
-        return Commit(counts=counts, status="completed_with_failures" if counts["failures"] else "completed",
-                      run_fields={"store": plan.store_root})
+        return Commit(
+            counts=counts,
+            status="completed_with_failures" if counts["failures"] else "completed",
+            run_fields={"store": plan.store_root},
+        )
 
-    def summary(self, session: StoreSession, planned: Planned, commit: Commit,
-                committed: dict[str, int]) -> dict[str, Any]:
+    def summary(
+        self, session: StoreSession, planned: Planned, commit: Commit, committed: dict[str, int]
+    ) -> dict[str, Any]:
         """Rebuild the summary tables and plots from every current partial (after the commit)."""
         from piv3etl.stats.plots import write_plots
         from piv3etl.stats.summary import build_summaries, current_density, write_summaries
@@ -283,15 +376,30 @@ class StatsJob:
         tables = build_summaries(session.manifests, plan.keys, plan.config, plan.model_message)
         out_dir = self.store_root / "stats"
         write_summaries(tables, out_dir)
-        plots = (write_plots(tables, current_density(session.manifests, plan.keys), out_dir / "plots")
-                 if plan.config.plots else [])
-        return {"run_id": plan.run_id, "counts": commit.counts, "committed_rows": committed,
-                "model": plan.model.name if plan.model else None, "objects_skipped": plan.model_message,
-                "tables": {name: t.num_rows for name, t in tables.items()}, "plots": [str(p) for p in plots]}
+        plots = (
+            write_plots(tables, current_density(session.manifests, plan.keys), out_dir / "plots")
+            if plan.config.plots
+            else []
+        )
+        return {
+            "run_id": plan.run_id,
+            "counts": commit.counts,
+            "committed_rows": committed,
+            "model": plan.model.name if plan.model else None,
+            "objects_skipped": plan.model_message,
+            "tables": {name: t.num_rows for name, t in tables.items()},
+            "plots": [str(p) for p in plots],
+        }
 
 
-def stats_in_process(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id: str | None = None,
-                     wait_for_lock_s: float = 0.0, progress: Any = None) -> dict[str, Any]:
+def stats_in_process(
+    store_root: str | Path,
+    cfg: StatsConfig | None = None,
+    *,
+    run_id: str | None = None,
+    wait_for_lock_s: float = 0.0,
+    progress: Any = None,
+) -> dict[str, Any]:
     """The whole statistics run in this process (``flows.stats`` spreads it over Dask)."""
     root = require_store(store_root)
     job = StatsJob(root, cfg or StatsConfig(), run_id or new_run_id())

@@ -64,12 +64,32 @@ def colour_and_depth(hist_rows: list[dict[str, Any]], cfg: StatsConfig) -> tuple
         edges = bin_edges(statistic, cfg)
         total = int(counts.sum())
         if statistic in COLOUR_STATISTICS:
-            colour += [{"camera": camera, "media": media, "statistic": statistic, "bin": i, "lo": float(edges[i]),
-                        "hi": float(edges[i + 1]), "count": int(c), "fraction": c / total if total else 0.0}
-                       for i, c in enumerate(counts)]
+            colour += [
+                {
+                    "camera": camera,
+                    "media": media,
+                    "statistic": statistic,
+                    "bin": i,
+                    "lo": float(edges[i]),
+                    "hi": float(edges[i + 1]),
+                    "count": int(c),
+                    "fraction": c / total if total else 0.0,
+                }
+                for i, c in enumerate(counts)
+            ]
         else:
-            depth += [{"camera": camera, "media": media, "bin": i, "lo_mm": int(edges[i]), "hi_mm": int(edges[i + 1]),
-                       "count": int(c), "fraction": c / total if total else 0.0} for i, c in enumerate(counts)]
+            depth += [
+                {
+                    "camera": camera,
+                    "media": media,
+                    "bin": i,
+                    "lo_mm": int(edges[i]),
+                    "hi_mm": int(edges[i + 1]),
+                    "count": int(c),
+                    "fraction": c / total if total else 0.0,
+                }
+                for i, c in enumerate(counts)
+            ]
     return colour, depth
 
 
@@ -81,9 +101,17 @@ def density_per_scene(density: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for (scene, camera, media), rows in sorted(groups.items()):
         valid, total = sum(r["valid_pixels"] for r in rows), sum(r["total_pixels"] for r in rows)
         fractions = [r["valid_fraction"] for r in rows]
-        out.append({"scene": scene, "camera": camera, "media": media, "maps": len(rows),
-                    "valid_fraction": valid / total if total else 0.0, "min_valid_fraction": min(fractions),
-                    "max_valid_fraction": max(fractions)})
+        out.append(
+            {
+                "scene": scene,
+                "camera": camera,
+                "media": media,
+                "maps": len(rows),
+                "valid_fraction": valid / total if total else 0.0,
+                "min_valid_fraction": min(fractions),
+                "max_valid_fraction": max(fractions),
+            }
+        )
     return out
 
 
@@ -92,36 +120,56 @@ def flag_counts(images: list[dict], frames: list[dict]) -> list[dict[str, Any]]:
     for source, rows in (("images", images), ("frames", frames)):
         totals = Counter(r["camera"] for r in rows)
         flags = Counter((r["camera"], f) for r in rows for f in set(r["flags"] or ()))
-        out += [{"source": source, "camera": cam, "flag": flag, "count": n, "total": totals[cam]}
-                for (cam, flag), n in sorted(flags.items())]
+        out += [
+            {"source": source, "camera": cam, "flag": flag, "count": n, "total": totals[cam]}
+            for (cam, flag), n in sorted(flags.items())
+        ]
     return out
 
 
-def objects(units: list[dict], detections: list[dict], top_k: int, model_message: str | None,
-            scenes: dict[str, set[str]]) -> tuple[list[dict], list[dict], list[dict]]:
+def objects(
+    units: list[dict], detections: list[dict], top_k: int, model_message: str | None, scenes: dict[str, set[str]]
+) -> tuple[list[dict], list[dict], list[dict]]:
     """(objects_per_scene, class_counts, summary)."""
     analysed = Counter((u["media"], u["scene"]) for u in units for _ in range(u["frames_analysed"]))
     found = Counter((d["media"], d["scene"]) for d in detections)
-    per_scene = [{"media": m, "scene": s, "images_analysed": n, "instances": found.get((m, s), 0),
-                  "instances_per_image": found.get((m, s), 0) / n} for (m, s), n in sorted(analysed.items())]
+    per_scene = [
+        {
+            "media": m,
+            "scene": s,
+            "images_analysed": n,
+            "instances": found.get((m, s), 0),
+            "instances_per_image": found.get((m, s), 0) / n,
+        }
+        for (m, s), n in sorted(analysed.items())
+    ]
     classes = []
     for media in MEDIA:
         counts = Counter(d["class"] for d in detections if d["media"] == media)
         total = sum(counts.values())
         ranked = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
-        classes += [{"media": media, "class": c, "instances": n, "fraction": n / total, "rank": i + 1,
-                     "top": i < top_k} for i, (c, n) in enumerate(ranked)]
+        classes += [
+            {"media": media, "class": c, "instances": n, "fraction": n / total, "rank": i + 1, "top": i < top_k}
+            for i, (c, n) in enumerate(ranked)
+        ]
     model = next(iter(u for u in units if u["model"]), None)
     summary = []
     for media in MEDIA:
         analysed_scenes = {s for (m, s) in analysed if m == media}
         instances = sum(n for (m, _), n in found.items() if m == media)
-        summary.append({
-            "media": media, "scenes": len(scenes[media]),
-            "images_analysed": sum(n for (m, _), n in analysed.items() if m == media), "instances": instances,
-            "instances_per_scene": instances / len(analysed_scenes) if analysed_scenes and not model_message else None,
-            "model": model["model"] if model and not model_message else None,
-            "model_sha256": model["model_sha256"] if model and not model_message else None})
+        summary.append(
+            {
+                "media": media,
+                "scenes": len(scenes[media]),
+                "images_analysed": sum(n for (m, _), n in analysed.items() if m == media),
+                "instances": instances,
+                "instances_per_scene": instances / len(analysed_scenes)
+                if analysed_scenes and not model_message
+                else None,
+                "model": model["model"] if model and not model_message else None,
+                "model_sha256": model["model_sha256"] if model and not model_message else None,
+            }
+        )
     return per_scene, classes, summary
 
 
@@ -130,12 +178,16 @@ def current_density(manifests: Manifests, keys: dict[str, set[str]]) -> list[dic
     return _rows_with_keys(manifests, "depth_density", keys["measure"])
 
 
-def build_summaries(manifests: Manifests, keys: dict[str, set[str]], cfg: StatsConfig,
-                    model_message: str | None = None) -> dict[str, pa.Table]:
+def build_summaries(
+    manifests: Manifests, keys: dict[str, set[str]], cfg: StatsConfig, model_message: str | None = None
+) -> dict[str, pa.Table]:
     images, videos = newest_per_source(manifests, "images"), newest_per_source(manifests, "videos")
     video_keys = {v["cache_key"] for v in videos}
-    frames = [r for r in manifests.read("frames", columns=["camera", "flags", "cache_key"]).to_pylist()
-              if r["cache_key"] in video_keys]
+    frames = [
+        r
+        for r in manifests.read("frames", columns=["camera", "flags", "cache_key"]).to_pylist()
+        if r["cache_key"] in video_keys
+    ]
     times = scene_times(images, videos)
     colour, depth = colour_and_depth(_rows_with_keys(manifests, "stats_histograms", keys["measure"]), cfg)
     units = _rows_with_keys(manifests, "stats_units", keys["detect"])
@@ -143,10 +195,15 @@ def build_summaries(manifests: Manifests, keys: dict[str, set[str]], cfg: StatsC
     scenes = {"image": {r["scene"] for r in images}, "video": {r["scene"] for r in videos}}
     per_scene, classes, summary = objects(units, detections, cfg.top_k, model_message, scenes)
     rows = {
-        "summary": summary, "time_of_day": time_of_day(times), "scene_times": times, "colour": colour,
+        "summary": summary,
+        "time_of_day": time_of_day(times),
+        "scene_times": times,
+        "colour": colour,
         "depth_histogram": depth,
         "depth_density_scene": density_per_scene(current_density(manifests, keys)),
-        "flag_counts": flag_counts(images, frames), "objects_per_scene": per_scene, "class_counts": classes,
+        "flag_counts": flag_counts(images, frames),
+        "objects_per_scene": per_scene,
+        "class_counts": classes,
     }
     assert set(rows) == set(SUMMARY_TABLES)
     return {name: to_table(name, r) if r else empty_table(name) for name, r in rows.items()}

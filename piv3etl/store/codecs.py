@@ -41,8 +41,9 @@ class JpegXLCodec(ArrayBytesCodec):
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.distance <= 25.0:
-            raise ValueError(f"{CODEC_NAME}: distance={self.distance} outside 0–25 (0 = lossless, 1 = visually "
-                             "lossless)")
+            raise ValueError(
+                f"{CODEC_NAME}: distance={self.distance} outside 0–25 (0 = lossless, 1 = visually lossless)"
+            )
         if not 1 <= self.effort <= 9:
             raise ValueError(f"{CODEC_NAME}: effort={self.effort} outside 1–9")
 

@@ -21,14 +21,25 @@ from piv3etl.errors import ConfigError, StorageAccessError
 
 # Accepted --storage-option keys, each with the AWS-style spelling users also know.
 _ALIASES = {
-    "endpoint_url": "endpoint_url", "endpoint": "endpoint_url", "aws_endpoint_url": "endpoint_url",
-    "region": "region", "aws_region": "region", "region_name": "region",
-    "access_key_id": "access_key_id", "key": "access_key_id", "aws_access_key_id": "access_key_id",
-    "secret_access_key": "secret_access_key", "secret": "secret_access_key",
+    "endpoint_url": "endpoint_url",
+    "endpoint": "endpoint_url",
+    "aws_endpoint_url": "endpoint_url",
+    "region": "region",
+    "aws_region": "region",
+    "region_name": "region",
+    "access_key_id": "access_key_id",
+    "key": "access_key_id",
+    "aws_access_key_id": "access_key_id",
+    "secret_access_key": "secret_access_key",
+    "secret": "secret_access_key",
     "aws_secret_access_key": "secret_access_key",
-    "session_token": "session_token", "token": "session_token", "aws_session_token": "session_token",
-    "profile": "profile", "aws_profile": "profile",
-    "allow_http": "allow_http", "aws_allow_http": "allow_http",
+    "session_token": "session_token",
+    "token": "session_token",
+    "aws_session_token": "session_token",
+    "profile": "profile",
+    "aws_profile": "profile",
+    "allow_http": "allow_http",
+    "aws_allow_http": "allow_http",
     # which client writes and reads the arrays: s3fs (default) or obstore — bench/object_store.py
     "array_client": "array_client",
 }
@@ -72,8 +83,10 @@ class S3Settings:
 
     def __repr__(self) -> str:
         key = "***" if self.access_key_id else None
-        return (f"S3Settings(region={self.region!r}, endpoint_url={self.endpoint_url!r}, access_key_id={key!r}, "
-                f"allow_http={self.allow_http}, array_client={self.array_client!r})")
+        return (
+            f"S3Settings(region={self.region!r}, endpoint_url={self.endpoint_url!r}, access_key_id={key!r}, "
+            f"allow_http={self.allow_http}, array_client={self.array_client!r})"
+        )
 
     def secrets(self) -> list[str]:
         return [s for s in (self.access_key_id, self.secret_access_key, self.session_token) if s]
@@ -83,14 +96,21 @@ class S3Settings:
     def obstore_kwargs(self) -> dict:
         from datetime import timedelta
 
-        kwargs: dict = {"region": self.region,
-                        # Fail in seconds, not after object_store's default 3 minutes of retries, when the endpoint
-                        # is down; transient errors are still retried with backoff.
-                        "retry_config": {"max_retries": 4, "retry_timeout": timedelta(seconds=20),
-                                         "backoff": {"init_backoff": timedelta(milliseconds=100),
-                                                     "max_backoff": timedelta(seconds=5), "base": 2}},
-                        "client_options": {"allow_http": self.allow_http, "connect_timeout": "5s",
-                                           "timeout": "120s"}}
+        kwargs: dict = {
+            "region": self.region,
+            # Fail in seconds, not after object_store's default 3 minutes of retries, when the endpoint
+            # is down; transient errors are still retried with backoff.
+            "retry_config": {
+                "max_retries": 4,
+                "retry_timeout": timedelta(seconds=20),
+                "backoff": {
+                    "init_backoff": timedelta(milliseconds=100),
+                    "max_backoff": timedelta(seconds=5),
+                    "base": 2,
+                },
+            },
+            "client_options": {"allow_http": self.allow_http, "connect_timeout": "5s", "timeout": "120s"},
+        }
         if self.endpoint_url:
             kwargs["endpoint"] = self.endpoint_url
             kwargs["virtual_hosted_style_request"] = False
@@ -103,8 +123,10 @@ class S3Settings:
         return kwargs
 
     def s3fs_kwargs(self) -> dict:
-        kwargs: dict = {"client_kwargs": {"region_name": self.region}, "config_kwargs": {
-            "connect_timeout": 5, "retries": {"max_attempts": 4, "mode": "standard"}}}
+        kwargs: dict = {
+            "client_kwargs": {"region_name": self.region},
+            "config_kwargs": {"connect_timeout": 5, "retries": {"max_attempts": 4, "mode": "standard"}},
+        }
         if self.endpoint_url:
             kwargs["endpoint_url"] = self.endpoint_url
         if self.access_key_id:
@@ -114,11 +136,16 @@ class S3Settings:
         return kwargs
 
     def delta_options(self) -> dict[str, str]:
-        opts = {"AWS_REGION": self.region,
-                # S3 conditional writes (If-None-Match) make concurrent Delta commits safe without a lock table.
-                "conditional_put": "etag",
-                "AWS_ALLOW_HTTP": "true" if self.allow_http else "false",
-                "connect_timeout": "5s", "timeout": "120s", "max_retries": "4", "retry_timeout": "20s"}
+        opts = {
+            "AWS_REGION": self.region,
+            # S3 conditional writes (If-None-Match) make concurrent Delta commits safe without a lock table.
+            "conditional_put": "etag",
+            "AWS_ALLOW_HTTP": "true" if self.allow_http else "false",
+            "connect_timeout": "5s",
+            "timeout": "120s",
+            "max_retries": "4",
+            "retry_timeout": "20s",
+        }
         if self.endpoint_url:
             opts["AWS_ENDPOINT_URL"] = self.endpoint_url
             opts["AWS_VIRTUAL_HOSTED_STYLE_REQUEST"] = "false"
@@ -139,8 +166,11 @@ class S3Settings:
                 parts.append(f"SESSION_TOKEN {_sql(self.session_token)}")
         if self.endpoint_url:
             split = urlsplit(self.endpoint_url)
-            parts += [f"ENDPOINT {_sql(split.netloc)}", "URL_STYLE 'path'",
-                      f"USE_SSL {'true' if split.scheme == 'https' else 'false'}"]
+            parts += [
+                f"ENDPOINT {_sql(split.netloc)}",
+                "URL_STYLE 'path'",
+                f"USE_SSL {'true' if split.scheme == 'https' else 'false'}",
+            ]
         return f"CREATE OR REPLACE SECRET {name} ({', '.join(parts)})"
 
 
@@ -160,23 +190,41 @@ def resolve_s3(options: dict[str, str], url: str) -> S3Settings:
         scoped = session.get_scoped_config()
         creds = session.get_credentials()
     except botocore.exceptions.ProfileNotFound as exc:
-        raise StorageAccessError(f"{url}: AWS profile {profile!r} not found ({exc}); check AWS_PROFILE or "
-                                 "~/.aws/config") from exc
+        raise StorageAccessError(
+            f"{url}: AWS profile {profile!r} not found ({exc}); check AWS_PROFILE or ~/.aws/config"
+        ) from exc
     frozen = creds.get_frozen_credentials() if creds is not None else None
-    endpoint = (options.get("endpoint_url") or os.environ.get("AWS_ENDPOINT_URL_S3")
-                or os.environ.get("AWS_ENDPOINT_URL") or scoped.get("endpoint_url") or None)
-    region = (options.get("region") or os.environ.get("AWS_REGION") or os.environ.get("AWS_DEFAULT_REGION")
-              or scoped.get("region") or "us-east-1")
+    endpoint = (
+        options.get("endpoint_url")
+        or os.environ.get("AWS_ENDPOINT_URL_S3")
+        or os.environ.get("AWS_ENDPOINT_URL")
+        or scoped.get("endpoint_url")
+        or None
+    )
+    region = (
+        options.get("region")
+        or os.environ.get("AWS_REGION")
+        or os.environ.get("AWS_DEFAULT_REGION")
+        or scoped.get("region")
+        or "us-east-1"
+    )
     allow_http = options.get("allow_http", "").lower() in ("1", "true", "yes") or bool(
-        endpoint and endpoint.startswith("http://"))
+        endpoint and endpoint.startswith("http://")
+    )
     key = options.get("access_key_id") or (frozen.access_key if frozen else None)
     secret = options.get("secret_access_key") or (frozen.secret_key if frozen else None)
     if key and not secret:
         raise StorageAccessError(f"{url}: an access key id without a secret access key; set both")
     token = options.get("session_token") or (frozen.token if frozen and not options.get("access_key_id") else None)
-    return S3Settings(region=region, endpoint_url=endpoint, access_key_id=key, secret_access_key=secret,
-                      session_token=token, allow_http=allow_http,
-                      array_client=options.get("array_client", DEFAULT_ARRAY_CLIENT))
+    return S3Settings(
+        region=region,
+        endpoint_url=endpoint,
+        access_key_id=key,
+        secret_access_key=secret,
+        session_token=token,
+        allow_http=allow_http,
+        array_client=options.get("array_client", DEFAULT_ARRAY_CLIENT),
+    )
 
 
 _KEY_VALUE_SECRET = re.compile(r"(?i)((?:secret|token|password|signature|credential)[\w-]*\s*[=:]\s*)([^\s,&'\"]+)")

@@ -96,13 +96,16 @@ class DeltaTables:
                 dt.update_incremental()
             return dt
         except TableNotFoundError as exc:
-            raise StoreLayoutError(f"{self.path(table)}: not a Delta table ({exc}); restore it from a backup or "
-                                   "re-ingest into a new store") from exc
+            raise StoreLayoutError(
+                f"{self.path(table)}: not a Delta table ({exc}); restore it from a backup or re-ingest into a new store"
+            ) from exc
         except DeltaError as exc:
             _raise_if_unreachable(exc, self.path(table))
             if version is not None:
-                raise StoreLayoutError(f"{self.path(table)}: version {version} cannot be read ({exc}); it may "
-                                       "have been vacuumed by `piv3etl maintain`") from exc
+                raise StoreLayoutError(
+                    f"{self.path(table)}: version {version} cannot be read ({exc}); it may "
+                    "have been vacuumed by `piv3etl maintain`"
+                ) from exc
             raise StoreLayoutError(f"{self.path(table)}: unreadable Delta table ({exc})") from exc
 
     def create(self, table: str) -> None:
@@ -110,9 +113,15 @@ class DeltaTables:
         if self.exists(table):
             return
         try:
-            DeltaTable.create(self.uri(table), schema=arrow_schema(table), mode="ignore", name=table,
-                              description=f"piv3etl manifest table {table}", configuration=TABLE_CONFIGURATION,
-                              storage_options=self._options)
+            DeltaTable.create(
+                self.uri(table),
+                schema=arrow_schema(table),
+                mode="ignore",
+                name=table,
+                description=f"piv3etl manifest table {table}",
+                configuration=TABLE_CONFIGURATION,
+                storage_options=self._options,
+            )
             self._known.add(table)
         except DeltaError as exc:
             _raise_if_unreachable(exc, self.path(table))
@@ -134,8 +143,9 @@ class DeltaTables:
             dt.update_incremental()
             if {f.name for f in new} - set(pa.schema(dt.schema().to_arrow()).names):  # not another writer's doing
                 _raise_if_unreachable(exc, self.path(table))
-                raise TableCommitError(f"{self.path(table)}: cannot add columns {[f.name for f in new]} ({exc})"
-                                       ) from exc
+                raise TableCommitError(
+                    f"{self.path(table)}: cannot add columns {[f.name for f in new]} ({exc})"
+                ) from exc
         log.info("%s: added columns %s (schema version %d)", table, [f.name for f in new], schema_version(table))
         dt.update_incremental()
 
@@ -155,8 +165,10 @@ class DeltaTables:
         missing = [c for c in wanted if c not in present]
         later = set(added_columns(table))
         if set(missing) - later:
-            raise SchemaError(f"{self.path(table)}: columns {sorted(set(missing) - later)} missing from the Delta "
-                              "table; it was not written by this piv3etl layout (run `piv3etl verify`)")
+            raise SchemaError(
+                f"{self.path(table)}: columns {sorted(set(missing) - later)} missing from the Delta "
+                "table; it was not written by this piv3etl layout (run `piv3etl verify`)"
+            )
         try:
             data = _scan(dt, [c for c in wanted if c in present], self.dir)
             for name in missing:  # a version from before the column was added: nulls, as Delta reads old files
@@ -165,11 +177,13 @@ class DeltaTables:
             raise
         except OSError as exc:  # a data file the log names is gone
             if version is not None and version < self.open(table).version():
-                raise StoreLayoutError(f"{self.path(table)}: version {version} cannot be read: its data files were "
-                                       "vacuumed by `piv3etl maintain` (time travel reaches back --vacuum-hours)"
-                                       ) from exc
-            raise StoreLayoutError(f"{self.path(table)}: a data file of the current version is missing ({exc}); "
-                                   "restore it from a backup") from exc
+                raise StoreLayoutError(
+                    f"{self.path(table)}: version {version} cannot be read: its data files were "
+                    "vacuumed by `piv3etl maintain` (time travel reaches back --vacuum-hours)"
+                ) from exc
+            raise StoreLayoutError(
+                f"{self.path(table)}: a data file of the current version is missing ({exc}); restore it from a backup"
+            ) from exc
         return data.cast(pa.schema([schema.field(n) for n in wanted]))
 
     def schema_problems(self, table: str) -> list[str]:
@@ -210,19 +224,32 @@ class DeltaTables:
             # The table's own field metadata (column descriptions as they were when the table was created) wins
             # over the newest JSON schema's wording: Delta refuses to merge two descriptions of one column.
             data = data.select(dt.schema().to_arrow().names).cast(pa.schema(dt.schema().to_arrow()))
-            props = CommitProperties(custom_metadata={"piv3etl.run_id": run_id},
-                                     app_transactions=[Transaction(app_id=app_id, version=0)])
+            props = CommitProperties(
+                custom_metadata={"piv3etl.run_id": run_id}, app_transactions=[Transaction(app_id=app_id, version=0)]
+            )
             try:
                 if key and _any_key_present(dt, data, key):
-                    (dt.merge(data, predicate=_merge_predicate(key), source_alias="s", target_alias="t",
-                              commit_properties=props, writer_properties=WRITER)
-                     .when_matched_update_all().when_not_matched_insert_all().execute())
+                    (
+                        dt.merge(
+                            data,
+                            predicate=_merge_predicate(key),
+                            source_alias="s",
+                            target_alias="t",
+                            commit_properties=props,
+                            writer_properties=WRITER,
+                        )
+                        .when_matched_update_all()
+                        .when_not_matched_insert_all()
+                        .execute()
+                    )
                 else:
                     write_deltalake(dt, data, mode="append", commit_properties=props, writer_properties=WRITER)
             except CommitFailedError as exc:
                 if attempt == COMMIT_ATTEMPTS:
-                    raise TableCommitError(f"{self.path(table)}: commit of run {run_id} kept conflicting with "
-                                           f"another writer ({exc}); rerun the job") from exc
+                    raise TableCommitError(
+                        f"{self.path(table)}: commit of run {run_id} kept conflicting with "
+                        f"another writer ({exc}); rerun the job"
+                    ) from exc
                 log.warning("%s: commit conflicted (%s); retrying with the same rows", table, exc)
                 time.sleep(0.05 * attempt)
                 continue
@@ -317,8 +344,9 @@ def _sql_literal(value: object) -> str:
 def _same_type(found: pa.DataType, expected: pa.DataType) -> bool:
     """Equal up to the list item's field name and string/large-string width (readers differ there)."""
     if pa.types.is_list(expected) or pa.types.is_large_list(expected):
-        return (pa.types.is_list(found) or pa.types.is_large_list(found)) and _same_type(found.value_type,
-                                                                                        expected.value_type)
+        return (pa.types.is_list(found) or pa.types.is_large_list(found)) and _same_type(
+            found.value_type, expected.value_type
+        )
     if pa.types.is_string(expected):
         return pa.types.is_string(found) or pa.types.is_large_string(found) or pa.types.is_string_view(found)
     return found.equals(expected)

@@ -113,7 +113,7 @@ class Location:
         base = other.key.rstrip("/") + "/"
         if self.scheme != other.scheme or self.bucket != other.bucket or not (self.key + "/").startswith(base):
             raise ValueError(f"{self.url} is not under {other.url}")
-        return self.key[len(base):]
+        return self.key[len(base) :]
 
     def __str__(self) -> str:
         return self.url
@@ -126,7 +126,10 @@ class Location:
 
     def __eq__(self, other: object) -> bool:
         return isinstance(other, Location) and (self.scheme, self.bucket, self.key) == (
-            other.scheme, other.bucket, other.key)
+            other.scheme,
+            other.bucket,
+            other.key,
+        )
 
     def __hash__(self) -> int:
         return hash((self.scheme, self.bucket, self.key))
@@ -159,8 +162,10 @@ class Location:
         if self.is_local:
             return _LOCAL
         if _FORKED:
-            raise ConfigError(f"{self.url}: store objects cannot be read in a forked process (obstore does not "
-                              "survive fork); read the manifests before forking, or use the 'spawn' start method")
+            raise ConfigError(
+                f"{self.url}: store objects cannot be read in a forked process (obstore does not "
+                "survive fork); read the manifests before forking, or use the 'spawn' start method"
+            )
         settings = self.settings
         ident = (os.getpid(), self.bucket, settings)
         with _CLIENTS_LOCK:
@@ -168,8 +173,9 @@ class Location:
             if client is None:
                 from obstore.store import S3Store
 
-                client = _CLIENTS[ident] = S3Objects(self.bucket, S3Store(self.bucket, **settings.obstore_kwargs()),
-                                                     self.url)
+                client = _CLIENTS[ident] = S3Objects(
+                    self.bucket, S3Store(self.bucket, **settings.obstore_kwargs()), self.url
+                )
         return client
 
     def zarr_store(self, *, read_only: bool = False):
@@ -183,13 +189,15 @@ class Location:
         if settings.array_client == "s3fs" or _FORKED:
             from zarr.storage import FsspecStore
 
-            return FsspecStore.from_url(f"s3://{self.bucket}/{self.key}", read_only=read_only,
-                                        storage_options=settings.s3fs_kwargs())
+            return FsspecStore.from_url(
+                f"s3://{self.bucket}/{self.key}", read_only=read_only, storage_options=settings.s3fs_kwargs()
+            )
         from obstore.store import S3Store
         from zarr.storage import ObjectStore
 
-        return ObjectStore(S3Store(self.bucket, prefix=self.key or None, **settings.obstore_kwargs()),
-                           read_only=read_only)
+        return ObjectStore(
+            S3Store(self.bucket, prefix=self.key or None, **settings.obstore_kwargs()), read_only=read_only
+        )
 
     def delta_uri(self) -> str:
         return self.url
@@ -242,7 +250,7 @@ class Location:
         """Every object under this location, recursively, as (relative key, metadata), sorted by key."""
         base = self._k().rstrip("/") + "/"
         for meta in sorted(self.objects.list(self._k()), key=lambda m: m.key):
-            yield meta.key[len(base):], meta
+            yield meta.key[len(base) :], meta
 
     def list_dir(self) -> tuple[list[str], list[str]]:
         """Names of the immediate sub-directories (prefixes) and objects here."""

@@ -49,8 +49,15 @@ def pid_alive(pid: int) -> bool:
 class StoreLease:
     """``with StoreLease(store_root, run_id):`` — refuses (or waits, ``wait_s``) while another run holds it."""
 
-    def __init__(self, root: str | os.PathLike | Location, run_id: str, *, wait_s: float = 0.0,
-                 poll_s: float = 0.5, ttl_s: float = DEFAULT_TTL_S):
+    def __init__(
+        self,
+        root: str | os.PathLike | Location,
+        run_id: str,
+        *,
+        wait_s: float = 0.0,
+        poll_s: float = 0.5,
+        ttl_s: float = DEFAULT_TTL_S,
+    ):
         self.root = as_location(root)
         self.obj = self.root / LEASE_NAME
         self.run_id, self.wait_s, self.poll_s, self.ttl_s = run_id, wait_s, poll_s, ttl_s
@@ -64,8 +71,16 @@ class StoreLease:
 
     def _payload(self) -> bytes:
         now = time.time()
-        return json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "run_id": self.run_id,
-                           "since": now, "expires": now + self.ttl_s, "ttl_s": self.ttl_s}).encode()
+        return json.dumps(
+            {
+                "host": socket.gethostname(),
+                "pid": os.getpid(),
+                "run_id": self.run_id,
+                "since": now,
+                "expires": now + self.ttl_s,
+                "ttl_s": self.ttl_s,
+            }
+        ).encode()
 
     def holder(self) -> dict[str, Any] | None:
         try:
@@ -111,7 +126,8 @@ class StoreLease:
                 raise StoreLockedError(
                     f"{self.root}: store is in use by run {info.get('run_id', '?')} (pid {info.get('pid', '?')} on "
                     f"{info.get('host', '?')}, lease until {_when(info.get('expires'))}); wait for it to finish or "
-                    "pass --wait SECONDS")
+                    "pass --wait SECONDS"
+                )
             time.sleep(self.poll_s)
 
     def _check_old_lock(self) -> None:
@@ -126,8 +142,10 @@ class StoreLease:
         if info.get("host") == socket.gethostname() and not pid_alive(int(info.get("pid", -1))):
             old.unlink(missing_ok=True)
             return
-        raise StoreLockedError(f"{self.root}: store is in use by run {info.get('run_id', '?')} of an older "
-                               f"piv3etl (pid {info.get('pid', '?')}); wait for it to finish")
+        raise StoreLockedError(
+            f"{self.root}: store is in use by run {info.get('run_id', '?')} of an older "
+            f"piv3etl (pid {info.get('pid', '?')}); wait for it to finish"
+        )
 
     # -- renewal ----------------------------------------------------------------------------------------------------
 
@@ -158,9 +176,11 @@ class StoreLease:
     def check(self) -> None:
         """Raise ``LeaseLostError`` if another run took the lease over (call before committing)."""
         if self._lost:
-            raise LeaseLostError(f"{self.root}: run {self.run_id} lost its lease to {self._lost} (it stalled "
-                                 f"longer than the {self.ttl_s:.0f} s lease); nothing more is committed — rerun "
-                                 "to finish, completed units are kept")
+            raise LeaseLostError(
+                f"{self.root}: run {self.run_id} lost its lease to {self._lost} (it stalled "
+                f"longer than the {self.ttl_s:.0f} s lease); nothing more is committed — rerun "
+                "to finish, completed units are kept"
+            )
 
     def release(self) -> None:
         self._stop.set()
@@ -173,8 +193,7 @@ class StoreLease:
                     if meta is not None and meta.etag == self._etag:
                         self.obj.unlink()
             except StorageAccessError as exc:  # the store is unreachable: the lease expires by itself
-                log.warning("%s: could not release the lease (%s); it expires in %.0f s", self.root, exc,
-                            self.ttl_s)
+                log.warning("%s: could not release the lease (%s); it expires in %.0f s", self.root, exc, self.ttl_s)
             finally:
                 self._etag = None
 

@@ -26,8 +26,9 @@ class MaintenanceReport:
     orphan_groups: list[str] = field(default_factory=list)
 
 
-def maintain_store(root: str | os.PathLike, *, vacuum_hours: float = 168.0, grace_hours: float = 24.0,
-                   wait_s: float = 0.0) -> MaintenanceReport:
+def maintain_store(
+    root: str | os.PathLike, *, vacuum_hours: float = 168.0, grace_hours: float = 24.0, wait_s: float = 0.0
+) -> MaintenanceReport:
     report = MaintenanceReport()
     with StoreSession(root, f"maintain-{new_run_id()}", wait_s=wait_s) as session:
         tables = session.manifests.tables
@@ -39,8 +40,9 @@ def maintain_store(root: str | os.PathLike, *, vacuum_hours: float = 168.0, grac
             dt = tables.open(table)
             if dt is not None:
                 dt.cleanup_metadata()
-        referenced = {p.rsplit("/", 1)[0] for p in session.manifests.read("arrays", ["path"]).column("path")
-                      .to_pylist()}
+        referenced = {
+            p.rsplit("/", 1)[0] for p in session.manifests.read("arrays", ["path"]).column("path").to_pylist()
+        }
         cutoff_ns = (time.time() - grace_hours * 3600) * 1e9
         for group in session.arrays.groups():
             if group.path in referenced or group.newest_mtime_ns > cutoff_ns:

@@ -41,8 +41,24 @@ LAYOUT_FILE = "_layout.json"
 # Tables are committed one transaction each, referenced tables first (images rows point at arrays rows), and
 # the runs row last: it marks the run complete. A crash between two commits leaves a consistent prefix, which
 # the next run completes (``recover``).
-COMMIT_ORDER = ("arrays", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "inputs",
-                "failures", "stats_histograms", "depth_density", "detections", "stats_units", "registration", "runs")
+COMMIT_ORDER = (
+    "arrays",
+    "images",
+    "videos",
+    "frames",
+    "alignment",
+    "depth",
+    "poses",
+    "calibration",
+    "inputs",
+    "failures",
+    "stats_histograms",
+    "depth_density",
+    "detections",
+    "stats_units",
+    "registration",
+    "runs",
+)
 SUPERSEDES = "_supersedes.json"
 COMPLETE = "_complete"
 assert sorted(COMMIT_ORDER) == sorted(TABLES)
@@ -98,10 +114,13 @@ class Manifests:
             raise MigrationRequiredError(
                 f"{store}: its manifests are Parquet part files written by an older piv3etl (manifest layout 1); "
                 f"this piv3etl reads Delta tables (layout {MANIFEST_LAYOUT}). Run `piv3etl migrate {store}` once "
-                "to convert them in place (idempotent; the arrays are not touched)")
+                "to convert them in place (idempotent; the arrays are not touched)"
+            )
         if layout is not None and layout != MANIFEST_LAYOUT:
-            raise StoreLayoutError(f"{store}: manifest layout {layout}, this piv3etl reads layout "
-                                   f"{MANIFEST_LAYOUT}; use the piv3etl release that wrote it")
+            raise StoreLayoutError(
+                f"{store}: manifest layout {layout}, this piv3etl reads layout "
+                f"{MANIFEST_LAYOUT}; use the piv3etl release that wrote it"
+            )
 
     def create(self) -> None:
         """Record the layout, then create every table (empty); idempotent. Called by the store session.
@@ -146,14 +165,22 @@ class Manifests:
             known = ", ".join(sorted(r["run_id"] for r in runs)[-5:]) or "none"
             raise StoreError(f"{self.dir.parent}: no run {run_id!r} in the runs table (latest: {known})")
         if not row["table_versions"]:
-            raise StoreError(f"run {run_id} was migrated from the part-file layout and has no table versions; "
-                             "--as-of works for runs committed since")
+            raise StoreError(
+                f"run {run_id} was migrated from the part-file layout and has no table versions; "
+                "--as-of works for runs committed since"
+            )
         return {t: int(v) for t, v in json.loads(row["table_versions"]).items()}
 
     # -- write path ---------------------------------------------------------------------------------------------
 
-    def stage_unit(self, run_id: str, unit: str, rows: dict[str, list[dict[str, Any]]], *,
-                   supersedes: dict[str, list[str]] | None = None) -> None:
+    def stage_unit(
+        self,
+        run_id: str,
+        unit: str,
+        rows: dict[str, list[dict[str, Any]]],
+        *,
+        supersedes: dict[str, list[str]] | None = None,
+    ) -> None:
         """Record the rows of one finished unit of work (all tables at once, atomically).
 
         ``supersedes`` maps other pending units of the run to tables of theirs this unit replaces (the set
@@ -182,8 +209,13 @@ class Manifests:
         complete = {rel.split("/")[0] for rel, _ in d.walk() if rel.count("/") == 1 and rel.endswith(f"/{COMPLETE}")}
         return [d / u for u in sorted(complete) if not u.startswith(".")]
 
-    def commit_pending(self, run_id: str, extra: dict[str, list[dict[str, Any]]] | None = None,
-                       run_row: dict[str, Any] | None = None, before_each=None) -> dict[str, int]:
+    def commit_pending(
+        self,
+        run_id: str,
+        extra: dict[str, list[dict[str, Any]]] | None = None,
+        run_row: dict[str, Any] | None = None,
+        before_each=None,
+    ) -> dict[str, int]:
         """Commit the pending rows of ``run_id`` (plus ``extra`` rows): one Delta transaction per table.
 
         ``run_row`` (the run's ``runs`` row) is committed last, with ``table_versions`` filled in. Returns rows
@@ -202,8 +234,10 @@ class Manifests:
             if table == "runs" and run_row is not None:
                 versions = self.versions()
                 versions["runs"] = (versions.get("runs", -1)) + 1  # under the store lease: the next commit's
-                extra["runs"] = [*extra.get("runs", []), {**run_row, "table_versions": json.dumps(versions,
-                                                                                                  sort_keys=True)}]
+                extra["runs"] = [
+                    *extra.get("runs", []),
+                    {**run_row, "table_versions": json.dumps(versions, sort_keys=True)},
+                ]
             if extra.get(table):
                 pieces.append(to_table(table, extra[table]))
             if not pieces:

@@ -135,13 +135,25 @@ def _convert(manifests: Manifests, parts: list[Path], report: MigrationReport) -
             versions = manifests.versions()
             versions["runs"] = versions.get("runs", -1) + 1
             finished = utcnow()
-            row = {"run_id": run_id, "kind": "migrate", "started_at": started, "finished_at": finished,
-                   "code_version": __version__, "pipeline_version": PIPELINE_VERSION,
-                   "params": stable_json({"from_layout": 1, "to_layout": MANIFEST_LAYOUT, "schema_versions": {
-                       t: schema_version(t) for t in COMMIT_ORDER}}),
-                   "counts": stable_json(report.rows), "status": "completed",
-                   "duration_s": (finished - started).total_seconds(),
-                   "table_versions": stable_json(versions)}
+            row = {
+                "run_id": run_id,
+                "kind": "migrate",
+                "started_at": started,
+                "finished_at": finished,
+                "code_version": __version__,
+                "pipeline_version": PIPELINE_VERSION,
+                "params": stable_json(
+                    {
+                        "from_layout": 1,
+                        "to_layout": MANIFEST_LAYOUT,
+                        "schema_versions": {t: schema_version(t) for t in COMMIT_ORDER},
+                    }
+                ),
+                "counts": stable_json(report.rows),
+                "status": "completed",
+                "duration_s": (finished - started).total_seconds(),
+                "table_versions": stable_json(versions),
+            }
             data = pa.concat_tables([data, to_table("runs", [row])])
         manifests.tables.commit(table, data, MIGRATE_RUN)
         report.rows[table] = data.num_rows

@@ -152,8 +152,9 @@ class S3Objects:
             return fn(self._store, key, *args, **kwargs)
         except FileNotFoundError as exc:
             if "NoSuchBucket" in str(exc):
-                raise StorageAccessError(f"s3://{self.bucket}: the bucket does not exist (create it, or check the "
-                                         "URL and the endpoint)") from exc
+                raise StorageAccessError(
+                    f"s3://{self.bucket}: the bucket does not exist (create it, or check the URL and the endpoint)"
+                ) from exc
             raise
         except Exception as exc:
             raise classify(exc, f"s3://{self.bucket}/{key}") from exc
@@ -250,7 +251,7 @@ class S3Objects:
 
         keys = [m.key for m in self.list(prefix)]
         for start in range(0, len(keys), 1000):  # S3 DeleteObjects takes 1000 keys a request
-            self._call(obstore.delete, keys[start:start + 1000])
+            self._call(obstore.delete, keys[start : start + 1000])
         return len(keys)
 
     def download(self, key: str, target: Path) -> None:
@@ -261,8 +262,9 @@ class S3Objects:
 
 
 def _meta(meta: dict) -> ObjectMeta:
-    return ObjectMeta(meta["path"], int(meta["size"]), int(meta["last_modified"].timestamp() * 1e9),
-                      str(meta.get("e_tag") or ""))
+    return ObjectMeta(
+        meta["path"], int(meta["size"]), int(meta["last_modified"].timestamp() * 1e9), str(meta.get("e_tag") or "")
+    )
 
 
 def classify(exc: BaseException, url: str, *, known_only: bool = False) -> StorageAccessError | None:
@@ -270,15 +272,29 @@ def classify(exc: BaseException, url: str, *, known_only: bool = False) -> Stora
     ``known_only`` when it is none of them)."""
     text = str(exc)
     low = text.lower()
-    if any(s in text for s in ("InvalidAccessKeyId", "SignatureDoesNotMatch", "ExpiredToken")) or "403" in text \
-            and "signature" in low:
+    if (
+        any(s in text for s in ("InvalidAccessKeyId", "SignatureDoesNotMatch", "ExpiredToken"))
+        or "403" in text
+        and "signature" in low
+    ):
         cause = "the credentials were refused (check AWS_ACCESS_KEY_ID / AWS_PROFILE / --storage-option)"
     elif "AccessDenied" in text or "403" in text or "forbidden" in low:
         cause = "access denied: these credentials may not read or write here"
     elif "NoSuchBucket" in text:
         cause = "the bucket does not exist"
-    elif any(s in low for s in ("connection refused", "error sending request", "dns error", "timed out",
-                                "connect error", "tcp connect", "could not connect", "connection reset")):
+    elif any(
+        s in low
+        for s in (
+            "connection refused",
+            "error sending request",
+            "dns error",
+            "timed out",
+            "connect error",
+            "tcp connect",
+            "could not connect",
+            "connection reset",
+        )
+    ):
         cause = "the endpoint cannot be reached (is the server up, and AWS_ENDPOINT_URL right?)"
     elif known_only:
         return None

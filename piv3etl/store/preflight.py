@@ -11,8 +11,19 @@ from piv3etl.errors import StoreError
 from piv3etl.store.location import Location
 
 # What a piv3etl store's top level may hold: anything else means the prefix belongs to something else.
-STORE_ENTRIES = frozenset({"data.zarr", "manifests", "stats", "_lease.json", ".lock", ".staging", "report.html",
-                           "._lease.json.guard", "_migrate.json"})
+STORE_ENTRIES = frozenset(
+    {
+        "data.zarr",
+        "manifests",
+        "stats",
+        "_lease.json",
+        ".lock",
+        ".staging",
+        "report.html",
+        "._lease.json.guard",
+        "_migrate.json",
+    }
+)
 
 
 def check_writable(root: Location) -> None:
@@ -24,5 +35,7 @@ def check_writable(root: Location) -> None:
     foreign = sorted(n for n in present if n not in STORE_ENTRIES and not n.startswith("."))
     if foreign:
         shown = ", ".join(foreign[:5]) + (" …" if len(foreign) > 5 else "")
-        raise StoreError(f"{root}: holds {shown} but is not a piv3etl store (no data.zarr/); choose an empty "
-                         "prefix or an existing store for --store")
+        raise StoreError(
+            f"{root}: holds {shown} but is not a piv3etl store (no data.zarr/); choose an empty "
+            "prefix or an existing store for --store"
+        )

@@ -27,12 +27,15 @@ def extension_file(name: str) -> Path:
     try:
         module = __import__(f"duckdb_extension_{name}")
     except ImportError as exc:
-        raise StoreError(f"the DuckDB {name} extension is not installed; pip install "
-                         f"duckdb-extension-{name}=={duckdb.__version__}") from exc
+        raise StoreError(
+            f"the DuckDB {name} extension is not installed; pip install duckdb-extension-{name}=={duckdb.__version__}"
+        ) from exc
     found = sorted(Path(module.__file__).parent.glob(f"extensions/v{duckdb.__version__}/{name}.duckdb_extension"))
     if not found:
-        raise StoreError(f"duckdb-extension-{name} has no build for DuckDB {duckdb.__version__}; install the "
-                         f"matching version (pip install duckdb-extension-{name}=={duckdb.__version__})")
+        raise StoreError(
+            f"duckdb-extension-{name} has no build for DuckDB {duckdb.__version__}; install the "
+            f"matching version (pip install duckdb-extension-{name}=={duckdb.__version__})"
+        )
     return found[0]
 
 
@@ -52,8 +55,9 @@ def tables_in(query: str) -> list[str] | None:
     return named or None
 
 
-def connect(store: str | os.PathLike, *, as_of: str | None = None,
-            only: list[str] | None = None) -> duckdb.DuckDBPyConnection:
+def connect(
+    store: str | os.PathLike, *, as_of: str | None = None, only: list[str] | None = None
+) -> duckdb.DuckDBPyConnection:
     """An in-memory DuckDB connection with one view per manifest table (``schema.TABLES``) and per statistics
     summary of the last ``piv3etl stats`` run (``schema.SUMMARY_TABLES``, empty before the first).
 

@@ -14,12 +14,37 @@ import pyarrow as pa
 
 from piv3etl.errors import SchemaError
 
-TABLES = ("inputs", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "arrays", "failures",
-          "runs", "stats_units", "stats_histograms", "depth_density", "detections", "registration")
+TABLES = (
+    "inputs",
+    "images",
+    "videos",
+    "frames",
+    "alignment",
+    "depth",
+    "poses",
+    "calibration",
+    "arrays",
+    "failures",
+    "runs",
+    "stats_units",
+    "stats_histograms",
+    "depth_density",
+    "detections",
+    "registration",
+)
 # Statistics summaries: whole-table snapshots in STORE/stats/<table>.parquet that each stats run rebuilds from the
 # partial tables above (schemas in schemas/stats/).
-SUMMARY_TABLES = ("summary", "time_of_day", "scene_times", "colour", "depth_histogram", "depth_density_scene",
-                  "flag_counts", "objects_per_scene", "class_counts")
+SUMMARY_TABLES = (
+    "summary",
+    "time_of_day",
+    "scene_times",
+    "colour",
+    "depth_histogram",
+    "depth_density_scene",
+    "flag_counts",
+    "objects_per_scene",
+    "class_counts",
+)
 # The manifest layout: 1 = Parquet part files (until piv3etl 0.1), 2 = one Delta Lake table per manifest table.
 MANIFEST_LAYOUT = 2
 
@@ -29,8 +54,10 @@ def _package(table: str) -> str:
         return "piv3etl.schemas.manifest"
     if table in SUMMARY_TABLES:
         return "piv3etl.schemas.stats"
-    raise SchemaError(f"unknown table {table!r}; manifest tables are {', '.join(TABLES)}; statistics tables "
-                      f"are {', '.join(SUMMARY_TABLES)}")
+    raise SchemaError(
+        f"unknown table {table!r}; manifest tables are {', '.join(TABLES)}; statistics tables "
+        f"are {', '.join(SUMMARY_TABLES)}"
+    )
 
 
 @functools.cache
@@ -154,8 +181,14 @@ def markdown_reference() -> str:
     for table in (*TABLES, *SUMMARY_TABLES):
         doc = json_schema(table)
         required = set(doc["required"])
-        lines += [f"## `{table}` (v{doc['x-version']})", "", doc["description"], "",
-                  "| column | type | description |", "|---|---|---|"]
+        lines += [
+            f"## `{table}` (v{doc['x-version']})",
+            "",
+            doc["description"],
+            "",
+            "| column | type | description |",
+            "|---|---|---|",
+        ]
         for name, field in zip(doc["properties"], arrow_schema(table)):
             typ = str(field.type) + ("" if name in required or not field.nullable else ", nullable")
             lines.append(f"| `{name}` | {typ} | {doc['properties'][name].get('description', '')} |")

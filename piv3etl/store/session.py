@@ -76,13 +76,15 @@ class StoreSession:
         """Raise ``LeaseLostError`` if another run took this run's lease over."""
         self._lock.check()
 
-    def stage(self, unit: str, rows: dict[str, list[dict[str, Any]]], *,
-              supersedes: dict[str, list[str]] | None = None) -> None:
+    def stage(
+        self, unit: str, rows: dict[str, list[dict[str, Any]]], *, supersedes: dict[str, list[str]] | None = None
+    ) -> None:
         """Stage one finished unit's rows (invisible to readers until ``commit``; recovered after a crash)."""
         self.manifests.stage_unit(self.run_id, unit, rows, supersedes=supersedes)
 
-    def commit(self, run_row: dict[str, Any] | None = None,
-               extra: dict[str, list[dict[str, Any]]] | None = None) -> dict[str, int]:
+    def commit(
+        self, run_row: dict[str, Any] | None = None, extra: dict[str, list[dict[str, Any]]] | None = None
+    ) -> dict[str, int]:
         """Make the run's staged rows (plus ``extra``, then ``run_row``) visible. Returns rows per table."""
         # Arrays first (already committed), their consolidated metadata next, rows last: a crash between any two
         # steps leaves no row pointing at an array readers cannot see. The job's own rows are staged like a

@@ -14,10 +14,11 @@ import numpy as np
 import pyarrow.compute as pc
 
 from piv3etl.errors import StoreError
+from piv3etl.store.checksums import stored_files_sha256, stored_sha256
 from piv3etl.store.location import as_location
 from piv3etl.store.manifest import PENDING, Manifests
 from piv3etl.store.schema import TABLES, layout_schema, replace_key
-from piv3etl.store.zarr_store import ArrayStore, stored_files_sha256, stored_sha256
+from piv3etl.store.zarr_store import ArrayStore
 
 IMAGE_ARRAY_COLUMNS = ("array", "mosaic_array", "linear16_array", "companion_array")
 
@@ -36,8 +37,13 @@ class VerifyReport:
 def _array_description(store: ArrayStore, path: str) -> dict:
     meta = json.loads((store.data / path / "zarr.json").read_bytes())
     attrs = meta.get("attributes", {})
-    return {"path": path, "kind": attrs.get("kind"), "dtype": meta.get("data_type"),
-            "dimension_names": meta.get("dimension_names"), "attributes": attrs}
+    return {
+        "path": path,
+        "kind": attrs.get("kind"),
+        "dtype": meta.get("data_type"),
+        "dimension_names": meta.get("dimension_names"),
+        "attributes": attrs,
+    }
 
 
 def _decode_blocks(arr) -> Iterator[np.ndarray]:
@@ -51,8 +57,9 @@ def _decode_blocks(arr) -> Iterator[np.ndarray]:
         yield np.asarray(arr[start : start + step])
 
 
-def verify_store(root: str | os.PathLike, *, checksums: bool = True,
-                 on_array: Callable[[str], None] | None = None) -> VerifyReport:
+def verify_store(
+    root: str | os.PathLike, *, checksums: bool = True, on_array: Callable[[str], None] | None = None
+) -> VerifyReport:
     """Check layout version, schemas, row↔array consistency and (with ``checksums``) every array's sha256."""
     report = VerifyReport()
     root = as_location(root)
@@ -69,8 +76,9 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
         for table in TABLES:
             report.problems += manifests.tables.schema_problems(table)
             if not manifests.tables.exists(table) and manifests.layout() is not None:
-                report.warnings.append(f"manifest table {table} is not created yet (reads as empty; the next "
-                                       "job creates it)")
+                report.warnings.append(
+                    f"manifest table {table} is not created yet (reads as empty; the next job creates it)"
+                )
     except StoreError as exc:  # an old layout (run migrate) or a folder that is not a Delta table
         report.problems.append(str(exc))
         return report
@@ -105,8 +113,9 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
         try:
             arr = store.open_array(path)
             if list(arr.shape) != list(row["shape"]) or str(arr.dtype) != row["dtype"]:
-                report.problems.append(f"{path}: is {arr.dtype}{list(arr.shape)}, manifest says {row['dtype']}"
-                                       f"{list(row['shape'])}")
+                report.problems.append(
+                    f"{path}: is {arr.dtype}{list(arr.shape)}, manifest says {row['dtype']}{list(row['shape'])}"
+                )
                 continue
             if checksums:
                 report.checked["checksums"] += 1
@@ -116,7 +125,8 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
                     for _ in values:
                         pass
                     actual = (stored_files_sha256 if checksum_of == "stored_files" else stored_sha256)(
-                        store.data / path)
+                        store.data / path
+                    )
                 else:
                     h = hashlib.sha256()
                     for block in values:  # C order, block after block along axis 0 = the whole array's bytes
@@ -140,8 +150,10 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
                 report.problems.append(f"images: {row['source_path']} {column}={path} has no arrays row")
         main = by_path.get(row["array"])
         if main and main["shape"][:2] != [row["height"], row["width"]]:
-            report.problems.append(f"images: {row['source_path']} says {row['height']}×{row['width']}, array is "
-                                   f"{main['shape'][0]}×{main['shape'][1]}")
+            report.problems.append(
+                f"images: {row['source_path']} says {row['height']}×{row['width']}, array is "
+                f"{main['shape'][0]}×{main['shape'][1]}"
+            )
     frames_per_video = Counter(r["array"] for r in manifests.read("frames", columns=["array"]).to_pylist())
     for row in manifests.read("videos").to_pylist():
         report.checked["videos"] += 1
@@ -150,8 +162,10 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
             report.problems.append(f"videos: {row['source_path']} array={row['array']} has no arrays row")
             continue
         if array["shape"][0] != row["frame_count"] or frames_per_video[row["array"]] != row["frame_count"]:
-            report.problems.append(f"videos: {row['source_path']} says {row['frame_count']} frames; the array has "
-                                   f"{array['shape'][0]}, the frames table {frames_per_video[row['array']]}")
+            report.problems.append(
+                f"videos: {row['source_path']} says {row['frame_count']} frames; the array has "
+                f"{array['shape'][0]}, the frames table {frames_per_video[row['array']]}"
+            )
     _check_alignment(manifests, report)
     _check_frames_reference_videos(manifests, report)
     inputs = manifests.read("inputs", columns=["path", "sha256"]).to_pylist()
@@ -165,9 +179,11 @@ def verify_store(root: str | os.PathLike, *, checksums: bool = True,
     for group in store.groups():
         if group.path not in referenced:
             state = "array group" if group.complete else "incomplete array group"
-            report.warnings.append(f"{group.path}: {state} with no manifest rows (left by an interrupted run; "
-                                   "the next run with the same input reuses its path, `piv3etl maintain` removes "
-                                   "it after the grace period)")
+            report.warnings.append(
+                f"{group.path}: {state} with no manifest rows (left by an interrupted run; "
+                "the next run with the same input reuses its path, `piv3etl maintain` removes "
+                "it after the grace period)"
+            )
     if (root / PENDING).is_dir():
         report.warnings.append("stray pending directory at the store root")
     return report
@@ -186,8 +202,10 @@ def _check_alignment(manifests: Manifests, report: VerifyReport) -> None:
     seen = Counter((f["cache_key"], f["aligned_index"]) for f in frames if f["aligned_index"] is not None)
     for (key, index), n in seen.items():
         if n > 1 or not 0 <= index < grid.get(key, 0):
-            report.problems.append(f"frames: video {key[:12]}… aligned_index {index} is off its grid "
-                                   f"({grid.get(key, 0)} points) or used {n} times")
+            report.problems.append(
+                f"frames: video {key[:12]}… aligned_index {index} is off its grid "
+                f"({grid.get(key, 0)} points) or used {n} times"
+            )
 
 
 def _check_replace_keys(manifests: Manifests, report: VerifyReport) -> None:

@@ -25,7 +25,6 @@ import asyncio
 import hashlib
 import json
 import logging
-import math
 import os
 import threading
 import warnings
@@ -35,13 +34,14 @@ from typing import Any
 
 import numpy as np
 import zarr
-from zarr.codecs import BloscCodec, ZstdCodec
 from zarr.storage import WrapperStore
 
 from piv3etl import __version__
 from piv3etl.config import StoreConfig
 from piv3etl.errors import StoreError, StoreLayoutError
 from piv3etl.hashing import sha256_array
+from piv3etl.store.checksums import digest_lines
+from piv3etl.store.chunking import array_codecs, chunk_layout
 from piv3etl.store.location import Location, as_location
 
 log = logging.getLogger(__name__)
@@ -77,69 +77,6 @@ class ArrayInfo:
     checksum_of: str = "values"
 
 
-def tile_size(n: int, target: int) -> int:
-    """The largest (even, for even ``n``) divisor of ``n`` in [target/2, target]: tiles then cover the image
-    exactly — no padded edge chunks to compress and store (a 1080-row frame in 512-row chunks pads 42 %).
-    Without such a divisor, ``target`` (the edge chunks are padded)."""
-    if n <= target:
-        return n
-    for d in range(target, target // 2 - 1, -1):
-        if n % d == 0 and (n % 2 or d % 2 == 0):
-            return d
-    return target
-
-
-def chunk_layout(shape: tuple[int, ...], cfg: StoreConfig) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
-    """Chunks of at most ``chunk_px`` square over the two image axes (``tile_size``; trailing channel axis
-    whole); one shard per image. Shards must be whole multiples of the chunk, so a shard is the image rounded up to
-    chunk multiples (exactly the image when the tiles divide it).
-    """
-    if len(shape) < 2:
-        raise ValueError(f"image arrays have at least 2 dimensions, got shape {shape}")
-    c = cfg.chunk_px
-    chunks = (tile_size(shape[0], c), tile_size(shape[1], c), *shape[2:])
-    if not cfg.shard_images or (shape[0] <= c and shape[1] <= c):
-        return chunks, None
-    shards = (math.ceil(shape[0] / chunks[0]) * chunks[0], math.ceil(shape[1] / chunks[1]) * chunks[1], *shape[2:])
-    return chunks, shards
-
-
-@dataclass(frozen=True)
-class Codecs:
-    """The codec chain of one array: what ``zarr.create_array`` takes, and how the manifest describes it."""
-
-    serializer: Any
-    compressors: Any
-    lossy: bool
-
-    @property
-    def kwargs(self) -> dict[str, Any]:
-        return {"serializer": self.serializer, "compressors": self.compressors}
-
-    def describe(self) -> str:
-        parts = [c.to_dict() for c in (self.serializer, self.compressors) if c not in (None, "auto")]
-        return json.dumps(parts, sort_keys=True)
-
-
-def array_codecs(dtype: np.dtype, shape: tuple[int, ...], cfg: StoreConfig) -> Codecs:
-    """8-bit RGB images and frames use ``cfg.rgb_codec``; everything else (mosaics, linear16) lossless Blosc."""
-    dtype = np.dtype(dtype)
-    if cfg.rgb_codec == "jpegxl" and dtype == np.uint8 and len(shape) >= 3 and shape[-1] == 3:
-        from piv3etl.store.codecs import JpegXLCodec
-
-        codec = JpegXLCodec(distance=cfg.jpegxl_distance, effort=cfg.jpegxl_effort)
-        return Codecs(codec, None, lossy=not codec.lossless)
-    shuffle = cfg.shuffle
-    if shuffle == "auto":
-        shuffle = "bitshuffle" if dtype.itemsize > 1 else "noshuffle"
-    if cfg.codec == "zstd" and shuffle == "noshuffle":
-        # Nothing to shuffle: plain Zstandard, whose window spans the whole chunk, is ~30 % smaller than Blosc's
-        # blocked zstd on 8-bit frames, at less CPU (bench/video_ingest.py --codecs).
-        return Codecs("auto", ZstdCodec(level=cfg.clevel), lossy=False)
-    return Codecs("auto", BloscCodec(cname=cfg.codec, clevel=cfg.clevel, shuffle=shuffle, typesize=dtype.itemsize),
-                  lossy=False)
-
-
 Window = tuple[int, int, int, int]  # (y0, y1, x0, x1) in pixels, end-exclusive
 
 
@@ -151,44 +88,6 @@ def read_window(arr: Any, frame: int | None = None, window: Window | None = None
         y0, y1, x0, x1 = window
         index += (slice(y0, y1), slice(x0, x1))
     return np.asarray(arr[index] if index else arr[...])
-
-
-def _array_objects(array: Location | os.PathLike) -> list[tuple[str, Location]]:
-    """The stored objects of one array (chunks and shards; not its ``zarr.json``), by relative name, sorted."""
-    array = as_location(array)
-    return [(rel, array / rel) for rel, _ in array.walk() if rel != "zarr.json" and not rel.startswith(".")
-            and "/." not in rel]
-
-
-def _object_digest(obj: Location) -> str:
-    h = hashlib.sha256()
-    for block in obj.iter_chunks():
-        h.update(block)
-    return h.hexdigest()
-
-
-def stored_sha256(array: Location) -> str:
-    """sha256 over an array's stored objects (relative name and bytes, in sorted order): ``checksum_of =
-    stored_bytes``, what stores written before ``stored_files`` carry; verify still checks it."""
-    h = hashlib.sha256()
-    for rel, obj in _array_objects(array):
-        h.update(rel.encode() + b"\0")
-        for block in obj.iter_chunks():
-            h.update(block)
-    return h.hexdigest()
-
-
-def stored_files_sha256(array: Location) -> str:
-    """sha256 of the lines ``<relative name> <sha256 of the object>`` of an array's stored objects, sorted by
-    name (``checksum_of = stored_files``), read back from the store (what ``verify`` does)."""
-    return _digest_lines({rel: _object_digest(obj) for rel, obj in _array_objects(array)})
-
-
-def _digest_lines(digests: dict[str, str]) -> str:
-    """Unlike one hash over all bytes, per-object digests can be taken while the array is written (shard by
-    shard, in parallel, by whichever thread writes it) — no second read of what was just written."""
-    lines = "".join(f"{name} {digests[name]}\n" for name in sorted(digests))
-    return hashlib.sha256(lines.encode()).hexdigest()
 
 
 class RecordingStore(WrapperStore):
@@ -229,7 +128,7 @@ class RecordingStore(WrapperStore):
     def under(self, prefix: str) -> dict[str, tuple[int, str]]:
         prefix = prefix.rstrip("/") + "/"
         with self._lock:
-            return {k[len(prefix):]: v for k, v in self.written.items() if k.startswith(prefix)}
+            return {k[len(prefix) :]: v for k, v in self.written.items() if k.startswith(prefix)}
 
 
 class StagedGroup:
@@ -249,36 +148,71 @@ class StagedGroup:
     def _array_path(self, name: str) -> str:
         return f"{self.final_path}/{name}"
 
-    def write(self, name: str, data: np.ndarray, *, kind: str, dims: tuple[str, ...],
-              attributes: dict[str, Any] | None = None) -> ArrayInfo:
+    def write(
+        self, name: str, data: np.ndarray, *, kind: str, dims: tuple[str, ...], attributes: dict[str, Any] | None = None
+    ) -> ArrayInfo:
         """Write one whole array (shard-aligned by construction: the whole image in one call)."""
         if len(dims) != data.ndim:
             raise ValueError(f"{name}: {len(dims)} dimension names for a {data.ndim}-d array")
         chunks, shards = chunk_layout(data.shape, self._cfg)
         codecs = array_codecs(data.dtype, data.shape, self._cfg)
         arr = zarr.create_array(
-            store=self._zarr, name=self._array_path(name), shape=data.shape, dtype=data.dtype, chunks=chunks,
-            shards=shards, **codecs.kwargs, fill_value=0, dimension_names=dims, overwrite=True,
-            attributes={"kind": kind, **(attributes or {})}, config=ARRAY_CONFIG,
+            store=self._zarr,
+            name=self._array_path(name),
+            shape=data.shape,
+            dtype=data.dtype,
+            chunks=chunks,
+            shards=shards,
+            **codecs.kwargs,
+            fill_value=0,
+            dimension_names=dims,
+            overwrite=True,
+            attributes={"kind": kind, **(attributes or {})},
+            config=ARRAY_CONFIG,
         )
         arr[...] = data
         objects = self._zarr.under(self._array_path(name))
         info = ArrayInfo(
-            path=self._array_path(name), kind=kind, dtype=str(data.dtype), shape=list(data.shape),
-            chunks=list(chunks), shards=list(shards) if shards else None, codec=codecs.describe(),
-            sha256=_digest_lines({k: d for k, (_, d) in objects.items()}) if codecs.lossy else sha256_array(data),
-            nbytes=int(data.nbytes), stored_bytes=sum(n for n, _ in objects.values()), lossy=codecs.lossy,
+            path=self._array_path(name),
+            kind=kind,
+            dtype=str(data.dtype),
+            shape=list(data.shape),
+            chunks=list(chunks),
+            shards=list(shards) if shards else None,
+            codec=codecs.describe(),
+            sha256=digest_lines({k: d for k, (_, d) in objects.items()}) if codecs.lossy else sha256_array(data),
+            nbytes=int(data.nbytes),
+            stored_bytes=sum(n for n, _ in objects.values()),
+            lossy=codecs.lossy,
             checksum_of="stored_files" if codecs.lossy else "values",
         )
         self._record(name, info)
         return info
 
-    def stream(self, name: str, frame_shape: tuple[int, ...], *, kind: str, dims: tuple[str, ...],
-               frames_per_shard: int, attributes: dict[str, Any] | None = None,
-               writer: ThreadPoolExecutor | None = None, **options: Any) -> FrameStream:
+    def stream(
+        self,
+        name: str,
+        frame_shape: tuple[int, ...],
+        *,
+        kind: str,
+        dims: tuple[str, ...],
+        frames_per_shard: int,
+        attributes: dict[str, Any] | None = None,
+        writer: ThreadPoolExecutor | None = None,
+        **options: Any,
+    ) -> FrameStream:
         """An array that grows along axis 0 one frame at a time (see ``FrameStream`` for ``options``)."""
-        return FrameStream(self, name, frame_shape, kind=kind, dims=dims, frames_per_shard=frames_per_shard,
-                           attributes=attributes, writer=writer, **options)
+        return FrameStream(
+            self,
+            name,
+            frame_shape,
+            kind=kind,
+            dims=dims,
+            frames_per_shard=frames_per_shard,
+            attributes=attributes,
+            writer=writer,
+            **options,
+        )
 
     def _record(self, name: str, info: ArrayInfo) -> None:
         self._written.append((name, info))
@@ -341,10 +275,21 @@ class FrameStream:
     the length.
     """
 
-    def __init__(self, staged: StagedGroup, name: str, frame_shape: tuple[int, ...], *, kind: str,
-                 dims: tuple[str, ...], frames_per_shard: int, attributes: dict[str, Any] | None,
-                 writer: ThreadPoolExecutor | None, dtype: Any = np.uint8, in_flight: int = 2,
-                 expected_frames: int | None = None):
+    def __init__(
+        self,
+        staged: StagedGroup,
+        name: str,
+        frame_shape: tuple[int, ...],
+        *,
+        kind: str,
+        dims: tuple[str, ...],
+        frames_per_shard: int,
+        attributes: dict[str, Any] | None,
+        writer: ThreadPoolExecutor | None,
+        dtype: Any = np.uint8,
+        in_flight: int = 2,
+        expected_frames: int | None = None,
+    ):
         if len(dims) != len(frame_shape) + 1:
             raise ValueError(f"{name}: {len(dims)} dimension names for {len(frame_shape) + 1}-d frames")
         self._staged, self.name, self.kind = staged, name, kind
@@ -373,8 +318,10 @@ class FrameStream:
 
     def append(self, frame: np.ndarray) -> None:
         if frame.shape != self.frame_shape or frame.dtype != self.dtype:
-            raise ValueError(f"{self.name}: frame {self._count} is {frame.dtype}{frame.shape}, "
-                             f"expected {self.dtype}{self.frame_shape}")
+            raise ValueError(
+                f"{self.name}: frame {self._count} is {frame.dtype}{frame.shape}, "
+                f"expected {self.dtype}{self.frame_shape}"
+            )
         target = self._buffers[0][self._fill]
         if not np.shares_memory(frame, target):
             target[...] = frame
@@ -393,10 +340,19 @@ class FrameStream:
         if self._array is None:
             self._capacity = max(self._capacity, end)
             self._array = zarr.create_array(
-                store=self._staged._zarr, name=self._staged._array_path(self.name),
-                shape=(self._capacity, *self.frame_shape), dtype=self.dtype, chunks=self.chunks, shards=self.shards,
-                **self._codecs.kwargs, fill_value=0, dimension_names=self.dims, attributes=self._attributes,
-                config=ARRAY_CONFIG, overwrite=True)
+                store=self._staged._zarr,
+                name=self._staged._array_path(self.name),
+                shape=(self._capacity, *self.frame_shape),
+                dtype=self.dtype,
+                chunks=self.chunks,
+                shards=self.shards,
+                **self._codecs.kwargs,
+                fill_value=0,
+                dimension_names=self.dims,
+                attributes=self._attributes,
+                config=ARRAY_CONFIG,
+                overwrite=True,
+            )
         elif end > self._capacity:
             self._drain()
             self._capacity = max(end, 2 * self._capacity)
@@ -433,13 +389,19 @@ class FrameStream:
             self._array.resize((self._count, *self.frame_shape))  # drops the unused shards
         objects = self._staged._zarr.under(self._staged._array_path(self.name))
         info = ArrayInfo(
-            path=f"{self._staged.final_path}/{self.name}", kind=self.kind, dtype=str(self.dtype),
-            shape=[self._count, *self.frame_shape], chunks=list(self.chunks), shards=list(self.shards),
+            path=f"{self._staged.final_path}/{self.name}",
+            kind=self.kind,
+            dtype=str(self.dtype),
+            shape=[self._count, *self.frame_shape],
+            chunks=list(self.chunks),
+            shards=list(self.shards),
             codec=self._codecs.describe(),
-            sha256=_digest_lines({k: d for k, (_, d) in objects.items()}),
+            sha256=digest_lines({k: d for k, (_, d) in objects.items()}),
             nbytes=self._count * int(np.prod(self.frame_shape)) * self.dtype.itemsize,
-            stored_bytes=sum(n for n, _ in objects.values()), lossy=self._codecs.lossy,
-            checksum_of="stored_files")
+            stored_bytes=sum(n for n, _ in objects.values()),
+            lossy=self._codecs.lossy,
+            checksum_of="stored_files",
+        )
         self._staged._record(self.name, info)
         return info
 
@@ -486,9 +448,15 @@ class ArrayStore:
         if not meta.exists():
             if not create:
                 raise StoreError(f"{store.root}: no piv3etl store here (missing {DATA_DIR}/zarr.json); run ingest")
-            root_meta = {"zarr_format": 3, "node_type": "group", "attributes": {
-                "piv3etl_layout": LAYOUT_VERSION, "created_by": f"piv3etl {__version__}",
-                "layout_schema": f"zarr_layout.v{LAYOUT_VERSION}.json"}}
+            root_meta = {
+                "zarr_format": 3,
+                "node_type": "group",
+                "attributes": {
+                    "piv3etl_layout": LAYOUT_VERSION,
+                    "created_by": f"piv3etl {__version__}",
+                    "layout_schema": f"zarr_layout.v{LAYOUT_VERSION}.json",
+                },
+            }
             meta.create(json.dumps(root_meta, indent=2).encode())  # two first runs at once: one root, same content
         store.check_layout()
         return store

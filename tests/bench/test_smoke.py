@@ -16,8 +16,13 @@ EXTRA = {"raw_ingest.py": ["--files", "2"]}  # its --small makes the files small
 
 @pytest.mark.parametrize("script", sorted(p.name for p in BENCH.glob("*.py")))
 def test_bench_script_runs_in_smoke_mode(script, tmp_path):
-    done = subprocess.run([sys.executable, str(BENCH / script), "--small", *EXTRA.get(script, [])],
-                          capture_output=True, text=True, timeout=900, cwd=tmp_path)
+    done = subprocess.run(
+        [sys.executable, str(BENCH / script), "--small", *EXTRA.get(script, [])],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=tmp_path,
+    )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]
     assert "×" in done.stdout, f"{script} printed no ratio:\n{done.stdout[-2000:]}"
 
@@ -25,5 +30,6 @@ def test_bench_script_runs_in_smoke_mode(script, tmp_path):
 def test_every_bench_script_has_a_smoke_mode():
     scripts = sorted(BENCH.glob("*.py"))
     assert len(scripts) >= 8
-    assert all('"--small"' in p.read_text() for p in scripts), [p.name for p in scripts if '"--small"' not in
-                                                               p.read_text()]
+    assert all('"--small"' in p.read_text() for p in scripts), [
+        p.name for p in scripts if '"--small"' not in p.read_text()
+    ]

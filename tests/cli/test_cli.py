@@ -76,6 +76,7 @@ def test_nvs_usage_errors_are_one_line_and_exit_2(tmp_path):
     assert neither.exit_code == 2 and "give either a STORE or --rgbd" in neither.output
     cfg = tmp_path / "nvs.json"
     cfg.write_text(json.dumps({"no_such_field": 1}))
-    bad = runner.invoke(app, ["nvs", "train", str(tmp_path / "store"), "--out", str(tmp_path / "run"),
-                              "--config", str(cfg)])
+    bad = runner.invoke(
+        app, ["nvs", "train", str(tmp_path / "store"), "--out", str(tmp_path / "run"), "--config", str(cfg)]
+    )
     assert bad.exit_code == 2 and "bad configuration" in bad.output and "Traceback" not in bad.output

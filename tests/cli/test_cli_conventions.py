@@ -55,23 +55,27 @@ def test_the_store_is_the_first_argument_of_every_command_that_takes_one():
         stores = [p for p in arguments if p.name == "store"]
         if stores:
             assert arguments[0] is stores[0] and stores[0].metavar == "STORE", " ".join(path)
-    assert {"ingest", "serve"} <= {path[-1] for path, cmd in COMMANDS.items()
-                                   if any(p.metavar == "STORE" for p in cmd.params)}
+    assert {"ingest", "serve"} <= {
+        path[-1] for path, cmd in COMMANDS.items() if any(p.metavar == "STORE" for p in cmd.params)
+    }
     nvs = {path[-1] for path, cmd in COMMANDS.items() if path[1] == "nvs" and cmd.params[0].metavar == "STORE"}
     assert nvs == {"train", "eval"}
 
 
-@pytest.mark.parametrize(("command", "args", "spread"), [
-    (("nvs", "eval"), ["--runs", "a", "b", "--out", "x"], ["--runs", "a", "--runs", "b", "--out", "x"]),
-    (("register",), ["S", "--pair", "a:b", "c:d", "--serial"], ["S", "--pair", "a:b", "--pair", "c:d", "--serial"]),
-    (("register",), ["S", "--pair=a:b", "c:d"], ["S", "--pair=a:b", "--pair", "c:d"]),
-    # the store after the option (an old call) stays the store
-    (("register",), ["--pair", "a:b", "S"], ["--pair", "a:b", "S"]),
-    (("ingest",), ["S", "C", "--offset", "x", "y"], ["S", "C", "--offset", "x", "--offset", "y"]),
-    (("ingest",), ["S", "--offset", "x", "C"], ["S", "--offset", "x", "C"]),
-    # a single-valued option never takes a second value
-    (("ingest",), ["S", "C", "--workers", "2", "x"], ["S", "C", "--workers", "2", "x"]),
-])
+@pytest.mark.parametrize(
+    ("command", "args", "spread"),
+    [
+        (("nvs", "eval"), ["--runs", "a", "b", "--out", "x"], ["--runs", "a", "--runs", "b", "--out", "x"]),
+        (("register",), ["S", "--pair", "a:b", "c:d", "--serial"], ["S", "--pair", "a:b", "--pair", "c:d", "--serial"]),
+        (("register",), ["S", "--pair=a:b", "c:d"], ["S", "--pair=a:b", "--pair", "c:d"]),
+        # the store after the option (an old call) stays the store
+        (("register",), ["--pair", "a:b", "S"], ["--pair", "a:b", "S"]),
+        (("ingest",), ["S", "C", "--offset", "x", "y"], ["S", "C", "--offset", "x", "--offset", "y"]),
+        (("ingest",), ["S", "--offset", "x", "C"], ["S", "--offset", "x", "C"]),
+        # a single-valued option never takes a second value
+        (("ingest",), ["S", "C", "--workers", "2", "x"], ["S", "C", "--workers", "2", "x"]),
+    ],
+)
 def test_a_repeatable_option_takes_several_values(command, args, spread):
     assert spread_values(COMMANDS[("piv3etl", *command)], args) == spread
 
@@ -95,8 +99,11 @@ def test_old_spellings_still_parse(tmp_path):
     assert (new["store"], new["input_root"], new["legacy_store"]) == ("store", "capture", None)
     status = COMMANDS[("piv3etl", "status")].make_context("status", ["store", "--json"]).params
     assert status["as_json"] is True and status["fmt"] == "table"
-    pairs = COMMANDS[("piv3etl", "pairs")].make_context(
-        "pairs", ["store", "--from", "p20", "--to", "canon", "--out", str(tmp_path)]).params
+    pairs = (
+        COMMANDS[("piv3etl", "pairs")]
+        .make_context("pairs", ["store", "--from", "p20", "--to", "canon", "--out", str(tmp_path)])
+        .params
+    )
     assert (pairs["camera_from"], pairs["camera_to"], pairs["pair"]) == ("p20", "canon", None)
     train = COMMANDS[("piv3etl", "nvs", "train")].make_context("train", ["--store", "s", "--out", str(tmp_path)])
     assert train.params["legacy_store"] == "s" and train.params["store"] is None

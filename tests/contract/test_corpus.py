@@ -57,7 +57,12 @@ def test_header_only_cr2_identified_as_canon_and_fails_clearly(corpus, rel):
     model, when = CR2S[rel]
     item = describe_file(corpus, path)
     assert (item.format, item.camera, item.camera_source, item.make, item.model) == (
-        "cr2", "canon", "metadata", "Canon", model)
+        "cr2",
+        "canon",
+        "metadata",
+        "Canon",
+        model,
+    )
     assert item.capture_time == when
     assert item.status == "failed" and item.error_type == "NoRawDataError"
     assert "no raw image data" in item.error_message and rel.split("/")[-1] in item.error_message
@@ -79,8 +84,10 @@ def test_every_corpus_file_gets_a_format_and_nothing_raises(corpus):
 
 
 def test_corpus_jpeg_and_png_decode(corpus):
-    for rel, shape in [("rgbd/open3d_rgbd/color/00000.jpg", (480, 640, 3)),
-                       ("stereo/motorcycle_left.png", (500, 741, 3))]:
+    for rel, shape in [
+        ("rgbd/open3d_rgbd/color/00000.jpg", (480, 640, 3)),
+        ("stereo/motorcycle_left.png", (500, 741, 3)),
+    ]:
         img = decode_image(corpus / rel)
         assert img.shape == shape and img.dtype == np.uint8
     depth = decode_image(corpus / "rgbd/open3d_rgbd/depth/00000.png")
@@ -98,8 +105,12 @@ def test_ingest_of_the_raw_corpus_folders(corpus, tmp_path):
     summary = ingest_in_process(root, store, IngestConfig())
     m = Manifests(store / "manifests")
     images = {r["source_path"] for r in m.read("images").to_pylist()}
-    assert images == {"dng/Blackmagic.dng", "dng/canon_eos_6d.dng", "dng/colorchart.dng",
-                      "raw_other/Nikon_uncompressed.nef"}
+    assert images == {
+        "dng/Blackmagic.dng",
+        "dng/canon_eos_6d.dng",
+        "dng/colorchart.dng",
+        "raw_other/Nikon_uncompressed.nef",
+    }
     failures = {r["path"]: r for r in m.read("failures").to_pylist()}
     assert set(failures) == set(CR2S)
     assert all(f["error_type"] == "NoRawDataError" for f in failures.values())

@@ -26,8 +26,12 @@ def test_ground_truth_warp_on_real_frames(corpus):
     ds = RGBDPairs(functools.partial(folder_sequences, [root], K=np.array(K)), size=256, max_gap=1)
     assert len(ds) == 8  # 5 frames, neighbours both ways
     item = ds[0]
-    warped, valid = inverse_warp(item["src"][None], (item["depth_tgt"] * item["valid_tgt"])[None],
-                                 torch.linalg.inv(item["T_src_to_tgt"])[None], item["K"][None])
+    warped, valid = inverse_warp(
+        item["src"][None],
+        (item["depth_tgt"] * item["valid_tgt"])[None],
+        torch.linalg.inv(item["T_src_to_tgt"])[None],
+        item["K"][None],
+    )
     err = ((warped - item["tgt"][None]).abs().mean(1, keepdim=True))[valid > 0]
     identity = (item["src"] - item["tgt"]).abs().mean(0)[valid[0, 0] > 0]
     print(f"real pair: warp median |error| {float(err.median()):.4f}, unwarped {float(identity.median()):.4f}")
@@ -37,8 +41,16 @@ def test_ground_truth_warp_on_real_frames(corpus):
 
 def test_baseline_and_nd_tgt_train_and_evaluate_on_real_frames(corpus, tmp_path):
     source = {"rgbd": [str(corpus / "rgbd" / "open3d_rgbd")], "K": K}
-    small = {"image_size": 64, "base_channels": 8, "points": 16, "batch_size": 4, "short_side": 64,
-             "held_out": 0.4, "vgg_weight": 0.0, "checkpoint_every": 10}
+    small = {
+        "image_size": 64,
+        "base_channels": 8,
+        "points": 16,
+        "batch_size": 4,
+        "short_side": 64,
+        "held_out": 0.4,
+        "vgg_weight": 0.0,
+        "checkpoint_every": 10,
+    }
     runs = []
     for variant in ("baseline", "nd-tgt"):
         train(tmp_path / variant, source, NVSConfig.from_dict({**small, "variant": variant}), 20)

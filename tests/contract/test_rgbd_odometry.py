@@ -17,8 +17,13 @@ def _read_log(path):
 def test_odometry_follows_the_ground_truth(corpus):
     root = corpus / "rgbd" / "open3d_rgbd"
     truth = _read_log(root / "odometry.log")
-    frames = [(cv2.cvtColor(cv2.imread(str(root / "color" / f"{i:05d}.jpg")), cv2.COLOR_BGR2RGB),
-               cv2.imread(str(root / "depth" / f"{i:05d}.png"), cv2.IMREAD_UNCHANGED)) for i in range(5)]
+    frames = [
+        (
+            cv2.cvtColor(cv2.imread(str(root / "color" / f"{i:05d}.jpg")), cv2.COLOR_BGR2RGB),
+            cv2.imread(str(root / "depth" / f"{i:05d}.png"), cv2.IMREAD_UNCHANGED),
+        )
+        for i in range(5)
+    ]
     poses = list(Odometry(K).track(frames))
     for k, (pose, step) in enumerate(poses):
         expected = np.linalg.inv(truth[0]) @ truth[k]

@@ -44,9 +44,17 @@ def _motorcycle(corpus):
 
 
 def _bare_sgbm(left, right, n, block=5):
-    matcher = cv2.StereoSGBM_create(minDisparity=0, numDisparities=n, blockSize=block, P1=8 * 3 * block ** 2,
-                                    P2=32 * 3 * block ** 2, disp12MaxDiff=1, uniquenessRatio=10,
-                                    speckleWindowSize=100, speckleRange=2)
+    matcher = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=n,
+        blockSize=block,
+        P1=8 * 3 * block**2,
+        P2=32 * 3 * block**2,
+        disp12MaxDiff=1,
+        uniquenessRatio=10,
+        speckleWindowSize=100,
+        speckleRange=2,
+    )
     d = matcher.compute(left, right).astype(np.float32) / 16
     d[d < 0] = np.nan
     return d
@@ -92,8 +100,12 @@ def test_confidence_without_right_matching_and_warped_right_disparity(corpus, na
     given = ~np.isnan(d_left) & ~np.isnan(gt)
     assert auc(conf[given].astype(np.float64), np.abs(d_left[given] - gt[given]) > 2.0) >= 0.8
     if name != "motorcycle":
-        gt_right = cv2.imread(str(corpus / "stereo" / "middlebury" / name / "disp6.png"),
-                              cv2.IMREAD_GRAYSCALE).astype(np.float32) / SCALE[name]
+        gt_right = (
+            cv2.imread(str(corpus / "stereo" / "middlebury" / name / "disp6.png"), cv2.IMREAD_GRAYSCALE).astype(
+                np.float32
+            )
+            / SCALE[name]
+        )
         gt_right[gt_right == 0] = np.nan
         d_right = warp_to_right(d_left)
         both = ~np.isnan(d_right) & ~np.isnan(gt_right)

@@ -22,8 +22,19 @@ def test_config_from_partial_dict_and_errors():
 
 
 def test_cache_key_changes_with_output_params_only():
-    f = InputFile(path="a.dng", sha256="1" * 64, size_bytes=1, mtime_ns=0, format="dng", camera="canon",
-                  camera_source="metadata", scene="000001", pair_index="000001", role="raw", status="ok")
+    f = InputFile(
+        path="a.dng",
+        sha256="1" * 64,
+        size_bytes=1,
+        mtime_ns=0,
+        format="dng",
+        camera="canon",
+        camera_source="metadata",
+        scene="000001",
+        pair_index="000001",
+        role="raw",
+        status="ok",
+    )
     base = unit_key(f, None, IngestConfig())
     assert unit_key(f, None, IngestConfig()) == base
     assert unit_key(f, None, IngestConfig.from_dict({"raw": {"linear16": True}})) != base

@@ -25,8 +25,13 @@ def test_schemas_are_valid_json_schemas():
 
 def test_layout_schema_rejects_a_wrong_dtype():
     validator = jsonschema.Draft202012Validator(layout_schema())
-    good = {"path": "images/canon/000001/Canon_000001-0123456789/image", "kind": "image", "dtype": "uint8",
-            "dimension_names": ["y", "x", "c"], "attributes": {"kind": "image"}}
+    good = {
+        "path": "images/canon/000001/Canon_000001-0123456789/image",
+        "kind": "image",
+        "dtype": "uint8",
+        "dimension_names": ["y", "x", "c"],
+        "attributes": {"kind": "image"},
+    }
     assert not list(validator.iter_errors(good))
     assert list(validator.iter_errors({**good, "dtype": "uint16"}))
     assert list(validator.iter_errors({**good, "path": "elsewhere/image"}))

@@ -21,8 +21,11 @@ def test_import_contracts_are_kept():
 
 
 def test_no_library_module_is_past_600_lines():
-    long = {str(p.relative_to(REPO)): n for p in (REPO / "piv3etl").rglob("*.py")
-            if (n := len(p.read_text().splitlines())) > 600}
+    long = {
+        str(p.relative_to(REPO)): n
+        for p in (REPO / "piv3etl").rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > 600
+    }
     assert not long, long
 
 
@@ -39,12 +42,20 @@ def test_every_exception_class_lives_in_errors_and_derives_from_piv3error():
     for module_info in pkgutil.walk_packages(piv3etl.__path__, "piv3etl."):
         module = importlib.import_module(module_info.name)
         for name, obj in vars(module).items():
-            if inspect.isclass(obj) and issubclass(obj, BaseException) and obj.__module__ == module.__name__ \
-                    and module.__name__ != errors.__name__:
+            if (
+                inspect.isclass(obj)
+                and issubclass(obj, BaseException)
+                and obj.__module__ == module.__name__
+                and module.__name__ != errors.__name__
+            ):
                 elsewhere.append(f"{module.__name__}.{name}")
     assert not elsewhere, f"exception classes outside piv3etl/errors.py: {elsewhere}"
-    ours = [obj for obj in vars(errors).values()
-            if inspect.isclass(obj) and issubclass(obj, BaseException) and obj.__module__ == errors.__name__]
+    ours = [
+        obj
+        for obj in vars(errors).values()
+        if inspect.isclass(obj) and issubclass(obj, BaseException) and obj.__module__ == errors.__name__
+    ]
     assert len(ours) >= 20
-    assert all(issubclass(cls, errors.Piv3Error) for cls in ours), [c for c in ours
-                                                                     if not issubclass(c, errors.Piv3Error)]
+    assert all(issubclass(cls, errors.Piv3Error) for cls in ours), [
+        c for c in ours if not issubclass(c, errors.Piv3Error)
+    ]

@@ -11,8 +11,9 @@ from tests.helpers import jpeg_bytes, known_mosaic, textured, tiny_dng
 @pytest.mark.parametrize("cfa", ["RGGB", "GRBG", "BGGR", "GBRG"])
 def test_mosaic_is_bit_exact_and_cfa_reported(tmp_path, cfa):
     p = tmp_path / "x.dng"
-    mosaic = tiny_dng(p, cfa=cfa, make="HUAWEI", model="EML-L29", black=64, white=1023,
-                      mosaic=known_mosaic(black=64, white=1023))
+    mosaic = tiny_dng(
+        p, cfa=cfa, make="HUAWEI", model="EML-L29", black=64, white=1023, mosaic=known_mosaic(black=64, white=1023)
+    )
     out = decode_raw(p, RawConfig())
     assert out.mosaic.dtype == np.uint16 and np.array_equal(out.mosaic, mosaic)
     assert out.meta.cfa_pattern == cfa

@@ -23,7 +23,13 @@ def test_jpeg_exif_time_and_size(tmp_path):
     p.write_bytes(jpeg_bytes(textured(48, 80), make="HUAWEI", when=datetime(2020, 1, 2, 3, 4, 5)))
     s = sniff(p)
     assert (s.format, s.make, s.exif_datetime, s.width, s.height, s.error) == (
-        "jpeg", "HUAWEI", "2020:01:02 03:04:05", 80, 48, None)
+        "jpeg",
+        "HUAWEI",
+        "2020:01:02 03:04:05",
+        80,
+        48,
+        None,
+    )
 
 
 def test_empty_file(tmp_path):
@@ -74,15 +80,18 @@ def test_absurd_dimensions_are_rejected_before_decoding(tmp_path):
     assert isinstance(err, CorruptInputError) and "60000×60000" in str(err)
 
 
-@pytest.mark.parametrize("head,fmt", [
-    (b"\x00\x00\x00\x18ftypmp42\x00\x00\x00\x00", "mp4"),
-    (b"\x00\x00\x00\x14ftypqt  \x00\x00\x00\x00", "mov"),
-    (b"\x89MCAP0\r\n" + b"\x00" * 8, "svo2"),
-    (b"\x89PNG\r\n\x1a\n" + b"\x00" * 8, "png"),
-    (b"\xff\xd8\xff\xe0" + b"\x00" * 8, "jpeg"),
-    (b"II*\x00\x08\x00\x00\x00", "tiff"),
-    (b"hello world, not a capture", "unknown"),
-])
+@pytest.mark.parametrize(
+    "head,fmt",
+    [
+        (b"\x00\x00\x00\x18ftypmp42\x00\x00\x00\x00", "mp4"),
+        (b"\x00\x00\x00\x14ftypqt  \x00\x00\x00\x00", "mov"),
+        (b"\x89MCAP0\r\n" + b"\x00" * 8, "svo2"),
+        (b"\x89PNG\r\n\x1a\n" + b"\x00" * 8, "png"),
+        (b"\xff\xd8\xff\xe0" + b"\x00" * 8, "jpeg"),
+        (b"II*\x00\x08\x00\x00\x00", "tiff"),
+        (b"hello world, not a capture", "unknown"),
+    ],
+)
 def test_magic_bytes(head, fmt):
     assert sniff_bytes_format(head) == fmt
 

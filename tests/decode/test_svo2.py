@@ -27,7 +27,7 @@ def _psnr(a, b):
     import cv2
 
     a, b = (cv2.cvtColor(x, cv2.COLOR_RGB2GRAY).astype(np.float64) for x in (a, b))
-    return 10 * np.log10(255 ** 2 / np.mean((a - b) ** 2))
+    return 10 * np.log10(255**2 / np.mean((a - b) ** 2))
 
 
 @pytest.mark.parametrize("codec", ["hevc", "h264"])
@@ -70,8 +70,11 @@ def test_zed_recordings_in_ingest(tmp_path, pairs):
     folder.mkdir(parents=True)
     write_svo2(folder / "ZED_01.svo2", pairs, size=SIZE)
     (folder / "ZED_02.svo").write_bytes(np.random.default_rng(0).bytes(4096))  # SVO v1: no public signature
-    ingest_in_process(tmp_path / "cap", tmp_path / "store",
-               IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    ingest_in_process(
+        tmp_path / "cap",
+        tmp_path / "store",
+        IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}),
+    )
     m = Manifests(tmp_path / "store" / "manifests")
     (video,) = m.read("videos").to_pylist()
     assert (video["camera"], video["frame_count"], video["width"], video["fps"]) == ("zed", 24, 320, 30.0)
@@ -95,8 +98,9 @@ def test_calibrated_recording_gets_per_frame_depth_and_exports_it(tmp_path, pair
     folder.mkdir(parents=True)
     write_svo2(folder / "ZED_01.svo2", pairs, size=SIZE)
     eye = Intrinsics(170.0, 170.0, SIZE[0] / 2, SIZE[1] / 2)  # the renderer's pinhole: already rectified
-    (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
-                                                                        (0.0, 0.0, 0.0))))
+    (folder / "calib.txt").write_text(
+        write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0, (0.0, 0.0, 0.0)))
+    )
     cfg = IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}})
     ingest_in_process(tmp_path / "cap", tmp_path / "store", cfg)
     m = Manifests(tmp_path / "store" / "manifests")
@@ -112,8 +116,7 @@ def test_calibrated_recording_gets_per_frame_depth_and_exports_it(tmp_path, pair
         valid = got > 0
         assert valid.mean() > 0.6 and np.median(np.abs(got[valid] - truth[valid]) / truth[valid]) < 0.05
     export_piv3cams(tmp_path / "store", tmp_path / "out")
-    png = cv2.imread(str(tmp_path / "out/VIDEO_DATA/Frames/set01/zed_frames/depth/000001.png"),
-                     cv2.IMREAD_UNCHANGED)
+    png = cv2.imread(str(tmp_path / "out/VIDEO_DATA/Frames/set01/zed_frames/depth/000001.png"), cv2.IMREAD_UNCHANGED)
     assert png.dtype == np.uint16 and np.array_equal(png, stored[0])
 
 
@@ -131,12 +134,17 @@ def test_recording_poses_and_pose_txt(tmp_path):
     folder.mkdir(parents=True)
     write_svo2(folder / "ZED_01.svo2", pairs, size=SIZE)
     eye = Intrinsics(170.0, 170.0, SIZE[0] / 2, SIZE[1] / 2)
-    (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
-                                                                        (0.0, 0.0, 0.0))))
-    ingest_in_process(tmp_path / "cap", tmp_path / "store",
-               IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
-    poses = sorted(Manifests(tmp_path / "store" / "manifests").read("poses").to_pylist(),
-                   key=lambda r: r["frame_index"])
+    (folder / "calib.txt").write_text(
+        write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0, (0.0, 0.0, 0.0)))
+    )
+    ingest_in_process(
+        tmp_path / "cap",
+        tmp_path / "store",
+        IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}),
+    )
+    poses = sorted(
+        Manifests(tmp_path / "store" / "manifests").read("poses").to_pylist(), key=lambda r: r["frame_index"]
+    )
     assert len(poses) == 12 and all(p["tracked"] for p in poses)
     last = np.asarray(poses[-1]["pose"]).reshape(4, 4)
     assert np.allclose(np.asarray(poses[0]["pose"]).reshape(4, 4), np.eye(4))
@@ -160,8 +168,11 @@ def test_side_by_side_mp4_from_open_tools_is_a_zed_recording(tmp_path):
         left, right, _ = render_pair(make_spec(k, size=(672, 376), focal_px=350.0))
         frames.append(np.concatenate([left, right], axis=1))
     encode_video(iter(frames), folder / "ZED_01.mp4", size=(1344, 376), fps="30")
-    ingest_in_process(tmp_path / "cap", tmp_path / "store", IngestConfig.from_dict({"align": {"min_clip_s": None,
-                                                                                      "max_clip_s": None}}))
+    ingest_in_process(
+        tmp_path / "cap",
+        tmp_path / "store",
+        IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}),
+    )
     m = Manifests(tmp_path / "store" / "manifests")
     (video,) = m.read("videos").to_pylist()
     assert (video["camera"], video["width"], video["height"], video["frame_count"]) == ("zed", 672, 376, 15)
@@ -194,23 +205,30 @@ def test_svo_v1_through_the_zed_sdk_api_when_it_is_installed(tmp_path, pairs, st
     stamps = write_standin_svo(folder / "ZED_01.svo", pairs, serial=777)
     write_standin_svo(folder / "ZED_02.svo", pairs[:10], fail_at=6)
     eye = Intrinsics(170.0, 170.0, SIZE[0] / 2, SIZE[1] / 2)
-    (folder / "calib.txt").write_text(write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0,
-                                                                        (0.0, 0.0, 0.0))))
-    ingest_in_process(tmp_path / "cap", tmp_path / "store",
-               IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}))
+    (folder / "calib.txt").write_text(
+        write_calib_txt(StereoCalibration("320x180", *SIZE, eye, eye, 120.0, 0.0, 0.0, (0.0, 0.0, 0.0)))
+    )
+    ingest_in_process(
+        tmp_path / "cap",
+        tmp_path / "store",
+        IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}}),
+    )
     m = Manifests(tmp_path / "store" / "manifests")
     videos = {v["source_path"].rsplit("/", 1)[1]: v for v in m.read("videos").to_pylist()}
     good, cut = videos["ZED_01.svo"], videos["ZED_02.svo"]
     assert (good["codec"], good["frame_count"], good["width"], good["decoder_warnings"]) == ("svo1", 24, 320, [])
     assert good["recorded_at_source"] == "svo" and good["recorded_at"].year == 2019
-    frames = sorted((f for f in m.read("frames").to_pylist() if f["source_path"].endswith("ZED_01.svo")),
-                    key=lambda f: f["frame_index"])
+    frames = sorted(
+        (f for f in m.read("frames").to_pylist() if f["source_path"].endswith("ZED_01.svo")),
+        key=lambda f: f["frame_index"],
+    )
     assert [round(f["pts_s"] * 1e9) + stamps[0] for f in frames] == stamps
     assert cut["frame_count"] == 6 and "stopped at frame 6" in cut["decode_error"]
     import zarr
 
-    depth = next(r for r in m.read("depth").to_pylist() if r["source_left"].endswith("ZED_01.svo")
-                 and r["kind"] == "depth_left")
+    depth = next(
+        r for r in m.read("depth").to_pylist() if r["source_left"].endswith("ZED_01.svo") and r["kind"] == "depth_left"
+    )
     stored = zarr.open_group(tmp_path / "store" / "data.zarr", mode="r")[depth["array"]]
     for k in (0, 11, 23):  # the same scenes and bound as the SVO2 test
         truth = render_pair(make_spec(k, size=SIZE, focal_px=170.0))[2]

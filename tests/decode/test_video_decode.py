@@ -46,8 +46,7 @@ def test_timing_flags_on_mis_stamped_sequences():
     pts[6] = pts[5] - 0.01  # stamped backwards
     del pts[9]  # one frame lost before the new index 9
     flags = timing_flags(pts, [str(i) for i in range(len(pts))], fps=30)
-    assert {i: f for i, f in enumerate(flags) if f} == {4: ["non_monotonic"], 6: ["non_monotonic"],
-                                                         9: ["gap_before"]}
+    assert {i: f for i, f in enumerate(flags) if f} == {4: ["non_monotonic"], 6: ["non_monotonic"], 9: ["gap_before"]}
     assert dropped_before(pts, fps=30)[9] == 1 and sum(dropped_before(pts, fps=30)) == 1
 
 
@@ -80,8 +79,23 @@ def test_truncated_recordings(tmp_path):
 
 def test_audio_only_and_empty_files(tmp_path):
     audio = tmp_path / "audio.mp4"
-    subprocess.run([ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-f", "lavfi", "-i",
-                    "sine=frequency=300:duration=1", "-c:a", "aac", str(audio)], check=True, timeout=60)
+    subprocess.run(
+        [
+            ffmpeg_exe(),
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "sine=frequency=300:duration=1",
+            "-c:a",
+            "aac",
+            str(audio),
+        ],
+        check=True,
+        timeout=60,
+    )
     with pytest.raises(UnsupportedFormatError, match="no video stream"):
         probe(audio)
     empty = tmp_path / "empty.mov"
@@ -100,8 +114,20 @@ def test_output_size_scale_and_max_side():
 
     from piv3etl.decode.video import VideoInfo, output_size
 
-    info = VideoInfo(codec="hevc", width=3840, height=2160, coded_width=3840, coded_height=2160, rotation=0.0,
-                     fps=29.76, duration_s=1.0, has_audio=False, audio_codec=None, audio_rate=None, video_streams=1)
+    info = VideoInfo(
+        codec="hevc",
+        width=3840,
+        height=2160,
+        coded_width=3840,
+        coded_height=2160,
+        rotation=0.0,
+        fps=29.76,
+        duration_s=1.0,
+        has_audio=False,
+        audio_codec=None,
+        audio_rate=None,
+        video_streams=1,
+    )
     assert output_size(info, None) == (3840, 2160)
     assert output_size(info, None, 0.5) == (1920, 1080)
     assert output_size(info, 1280, 0.5) == (1280, 720), "max_side caps the scaled size"

@@ -49,13 +49,16 @@ def test_parse_and_pick_by_width(tmp_path):
     assert set(read_calibration(tmp_path / "calib.txt")) == {"HD"} and set(read_calibration(path)) == {"HD"}
 
 
-@pytest.mark.parametrize("broken,message", [
-    (CONF.replace("fy=700.2\n", ""), "LEFT_CAM_HD] has no fy"),
-    (CONF.replace("BaseLine=119.9\n", ""), "STEREO] has no baseline"),
-    (CONF.replace("cx=641.0", "cx=abc"), "cx='abc' is not a number"),
-    (CONF.replace("[STEREO]", "[OTHER]"), "no [STEREO] section"),
-    (CONF.replace("RIGHT_CAM_HD", "RIGHT_CAM_XX"), "no LEFT_CAM_<RES>/RIGHT_CAM_<RES> section pair"),
-])
+@pytest.mark.parametrize(
+    "broken,message",
+    [
+        (CONF.replace("fy=700.2\n", ""), "LEFT_CAM_HD] has no fy"),
+        (CONF.replace("BaseLine=119.9\n", ""), "STEREO] has no baseline"),
+        (CONF.replace("cx=641.0", "cx=abc"), "cx='abc' is not a number"),
+        (CONF.replace("[STEREO]", "[OTHER]"), "no [STEREO] section"),
+        (CONF.replace("RIGHT_CAM_HD", "RIGHT_CAM_XX"), "no LEFT_CAM_<RES>/RIGHT_CAM_<RES> section pair"),
+    ],
+)
 def test_bad_conf_names_the_key_and_the_file(tmp_path, broken, message):
     path = tmp_path / "SN9.conf"
     path.write_text(broken)

@@ -20,15 +20,18 @@ def test_every_offset_from_minus_15_to_15_frames_within_one_frame():
     for k in range(-15, 16):
         start = 1.0 + k / CANON_FPS  # the other camera started k Canon frames later (earlier if k < 0)
         for fps, size, zoom in ((P20_FPS, (128, 96), 1.25), (ZED_FPS, (176, 99), 0.9)):
-            other = motion_signal(rig.record(start_s=start, fps=fps, seconds=4.0, size=size, zoom=zoom,
-                                                shift=(15, -10)))
+            other = motion_signal(
+                rig.record(start_s=start, fps=fps, seconds=4.0, size=size, zoom=zoom, shift=(15, -10))
+            )
             found = align_motion(reference, other)
             errors.append(abs(found.offset_s - k / CANON_FPS) * CANON_FPS)
             assert found.confidence > LOW_CONFIDENCE, (k, fps, found)
     errors = np.asarray(errors)
     assert np.all(errors <= 1.0), errors.max()
-    print(f"alignment sweep: {len(errors)} cases, max error {errors.max():.3f} frames, "
-          f"{int(np.sum(errors < 0.5))} exact to the nearest frame")
+    print(
+        f"alignment sweep: {len(errors)} cases, max error {errors.max():.3f} frames, "
+        f"{int(np.sum(errors < 0.5))} exact to the nearest frame"
+    )
     assert np.mean(errors < 0.5) >= 0.95
 
 

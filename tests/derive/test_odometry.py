@@ -56,8 +56,10 @@ def test_rendered_trajectory(texture):
             path += np.linalg.norm(truth[k][:3, 3] - truth[k - 1][:3, 3])
         rot.append(rotation_error_deg(pose[:3, :3], expected[:3, :3]))
         trans.append(np.linalg.norm(pose[:3, 3] - expected[:3, 3]))
-    print(f"rendered trajectory, {len(frames)} frames, {path:.0f} mm: final rotation error {rot[-1]:.3f}°, "
-          f"translation error {trans[-1]:.1f} mm ({trans[-1] / path:.2%} of the path)")
+    print(
+        f"rendered trajectory, {len(frames)} frames, {path:.0f} mm: final rotation error {rot[-1]:.3f}°, "
+        f"translation error {trans[-1]:.1f} mm ({trans[-1] / path:.2%} of the path)"
+    )
     # frame-to-frame PnP on LK-tracked corners with mm-rounded depth: 0.6 % of the path over 8 frames here
     # (ORB keypoints, before: 3–6.5 % depending on the OpenCV version)
     assert max(rot) < 0.2 and trans[-1] < 0.02 * path

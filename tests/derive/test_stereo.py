@@ -21,29 +21,39 @@ from piv3etl.derive.stereo import (
 from piv3etl.sample.stereo import make_spec, render_pair
 
 CALIB = StereoCalibration(
-    "HD", 1280, 720,
+    "HD",
+    1280,
+    720,
     Intrinsics(700.4, 700.1, 652.3, 361.8, -0.17, 0.027, 0.0004, -0.0002, 0.0),
     Intrinsics(699.2, 699.6, 640.9, 355.2, -0.168, 0.026, -0.0003, 0.0001, 0.0),
-    baseline_mm=119.997, ty_mm=0.35, tz_mm=-0.6, rotation=(-0.0012, 0.0078, -0.0006))
+    baseline_mm=119.997,
+    ty_mm=0.35,
+    tz_mm=-0.6,
+    rotation=(-0.0012, 0.0078, -0.0006),
+)
 
 
 def test_rectification_round_trip_puts_matches_on_one_row_at_the_right_disparity():
     rect = rectification(CALIB)
     assert abs(rect.baseline_mm - np.linalg.norm(CALIB.T)) < 1e-6
     rng = np.random.default_rng(0)
-    points = np.column_stack([rng.uniform(-1500, 1500, 400), rng.uniform(-800, 800, 400),
-                              rng.uniform(800, 12000, 400)])
+    points = np.column_stack([rng.uniform(-1500, 1500, 400), rng.uniform(-800, 800, 400), rng.uniform(800, 12000, 400)])
     left, _ = cv2.projectPoints(points, np.zeros(3), np.zeros(3), CALIB.left.matrix, CALIB.left.distortion)
     rvec = np.asarray(CALIB.rotation)
     right, _ = cv2.projectPoints(points, rvec, CALIB.T, CALIB.right.matrix, CALIB.right.distortion)
-    inside = ((left[:, 0, 0] > 0) & (left[:, 0, 0] < 1280) & (right[:, 0, 0] > 0) & (right[:, 0, 0] < 1280)
-              & (np.abs(left[:, 0, 1] - 360) < 360))
+    inside = (
+        (left[:, 0, 0] > 0)
+        & (left[:, 0, 0] < 1280)
+        & (right[:, 0, 0] > 0)
+        & (right[:, 0, 0] < 1280)
+        & (np.abs(left[:, 0, 1] - 360) < 360)
+    )
     exact = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)  # invert the distortion fully
     # OpenCV 4 takes the iteration criteria through undistortPointsIter
-    rl = cv2.undistortPointsIter(left[inside], CALIB.left.matrix, CALIB.left.distortion, rect.R1, rect.P1,
-                                 exact)[:, 0]
-    rr = cv2.undistortPointsIter(right[inside], CALIB.right.matrix, CALIB.right.distortion, rect.R2, rect.P2,
-                                 exact)[:, 0]
+    rl = cv2.undistortPointsIter(left[inside], CALIB.left.matrix, CALIB.left.distortion, rect.R1, rect.P1, exact)[:, 0]
+    rr = cv2.undistortPointsIter(right[inside], CALIB.right.matrix, CALIB.right.distortion, rect.R2, rect.P2, exact)[
+        :, 0
+    ]
     assert np.max(np.abs(rl[:, 1] - rr[:, 1])) < 0.01, "epipolar lines are image rows"
     z_rect = (rect.R1 @ points[inside].T)[2]
     expected = rect.focal_px * rect.baseline_mm / z_rect
@@ -58,7 +68,7 @@ def test_depth_of_a_rendered_scene():
     assert res.depth_left.dtype == np.uint16 and res.confidence.dtype == np.uint8
     valid = res.depth_left > 0
     matchable = np.zeros_like(valid)
-    matchable[:, res.num_disparities:] = True  # left of this no right-image pixel can match
+    matchable[:, res.num_disparities :] = True  # left of this no right-image pixel can match
     assert valid[matchable].mean() > 0.8, valid[matchable].mean()
     rel = np.abs(res.depth_left[valid] - truth[valid]) / truth[valid]
     print(f"synthetic layered scene: median |rel. error| {np.median(rel):.4f}, valid {valid.mean():.2f}")
@@ -69,8 +79,9 @@ def test_depth_of_a_rendered_scene():
     assert np.median(res.depth_left[nearest & valid]) == pytest.approx(truth[nearest][0], rel=0.02)
     matched = compute_depth(left, right, f, b, StereoConfig(right_depth="match"))
     both = (matched.depth_right > 0) & (res.depth_right > 0)
-    assert np.median(np.abs(matched.depth_right[both].astype(float) - res.depth_right[both])) == 0, \
+    assert np.median(np.abs(matched.depth_right[both].astype(float) - res.depth_right[both])) == 0, (
         "warped and matched right depth agree"
+    )
     matchable_right = np.zeros_like(valid)
     matchable_right[:, res.num_disparities : -64] = True  # seen by the left camera's matchable part
     assert res.depth_right.dtype == np.uint16 and (res.depth_right > 0)[matchable_right].mean() > 0.8
@@ -91,7 +102,6 @@ def test_bad_pairs_get_clear_errors():
     with pytest.raises(CalibrationError, match="calibration is for 1280×720"):
         rectify_pair(np.zeros((376, 672, 3), np.uint8), np.zeros((376, 672, 3), np.uint8), rect)
     with pytest.raises(CalibrationError, match="differ in size"):
-        compute_depth(np.zeros((100, 200, 3), np.uint8), np.zeros((100, 201, 3), np.uint8), 700, 120,
-                      StereoConfig())
+        compute_depth(np.zeros((100, 200, 3), np.uint8), np.zeros((100, 201, 3), np.uint8), 700, 120, StereoConfig())
     with pytest.raises(Exception, match="odd"):
         StereoConfig(block_size=4)

@@ -62,9 +62,13 @@ def test_export_layout_and_content(aligned_store, tmp_path):
             assert np.array_equal(png, data[row["array"]][row["array_index"]])
     compressed = out / "IMAGE_DATA" / "Compressed"
     photos = {p.relative_to(out).as_posix() for folder in ("Canon", "P20") for p in (compressed / folder).iterdir()}
-    expected = {f"IMAGE_DATA/Compressed/Canon/Canon_{r['pair_index']}.JPG" if r["camera"] == "canon"
-                else f"IMAGE_DATA/Compressed/P20/P20_{r['pair_index']}.jpg" for r in m.read("images").to_pylist()
-                if r["camera"] != "zed"}
+    expected = {
+        f"IMAGE_DATA/Compressed/Canon/Canon_{r['pair_index']}.JPG"
+        if r["camera"] == "canon"
+        else f"IMAGE_DATA/Compressed/P20/P20_{r['pair_index']}.jpg"
+        for r in m.read("images").to_pylist()
+        if r["camera"] != "zed"
+    }
     assert photos == expected
     zed_files = {p.relative_to(out).as_posix() for p in (compressed / "ZED").rglob("*.png")}
     assert len(zed_files) == 5 * len(truth["stereo"]) and (out / "IMAGE_DATA" / "RAW" / "calib.txt").exists()
@@ -102,15 +106,21 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
     assert con.execute("SELECT count(*) FROM frames").fetchone()[0] == len(after)
     n_videos = sum(len(v["paths"]) for v in truth["videos"])
     assert con.execute("SELECT count(*) FROM alignment").fetchone()[0] == m.read("alignment").num_rows == n_videos
-    p20 = con.execute("SELECT method, offset_s FROM alignment WHERE scene = ? AND camera = 'p20'",
-                      [first]).fetchone()
+    p20 = con.execute("SELECT method, offset_s FROM alignment WHERE scene = ? AND camera = 'p20'", [first]).fetchone()
     assert p20 == ("override", 0.1)
-    changed = {(f["scene"], f["camera"]) for f, g in zip(
-        sorted(before, key=lambda f: (f["cache_key"], f["frame_index"])),
-        sorted(after, key=lambda f: (f["cache_key"], f["frame_index"]))) if f["aligned_index"] != g["aligned_index"]}
+    changed = {
+        (f["scene"], f["camera"])
+        for f, g in zip(
+            sorted(before, key=lambda f: (f["cache_key"], f["frame_index"])),
+            sorted(after, key=lambda f: (f["cache_key"], f["frame_index"])),
+        )
+        if f["aligned_index"] != g["aligned_index"]
+    }
     assert changed and {scene for scene, _ in changed} == {first}
     assert ingest_in_process(root / "capture", store, cfg)["counts"]["sets_aligned"] == 0, "nothing left to do"
     report = export_piv3cams(store, out)
-    assert set(report.written) == {f"VIDEO_DATA/Frames/{first}/{folder}" for folder in (
-        "canon_frames", "p20_frames", "zed_frames/left", "zed_frames/depth", "zed_frames/pose.txt")}
+    assert set(report.written) == {
+        f"VIDEO_DATA/Frames/{first}/{folder}"
+        for folder in ("canon_frames", "p20_frames", "zed_frames/left", "zed_frames/depth", "zed_frames/pose.txt")
+    }
     assert verify_store(store).ok

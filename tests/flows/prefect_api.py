@@ -45,8 +45,9 @@ def flow_run_and_tasks(run_id: str) -> tuple[Any | None, list[Any]]:
                     break
             if ours is None:
                 return None, []
-            return ours, await _all(client.read_task_runs,
-                                    flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[ours.id])))
+            return ours, await _all(
+                client.read_task_runs, flow_run_filter=FlowRunFilter(id=FlowRunFilterId(any_=[ours.id]))
+            )
 
     return asyncio.run(read())
 
@@ -58,7 +59,8 @@ def flow_runs_of_deployment(deployment_id) -> list[Any]:
 
     async def read():
         async with get_client() as client:
-            return await _all(client.read_flow_runs,
-                              deployment_filter=DeploymentFilter(id=DeploymentFilterId(any_=[deployment_id])))
+            return await _all(
+                client.read_flow_runs, deployment_filter=DeploymentFilter(id=DeploymentFilterId(any_=[deployment_id]))
+            )
 
     return asyncio.run(read())

@@ -37,8 +37,10 @@ print("done", flush=True)
 def fingerprint(store):
     m = Manifests(as_location(store) / "manifests")
     return {
-        "images": sorted((r["source_path"], r["cache_key"], r["array"], tuple(r["flags"]), r["capture_time"])
-                         for r in m.read("images").to_pylist()),
+        "images": sorted(
+            (r["source_path"], r["cache_key"], r["array"], tuple(r["flags"]), r["capture_time"])
+            for r in m.read("images").to_pylist()
+        ),
         "arrays": sorted((r["path"], r["sha256"], tuple(r["shape"])) for r in m.read("arrays").to_pylist()),
         "failures": sorted((r["path"], r["stage"], r["error_type"]) for r in m.read("failures").to_pylist()),
         "inputs": sorted((r["path"], r["sha256"], r["status"]) for r in m.read("inputs").to_pylist()),
@@ -46,15 +48,21 @@ def fingerprint(store):
 
 
 def start_child(capture, store):
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(capture), str(store)], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(capture), str(store)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
     assert proc.stdout.readline().strip() == "start"
     return proc
 
 
-@pytest.mark.parametrize(("backend", "video_sets", "trials"),
-                         [("local", 0, TRIALS), ("local", 1, VIDEO_TRIALS), ("s3", 0, S3_TRIALS)],
-                         ids=["photos", "video", "s3-photos"])
+@pytest.mark.parametrize(
+    ("backend", "video_sets", "trials"),
+    [("local", 0, TRIALS), ("local", 1, VIDEO_TRIALS), ("s3", 0, S3_TRIALS)],
+    ids=["photos", "video", "s3-photos"],
+)
 def test_sigkill_at_random_points_then_verify_and_rerun(request, tmp_path, backend, video_sets, trials):
     capture = tmp_path / "capture"
     make_sample(capture, scenes=3, seed=1, video_sets=video_sets)
@@ -89,7 +97,9 @@ def test_sigkill_at_random_points_then_verify_and_rerun(request, tmp_path, backe
         report = verify_store(store)
         assert report.ok, (trial, report.problems)
         assert fingerprint(store) == expected, f"trial {trial} diverged from the uninterrupted run"
-        referenced = {r["path"].rsplit("/", 1)[0] for r in Manifests(as_location(store) / "manifests")
-                      .read("arrays", ["path"]).to_pylist()}
+        referenced = {
+            r["path"].rsplit("/", 1)[0]
+            for r in Manifests(as_location(store) / "manifests").read("arrays", ["path"]).to_pylist()
+        }
         assert {g.path for g in ArrayStore(store).groups()} == referenced, "an array group was left behind"
     assert killed_mid_run >= int(trials * 0.8), f"only {killed_mid_run} kills landed before the run finished"

@@ -55,9 +55,26 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
     nvs_run = _tiny_nvs_run(tmp_path)
     env = {**os.environ, "PREFECT_API_URL": prefect_api_url}
     log = open(tmp_path / "serve.log", "w")
-    proc = subprocess.Popen([PIV3ETL, "serve", str(capture), "--store", str(store), "--cron", "0 2 * * *",
-                             "--workers", "1", "--name", "test-nightly", "--nvs-runs", str(nvs_run)], env=env,
-                            stdout=log, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [
+            PIV3ETL,
+            "serve",
+            str(capture),
+            "--store",
+            str(store),
+            "--cron",
+            "0 2 * * *",
+            "--workers",
+            "1",
+            "--name",
+            "test-nightly",
+            "--nvs-runs",
+            str(nvs_run),
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
     try:
         wanted = {"test-nightly", "test-nightly-stats", "test-nightly-nvs-eval"}
 
@@ -92,8 +109,11 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
         run = _wait(finished, 300, "the triggered run to finish")
         assert run.state.is_completed(), (run.state, (tmp_path / "serve.log").read_text()[-3000:])
         # The statistics deployment, triggered, reads the store the ingest wrote.
-        triggered = run_deployment(name=f"piv3etl-stats-job/{stats.name}", timeout=0,
-                                   parameters={"config": {"plots": False, "detect": {"enabled": False}}})
+        triggered = run_deployment(
+            name=f"piv3etl-stats-job/{stats.name}",
+            timeout=0,
+            parameters={"config": {"plots": False, "detect": {"enabled": False}}},
+        )
         run = _wait(finished, 300, "the triggered statistics run to finish")
         assert run.state.is_completed(), (run.state, (tmp_path / "serve.log").read_text()[-3000:])
         # The NVS evaluation deployment scores the run on the store's ZED recording (held-out pairs).
@@ -120,6 +140,11 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
 
 def test_serve_without_a_server_is_a_usage_error(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
-    res = subprocess.run([PIV3ETL, "serve", str(tmp_path), "--store", str(tmp_path / "s")], env=env,
-                         capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [PIV3ETL, "serve", str(tmp_path), "--store", str(tmp_path / "s")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 2 and "PREFECT_API_URL" in res.stderr

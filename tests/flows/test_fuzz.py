@@ -25,9 +25,15 @@ from tests.fuzzing import mutants
 
 pytestmark = pytest.mark.slow
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
-CORPUS_SOURCES = ["dng/colorchart.dng", "dng/canon_eos_6d.dng", "dng/Blackmagic.dng",
-                  "raw_other/Nikon_uncompressed.nef",
-                  "raw_cr2/hachoir_canon.raw.cr2", "rgbd/open3d_rgbd/color/00000.jpg", "stereo/motorcycle_left.png"]
+CORPUS_SOURCES = [
+    "dng/colorchart.dng",
+    "dng/canon_eos_6d.dng",
+    "dng/Blackmagic.dng",
+    "raw_other/Nikon_uncompressed.nef",
+    "raw_cr2/hachoir_canon.raw.cr2",
+    "rgbd/open3d_rgbd/color/00000.jpg",
+    "stereo/motorcycle_left.png",
+]
 MIN_MUTANTS = 200
 
 
@@ -85,10 +91,13 @@ def test_a_hostile_capture_tree_becomes_rows_never_a_crash(tmp_path, small_captu
     the store verifies; a second run adds nothing."""
     capture = tmp_path / "capture"
     shutil.copytree(small_capture, capture, symlinks=True)
-    sources = [capture / "IMAGE_DATA/RAW/Canon/Canon_000001.dng", capture / "IMAGE_DATA/RAW/P20/P20_000001.dng",
-               capture / "IMAGE_DATA/Compressed/P20/P20_000001.jpg",
-               capture / "IMAGE_DATA/Compressed/Canon/Canon_000001.JPG",
-               next(capture.glob("VIDEO_DATA/RAW/*/Canon_*.MOV"))]
+    sources = [
+        capture / "IMAGE_DATA/RAW/Canon/Canon_000001.dng",
+        capture / "IMAGE_DATA/RAW/P20/P20_000001.dng",
+        capture / "IMAGE_DATA/Compressed/P20/P20_000001.jpg",
+        capture / "IMAGE_DATA/Compressed/Canon/Canon_000001.JPG",
+        next(capture.glob("VIDEO_DATA/RAW/*/Canon_*.MOV")),
+    ]
     sources += [CORPUS / rel for rel in CORPUS_SOURCES if (CORPUS / rel).exists()]
     per_kind = -(-(MIN_MUTANTS // len(sources) - 2) // 3)
     made = mutants(sources, capture / "IMAGE_DATA" / "RAW" / "Mixed", per_kind=per_kind, seed=11)
@@ -109,8 +118,10 @@ def test_a_hostile_capture_tree_becomes_rows_never_a_crash(tmp_path, small_captu
         missing = _tree_entries(capture) - set(inputs) - set(failures)
         assert not missing, f"entries neither in inputs nor in failures: {sorted(missing)[:10]}"
         ours = {r["error_type"] for r in failures.values()}
-        assert all(isinstance(getattr(errors, t, None), type) and issubclass(getattr(errors, t), errors.Piv3Error)
-                   for t in ours), ours
+        assert all(
+            isinstance(getattr(errors, t, None), type) and issubclass(getattr(errors, t), errors.Piv3Error)
+            for t in ours
+        ), ours
         images = m.read("images").to_pylist()
         ingested = {r["source_path"] for r in images} | {r["companion_path"] for r in images if r["companion_path"]}
         ingested |= {r["source_path"] for r in m.read("videos", columns=["source_path"]).to_pylist()}
@@ -120,8 +131,15 @@ def test_a_hostile_capture_tree_becomes_rows_never_a_crash(tmp_path, small_captu
 
         outcome = Counter()
         for path, kind in made.items():
-            state = "failed" if path in failures else "ingested" if path in ingested else \
-                "ignored" if inputs.get(path, {}).get("status") == "ignored" else "unaccounted"
+            state = (
+                "failed"
+                if path in failures
+                else "ingested"
+                if path in ingested
+                else "ignored"
+                if inputs.get(path, {}).get("status") == "ignored"
+                else "unaccounted"
+            )
             outcome[kind, state] += 1
             assert state != "unaccounted", path
             if kind in ("trunc", "empty"):

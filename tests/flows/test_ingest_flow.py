@@ -30,8 +30,9 @@ def _poll(predicate, timeout=30.0):
 
 def _store_fingerprint(store):
     m = Manifests(store / "manifests")
-    images = sorted((r["source_path"], r["cache_key"], tuple(r["flags"]), r["array"])
-                    for r in m.read("images").to_pylist())
+    images = sorted(
+        (r["source_path"], r["cache_key"], tuple(r["flags"]), r["array"]) for r in m.read("images").to_pylist()
+    )
     arrays = sorted((r["path"], r["sha256"]) for r in m.read("arrays").to_pylist())
     failures = sorted((r["path"], r["error_type"], r["stage"]) for r in m.read("failures").to_pylist())
     return images, arrays, failures
@@ -54,8 +55,12 @@ def test_flow_on_local_cluster_matches_truth_and_reports_to_the_server(prefect_a
         mine = [t for t in tasks if t.state and t.state.is_completed()]
         groups = [t for t in mine if t.name.startswith("ingest-")]
         sets = [t for t in mine if t.name.startswith("align-")]
-        return (flow and flow.state.is_completed() and len(groups) == summary["counts"]["groups"]
-                and len(sets) == len(truth["videos"]))
+        return (
+            flow
+            and flow.state.is_completed()
+            and len(groups) == summary["counts"]["groups"]
+            and len(sets) == len(truth["videos"])
+        )
 
     assert _poll(completed), "flow run, one task per scene×camera group and one per video set on the server"
 
@@ -91,6 +96,7 @@ def test_cli_exit_codes(prefect_api_url, sample_copy, tmp_path):
     # The CLI's own logging defaults, not the test session's.
     env = {k: v for k, v in os.environ.items() if k not in ("DASK_LOGGING__DISTRIBUTED", "PREFECT_LOGGING_LEVEL")}
     env["PREFECT_API_URL"] = prefect_api_url
+
     def run(*args):
         return subprocess.run([PIV3ETL, *args], capture_output=True, text=True, env=env, timeout=600)
 
@@ -117,11 +123,19 @@ def test_cli_exit_codes(prefect_api_url, sample_copy, tmp_path):
     verified = run("verify", str(store))
     assert verified.returncode == 0 and "store OK" in verified.stdout
 
-    queried = run("sql", str(store), "SELECT camera, count(*) AS n FROM images GROUP BY camera ORDER BY camera",
-                  "--format", "json")
+    queried = run(
+        "sql",
+        str(store),
+        "SELECT camera, count(*) AS n FROM images GROUP BY camera ORDER BY camera",
+        "--format",
+        "json",
+    )
     assert queried.returncode == 0, queried.stderr
-    assert json.loads(queried.stdout) == [{"camera": "canon", "n": 6}, {"camera": "p20", "n": 7},
-                                          {"camera": "zed", "n": truth["counts"]["stereo_pairs"]}]
+    assert json.loads(queried.stdout) == [
+        {"camera": "canon", "n": 6},
+        {"camera": "p20", "n": 7},
+        {"camera": "zed", "n": truth["counts"]["stereo_pairs"]},
+    ]
 
 
 def test_a_worker_killed_mid_run_does_not_change_the_result(local_fingerprint, sample_copy, tmp_path):
@@ -143,8 +157,9 @@ def test_a_worker_killed_mid_run_does_not_change_the_result(local_fingerprint, s
     assert _store_fingerprint(store) == local_fingerprint
 
 
-def test_a_rerun_with_nothing_to_do_starts_no_cluster_and_is_recorded(small_capture, small_store, tmp_path,
-                                                                      monkeypatch):
+def test_a_rerun_with_nothing_to_do_starts_no_cluster_and_is_recorded(
+    small_capture, small_store, tmp_path, monkeypatch
+):
     """Issue 18: an unchanged rerun is planned first and, with nothing due, runs without a Prefect server or a
     Dask cluster; it is still a run in the store's ``runs`` table. A new file takes the cluster path again."""
     import shutil
@@ -166,11 +181,14 @@ def test_a_rerun_with_nothing_to_do_starts_no_cluster_and_is_recorded(small_capt
     assert summary["counts"]["units"] == 0 and summary["counts"]["skipped_done"] > 0, summary["counts"]
     assert Manifests(store / "manifests").read("runs").num_rows == runs + 1
     # The command line's way in checks before it imports Prefect at all.
-    check = ("import sys; from piv3etl.config import IngestConfig; from piv3etl.orchestration import ingest_on_dask; "
-             f"s = ingest_on_dask(sys.argv[1], sys.argv[2], config=IngestConfig.from_dict({SMALL_INGEST!r})); "
-             "assert s['counts']['units'] == 0, s; assert 'prefect' not in sys.modules, 'prefect was imported'")
-    res = subprocess.run([sys.executable, "-c", check, str(capture), str(store)], capture_output=True, text=True,
-                         timeout=300)
+    check = (
+        "import sys; from piv3etl.config import IngestConfig; from piv3etl.orchestration import ingest_on_dask; "
+        f"s = ingest_on_dask(sys.argv[1], sys.argv[2], config=IngestConfig.from_dict({SMALL_INGEST!r})); "
+        "assert s['counts']['units'] == 0, s; assert 'prefect' not in sys.modules, 'prefect was imported'"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", check, str(capture), str(store)], capture_output=True, text=True, timeout=300
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     assert Manifests(store / "manifests").read("runs").num_rows == runs + 2
     tiny_dng(capture / "IMAGE_DATA" / "RAW" / "Canon" / "Canon_000050.dng")

@@ -25,13 +25,27 @@ pytestmark = [pytest.mark.flow, pytest.mark.slow]
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
 # Columns that differ between two runs by nature: run ids, clocks, durations, and file times (a local mtime is
 # not an object's upload time).
-VOLATILE = {"run_id", "started_at", "finished_at", "ingested_at", "created_at", "failed_at", "computed_at",
-            "duration_s", "seconds", "mtime_ns", "registered_at", "aligned_at", "measured_at"}
+VOLATILE = {
+    "run_id",
+    "started_at",
+    "finished_at",
+    "ingested_at",
+    "created_at",
+    "failed_at",
+    "computed_at",
+    "duration_s",
+    "seconds",
+    "mtime_ns",
+    "registered_at",
+    "aligned_at",
+    "measured_at",
+}
 
 
 def cli(*args, env=None, check_codes=(0,)) -> subprocess.CompletedProcess:
-    proc = subprocess.run([PIV3ETL, *map(str, args)], capture_output=True, text=True,
-                          env={**os.environ, **(env or {})}, timeout=900)
+    proc = subprocess.run(
+        [PIV3ETL, *map(str, args)], capture_output=True, text=True, env={**os.environ, **(env or {})}, timeout=900
+    )
     assert proc.returncode in check_codes, (args, proc.returncode, proc.stdout[-3000:], proc.stderr[-3000:])
     return proc
 
@@ -45,8 +59,10 @@ def rows_of(store, capture) -> dict[str, list]:
             continue
         data = m.read(table)
         keep = [c for c in data.column_names if c not in VOLATILE]
-        out[table] = sorted(json.dumps(r, sort_keys=True, default=str).replace(str(capture), "<capture>")
-                            for r in data.select(keep).to_pylist())
+        out[table] = sorted(
+            json.dumps(r, sort_keys=True, default=str).replace(str(capture), "<capture>")
+            for r in data.select(keep).to_pylist()
+        )
     return out
 
 
@@ -61,8 +77,11 @@ def _differing_columns(a: list[str], b: list[str]) -> dict:
 
 
 def tree_digest(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -78,21 +97,44 @@ def s3_demo(s3, small_capture, small_store, tmp_path_factory):
     captures = {"local": small_capture, "s3": capture_url}
     outputs = {}
     for name, store in stores.items():
-        ingest = cli("ingest", captures[name], "--store", store, "--workers", "2", "--no-clip-limits",
-                     check_codes=(3,)) if name == "s3" else None
+        ingest = (
+            cli("ingest", captures[name], "--store", store, "--workers", "2", "--no-clip-limits", check_codes=(3,))
+            if name == "s3"
+            else None
+        )
         verify = cli("verify", store)
         cli("export", store, work / f"export-{name}")
         cli("stats", store, "--serial", "--no-detect")
         cli("register", store, "--serial", "--pair", "p20:canon")  # one direction: what pairs exports below
         report = cli("report", store, "--out", work / f"report-{name}.html")
-        sql = cli("sql", store, "SELECT camera, count(*) AS n FROM images GROUP BY camera ORDER BY camera",
-                  "--format", "json")
+        sql = cli(
+            "sql", store, "SELECT camera, count(*) AS n FROM images GROUP BY camera ORDER BY camera", "--format", "json"
+        )
         status = cli("status", store, captures[name], "--json")
-        pairs = cli("pairs", store, "--from", "p20", "--to", "canon", "--out", work / f"pairs-{name}",
-                    "--patch", "64", "--min-status", "weak")
+        pairs = cli(
+            "pairs",
+            store,
+            "--from",
+            "p20",
+            "--to",
+            "canon",
+            "--out",
+            work / f"pairs-{name}",
+            "--patch",
+            "64",
+            "--min-status",
+            "weak",
+        )
         maintain = cli("maintain", store, "--grace-hours", "0")
-        outputs[name] = {"ingest": ingest, "verify": verify, "report": report, "sql": sql, "status": status,
-                         "pairs": pairs, "maintain": maintain}
+        outputs[name] = {
+            "ingest": ingest,
+            "verify": verify,
+            "report": report,
+            "sql": sql,
+            "status": status,
+            "pairs": pairs,
+            "maintain": maintain,
+        }
     return {"stores": stores, "captures": captures, "bucket": bucket, "work": work, "outputs": outputs}
 
 
@@ -105,8 +147,10 @@ def test_demo_sequence_on_s3_gives_the_rows_and_checksums_of_a_local_run(s3_demo
     assert "<capture>" in "".join(remote_rows["depth"]), "the calibration names its source file"
     assert "piv3etl-inputs" not in json.dumps(remote_rows), "a worker's temporary path was recorded"
     for table in local_rows:
-        assert remote_rows[table] == local_rows[table], (table, _differing_columns(local_rows[table],
-                                                                                   remote_rows[table]))
+        assert remote_rows[table] == local_rows[table], (
+            table,
+            _differing_columns(local_rows[table], remote_rows[table]),
+        )
     assert local_rows["arrays"] and local_rows["images"] and local_rows["registration"]
     arrays = {r["path"]: r["sha256"] for r in Manifests(as_location(remote) / "manifests").read("arrays").to_pylist()}
     assert arrays == {r["path"]: r["sha256"] for r in Manifests(local / "manifests").read("arrays").to_pylist()}
@@ -116,8 +160,10 @@ def test_demo_sequence_on_s3_gives_the_rows_and_checksums_of_a_local_run(s3_demo
     status = json.loads(s3_demo["outputs"]["s3"]["status"].stdout)
     assert status["store"] == remote and status["pending"] == 0 and status["done"] > 0
     assert status["rows"] == json.loads(s3_demo["outputs"]["local"]["status"].stdout)["rows"]
-    pngs = {name: {k: v for k, v in tree_digest(work / f"pairs-{name}").items() if k.endswith(".png")}
-            for name in ("s3", "local")}
+    pngs = {
+        name: {k: v for k, v in tree_digest(work / f"pairs-{name}").items() if k.endswith(".png")}
+        for name in ("s3", "local")
+    }
     assert pngs["s3"] and pngs["s3"] == pngs["local"], "the same patch pairs from the bucket as from the disk"
     assert json.loads((work / "pairs-s3" / "lineage.json").read_text())["store"] == remote
     assert "removed 0 orphaned array group(s)" in s3_demo["outputs"]["s3"]["maintain"].stdout
@@ -143,8 +189,9 @@ def test_an_unchanged_rerun_writes_no_array_object(s3, s3_demo):
     from piv3etl.ingest.run import ingest_in_process
 
     with s3.recording() as requests:
-        summary = ingest_in_process(s3_demo["captures"]["s3"], s3_demo["stores"]["s3"],
-                                    IngestConfig.from_dict(SMALL_INGEST))
+        summary = ingest_in_process(
+            s3_demo["captures"]["s3"], s3_demo["stores"]["s3"], IngestConfig.from_dict(SMALL_INGEST)
+        )
     assert summary["counts"]["units"] == 0 and summary["counts"]["new_inputs"] == 0
     writes = [r for r in requests if r["method"] in ("PUT", "POST", "DELETE")]
     assert not [r for r in writes if "/store/data.zarr/" in r["url"]], "an unchanged rerun wrote array objects"
@@ -171,16 +218,25 @@ def test_direct_readers_on_the_bucket_see_what_piv3etl_sees(s3, s3_demo):
     for ext in ("httpfs", "delta"):
         con.execute(f"LOAD '{extension_file(ext)}'")
     host = s3.endpoint.split("://", 1)[1]
-    con.execute(f"CREATE SECRET (TYPE s3, KEY_ID '{TEST_KEY_ID}', SECRET '{TEST_SECRET}', ENDPOINT '{host}', "
-                "URL_STYLE 'path', USE_SSL false, REGION 'us-east-1')")
-    assert con.execute(f"SELECT path, sha256 FROM delta_scan('{store}/manifests/arrays') ORDER BY path"
-                       ).fetchall() == ours
+    con.execute(
+        f"CREATE SECRET (TYPE s3, KEY_ID '{TEST_KEY_ID}', SECRET '{TEST_SECRET}', ENDPOINT '{host}', "
+        "URL_STYLE 'path', USE_SSL false, REGION 'us-east-1')"
+    )
+    assert (
+        con.execute(f"SELECT path, sha256 FROM delta_scan('{store}/manifests/arrays') ORDER BY path").fetchall() == ours
+    )
 
-    options = {"AWS_ENDPOINT_URL": s3.endpoint, "AWS_ACCESS_KEY_ID": TEST_KEY_ID,
-               "AWS_SECRET_ACCESS_KEY": TEST_SECRET, "AWS_REGION": "us-east-1", "AWS_ALLOW_HTTP": "true"}
+    options = {
+        "AWS_ENDPOINT_URL": s3.endpoint,
+        "AWS_ACCESS_KEY_ID": TEST_KEY_ID,
+        "AWS_SECRET_ACCESS_KEY": TEST_SECRET,
+        "AWS_REGION": "us-east-1",
+        "AWS_ALLOW_HTTP": "true",
+    }
     frame = DeltaTable(f"{store}/manifests/videos", storage_options=options).to_pandas(engine="datafusion")
-    assert sorted(frame["array"]) == sorted(r[0] for r in connect(store).execute("SELECT \"array\" FROM videos")
-                                                .fetchall())
+    assert sorted(frame["array"]) == sorted(
+        r[0] for r in connect(store).execute('SELECT "array" FROM videos').fetchall()
+    )
 
     fsspec_options = {"endpoint_url": s3.endpoint, "key": TEST_KEY_ID, "secret": TEST_SECRET}
     video = sorted(frame["array"])[0]
@@ -196,20 +252,28 @@ def test_direct_readers_on_the_bucket_see_what_piv3etl_sees(s3, s3_demo):
 def test_faults_stop_with_the_url_and_the_cause_and_no_traceback(s3, small_capture, tmp_path):
     bucket = s3.bucket("faults")
     cases = []
-    unreachable = cli("verify", f"s3://{bucket}/store", env={"AWS_ENDPOINT_URL": "http://127.0.0.1:9"},
-                      check_codes=(1,))
+    unreachable = cli(
+        "verify", f"s3://{bucket}/store", env={"AWS_ENDPOINT_URL": "http://127.0.0.1:9"}, check_codes=(1,)
+    )
     cases.append((unreachable, "cannot be reached"))
-    missing = cli("ingest", small_capture, "--store", "s3://piv3etl-absent-bucket/store", "--workers", "1",
-                  check_codes=(1,))
+    missing = cli(
+        "ingest", small_capture, "--store", "s3://piv3etl-absent-bucket/store", "--workers", "1", check_codes=(1,)
+    )
     cases.append((missing, "s3://piv3etl-absent-bucket"))
     s3.client.put_object(Bucket=bucket, Key="notastore/readme.txt", Body=b"someone else's data")
-    foreign = cli("ingest", small_capture, "--store", f"s3://{bucket}/notastore", "--workers", "1",
-                  check_codes=(1,))
+    foreign = cli("ingest", small_capture, "--store", f"s3://{bucket}/notastore", "--workers", "1", check_codes=(1,))
     cases.append((foreign, "is not a piv3etl store"))
     no_store = cli("sql", f"s3://{bucket}/empty", "SELECT 1", check_codes=(1,))
     cases.append((no_store, "not a piv3etl store"))
-    empty_capture = cli("ingest", f"s3://{bucket}/no-such-capture", "--store", f"s3://{bucket}/store2",
-                        "--workers", "1", check_codes=(1,))
+    empty_capture = cli(
+        "ingest",
+        f"s3://{bucket}/no-such-capture",
+        "--store",
+        f"s3://{bucket}/store2",
+        "--workers",
+        "1",
+        check_codes=(1,),
+    )
     cases.append((empty_capture, "no objects under this prefix"))
     bad_option = cli("verify", f"s3://{bucket}/store", "--storage-option", "endpont_url=x", check_codes=(2,))
     cases.append((bad_option, "endpont_url"))
@@ -244,8 +308,11 @@ def test_an_input_that_vanishes_or_changes_after_planning_is_a_failure_row(s3, s
     with StoreSession(store, job.run_id) as session:
         summary = execute(job, session, SerialExecutor(), on_plan=mutate)
     assert summary["status"] == "completed_with_failures"
-    failures = {r["path"]: r for r in Manifests(as_location(store) / "manifests").read("failures").to_pylist()
-                if r["error_type"] == "InputReadError"}
+    failures = {
+        r["path"]: r
+        for r in Manifests(as_location(store) / "manifests").read("failures").to_pylist()
+        if r["error_type"] == "InputReadError"
+    }
     assert set(failures) == {victims["gone"], victims["changed"]}
     assert "disappeared" in failures[victims["gone"]]["message"]
     assert f"s3://{bucket}/capture/{victims['changed']}" in failures[victims["changed"]]["message"]
@@ -261,8 +328,9 @@ def test_two_runs_started_at_once_on_one_s3_store(s3, small_capture, tmp_path):
     capture = s3.upload(small_capture, bucket, "capture")
     store = f"s3://{bucket}/store"
     args = ["ingest", capture, "--store", store, "--workers", "1", "--no-clip-limits"]
-    procs = [subprocess.Popen([PIV3ETL, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for _ in range(2)]
+    procs = [
+        subprocess.Popen([PIV3ETL, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)
+    ]
     results = [(p.wait(900), p.stdout.read() + p.stderr.read()) for p in procs]
     codes = sorted(code for code, _ in results)
     assert codes == [3, 4], results
@@ -270,8 +338,10 @@ def test_two_runs_started_at_once_on_one_s3_store(s3, small_capture, tmp_path):
     assert "store is in use by run" in refused and "--wait" in refused
     report = verify_store(store)
     assert report.ok, report.problems
-    waiting = [subprocess.Popen([PIV3ETL, *args, "--wait", "600"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True) for _ in range(2)]
+    waiting = [
+        subprocess.Popen([PIV3ETL, *args, "--wait", "600"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
     assert sorted(p.wait(900) for p in waiting) == [3, 3]  # both ran (one after the other); old failures persist
     rows = Manifests(as_location(store) / "manifests")
     assert len(rows.read("runs").to_pylist()) == 3
@@ -286,11 +356,14 @@ def test_lost_and_temporary_files_are_cleaned_on_workers(tmp_path, s3):
 
     bucket = s3.bucket("tmp")
     s3.client.put_object(Bucket=bucket, Key="cap/a.txt", Body=b"abc")
-    child = ("import sys, os, signal\nfrom piv3etl.ingest.inputs import LocalInputs\n"
-             "with LocalInputs(sys.argv[1], [('a.txt', None, 3)], tmp_dir=sys.argv[2]) as d:\n"
-             "    print(d, flush=True); os.kill(os.getpid(), signal.SIGKILL)\n")
-    proc = subprocess.run([sys.executable, "-c", child, f"s3://{bucket}/cap", str(tmp_path)], capture_output=True,
-                          text=True)
+    child = (
+        "import sys, os, signal\nfrom piv3etl.ingest.inputs import LocalInputs\n"
+        "with LocalInputs(sys.argv[1], [('a.txt', None, 3)], tmp_dir=sys.argv[2]) as d:\n"
+        "    print(d, flush=True); os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", child, f"s3://{bucket}/cap", str(tmp_path)], capture_output=True, text=True
+    )
     left = Path(proc.stdout.strip())
     assert proc.returncode == -9 and (left / "a.txt").read_bytes() == b"abc"
     with LocalInputs(f"s3://{bucket}/cap", [("a.txt", None, 3)], tmp_dir=tmp_path) as here:
@@ -299,8 +372,18 @@ def test_lost_and_temporary_files_are_cleaned_on_workers(tmp_path, s3):
     shutil.rmtree(tmp_path / TEMP_PARENT)
 
 
-INGEST_TABLES = ("arrays", "images", "videos", "frames", "alignment", "depth", "poses", "calibration", "inputs",
-                 "failures")
+INGEST_TABLES = (
+    "arrays",
+    "images",
+    "videos",
+    "frames",
+    "alignment",
+    "depth",
+    "poses",
+    "calibration",
+    "inputs",
+    "failures",
+)
 
 
 def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url, tmp_path):
@@ -323,8 +406,11 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
     workdir.mkdir()
     with dask_cluster(workdir, n_workers=2) as address:
         outcome = {}
-        runner = threading.Thread(target=lambda: outcome.update(ingest_on_dask(
-            capture, store, dask_address=address, config=IngestConfig.from_dict(SMALL_INGEST))))
+        runner = threading.Thread(
+            target=lambda: outcome.update(
+                ingest_on_dask(capture, store, dask_address=address, config=IngestConfig.from_dict(SMALL_INGEST))
+            )
+        )
         runner.start()
         kill_a_busy_worker(address)
         runner.join(900)
@@ -332,8 +418,10 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
     local_rows = rows_of(s3_demo["stores"]["local"], s3_demo["captures"]["local"])
     cluster_rows = rows_of(store, capture)
     for table in INGEST_TABLES:
-        assert cluster_rows[table] == local_rows[table], (table, _differing_columns(local_rows[table],
-                                                                                   cluster_rows[table]))
+        assert cluster_rows[table] == local_rows[table], (
+            table,
+            _differing_columns(local_rows[table], cluster_rows[table]),
+        )
     streamed = [w / "tmp" / "piv3etl-inputs" for w in workdir.iterdir() if w.name.startswith("w")]
     assert any(d.is_dir() for d in streamed), "inputs were streamed into the workers' own TMPDIR"
     assert all(not any(d.iterdir()) for d in streamed if d.is_dir()), "workers left input copies behind"
@@ -349,15 +437,19 @@ def test_cluster_shaped_run_shares_only_the_bucket(s3, s3_demo, prefect_api_url,
         flow, tasks = flow_run_and_tasks(outcome["run_id"])
         return flow and flow.state_name, sorted((t.name, t.state_name) for t in tasks)
 
-    assert _poll(on_server, timeout=180), ("the flow run and one completed task per group are on the server",
-                                          outcome["counts"]["groups"], seen())
+    assert _poll(on_server, timeout=180), (
+        "the flow run and one completed task per group are on the server",
+        outcome["counts"]["groups"],
+        seen(),
+    )
 
 
 def test_the_docs_s3_reader_block_runs_against_the_bucket(s3, s3_demo):
     readme = (Path(__file__).resolve().parents[2] / "docs" / "operations.md").read_text()
     block = next(b.split("```", 1)[0] for b in readme.split("```python\n")[1:] if "http://minio.lab:9000" in b)
-    code = block.replace("http://minio.lab:9000", s3.endpoint).replace("s3://datasets/piv3cams",
-                                                                          s3_demo["stores"]["s3"])
+    code = block.replace("http://minio.lab:9000", s3.endpoint).replace(
+        "s3://datasets/piv3cams", s3_demo["stores"]["s3"]
+    )
     scope: dict = {}
     exec(compile(code, "docs/operations.md", "exec"), scope)  # noqa: S102
     assert scope["frames"].ndim == 4 and scope["frames"].dtype == np.uint8
@@ -371,9 +463,20 @@ def test_nvs_trains_and_evaluates_from_the_s3_store_with_loader_workers(s3_demo,
 
     store = s3_demo["stores"]["s3"]
     config = tmp_path / "nvs.json"
-    config.write_text(json.dumps({"image_size": 32, "base_channels": 8, "points": 16, "batch_size": 4,
-                                  "short_side": 32, "checkpoint_every": 10, "vgg_weight": 0.0,
-                                  "loader_workers": 2}))
+    config.write_text(
+        json.dumps(
+            {
+                "image_size": 32,
+                "base_channels": 8,
+                "points": 16,
+                "batch_size": 4,
+                "short_side": 32,
+                "checkpoint_every": 10,
+                "vgg_weight": 0.0,
+                "loader_workers": 2,
+            }
+        )
+    )
     run = tmp_path / "run"
     cli("nvs", "train", "--store", store, "--variant", "nd-tgt", "--out", run, "--config", config, "--steps", "3")
     assert [r["step"] for r in pq.read_table(run / "metrics.parquet").to_pylist()] == [1, 2, 3]
@@ -399,8 +502,13 @@ def test_the_s3_server_going_away_mid_run_stops_the_run_cleanly_and_a_rerun_comp
         s3.client.copy_object(Bucket=bucket, Key=key, CopySource={"Bucket": s3_demo["bucket"], "Key": key})
     capture, store = f"s3://{bucket}/capture", f"s3://{bucket}/store"
     env = {**os.environ, "AWS_ENDPOINT_URL": proxy.url}
-    proc = subprocess.Popen([PIV3ETL, "ingest", capture, "--store", store, "--workers", "1", "--no-clip-limits"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(
+        [PIV3ETL, "ingest", capture, "--store", store, "--workers", "1", "--no-clip-limits"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     deadline = time.monotonic() + 120
     while not s3.keys(bucket, "store/data.zarr/images/") and time.monotonic() < deadline:
         time.sleep(0.2)  # cut once arrays are being written
@@ -412,8 +520,17 @@ def test_the_s3_server_going_away_mid_run_stops_the_run_cleanly_and_a_rerun_comp
     proxy.resume()
     report = verify_store(store)
     assert report.ok, report.problems
-    rerun = cli("ingest", capture, "--store", store, "--workers", "1", "--no-clip-limits", check_codes=(3,),
-                env={"AWS_ENDPOINT_URL": proxy.url})
+    rerun = cli(
+        "ingest",
+        capture,
+        "--store",
+        store,
+        "--workers",
+        "1",
+        "--no-clip-limits",
+        check_codes=(3,),
+        env={"AWS_ENDPOINT_URL": proxy.url},
+    )
     assert "Traceback" not in rerun.stderr
     local_rows = rows_of(s3_demo["stores"]["local"], s3_demo["captures"]["local"])
     rows = rows_of(store, capture)

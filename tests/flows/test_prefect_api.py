@@ -12,8 +12,9 @@ CHILD = "from flows._server import configured_api_url; print(configured_api_url(
 
 def _configured(env):
     clean = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
-    proc = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, env={**clean, **env},
-                          timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD], capture_output=True, text=True, env={**clean, **env}, timeout=120
+    )
     assert proc.returncode == 0, proc.stderr
     return proc.stdout.strip()
 
@@ -22,8 +23,9 @@ def _configured(env):
 def test_api_url_from_the_profile_and_from_the_environment(tmp_path):
     home = tmp_path / "prefect-home"
     home.mkdir()
-    (home / "profiles.toml").write_text('active = "lab"\n\n[profiles.lab]\n'
-                                        'PREFECT_API_URL = "http://prefect.lab:4200/api"\n')
+    (home / "profiles.toml").write_text(
+        'active = "lab"\n\n[profiles.lab]\nPREFECT_API_URL = "http://prefect.lab:4200/api"\n'
+    )
     env = {"PREFECT_HOME": str(home), "PREFECT_PROFILES_PATH": str(home / "profiles.toml")}
     assert _configured(env) == "http://prefect.lab:4200/api"
     assert _configured({**env, "PREFECT_API_URL": "http://other:4200/api"}) == "http://other:4200/api"

@@ -46,8 +46,11 @@ def test_flow_on_dask_equals_the_serial_run(prefect_api_url, tmp_path):
     assert flow_rows.keys() == serial_rows.keys() and len(flow_rows) == 4
     for key, row in flow_rows.items():
         other = serial_rows[key]
-        assert (row["status"], row["inliers"], row["register_key"]) == \
-            (other["status"], other["inliers"], other["register_key"])
+        assert (row["status"], row["inliers"], row["register_key"]) == (
+            other["status"],
+            other["inliers"],
+            other["register_key"],
+        )
         if row["homography"] is not None:
             assert np.allclose(row["homography"], other["homography"], rtol=1e-9, atol=1e-9)
     H = np.reshape(flow_rows[("000001", "zed", "canon")]["homography"], (3, 3))
@@ -64,7 +67,11 @@ def test_flow_on_dask_equals_the_serial_run(prefect_api_url, tmp_path):
         time.sleep(2)
     assert expected <= set(names), ("one task per scene × camera pair, visible on the server", names)
 
-    cli = subprocess.run([PIV3ETL, "register", str(root), "--pair", "zed:canon", "--pair", "canon:zed",
-                          "--workers", "1"], capture_output=True, text=True, timeout=300)
+    cli = subprocess.run(
+        [PIV3ETL, "register", str(root), "--pair", "zed:canon", "--pair", "canon:zed", "--workers", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert cli.returncode == 0 and "skipped_done" in cli.stdout, cli.stdout + cli.stderr
     assert _rows(root) == flow_rows, "a rerun registers nothing"

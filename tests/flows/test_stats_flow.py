@@ -27,9 +27,17 @@ from tests.services import dask_cluster
 
 pytestmark = [pytest.mark.flow, pytest.mark.slow]
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--hide-scrollbars"]
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--hide-scrollbars",
+]
 
 
 @pytest.fixture(scope="module")
@@ -95,8 +103,11 @@ def test_flow_on_dask_equals_a_serial_run_and_matches_the_capture(prefect_api_ur
     assert {("canon", "blur"), ("p20", "saturated"), ("canon", "color_cast")} <= flags
     # Colour: every pixel of every image counted once per channel.
     pixels = sum(r["height"] * r["width"] for r in images)
-    red = sum(r["count"] for r in read_summary(root, "colour").to_pylist()
-              if r["media"] == "image" and r["statistic"] == "red")
+    red = sum(
+        r["count"]
+        for r in read_summary(root, "colour").to_pylist()
+        if r["media"] == "image" and r["statistic"] == "red"
+    )
     assert red == pixels
 
     again = stats_on_dask(root, config=cfg)  # local cluster this time: nothing left to do
@@ -197,8 +208,12 @@ def test_report_renders_in_headless_chromium(store, tmp_path):
     for section in SECTIONS:  # the browser parsed and built every section
         assert f'<section id="{section}">' in dom.stdout
     shot = tmp_path / "report.png"
-    render = subprocess.run([browser, *flags, "--window-size=1280,5000", f"--screenshot={shot}", page.as_uri()],
-                            capture_output=True, text=True, timeout=120)
+    render = subprocess.run(
+        [browser, *flags, "--window-size=1280,5000", f"--screenshot={shot}", page.as_uri()],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert render.returncode == 0 and shot.exists(), render.stderr[-2000:]
     image = cv2.imread(str(shot))
     assert image.shape[:2] == (5000, 1280)
@@ -221,14 +236,18 @@ def test_registration_of_sampled_video_frames_is_stable_over_time(store):
     assert summary["pairs"] > 0
     rows = [r for r in Manifests(root / "manifests").read("registration").to_pylist() if r["media"] == "video"]
     for pair in (("zed", "canon"), ("p20", "canon")):
-        sel = sorted((r for r in rows if (r["camera_from"], r["camera_to"]) == pair and r["homography"]),
-                     key=lambda r: r["index"])
+        sel = sorted(
+            (r for r in rows if (r["camera_from"], r["camera_to"]) == pair and r["homography"]),
+            key=lambda r: r["index"],
+        )
         assert len(sel) >= 5 and all(r["status"] != "failed" for r in sel)
         w, h = sel[0]["width_from"], sel[0]["height_from"]
         corners = np.float64([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]]).reshape(-1, 1, 2)
         pts = np.array([cv2.perspectiveTransform(corners, np.reshape(r["homography"], (3, 3)))[:, 0] for r in sel])
         deviation = np.linalg.norm(pts - pts.mean(axis=0), axis=2)
-        rms = float(np.sqrt((deviation ** 2).mean()))
-        print(f"{pair[0]} → {pair[1]}: {len(sel)} sampled frames, corner spread rms {rms:.2f} px, "
-              f"max {deviation.max():.2f} px (to image {sel[0]['width_to']}×{sel[0]['height_to']})")
+        rms = float(np.sqrt((deviation**2).mean()))
+        print(
+            f"{pair[0]} → {pair[1]}: {len(sel)} sampled frames, corner spread rms {rms:.2f} px, "
+            f"max {deviation.max():.2f} px (to image {sel[0]['width_to']}×{sel[0]['height_to']})"
+        )
         assert rms < 2.5

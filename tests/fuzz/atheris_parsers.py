@@ -38,13 +38,24 @@ def _run_one(name: str, seconds: int, capture: Path | None, crashes: Path) -> in
             (corpus / f"seed-{one}-{n}").write_bytes((bytes([k]) if name == "multi" else b"") + data)
     crashes.mkdir(parents=True, exist_ok=True)
     if name == "multi":  # one process for every parser (CI: one start-up): the first byte picks the parser
+
         def target(data: bytes) -> None:
             if data:
                 TARGETS[names[data[0] % len(names)]](data[1:])
     else:
         target = TARGETS[name]
-    atheris.Setup([sys.argv[0], f"-max_total_time={seconds}", "-max_len=4194304", "-rss_limit_mb=4096",
-                   f"-artifact_prefix={crashes}/", "-print_final_stats=1", str(corpus)], target)
+    atheris.Setup(
+        [
+            sys.argv[0],
+            f"-max_total_time={seconds}",
+            "-max_len=4194304",
+            "-rss_limit_mb=4096",
+            f"-artifact_prefix={crashes}/",
+            "-print_final_stats=1",
+            str(corpus),
+        ],
+        target,
+    )
     atheris.Fuzz()
     return 0
 

@@ -37,6 +37,7 @@ def _sniff(name: str) -> Callable[[bytes], None]:
         assert result.error is None or isinstance(result.error, InputError), result.error
         if isinstance(result.error, ParserError):
             raise AssertionError(f"the parser boundary caught an internal error: {result.error}")
+
     return target
 
 
@@ -48,6 +49,7 @@ def _path_parser(name: str, parse: Callable[[Path], object]) -> Callable[[bytes]
             raise
         except InputError:
             pass
+
     return target
 
 
@@ -86,6 +88,15 @@ MAX_SEED_BYTES = 4 << 20
 
 def seeds(name: str, roots: list[Path], limit: int = 6) -> list[bytes]:
     """Up to ``limit`` real files for a target, smallest first (fuzzing is faster on small inputs)."""
-    found = sorted({p for root in roots if root.is_dir() for g in SEED_GLOBS[name] for p in root.rglob(g)
-                    if p.is_file() and 0 < p.stat().st_size <= MAX_SEED_BYTES}, key=lambda p: p.stat().st_size)
+    found = sorted(
+        {
+            p
+            for root in roots
+            if root.is_dir()
+            for g in SEED_GLOBS[name]
+            for p in root.rglob(g)
+            if p.is_file() and 0 < p.stat().st_size <= MAX_SEED_BYTES
+        },
+        key=lambda p: p.stat().st_size,
+    )
     return [p.read_bytes() for p in found[:limit]]

@@ -37,8 +37,12 @@ def test_every_offset_recovered_within_one_frame_end_to_end(tmp_path):
         folder = capture / f"set{n:02d}"
         folder.mkdir(parents=True)
         for cam, (name, fps, codec, size, zoom, shift) in CAMERAS.items():
-            frames = (image for _, image in rig.record(start_s=starts[cam], fps=_fps(fps), seconds=SECONDS,
-                                                        size=size, zoom=zoom, shift=shift))
+            frames = (
+                image
+                for _, image in rig.record(
+                    start_s=starts[cam], fps=_fps(fps), seconds=SECONDS, size=size, zoom=zoom, shift=shift
+                )
+            )
             encode_video(frames, folder / name.format(n), size=size, fps=fps, codec=codec)
         truth[f"set{n:02d}"] = {cam: starts[cam] - starts["canon"] for cam in CAMERAS}
 
@@ -47,8 +51,12 @@ def test_every_offset_recovered_within_one_frame_end_to_end(tmp_path):
     unrelated.mkdir()
     for cam, seed in (("canon", 900), ("p20", 901)):
         name, fps, codec, size, zoom, shift = CAMERAS[cam]
-        frames = (image for _, image in Rig.make(seed, duration_s=SECONDS + 4).record(
-            start_s=1.5, fps=_fps(fps), seconds=SECONDS, size=size, zoom=zoom, shift=shift))
+        frames = (
+            image
+            for _, image in Rig.make(seed, duration_s=SECONDS + 4).record(
+                start_s=1.5, fps=_fps(fps), seconds=SECONDS, size=size, zoom=zoom, shift=shift
+            )
+        )
         encode_video(frames, unrelated / name.format(32), size=size, fps=fps, codec=codec)
 
     store = tmp_path / "store"
@@ -68,8 +76,10 @@ def test_every_offset_recovered_within_one_frame_end_to_end(tmp_path):
         errors.append(abs(r["offset_s"] - want) * CANON_FPS)
     errors = np.asarray(errors)
     exact = int(np.sum(errors < 0.5))
-    print(f"end-to-end alignment: {len(errors)} videos in 31 sets, max error {errors.max():.3f} frames, "
-          f"{exact} exact to the nearest frame")
+    print(
+        f"end-to-end alignment: {len(errors)} videos in 31 sets, max error {errors.max():.3f} frames, "
+        f"{exact} exact to the nearest frame"
+    )
     assert errors.max() <= 1.0, "100 % within ±1 frame"
     assert exact >= 0.95 * len(errors)
 

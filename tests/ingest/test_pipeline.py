@@ -74,13 +74,14 @@ def test_corrupt_raw_keeps_its_jpeg_companion(sample_copy, tmp_path):
     ingest_in_process(capture, store)
     rows = {r["source_path"]: r for r in Manifests(store / "manifests").read("images").to_pylist()}
     assert "IMAGE_DATA/RAW/Canon/Canon_000001.dng" in rows  # damaged content, structurally valid: ingested
-    shutil.copy(capture / "IMAGE_DATA" / "Compressed" / "Canon" / "Canon_000002.JPG",
-                capture / "IMAGE_DATA" / "RAW" / "Canon" / "Canon_000002.dng")
+    shutil.copy(
+        capture / "IMAGE_DATA" / "Compressed" / "Canon" / "Canon_000002.JPG",
+        capture / "IMAGE_DATA" / "RAW" / "Canon" / "Canon_000002.dng",
+    )
     again = ingest_in_process(capture, store)
     assert again["counts"]["failures_new"] == 1
     failures = Manifests(store / "manifests").read("failures").to_pylist()
-    assert any(f["path"].endswith("Canon_000002.dng") and f["error_type"] == "ExtensionMismatchError"
-               for f in failures)
+    assert any(f["path"].endswith("Canon_000002.dng") and f["error_type"] == "ExtensionMismatchError" for f in failures)
 
 
 def test_verify_detects_corrupted_and_missing_arrays(ingested):
@@ -156,4 +157,3 @@ def test_unreadable_time_txt_is_a_failed_input_and_images_keep_exif_times(sample
     assert failures["IMAGE_DATA/time.txt"]["error_type"] == "CorruptInputError"
     images = [r for r in m.read("images").to_pylist() if r["camera"] != "zed"]  # ZED PNGs carry no EXIF
     assert len(images) == len(truth["images"]) and all(r["capture_time_source"] == "exif" for r in images)
-

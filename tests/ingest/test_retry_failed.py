@@ -31,17 +31,24 @@ def test_a_decode_failure_waits_for_the_file_to_change_unless_retry_failed(tmp_p
     assert first["status"] == "completed_with_failures" and first["counts"]["images_written"] == 1
     failures = manifests.read("failures").to_pylist()
     assert [(r["path"], r["stage"], r["error_type"]) for r in failures] == [
-        ("IMAGE_DATA/RAW/Canon/Canon_000002.dng", "decode_raw", "CorruptInputError")]
+        ("IMAGE_DATA/RAW/Canon/Canon_000002.dng", "decode_raw", "CorruptInputError")
+    ]
     assert failures[0]["cache_key"], "a decode failure names its unit, so the planner can skip that unit"
 
     again = ingest_in_process(capture, store)
-    assert (again["counts"]["units"], again["counts"]["skipped_failed_before"], again["counts"]["failures_new"]) \
-        == (0, 1, 0), again["counts"]
+    assert (again["counts"]["units"], again["counts"]["skipped_failed_before"], again["counts"]["failures_new"]) == (
+        0,
+        1,
+        0,
+    ), again["counts"]
     assert again["status"] == "completed_with_failures", "a skipped failure still shows in the run's status"
 
     forced = ingest_in_process(capture, store, IngestConfig(retry_failed=True))
-    assert (forced["counts"]["units"], forced["counts"]["skipped_failed_before"], forced["counts"]["failures_new"]) \
-        == (1, 0, 1), forced["counts"]
+    assert (forced["counts"]["units"], forced["counts"]["skipped_failed_before"], forced["counts"]["failures_new"]) == (
+        1,
+        0,
+        1,
+    ), forced["counts"]
     recorded_by = sorted(r["run_id"] for r in manifests.read("failures").to_pylist())
     assert recorded_by == sorted([first["run_id"], forced["run_id"]]), "the retry's failure is a row of its own"
 
@@ -50,5 +57,7 @@ def test_a_decode_failure_waits_for_the_file_to_change_unless_retry_failed(tmp_p
     assert (fixed["counts"]["images_written"], fixed["counts"]["skipped_failed_before"]) == (1, 0), fixed["counts"]
     assert fixed["status"] == "completed"
     assert {r["source_path"] for r in manifests.read("images").to_pylist()} == {
-        "IMAGE_DATA/RAW/Canon/Canon_000001.dng", "IMAGE_DATA/RAW/Canon/Canon_000002.dng"}
+        "IMAGE_DATA/RAW/Canon/Canon_000001.dng",
+        "IMAGE_DATA/RAW/Canon/Canon_000002.dng",
+    }
     assert verify_store(store).ok

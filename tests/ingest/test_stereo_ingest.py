@@ -28,7 +28,8 @@ def _capture(root, pairs=2, calib=True, size=(672, 376)):
         eye = Intrinsics(350.0, 350.0, w / 2, h / 2)
         (root / "IMAGE_DATA" / "RAW").mkdir(parents=True, exist_ok=True)
         (root / "IMAGE_DATA" / "RAW" / "calib.txt").write_text(
-            write_calib_txt(StereoCalibration("VGA", w, h, eye, eye, 120.0, 0.0, 0.0, (0.0, 0.0, 0.0))))
+            write_calib_txt(StereoCalibration("VGA", w, h, eye, eye, 120.0, 0.0, 0.0, (0.0, 0.0, 0.0)))
+        )
     return specs
 
 
@@ -38,8 +39,9 @@ def test_pairs_get_depth_and_a_rerun_does_nothing(tmp_path):
     assert summary["status"] == "completed" and summary["counts"]["depth_maps_written"] == 4
     m = Manifests(tmp_path / "store" / "manifests")
     images = m.read("images").to_pylist()
-    assert len(images) == 2 and all(r["companion_path"].endswith(".png") and "right" in r["companion_path"]
-                                    for r in images)
+    assert len(images) == 2 and all(
+        r["companion_path"].endswith(".png") and "right" in r["companion_path"] for r in images
+    )
     kinds = sorted(r["kind"] for r in m.read("depth").to_pylist())
     assert kinds == sorted(["depth_left", "depth_right", "confidence", "validity_left", "validity_right"] * 2)
     assert {r["calibration_path"] for r in m.read("depth").to_pylist()} == {"IMAGE_DATA/RAW/calib.txt"}
@@ -56,7 +58,9 @@ def test_missing_calibration_keeps_both_images_and_says_what_to_do(tmp_path):
     (failure,) = m.read("failures").to_pylist()
     assert failure["stage"] == "depth" and "calib.txt or SN<serial>.conf" in failure["message"]
     assert sorted(r["source_path"].split("/")[-1] for r in m.read("images").to_pylist()) == [
-        "ZED_left_000001.png", "ZED_right_000001.png"]
+        "ZED_left_000001.png",
+        "ZED_right_000001.png",
+    ]
     assert m.read("depth").num_rows == 0
 
 
@@ -90,8 +94,11 @@ def test_zed_export_round_trips_through_ingest(tmp_path):
     report = export_piv3cams(tmp_path / "store", tmp_path / "out")
     zed = tmp_path / "out" / "IMAGE_DATA" / "Compressed" / "ZED"
     assert report.written["IMAGE_DATA/Compressed/ZED/depth/left"] == 2
-    depth = {r["index"]: r for r in Manifests(tmp_path / "store" / "manifests").read("depth").to_pylist()
-             if r["kind"] == "depth_left"}
+    depth = {
+        r["index"]: r
+        for r in Manifests(tmp_path / "store" / "manifests").read("depth").to_pylist()
+        if r["kind"] == "depth_left"
+    }
     stored = zarr.open_group(tmp_path / "store" / "data.zarr", mode="r")[depth["000001"]["array"]][...]
     png = cv2.imread(str(zed / "depth" / "left" / "ZED_depth_left_000001.png"), cv2.IMREAD_UNCHANGED)
     assert png.dtype == np.uint16 and np.array_equal(png, stored), "16-bit depth PNGs are exact"
@@ -105,8 +112,11 @@ def test_zed_export_round_trips_through_ingest(tmp_path):
     assert summary["counts"]["failures_new"] == 0, "exported depth/confidence PNGs are listed, not ingested"
     roles = {r["path"]: r["role"] for r in Manifests(tmp_path / "store2" / "manifests").read("inputs").to_pylist()}
     assert roles["IMAGE_DATA/Compressed/ZED/depth/left/ZED_depth_left_000001.png"] == "zed_map"
-    again = {r["index"]: r for r in Manifests(tmp_path / "store2" / "manifests").read("depth").to_pylist()
-             if r["kind"] == "depth_left"}
+    again = {
+        r["index"]: r
+        for r in Manifests(tmp_path / "store2" / "manifests").read("depth").to_pylist()
+        if r["kind"] == "depth_left"
+    }
     back = zarr.open_group(tmp_path / "store2" / "data.zarr", mode="r")[again["000001"]["array"]][...]
     assert np.array_equal(back, stored)
 
@@ -115,12 +125,17 @@ def test_calibration_table_and_a_broken_conf(tmp_path):
     _capture(tmp_path / "cap", pairs=1)
     (tmp_path / "cap" / "IMAGE_DATA" / "RAW" / "ZED").mkdir()
     (tmp_path / "cap" / "IMAGE_DATA" / "RAW" / "ZED" / "SN77.conf").write_text(
-        "[LEFT_CAM_HD]\nfx=1\nfy=1\ncx=1\n[RIGHT_CAM_HD]\nfx=1\nfy=1\ncx=1\ncy=1\n[STEREO]\nBaseline=120\n")
+        "[LEFT_CAM_HD]\nfx=1\nfy=1\ncx=1\n[RIGHT_CAM_HD]\nfx=1\nfy=1\ncx=1\ncy=1\n[STEREO]\nBaseline=120\n"
+    )
     ingest_in_process(tmp_path / "cap", tmp_path / "store")
     m = Manifests(tmp_path / "store" / "manifests")
     (row,) = m.read("calibration").to_pylist()
     assert (row["path"], row["resolution"], row["width"], row["baseline_mm"]) == (
-        "IMAGE_DATA/RAW/calib.txt", "VGA", 672, 120.0)
+        "IMAGE_DATA/RAW/calib.txt",
+        "VGA",
+        672,
+        120.0,
+    )
     assert row["rectified_focal_px"] == 350.0 and row["translation_mm"] == [-120.0, 0.0, 0.0]
     (failure,) = [f for f in m.read("failures").to_pylist() if f["path"].endswith("SN77.conf")]
     assert failure["stage"] == "inspect" and "[LEFT_CAM_HD] has no cy" in failure["message"]

@@ -18,10 +18,24 @@ def _recording(rig, camera, start_s, fps, seconds=4.0, size=(160, 90), zoom=1.0,
     frames = []
     for i, (t, image) in enumerate(rig.record(start_s=start_s, fps=fps, seconds=seconds, size=size, zoom=zoom)):
         shift = tracker.update(t, image)
-        frames.append({"frame_index": i, "pts_s": t, "flags": [], "motion_x": shift and shift[0],
-                       "motion_y": shift and shift[1], "cache_key": camera})
-    video = {"camera": camera, "source_path": f"{camera}.mp4", "source_sha256": "0" * 64, "cache_key": camera,
-             "fps": fps, "has_audio": audio}
+        frames.append(
+            {
+                "frame_index": i,
+                "pts_s": t,
+                "flags": [],
+                "motion_x": shift and shift[0],
+                "motion_y": shift and shift[1],
+                "cache_key": camera,
+            }
+        )
+    video = {
+        "camera": camera,
+        "source_path": f"{camera}.mp4",
+        "source_sha256": "0" * 64,
+        "cache_key": camera,
+        "fps": fps,
+        "has_audio": audio,
+    }
     return video, frames
 
 

@@ -53,8 +53,23 @@ def test_damaged_and_audio_only_videos(tmp_path):
     cap.mkdir()
     fast = encode(distinct_frames(60, 64, 96), tmp_path / "fast.mp4", extra=["-movflags", "+faststart"])
     (cap / "Canon_02.MOV").write_bytes(fast.read_bytes()[: fast.stat().st_size * 2 // 3])
-    subprocess.run([ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-f", "lavfi", "-i",
-                    "sine=frequency=300:duration=1", "-c:a", "aac", str(cap / "P20_03.mp4")], check=True, timeout=60)
+    subprocess.run(
+        [
+            ffmpeg_exe(),
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-f",
+            "lavfi",
+            "-i",
+            "sine=frequency=300:duration=1",
+            "-c:a",
+            "aac",
+            str(cap / "P20_03.mp4"),
+        ],
+        check=True,
+        timeout=60,
+    )
     store = tmp_path / "store"
     ingest_in_process(cap, store, IngestConfig.from_dict({"video": {"max_side": 48}}))
     m = Manifests(store / "manifests")

@@ -17,8 +17,10 @@ SIZE = (96, 72)
 
 
 def tensors(rgb, depth_mm):
-    return (torch.from_numpy(rgb).permute(2, 0, 1)[None].double() / 255,
-            torch.from_numpy(depth_mm.astype(np.float64) / 1000)[None, None])
+    return (
+        torch.from_numpy(rgb).permute(2, 0, 1)[None].double() / 255,
+        torch.from_numpy(depth_mm.astype(np.float64) / 1000)[None, None],
+    )
 
 
 @pytest.fixture(scope="module")
@@ -76,8 +78,9 @@ def test_ssim_equals_scikit_image_on_random_images(seed):
     rng = np.random.default_rng(seed)
     a = rng.random((48, 64, 3))
     b = np.clip(a + rng.normal(0, 0.1 * (seed + 1), a.shape), 0, 1)
-    ref = structural_similarity(a, b, channel_axis=-1, gaussian_weights=True, sigma=1.5,
-                                use_sample_covariance=False, data_range=1)
+    ref = structural_similarity(
+        a, b, channel_axis=-1, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1
+    )
     assert abs(ssim(a, b) - ref) < 1e-4
     assert l1(a, b) == pytest.approx(float(np.abs(a - b).mean()))
 
@@ -86,8 +89,9 @@ def test_ssim_equals_scikit_image_on_real_images_and_batches():
     a = skimage.data.astronaut()[::2, ::2] / 255.0
     b = skimage.data.chelsea()[:256, :256] / 255.0
     b = np.pad(b, ((0, 0), (0, 0), (0, 0)))[: a.shape[0], : a.shape[1]]
-    ref = structural_similarity(a, b, channel_axis=-1, gaussian_weights=True, sigma=1.5,
-                                use_sample_covariance=False, data_range=1)
+    ref = structural_similarity(
+        a, b, channel_axis=-1, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1
+    )
     assert abs(ssim(a, b) - ref) < 1e-4
     batch_a = torch.from_numpy(np.stack([a, b])).permute(0, 3, 1, 2)
     batch_b = torch.from_numpy(np.stack([b, b])).permute(0, 3, 1, 2)

@@ -45,8 +45,7 @@ def test_every_variant_passes_gradients_to_every_branch(name, batch):
     disc = PatchDiscriminator(8)
     out = run(gen, batch)
     assert out["output"].shape == batch["tgt"].shape and out["depth"].min() >= 0.5
-    terms = generator_losses(out, batch["tgt"], disc(out["output"]), l1_weight=10, gan_weight=2, vgg_weight=0,
-                             vgg=None)
+    terms = generator_losses(out, batch["tgt"], disc(out["output"]), l1_weight=10, gan_weight=2, vgg_weight=0, vgg=None)
     terms["total"].backward()
     for part in (gen.encoder, gen.pixel_decoder, gen.mask_decoder, gen.depth_decoder):
         grads = [p.grad for p in part.parameters()]
@@ -69,8 +68,7 @@ def test_a_tiny_batch_is_overfitted(batch):
     opt = torch.optim.Adam(gen.parameters(), lr=2e-3)
     losses = []
     for _ in range(250):
-        terms = generator_losses(run(gen, tiny), tiny["tgt"], None, l1_weight=10, gan_weight=0, vgg_weight=0,
-                                 vgg=None)
+        terms = generator_losses(run(gen, tiny), tiny["tgt"], None, l1_weight=10, gan_weight=0, vgg_weight=0, vgg=None)
         opt.zero_grad()
         terms["total"].backward()
         opt.step()
@@ -79,8 +77,9 @@ def test_a_tiny_batch_is_overfitted(batch):
 
 
 def test_nd_tgt_warp_with_ground_truth_depth_is_near_the_target(batch):
-    warped, valid = inverse_warp(batch["src"], batch["depth_tgt"] * batch["valid_tgt"],
-                                 torch.linalg.inv(batch["T_src_to_tgt"]), batch["K"])
+    warped, valid = inverse_warp(
+        batch["src"], batch["depth_tgt"] * batch["valid_tgt"], torch.linalg.inv(batch["T_src_to_tgt"]), batch["K"]
+    )
     err = ((warped - batch["tgt"]).abs() * valid).sum() / (valid.sum() * 3)
     assert float(valid.mean()) > 0.7 and float(err) < 0.06
 
@@ -119,7 +118,8 @@ def test_folder_pairs_split_crop_and_intrinsics(rgbd):
     seq = train.sequences[0]
     # a centre crop of 48-px-high frames to 32 px: the principal point moves by the crop offset
     assert float(item["K"][0, 2]) == pytest.approx(seq.K[0, 2] - 16) and float(item["K"][1, 2]) == pytest.approx(
-        seq.K[1, 2] - 8)
+        seq.K[1, 2] - 8
+    )
     assert item["depth_src"].max() < 5 and item["valid_src"].all()
     rand = RGBDPairs(factory, size=S, random_crop=True, seed=3)
     assert torch.equal(rand[5]["src"], rand[5]["src"])  # reproducible

@@ -12,15 +12,16 @@ from piv3etl.config import StoreConfig
 from piv3etl.decode.sniff import EXTENSION_FORMATS, sniff
 from piv3etl.decode.timestamps import parse_exif_datetime
 from piv3etl.ingest.discovery import camera_from_path, pair_index_of, scene_of
+from piv3etl.store.chunking import chunk_layout
 from piv3etl.store.schema import arrow_schema, to_table
-from piv3etl.store.zarr_store import chunk_layout
 
 words = st.text(alphabet="abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ", min_size=1, max_size=8)
 exts = st.sampled_from([".CR2", ".dng", ".JPG", ".jpg", ".png", ".MOV", ".mp4", ".svo2"])
 
 
-@given(prefix=st.sampled_from(["Canon", "P20", "ZED_left", "ZED_right", "img"]), index=st.integers(0, 999_999),
-       ext=exts)
+@given(
+    prefix=st.sampled_from(["Canon", "P20", "ZED_left", "ZED_right", "img"]), index=st.integers(0, 999_999), ext=exts
+)
 def test_pair_index_is_the_six_digit_run(prefix, index, ext):
     assert pair_index_of(f"{prefix}_{index:06d}{ext}") == f"{index:06d}"
 
@@ -54,15 +55,20 @@ def test_exif_datetime_round_trip(when):
     assert parse_exif_datetime(text, f"{when.microsecond // 10000:02d}") == when
 
 
-failure_rows = st.fixed_dictionaries({
-    "path": st.text(min_size=1, max_size=40), "sha256": st.one_of(st.none(), st.text("0123456789abcdef", min_size=64,
-                                                                                    max_size=64)),
-    "stage": st.sampled_from(["discover", "inspect", "decode_raw", "decode_image", "quality", "store"]),
-    "error_type": st.sampled_from(["CorruptInputError", "EmptyInputError"]), "message": st.text(min_size=1),
-    "cache_key": st.one_of(st.none(), st.text(min_size=1, max_size=64)), "run_id": st.text(min_size=1, max_size=30),
-    "failed_at": st.datetimes(min_value=datetime(2000, 1, 1), max_value=datetime(2100, 1, 1)).map(
-        lambda d: d.replace(tzinfo=UTC)),
-})
+failure_rows = st.fixed_dictionaries(
+    {
+        "path": st.text(min_size=1, max_size=40),
+        "sha256": st.one_of(st.none(), st.text("0123456789abcdef", min_size=64, max_size=64)),
+        "stage": st.sampled_from(["discover", "inspect", "decode_raw", "decode_image", "quality", "store"]),
+        "error_type": st.sampled_from(["CorruptInputError", "EmptyInputError"]),
+        "message": st.text(min_size=1),
+        "cache_key": st.one_of(st.none(), st.text(min_size=1, max_size=64)),
+        "run_id": st.text(min_size=1, max_size=30),
+        "failed_at": st.datetimes(min_value=datetime(2000, 1, 1), max_value=datetime(2100, 1, 1)).map(
+            lambda d: d.replace(tzinfo=UTC)
+        ),
+    }
+)
 
 
 @pytest.mark.slow
@@ -76,8 +82,12 @@ def test_schema_round_trip_through_parquet(tmp_path, rows):
     assert back == rows
 
 
-@given(h=st.integers(1, 9000), w=st.integers(1, 9000), c=st.sampled_from([None, 3, 4]),
-       px=st.sampled_from([64, 256, 512, 1024]))
+@given(
+    h=st.integers(1, 9000),
+    w=st.integers(1, 9000),
+    c=st.sampled_from([None, 3, 4]),
+    px=st.sampled_from([64, 256, 512, 1024]),
+)
 def test_shards_are_whole_multiples_of_chunks_and_cover_the_image(h, w, c, px):
     shape = (h, w) if c is None else (h, w, c)
     chunks, shards = chunk_layout(shape, StoreConfig(chunk_px=px))
@@ -87,8 +97,11 @@ def test_shards_are_whole_multiples_of_chunks_and_cover_the_image(h, w, c, px):
 
 
 @settings(max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(data=st.binary(max_size=600), ext=st.sampled_from(sorted(EXTENSION_FORMATS) + [".bin", ".txt"]),
-       prefix=st.sampled_from([b"", b"II*\x00", b"MM\x00*", b"\xff\xd8\xff", b"\x00\x00\x00\x18ftyp"]))
+@given(
+    data=st.binary(max_size=600),
+    ext=st.sampled_from(sorted(EXTENSION_FORMATS) + [".bin", ".txt"]),
+    prefix=st.sampled_from([b"", b"II*\x00", b"MM\x00*", b"\xff\xd8\xff", b"\x00\x00\x00\x18ftyp"]),
+)
 def test_sniff_never_raises_on_arbitrary_bytes(tmp_path, data, ext, prefix):
     path = Path(tmp_path) / f"f{ext}"
     path.write_bytes(prefix + data)
@@ -98,8 +111,12 @@ def test_sniff_never_raises_on_arbitrary_bytes(tmp_path, data, ext, prefix):
         assert str(path) in str(result.error)
 
 
-@given(n=st.integers(5, 120), fps=st.sampled_from([29.97, 29.76, 30.0, 60.0]),
-       drops=st.sets(st.integers(1, 118), max_size=6), dups=st.sets(st.integers(1, 118), max_size=6))
+@given(
+    n=st.integers(5, 120),
+    fps=st.sampled_from([29.97, 29.76, 30.0, 60.0]),
+    drops=st.sets(st.integers(1, 118), max_size=6),
+    dups=st.sets(st.integers(1, 118), max_size=6),
+)
 def test_gaps_and_duplicates_are_flagged_exactly_where_they_are(n, fps, drops, dups):
     from piv3etl.derive.frame_timing import dropped_before, timing_flags
 

@@ -37,17 +37,17 @@ def mutated(draw, seed_files: list[bytes]) -> bytes:
         elif kind == "flip":
             data[at] ^= 1 << draw(st.integers(0, 7))
         elif kind == "zero":
-            data[at:at + draw(st.integers(1, 4096))] = bytes(min(len(data) - at, 4096))[:len(data[at:at + 4096])]
+            data[at : at + draw(st.integers(1, 4096))] = bytes(min(len(data) - at, 4096))[: len(data[at : at + 4096])]
         elif kind == "splice":
             src = draw(st.integers(0, len(data) - 1))
-            data[at:at] = data[src:src + draw(st.integers(1, 512))]
+            data[at:at] = data[src : src + draw(st.integers(1, 512))]
         elif kind == "u32":
             value = draw(st.sampled_from([0, 1, 0x7FFFFFFF, 0x80000000, 0xFFFFFFFF, 0xFFFF, len(data) * 2]))
-            data[at:at + 4] = struct.pack(draw(st.sampled_from(["<I", ">I"])), value)
+            data[at : at + 4] = struct.pack(draw(st.sampled_from(["<I", ">I"])), value)
         elif kind == "insert":
             data[at:at] = draw(st.binary(min_size=1, max_size=16))
         else:
-            del data[at:at + draw(st.integers(1, 64))]
+            del data[at : at + draw(st.integers(1, 64))]
     return bytes(data)
 
 
@@ -60,8 +60,13 @@ def test_a_parser_raises_only_our_errors_on_mutated_real_files(name, small_captu
     for data in found:
         target(data)  # the seeds themselves
 
-    @settings(max_examples=EXAMPLES.get(name, 400), deadline=None, derandomize=True, database=None,
-              suppress_health_check=list(HealthCheck))
+    @settings(
+        max_examples=EXAMPLES.get(name, 400),
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=list(HealthCheck),
+    )
     @given(mutated(found))
     def check(data: bytes) -> None:
         target(data)  # returns, or raises an InputError; anything else fails the test with the bytes
@@ -96,8 +101,10 @@ def test_a_jpeg_ending_inside_its_frame_header_is_named(tmp_path):
 
 def test_a_percent_sign_in_a_conf_value_is_a_value_not_an_interpolation(tmp_path):
     path = tmp_path / "SN1.conf"
-    path.write_text("[LEFT_CAM_2K]\nfx=1400\nfy=1400\ncx=1100\ncy=620\n[RIGHT_CAM_2K]\nfx=1400\nfy=1400\ncx=1100\n"
-                    "cy=620\n[STEREO]\nBaseline=120%\n")  # was InterpolationSyntaxError
+    path.write_text(
+        "[LEFT_CAM_2K]\nfx=1400\nfy=1400\ncx=1100\ncy=620\n[RIGHT_CAM_2K]\nfx=1400\nfy=1400\ncx=1100\n"
+        "cy=620\n[STEREO]\nBaseline=120%\n"
+    )  # was InterpolationSyntaxError
     with pytest.raises(CalibrationError, match=r"Baseline|baseline"):
         read_calibration(path)
 
@@ -105,7 +112,7 @@ def test_a_percent_sign_in_a_conf_value_is_a_value_not_an_interpolation(tmp_path
 def test_a_damaged_mcap_chunk_is_a_corrupt_recording(tmp_path, small_capture):
     data = bytearray(next(small_capture.rglob("*.svo2")).read_bytes())
     middle = len(data) // 2
-    data[middle:middle + 4096] = bytes(4096)  # inside a compressed chunk: was ZstdError from the decompressor
+    data[middle : middle + 4096] = bytes(4096)  # inside a compressed chunk: was ZstdError from the decompressor
     path = tmp_path / "x.svo2"
     path.write_bytes(bytes(data))
     try:

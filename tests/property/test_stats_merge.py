@@ -12,8 +12,9 @@ from piv3etl.stats.partials import colour_partial, depth_partial, merge
 
 CFG = StatsConfig(hue_bins=12, saturation_bins=7, value_bins=9)
 images = arrays(np.uint8, st.tuples(st.integers(1, 24), st.integers(1, 24), st.just(3)))
-depths = arrays(np.uint16, st.tuples(st.integers(1, 24), st.integers(1, 24)),
-                elements=st.one_of(st.just(0), st.integers(0, 25_000)))
+depths = arrays(
+    np.uint16, st.tuples(st.integers(1, 24), st.integers(1, 24)), elements=st.one_of(st.just(0), st.integers(0, 25_000))
+)
 
 
 def _equal(a, b):
@@ -52,8 +53,11 @@ def test_depth_partials_merge_and_count_validity_exactly(depth, split):
     assert int(hist["depth_mm"].sum()) == int(in_range)
 
 
-boxes = st.lists(st.tuples(st.floats(0, 90), st.floats(0, 90), st.floats(1, 40), st.floats(1, 40),
-                           st.floats(0.01, 1)), min_size=0, max_size=25)
+boxes = st.lists(
+    st.tuples(st.floats(0, 90), st.floats(0, 90), st.floats(1, 40), st.floats(1, 40), st.floats(0.01, 1)),
+    min_size=0,
+    max_size=25,
+)
 
 
 @settings(max_examples=80, deadline=None)
@@ -63,8 +67,8 @@ def test_nms_keeps_no_overlapping_pair_and_every_dropped_box_has_a_better_cover(
     s = np.array([i[4] for i in items])
     keep = nms_class_agnostic(b, s, iou)
     for n, i in enumerate(keep):
-        others = keep[n + 1:]
+        others = keep[n + 1 :]
         if len(others):
             assert (box_iou(b[i], b[others]) <= iou).all()
     for j in set(range(len(items))) - set(keep.tolist()):
-        assert any(s[i] >= s[j] and box_iou(b[i], b[j:j + 1])[0] > iou for i in keep)
+        assert any(s[i] >= s[j] and box_iou(b[i], b[j : j + 1])[0] > iou for i in keep)

@@ -29,6 +29,8 @@ from tests.known_store import registration_store
 from tests.registration_sweep import photos, run_sweep, score_agreement, table_by_scale
 
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
+
+
 @pytest.mark.slow
 def test_the_sweep_is_as_accurate_as_bare_opencv_and_the_score_tracks_the_error():
     """Issue 16: ok pairs within 0.5 px, never more than 1.5× the bare SIFT + MAGSAC error on the same pair, and a
@@ -53,10 +55,10 @@ def test_a_resize_matrix_maps_points_exactly():
     h, w = 2176, 4128  # the Blackmagic DNG's size: rounding makes the two axes' factors differ
     y, x = np.mgrid[0:h, 0:w]
     cx, cy = 3001.3, 1700.6
-    blob = (255 * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * 12.0 ** 2))).astype(np.float32)
+    blob = (255 * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * 12.0**2))).astype(np.float32)
     small, S = scaled(blob, 1600)
     assert S[0, 0] != S[1, 1]
-    ys, xs = np.mgrid[0:small.shape[0], 0:small.shape[1]]
+    ys, xs = np.mgrid[0 : small.shape[0], 0 : small.shape[1]]
     found = np.array([(small * xs).sum(), (small * ys).sum()]) / small.sum()
     assert np.linalg.norm(found - (S @ [cx, cy, 1.0])[:2]) < 0.01
 
@@ -116,8 +118,7 @@ def test_store_run_pairs_and_export(tmp_path):
     assert low.shape == (3, 64, 64) and hi.shape == (3, 128, 128) and meta["scene"] == "000001"
     down = torch.nn.functional.avg_pool2d(hi[None], 2)[0]
     assert float((down - low).abs().mean()) > 0.03  # the zed's colours differ …
-    normalised = PatchPairs(root, "zed", "canon", patch=128, mode="sr", exclude_parallax=False,
-                            colour_normalise=True)
+    normalised = PatchPairs(root, "zed", "canon", patch=128, mode="sr", exclude_parallax=False, colour_normalise=True)
     low_n, hi_n, meta_n = normalised[0]
     assert float((torch.nn.functional.avg_pool2d(hi_n[None], 2)[0] - low_n).abs().mean()) < 0.03  # … until mapped
     gains = [c[0] for c in meta_n["colour"]]
@@ -135,6 +136,22 @@ def test_store_run_pairs_and_export(tmp_path):
 
     n = export_pairs(enhance, tmp_path / "pairs")
     assert n == len(enhance) and len(list((tmp_path / "pairs" / "low").glob("*.png"))) == n
-    cli = subprocess.run([PIV3ETL, "pairs", str(root), "--from", "zed", "--to", "canon", "--out",
-                          str(tmp_path / "cli"), "--patch", "64", "--keep-parallax"], capture_output=True, text=True)
+    cli = subprocess.run(
+        [
+            PIV3ETL,
+            "pairs",
+            str(root),
+            "--from",
+            "zed",
+            "--to",
+            "canon",
+            "--out",
+            str(tmp_path / "cli"),
+            "--patch",
+            "64",
+            "--keep-parallax",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert cli.returncode == 0 and f"wrote {n} pairs" in cli.stdout, cli.stderr

@@ -46,8 +46,9 @@ def known_content():
     flags = [("duplicate",) if k == 3 else () for k in range(t)]
     videos = [
         KnownVideo("set01", "canon", red_ramp, datetime(2019, 7, 12, 9, 30), flags),
-        KnownVideo("set01", "zed", np.full((t, 16, 24, 3), 50, np.uint8), datetime(2019, 7, 12, 9, 29),
-                   depth=zed_depth),
+        KnownVideo(
+            "set01", "zed", np.full((t, 16, 24, 3), 50, np.uint8), datetime(2019, 7, 12, 9, 29), depth=zed_depth
+        ),
     ]
     return images, videos
 
@@ -70,8 +71,11 @@ def rows(root, table, **where):
 
 
 def counts_of(root, camera, media, statistic):
-    return {r["bin"]: r["count"] for r in rows(root, "colour", camera=camera, media=media, statistic=statistic)
-            if r["count"]}
+    return {
+        r["bin"]: r["count"]
+        for r in rows(root, "colour", camera=camera, media=media, statistic=statistic)
+        if r["count"]
+    }
 
 
 @pytest.mark.slow
@@ -101,17 +105,24 @@ def test_colour_time_depth_and_flags_are_exact(known_store, detect_cfg):
     assert (pair["min_valid_fraction"], pair["max_valid_fraction"]) == (0.25, 0.5)
     recording = rows(known_store, "depth_density_scene", scene="set01")[0]
     assert recording["maps"] == 25 and recording["valid_fraction"] == pytest.approx(3000 / (25 * 384), abs=0)
-    per_frame = connect(known_store).sql("SELECT index, valid_pixels FROM depth_density WHERE media = 'video' "
-                                         "ORDER BY index").fetchall()
+    per_frame = (
+        connect(known_store)
+        .sql("SELECT index, valid_pixels FROM depth_density WHERE media = 'video' ORDER BY index")
+        .fetchall()
+    )
     assert per_frame == [(k, 10 * k) for k in range(25)]
-    hist = {(r["media"], r["bin"]): r["count"]
-            for r in rows(known_store, "depth_histogram", camera="zed") if r["count"]}
+    hist = {
+        (r["media"], r["bin"]): r["count"] for r in rows(known_store, "depth_histogram", camera="zed") if r["count"]
+    }
     assert hist == {("image", 2): 100, ("image", 5): 200, ("video", 10): 3000}
     assert rows(known_store, "depth_histogram")[0]["lo_mm"] == 500
 
     flags = {(r["source"], r["camera"], r["flag"]): (r["count"], r["total"]) for r in rows(known_store, "flag_counts")}
-    assert flags == {("images", "canon", "blur"): (2, 2), ("images", "canon", "color_cast"): (1, 2),
-                     ("frames", "canon", "duplicate"): (1, 25)}
+    assert flags == {
+        ("images", "canon", "blur"): (2, 2),
+        ("images", "canon", "color_cast"): (1, 2),
+        ("frames", "canon", "duplicate"): (1, 25),
+    }
     assert verify_store(known_store).ok
 
 
@@ -119,18 +130,30 @@ def test_objects_are_counted_per_scene_class_and_media(known_store, detect_cfg):
     stats_in_process(known_store, StatsConfig(detect=detect_cfg, plots=False))
     # Per analysed image: a cat (its duplicate "dog" removed by class-agnostic NMS, the bird below threshold),
     # plus a person where the mean red is ≥ 0.5: canon 000001 (0.75), the yellow ZED image, canon video frame 20.
-    per_scene = {(r["media"], r["scene"]): (r["images_analysed"], r["instances"])
-                 for r in rows(known_store, "objects_per_scene")}
-    assert per_scene == {("image", "000001"): (2, 3), ("image", "000002"): (1, 1), ("image", "000003"): (1, 2),
-                         ("video", "set01"): (6, 7)}
+    per_scene = {
+        (r["media"], r["scene"]): (r["images_analysed"], r["instances"]) for r in rows(known_store, "objects_per_scene")
+    }
+    assert per_scene == {
+        ("image", "000001"): (2, 3),
+        ("image", "000002"): (1, 1),
+        ("image", "000003"): (1, 2),
+        ("video", "set01"): (6, 7),
+    }
     classes = {(r["media"], r["class"]): (r["instances"], r["rank"]) for r in rows(known_store, "class_counts")}
-    assert classes == {("image", "cat"): (4, 1), ("image", "person"): (2, 2), ("video", "cat"): (6, 1),
-                       ("video", "person"): (1, 2)}
+    assert classes == {
+        ("image", "cat"): (4, 1),
+        ("image", "person"): (2, 2),
+        ("video", "cat"): (6, 1),
+        ("video", "person"): (1, 2),
+    }
     summary = {r["media"]: r for r in rows(known_store, "summary")}
     assert summary["image"]["instances_per_scene"] == 2.0 and summary["video"]["instances_per_scene"] == 7.0
     assert summary["image"]["model"] == "known" and len(summary["image"]["model_sha256"]) == 64
-    dets = connect(known_store).sql("SELECT class, index, x0, y0, x1, y1, model FROM detections "
-                                    "WHERE media = 'video' AND class = 'person'").fetchall()
+    dets = (
+        connect(known_store)
+        .sql("SELECT class, index, x0, y0, x1, y1, model FROM detections WHERE media = 'video' AND class = 'person'")
+        .fetchall()
+    )
     assert len(dets) == 1 and dets[0][1] == 20 and dets[0][6] == "known"
     assert dets[0][2:6] == pytest.approx((0.2 * 24, 0.2 * 16, 0.6 * 24, 0.6 * 16), abs=1e-4)  # pixels of the frame
 
@@ -150,8 +173,7 @@ def test_rerun_computes_nothing_and_new_data_only_itself(known_store, detect_cfg
     assert again["counts"]["units_planned"] == 0 and again["counts"]["units_skipped_done"] == 12
     assert Manifests(known_store / "manifests").read("stats_units").num_rows == units
     # A new scene arrives: only its units run.
-    build_store(known_store, [KnownImage("000004", "canon", solid(10, 10, RED), datetime(2019, 7, 12, 18, 0))],
-                tag="b")
+    build_store(known_store, [KnownImage("000004", "canon", solid(10, 10, RED), datetime(2019, 7, 12, 18, 0))], tag="b")
     third = stats_in_process(known_store, cfg)
     assert third["counts"]["units_planned"] == 2
     hours = {(r["media"], r["hour"]): r["scenes"] for r in rows(known_store, "time_of_day") if r["scenes"]}
@@ -174,8 +196,16 @@ def test_incremental_runs_equal_one_run_over_everything(tmp_path, detect_cfg):
     stats_in_process(split, cfg)
     build_store(whole, images, videos)
     stats_in_process(whole, cfg)
-    for table in ("time_of_day", "colour", "depth_histogram", "depth_density_scene", "flag_counts",
-                  "objects_per_scene", "class_counts", "summary"):
+    for table in (
+        "time_of_day",
+        "colour",
+        "depth_histogram",
+        "depth_density_scene",
+        "flag_counts",
+        "objects_per_scene",
+        "class_counts",
+        "summary",
+    ):
         a = sorted(map(repr, read_summary(split, table).to_pylist()))
         b = sorted(map(repr, read_summary(whole, table).to_pylist()))
         assert a == b, table
@@ -202,8 +232,10 @@ def test_a_damaged_array_is_a_failure_row_and_the_run_goes_on(known_store, detec
     summary = stats_in_process(known_store, StatsConfig(detect=detect_cfg, plots=False))
     assert summary["counts"]["failures"] == 2  # its measure and detect units
     failures = Manifests(known_store / "manifests").read("failures").to_pylist()
-    assert {(f["path"], f["stage"]) for f in failures} == {(victim.array, "stats_measure"),
-                                                          (victim.array, "stats_detect")}
+    assert {(f["path"], f["stage"]) for f in failures} == {
+        (victim.array, "stats_measure"),
+        (victim.array, "stats_detect"),
+    }
     assert all(f["error_type"] and f["message"] and f["sha256"] == victim.array_sha256 for f in failures)
     assert counts_of(known_store, "canon", "image", "red")[255] == 1800  # the others went on
 

@@ -51,8 +51,11 @@ def _measure(root: str) -> dict:
     root = Path(root)
     big = np.zeros((3000, 2000, 3), np.uint8)
     big[::2] = 255
-    build_store(root, [KnownImage("000001", "canon", big, datetime(2019, 7, 12, 9))],
-                [KnownVideo("set01", "zed", Frames(), datetime(2019, 7, 12, 11), depth=Depth())])
+    build_store(
+        root,
+        [KnownImage("000001", "canon", big, datetime(2019, 7, 12, 9))],
+        [KnownVideo("set01", "zed", Frames(), datetime(2019, 7, 12, 11), depth=Depth())],
+    )
     out = {"data_bytes": big.nbytes + T * H * W * 3 + T * H * W * 2}
     del big
     cfg = StatsConfig(video_every=5, plots=False, detect=DetectConfig(enabled=False))
@@ -82,8 +85,11 @@ def test_peak_memory_is_bounded_by_chunks_not_by_the_store(tmp_path):
     density = {r["scene"]: r for r in read_summary(root, "depth_density_scene").to_pylist()}
     assert density["set01"]["maps"] == T
     assert density["set01"]["valid_fraction"] == sum(8 * (k + 1) for k in range(T)) / (T * H)
-    red = {r["bin"]: r["count"] for r in read_summary(root, "colour").to_pylist()
-           if (r["camera"], r["media"], r["statistic"]) == ("canon", "image", "red")}
+    red = {
+        r["bin"]: r["count"]
+        for r in read_summary(root, "colour").to_pylist()
+        if (r["camera"], r["media"], r["statistic"]) == ("canon", "image", "red")
+    }
     assert red[255] == red[0] == 1500 * 2000
     assert got["verify_ok"] and got["checksums"] == 3, got["problems"]
     # a few shards of 8 frames (22 MiB each) in flight inside zarr, never the 237 MiB frames array at once

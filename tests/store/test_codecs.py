@@ -13,10 +13,10 @@ from piv3etl.config import IngestConfig, StoreConfig
 from piv3etl.errors import ConfigError
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample.rig import Rig
+from piv3etl.store.chunking import array_codecs
 from piv3etl.store.codecs import JpegXLCodec
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
-from piv3etl.store.zarr_store import array_codecs
 
 
 def _frames(n=4, size=(320, 180)):
@@ -25,15 +25,23 @@ def _frames(n=4, size=(320, 180)):
 
 
 def _write(path, frames, codec):
-    a = zarr.create_array(store=str(path), shape=frames.shape, dtype=np.uint8, chunks=(1, *frames.shape[1:]),
-                          shards=frames.shape, serializer=codec, compressors=None, fill_value=0)
+    a = zarr.create_array(
+        store=str(path),
+        shape=frames.shape,
+        dtype=np.uint8,
+        chunks=(1, *frames.shape[1:]),
+        shards=frames.shape,
+        serializer=codec,
+        compressors=None,
+        fill_value=0,
+    )
     a[:] = frames
     return a
 
 
 def _psnr(a, b):
     mse = np.mean((a.astype(np.float64) - b) ** 2)
-    return float("inf") if mse == 0 else 10 * np.log10(255 ** 2 / mse)
+    return float("inf") if mse == 0 else 10 * np.log10(255**2 / mse)
 
 
 def test_lossless_and_visually_lossless_round_trips(tmp_path):
@@ -50,12 +58,15 @@ def test_plain_zarr_reads_it_in_a_fresh_process(tmp_path):
     frames = _frames(2)
     arr = _write(tmp_path / "a", frames, JpegXLCodec(distance=1.0))
     expected = arr[:]
-    script = ("import json, sys, numpy as np, zarr\n"
-              "a = zarr.open_array(sys.argv[1], mode='r')\n"
-              "v = a[:]\n"
-              "print(json.dumps({'sum': int(v.astype(np.int64).sum()), 'shape': list(v.shape)}))\n")
-    out = subprocess.run([sys.executable, "-c", script, str(tmp_path / "a")], capture_output=True, text=True,
-                         check=True, cwd=tmp_path)
+    script = (
+        "import json, sys, numpy as np, zarr\n"
+        "a = zarr.open_array(sys.argv[1], mode='r')\n"
+        "v = a[:]\n"
+        "print(json.dumps({'sum': int(v.astype(np.int64).sum()), 'shape': list(v.shape)}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "a")], capture_output=True, text=True, check=True, cwd=tmp_path
+    )
     got = json.loads(out.stdout)
     assert got["shape"] == list(frames.shape) and got["sum"] == int(expected.astype(np.int64).sum())
     assert '"piv3etl.jpegxl"' in (tmp_path / "a" / "zarr.json").read_text()
@@ -72,8 +83,14 @@ def test_codec_choice_applies_to_8_bit_rgb_only():
     with pytest.raises(ConfigError):
         StoreConfig(rgb_codec="jpegxl", jpegxl_distance=30)
     with pytest.raises(ValueError, match="8-bit"):
-        zarr.create_array(store={}, shape=(2, 8, 8, 3), dtype=np.uint16, chunks=(1, 8, 8, 3),
-                          serializer=JpegXLCodec(), compressors=None)
+        zarr.create_array(
+            store={},
+            shape=(2, 8, 8, 3),
+            dtype=np.uint16,
+            chunks=(1, 8, 8, 3),
+            serializer=JpegXLCodec(),
+            compressors=None,
+        )
 
 
 @pytest.mark.slow

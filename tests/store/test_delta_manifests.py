@@ -67,11 +67,13 @@ def _readers(store: Path, table: str) -> dict[str, list[tuple]]:
     scan = con.execute(f"SELECT * FROM delta_scan('{path}')").arrow().read_all()
     ours = connect(store).execute(f"SELECT * FROM {table}").arrow().read_all()
     pandas = deltalake.DeltaTable(path).to_pandas(engine="datafusion")
-    return {"duckdb delta_scan": _rows(scan.to_pylist()),
-            "deltalake → pandas": _rows(pandas.to_dict("records")),
-            "polars.read_delta": _rows(pl.read_delta(path).to_dicts()),
-            "piv3etl sql": _rows(ours.to_pylist()),
-            "Manifests.read": _rows(Manifests(store / "manifests").read(table).to_pylist())}
+    return {
+        "duckdb delta_scan": _rows(scan.to_pylist()),
+        "deltalake → pandas": _rows(pandas.to_dict("records")),
+        "polars.read_delta": _rows(pl.read_delta(path).to_dicts()),
+        "piv3etl sql": _rows(ours.to_pylist()),
+        "Manifests.read": _rows(Manifests(store / "manifests").read(table).to_pylist()),
+    }
 
 
 @contextlib.contextmanager
@@ -124,12 +126,13 @@ def test_superseded_rows_are_not_visible(lived_store):
     store = lived_store["store"]
     con = connect(store)
     arrays = ArrayStore(store)
-    videos = con.execute("SELECT \"array\", frame_count FROM videos").fetchall()
+    videos = con.execute('SELECT "array", frame_count FROM videos').fetchall()
     stored = sum(arrays.open_array(a).shape[0] for a, _ in videos)
     assert con.execute("SELECT count(*) FROM frames").fetchone()[0] == stored == sum(n for _, n in videos)
     assert con.execute("SELECT count(*) FROM alignment").fetchone()[0] == len(videos)
-    pairs = con.execute("SELECT count(*), count(DISTINCT (scene, index, media, camera_from, camera_to)) "
-                        "FROM registration").fetchone()
+    pairs = con.execute(
+        "SELECT count(*), count(DISTINCT (scene, index, media, camera_from, camera_to)) FROM registration"
+    ).fetchone()
     assert pairs[0] == pairs[1] > 0
     # The plain Parquet glob still reads superseded files: that is why readers must go through Delta.
     glob = duckdb.sql(f"SELECT count(*) FROM read_parquet('{store}/manifests/frames/*.parquet')").fetchone()[0]
@@ -142,8 +145,9 @@ def test_the_crashed_run_was_rolled_forward_once(lived_store):
     assert len(lived_store["crashed"]) == 1
     m = Manifests(store / "manifests")
     assert not m.pending_runs()
-    history = [c.get("piv3etl.run_id") for c in deltalake.DeltaTable(str(store / "manifests" / "registration"))
-               .history()]
+    history = [
+        c.get("piv3etl.run_id") for c in deltalake.DeltaTable(str(store / "manifests" / "registration")).history()
+    ]
     crashed = lived_store["crashed"][0]
     assert history.count(crashed) == 1, "the dead run's registration was committed exactly once"
     ecc = {r["ecc_refined"] for r in m.read("registration").to_pylist()}
@@ -173,7 +177,8 @@ def test_every_run_records_the_versions_it_left(lived_store):
         versions = json.loads(run["table_versions"])
         assert set(versions) == set(TABLES)
         at = deltalake.DeltaTable(str(store / "manifests" / "runs"), version=versions["runs"]).to_pyarrow_table(
-            engine="datafusion")
+            engine="datafusion"
+        )
         assert run["run_id"] in at.column("run_id").to_pylist(), "the runs row is in the version it names"
 
 
@@ -191,9 +196,22 @@ def test_an_unchanged_rerun_commits_only_its_runs_row(small_store, small_capture
 
 def test_a_commit_is_idempotent_under_concurrent_writers(tmp_path):
     tables = DeltaTables(tmp_path)
-    rows = to_table("failures", [{"path": f"f{i}", "sha256": None, "stage": "inspect", "error_type": "E",
-                                  "message": "m", "cache_key": None, "run_id": "r1",
-                                  "failed_at": datetime(2026, 1, 1, tzinfo=UTC)} for i in range(3)])
+    rows = to_table(
+        "failures",
+        [
+            {
+                "path": f"f{i}",
+                "sha256": None,
+                "stage": "inspect",
+                "error_type": "E",
+                "message": "m",
+                "cache_key": None,
+                "run_id": "r1",
+                "failed_at": datetime(2026, 1, 1, tzinfo=UTC),
+            }
+            for i in range(3)
+        ],
+    )
     tables.create("failures")
     barrier, results = threading.Barrier(4), []
 
@@ -213,9 +231,22 @@ def test_a_commit_is_idempotent_under_concurrent_writers(tmp_path):
 def test_a_merge_keeps_one_row_per_key_and_a_predicate_overwrite_is_not_needed(tmp_path):
     m = Manifests(tmp_path)
     frame = lambda i, aligned, run: {  # noqa: E731
-        "scene": "s", "camera": "canon", "source_path": "v.mov", "frame_index": i, "pts_s": i / 30, "array": "a",
-        "array_index": i, "aligned_index": aligned, "flags": [], "dropped_before": 0, "checksum": "0",
-        "motion_x": None, "motion_y": None, "cache_key": "k", "run_id": run}
+        "scene": "s",
+        "camera": "canon",
+        "source_path": "v.mov",
+        "frame_index": i,
+        "pts_s": i / 30,
+        "array": "a",
+        "array_index": i,
+        "aligned_index": aligned,
+        "flags": [],
+        "dropped_before": 0,
+        "checksum": "0",
+        "motion_x": None,
+        "motion_y": None,
+        "cache_key": "k",
+        "run_id": run,
+    }
     m.stage_unit("r1", "u", {"frames": [frame(i, None, "r1") for i in range(5)]})
     m.commit_pending("r1")
     m.stage_unit("r2", "u", {"frames": [frame(i, i + 1, "r2") for i in range(2, 7)]})
@@ -251,9 +282,23 @@ def test_staged_rows_stay_invisible_until_the_commit(small_store, tmp_path):
     store = tmp_path / "store"
     shutil.copytree(small_store, store)
     with StoreSession(store, "r-staging") as session:
-        session.stage("u", {"failures": [{"path": "x", "sha256": None, "stage": "inspect", "error_type": "E",
-                                          "message": "m", "cache_key": None, "run_id": "r-staging",
-                                          "failed_at": datetime(2026, 1, 1, tzinfo=UTC)}]})
+        session.stage(
+            "u",
+            {
+                "failures": [
+                    {
+                        "path": "x",
+                        "sha256": None,
+                        "stage": "inspect",
+                        "error_type": "E",
+                        "message": "m",
+                        "cache_key": None,
+                        "run_id": "r-staging",
+                        "failed_at": datetime(2026, 1, 1, tzinfo=UTC),
+                    }
+                ]
+            },
+        )
         assert connect(store).execute("SELECT count(*) FROM failures WHERE path = 'x'").fetchone()[0] == 0
         assert not np.isin(["x"], pl.read_delta(str(store / "manifests" / "failures"))["path"].to_list()).any()
     # The session closed without a commit (as if the job died): the next session commits the staged rows.
@@ -287,20 +332,48 @@ def test_status_shows_every_tables_delta_version(lived_store):
     import sys
 
     store = lived_store["store"]
-    done = subprocess.run([sys.executable, "-m", "piv3etl.cli", "status", str(store), "--json"], capture_output=True,
-                          text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-m", "piv3etl.cli", "status", str(store), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)["table_versions"] == Manifests(store / "manifests").versions()
 
 
 def _registration(scene: str, run_id: str, uncertainty: float | None) -> dict:
-    return {"scene": scene, "index": 0, "media": "image", "camera_from": "p20", "camera_to": "canon",
-            "array_from": f"images/{scene}/p20", "array_to": f"images/{scene}/canon", "frame_from": None,
-            "frame_to": None, "width_from": 8, "height_from": 6, "width_to": 8, "height_to": 6,
-            "homography": [1.0, 0, 0, 0, 1, 0, 0, 0, 1], "matches": 50, "inliers": 40, "reprojection_px": 0.4,
-            "overlap": 1.0, "photometric": 0.99, "scale": 1.0, "parallax_fraction": 0.0, "ecc_refined": True,
-            "status": "ok", "reason": None, "register_key": "0" * 64, "run_id": run_id,
-            "uncertainty_px": uncertainty, "feature_uncertainty_px": uncertainty, "ecc_uncertainty_px": uncertainty}
+    return {
+        "scene": scene,
+        "index": 0,
+        "media": "image",
+        "camera_from": "p20",
+        "camera_to": "canon",
+        "array_from": f"images/{scene}/p20",
+        "array_to": f"images/{scene}/canon",
+        "frame_from": None,
+        "frame_to": None,
+        "width_from": 8,
+        "height_from": 6,
+        "width_to": 8,
+        "height_to": 6,
+        "homography": [1.0, 0, 0, 0, 1, 0, 0, 0, 1],
+        "matches": 50,
+        "inliers": 40,
+        "reprojection_px": 0.4,
+        "overlap": 1.0,
+        "photometric": 0.99,
+        "scale": 1.0,
+        "parallax_fraction": 0.0,
+        "ecc_refined": True,
+        "status": "ok",
+        "reason": None,
+        "register_key": "0" * 64,
+        "run_id": run_id,
+        "uncertainty_px": uncertainty,
+        "feature_uncertainty_px": uncertainty,
+        "ecc_uncertainty_px": uncertainty,
+    }
 
 
 def test_a_table_written_before_a_column_was_added_gains_it_on_the_next_commit(tmp_path):
@@ -311,8 +384,9 @@ def test_a_table_written_before_a_column_was_added_gains_it_on_the_next_commit(t
     path = tmp_path / "registration"
     deltalake.DeltaTable.create(str(path), schema=old)
     first = _registration("000001", "r1", None)
-    deltalake.write_deltalake(str(path), pa.Table.from_pylist([{k: first[k] for k in old.names}], schema=old),
-                              mode="append")
+    deltalake.write_deltalake(
+        str(path), pa.Table.from_pylist([{k: first[k] for k in old.names}], schema=old), mode="append"
+    )
     tables = DeltaTables(tmp_path)
     assert tables.schema_problems("registration") == []
     assert tables.read("registration").column("uncertainty_px").to_pylist() == [None]
@@ -326,4 +400,6 @@ def test_a_table_written_before_a_column_was_added_gains_it_on_the_next_commit(t
     con = duckdb.connect()
     con.execute(f"LOAD '{extension_file('delta')}'")
     assert sorted(con.execute(f"SELECT scene, uncertainty_px FROM delta_scan('{path}')").fetchall()) == [
-        ("000001", None), ("000002", 0.07)], "another Delta reader sees the same rows"
+        ("000001", None),
+        ("000002", 0.07),
+    ], "another Delta reader sees the same rows"

@@ -60,12 +60,14 @@ def test_a_waiting_run_gets_the_lease_when_the_holder_releases(store):
 
 def test_an_expired_lease_of_another_host_is_taken_over_a_live_one_is_not(store):
     lease_obj = store / LEASE_NAME
-    lease_obj.write_bytes(json.dumps({"host": "elsewhere", "pid": 1, "run_id": "old",
-                                      "expires": time.time() + 60}).encode())
+    lease_obj.write_bytes(
+        json.dumps({"host": "elsewhere", "pid": 1, "run_id": "old", "expires": time.time() + 60}).encode()
+    )
     with pytest.raises(StoreLockedError, match="run old"):
         StoreLease(store, "new").acquire()
-    lease_obj.write_bytes(json.dumps({"host": "elsewhere", "pid": 1, "run_id": "old",
-                                      "expires": time.time() - 1}).encode())
+    lease_obj.write_bytes(
+        json.dumps({"host": "elsewhere", "pid": 1, "run_id": "old", "expires": time.time() - 1}).encode()
+    )
     with StoreLease(store, "new"):
         assert json.loads(lease_obj.read_bytes())["run_id"] == "new"
 
@@ -76,8 +78,11 @@ def test_a_lease_of_a_dead_process_on_this_host_is_taken_over_at_once(store):
     import sys
 
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
-    (store / LEASE_NAME).write_bytes(json.dumps({"host": socket.gethostname(), "pid": int(dead.stdout),
-                                                 "run_id": "killed", "expires": time.time() + 600}).encode())
+    (store / LEASE_NAME).write_bytes(
+        json.dumps(
+            {"host": socket.gethostname(), "pid": int(dead.stdout), "run_id": "killed", "expires": time.time() + 600}
+        ).encode()
+    )
     with StoreLease(store, "next"):
         assert json.loads((store / LEASE_NAME).read_bytes())["run_id"] == "next"
 
@@ -103,7 +108,11 @@ def test_renewal_extends_the_lease_and_a_stalled_run_loses_it(store):
 
 def test_storage_options_are_parsed_strictly():
     assert parse_storage_options(["AWS_ENDPOINT_URL=http://h:1", "region=eu-west-1", "key=k", "secret=s"]) == {
-        "endpoint_url": "http://h:1", "region": "eu-west-1", "access_key_id": "k", "secret_access_key": "s"}
+        "endpoint_url": "http://h:1",
+        "region": "eu-west-1",
+        "access_key_id": "k",
+        "secret_access_key": "s",
+    }
     with pytest.raises(ConfigError, match="endpoint_urll"):
         parse_storage_options(["endpoint_urll=http://typo"])
     with pytest.raises(ConfigError, match="KEY=VALUE"):
@@ -124,7 +133,10 @@ def test_settings_come_from_a_profile_and_never_show_their_secrets(tmp_path, mon
     monkeypatch.setenv("AWS_PROFILE", "lab")
     settings = resolve_s3({}, "s3://b/p")
     assert (settings.access_key_id, settings.secret_access_key, settings.region) == (
-        "AKIAPROFILEKEY000001", "prof-secret-77", "eu-central-1")
+        "AKIAPROFILEKEY000001",
+        "prof-secret-77",
+        "eu-central-1",
+    )
     assert "prof-secret-77" not in repr(settings) and "AKIAPROFILEKEY000001" not in repr(settings)
     text = f"failed with secret_access_key=prof-secret-77 for {settings.access_key_id}"
     cleaned = redact(text, settings.secrets())

@@ -19,8 +19,9 @@ def test_stale_lock_of_a_dead_process_is_taken_over(tmp_path):
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
     import socket
 
-    (tmp_path / ".lock").write_text(json.dumps({"host": socket.gethostname(), "pid": int(dead.stdout),
-                                                "run_id": "crashed"}))
+    (tmp_path / ".lock").write_text(
+        json.dumps({"host": socket.gethostname(), "pid": int(dead.stdout), "run_id": "crashed"})
+    )
     with StoreLock(tmp_path, "run-c") as lock:
         assert lock.holder()["run_id"] == "run-c"
 

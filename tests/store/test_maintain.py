@@ -34,8 +34,11 @@ def test_maintain_compacts_vacuums_and_keeps_every_live_row(small_store, small_c
     store = tmp_path / "store"
     shutil.copytree(small_store, store)
     for offset in (0.1, 0.2):  # two re-alignments: superseded frames files for vacuum to remove
-        ingest_in_process(small_capture, store, IngestConfig.from_dict(
-            {"align": {**SMALL_INGEST["align"], "offsets": {"set01": {"p20": offset}}}}))
+        ingest_in_process(
+            small_capture,
+            store,
+            IngestConfig.from_dict({"align": {**SMALL_INGEST["align"], "offsets": {"set01": {"p20": offset}}}}),
+        )
     frames_dir = store / "manifests" / "frames"
     before_files = len(list(frames_dir.glob("*.parquet")))
     live = _live(store)
@@ -76,8 +79,9 @@ def test_orphaned_groups_go_after_the_grace_period_referenced_ones_stay(small_st
 def test_maintain_command(small_store, tmp_path):
     store = tmp_path / "store"
     shutil.copytree(small_store, store)
-    done = subprocess.run([sys.executable, "-m", "piv3etl.cli", "maintain", str(store)], capture_output=True,
-                          text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-m", "piv3etl.cli", "maintain", str(store)], capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr
     said = " ".join(done.stdout.split())  # rich wraps long lines at the terminal width
     assert "compacted" in said and "orphaned array group" in said, said

@@ -7,9 +7,16 @@ from piv3etl.store.manifest import PENDING, Manifests
 
 
 def failure(path="a.CR2", run="r1"):
-    return {"path": path, "sha256": "0" * 64, "stage": "inspect", "error_type": "EmptyInputError",
-            "message": f"{path}: file is empty", "cache_key": None, "run_id": run,
-            "failed_at": datetime(2026, 1, 1, tzinfo=UTC)}
+    return {
+        "path": path,
+        "sha256": "0" * 64,
+        "stage": "inspect",
+        "error_type": "EmptyInputError",
+        "message": f"{path}: file is empty",
+        "cache_key": None,
+        "run_id": run,
+        "failed_at": datetime(2026, 1, 1, tzinfo=UTC),
+    }
 
 
 def test_pending_rows_are_invisible_until_committed(tmp_path):
@@ -52,11 +59,14 @@ def test_restaged_unit_replaces_its_earlier_attempt(tmp_path):
     assert m.read("failures").column("path").to_pylist() == ["second"]
 
 
-@pytest.mark.parametrize("bad,match", [
-    ({"stage": "nowhere"}, "not in"),
-    ({"message": None}, "required column 'message'"),
-    ({"surprise": 1}, "not in the schema"),
-])
+@pytest.mark.parametrize(
+    "bad,match",
+    [
+        ({"stage": "nowhere"}, "not in"),
+        ({"message": None}, "required column 'message'"),
+        ({"surprise": 1}, "not in the schema"),
+    ],
+)
 def test_rows_are_checked_against_the_json_schema(tmp_path, bad, match):
     row = {**failure(), **bad}
     with pytest.raises(SchemaError, match=match):
@@ -69,19 +79,32 @@ def test_empty_table_has_schema(tmp_path):
 
 
 def frame(index, run, aligned=None, key="k1"):
-    return {"scene": "set01", "camera": "canon", "source_path": "Canon_01.MOV", "frame_index": index,
-            "pts_s": index / 30, "array": "videos/set01/canon/x/frames", "array_index": index,
-            "aligned_index": aligned, "flags": [], "dropped_before": 0, "checksum": "0", "motion_x": None,
-            "motion_y": None, "cache_key": key, "run_id": run}
+    return {
+        "scene": "set01",
+        "camera": "canon",
+        "source_path": "Canon_01.MOV",
+        "frame_index": index,
+        "pts_s": index / 30,
+        "array": "videos/set01/canon/x/frames",
+        "array_index": index,
+        "aligned_index": aligned,
+        "flags": [],
+        "dropped_before": 0,
+        "checksum": "0",
+        "motion_x": None,
+        "motion_y": None,
+        "cache_key": key,
+        "run_id": run,
+    }
 
 
 def test_a_superseding_unit_replaces_rows_of_another_at_commit(tmp_path):
     m = Manifests(tmp_path)
-    m.stage_unit("r1", "videos-canon", {"frames": [frame(0, "r1"), frame(1, "r1")],
-                                         "failures": [failure("keep")]})
+    m.stage_unit("r1", "videos-canon", {"frames": [frame(0, "r1"), frame(1, "r1")], "failures": [failure("keep")]})
     assert m.read_pending("r1", "frames").column("_unit").to_pylist() == ["videos-canon"] * 2
-    m.stage_unit("r1", "align-set01", {"frames": [frame(0, "r1", 0), frame(1, "r1", 1)]},
-                 supersedes={"videos-canon": ["frames"]})
+    m.stage_unit(
+        "r1", "align-set01", {"frames": [frame(0, "r1", 0), frame(1, "r1", 1)]}, supersedes={"videos-canon": ["frames"]}
+    )
     pending = m.read_pending("r1", "frames")
     assert pending.column("aligned_index").to_pylist() == [0, 1], "pending readers see the replacement too"
     m.commit_pending("r1")

@@ -48,21 +48,33 @@ def release_digest(manifests: Manifests, table: str) -> dict:
 # bytes each. NumPy and OpenCV pick kernels by CPU feature at run time, and their AVX-512 kernels are the suspected
 # difference, so the fixture is built with AVX-512 off (build_with_release.py) and so is the capture here; the
 # fixture below checks every byte and names the files if a machine still renders them differently.
-BASELINE_CPU = {"NPY_DISABLE_CPU_FEATURES": "AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR",
-                "OPENCV_CPU_DISABLE": "AVX512_SKX,AVX512_COMMON,AVX512_KNL"}
+BASELINE_CPU = {
+    "NPY_DISABLE_CPU_FEATURES": "AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR",
+    "OPENCV_CPU_DISABLE": "AVX512_SKX,AVX512_COMMON,AVX512_KNL",
+}
 
 
 @pytest.fixture(scope="module")
 def fixture_capture(tmp_path_factory) -> Path:
     """The capture the fixture's manifests describe, byte for byte (checked against their ``inputs`` rows)."""
     out = tmp_path_factory.mktemp("layout1-capture") / "capture"
-    script = "import sys; from piv3etl.sample import make_sample; " \
-             "make_sample(sys.argv[1], scenes=1, seed=3, video_sets=1, zed_pairs=1)"
-    subprocess.run([sys.executable, "-c", script, str(out)], check=True, capture_output=True,
-                   env={**os.environ, **BASELINE_CPU}, timeout=600)
+    script = (
+        "import sys; from piv3etl.sample import make_sample; "
+        "make_sample(sys.argv[1], scenes=1, seed=3, video_sets=1, zed_pairs=1)"
+    )
+    subprocess.run(
+        [sys.executable, "-c", script, str(out)],
+        check=True,
+        capture_output=True,
+        env={**os.environ, **BASELINE_CPU},
+        timeout=600,
+    )
     described = pq.read_table(list((FIXTURE / "manifests" / "inputs").glob("*.parquet")), columns=["path", "sha256"])
-    differ = [Path(p).name for p, sha in zip(*described.to_pydict().values())
-              if (out / p).is_file() and hashlib.sha256((out / p).read_bytes()).hexdigest() != sha]
+    differ = [
+        Path(p).name
+        for p, sha in zip(*described.to_pydict().values())
+        if (out / p).is_file() and hashlib.sha256((out / p).read_bytes()).hexdigest() != sha
+    ]
     assert not differ, f"the sample rendered here differs from the fixture's capture: {differ}"
     return out
 
@@ -87,11 +99,18 @@ def old_store(layout1_store, tmp_path) -> Path:
 
 
 def test_every_command_on_an_old_store_says_run_migrate(old_store, fixture_capture, tmp_path):
-    commands = [["verify", old_store], ["status", old_store], ["sql", old_store, "SELECT 1"],
-                ["stats", old_store, "--serial"], ["register", old_store, "--serial"], ["report", old_store],
-                ["export", old_store, tmp_path / "out"], ["maintain", old_store],
-                ["pairs", old_store, "--out", tmp_path / "pairs", "--from", "zed", "--to", "canon"],
-                ["ingest", fixture_capture, "--store", old_store]]
+    commands = [
+        ["verify", old_store],
+        ["status", old_store],
+        ["sql", old_store, "SELECT 1"],
+        ["stats", old_store, "--serial"],
+        ["register", old_store, "--serial"],
+        ["report", old_store],
+        ["export", old_store, tmp_path / "out"],
+        ["maintain", old_store],
+        ["pairs", old_store, "--out", tmp_path / "pairs", "--from", "zed", "--to", "canon"],
+        ["ingest", fixture_capture, "--store", old_store],
+    ]
     for command in commands:
         done = subprocess.run([*CLI, *map(str, command)], capture_output=True, text=True, timeout=300)
         said = " ".join((done.stdout + done.stderr).split())
@@ -113,8 +132,11 @@ def test_migrate_keeps_every_row_and_the_store_verifies(old_store):
     assert not old_layout_parts(old_store / "manifests") and not (old_store / "manifests" / JOURNAL).exists()
     # Rows replaced by the release's re-alignment stay replaced: one live frames row per stored frame.
     con = connect(old_store)
-    assert con.execute("SELECT count(*) FROM frames").fetchone()[0] == EXPECTED["frames"]["rows"] == \
-        con.execute("SELECT sum(frame_count) FROM videos").fetchone()[0]
+    assert (
+        con.execute("SELECT count(*) FROM frames").fetchone()[0]
+        == EXPECTED["frames"]["rows"]
+        == con.execute("SELECT sum(frame_count) FROM videos").fetchone()[0]
+    )
     runs = con.execute("SELECT kind, count(*) FROM runs GROUP BY kind ORDER BY kind").fetchall()
     assert runs == [("ingest", 2), ("migrate", 1)]
     migrate_run = con.execute("SELECT run_id FROM runs WHERE kind = 'migrate'").fetchone()[0]
@@ -124,8 +146,11 @@ def test_migrate_keeps_every_row_and_the_store_verifies(old_store):
 
 def test_a_migrated_store_is_recognised_by_the_next_ingest(old_store, fixture_capture):
     migrate_store(old_store)
-    summary = ingest_in_process(fixture_capture, old_store, IngestConfig.from_dict({
-        "align": {**SMALL_INGEST["align"], "offsets": {"set01": {"p20": 0.1}}}}))
+    summary = ingest_in_process(
+        fixture_capture,
+        old_store,
+        IngestConfig.from_dict({"align": {**SMALL_INGEST["align"], "offsets": {"set01": {"p20": 0.1}}}}),
+    )
     assert summary["counts"]["units"] == 0 and summary["counts"]["skipped_done"] == 7
     assert summary["counts"]["sets_aligned"] == 0, "the release's alignment with this offset is kept"
 
@@ -156,8 +181,9 @@ def test_migrate_killed_at_any_point_finishes_on_rerun(layout1_store, tmp_path):
         if (store / "manifests" / JOURNAL).exists():
             interrupted += 1  # killed mid-way: some tables converted, the old parts still there
         lock = store / ".lock"
-        assert subprocess.run([*CLI, "migrate", str(store)], capture_output=True, timeout=300).returncode == 0, \
+        assert subprocess.run([*CLI, "migrate", str(store)], capture_output=True, timeout=300).returncode == 0, (
             f"trial {trial}: rerun failed (lock left: {lock.exists()})"
+        )
         result = verify_store(store)
         assert result.ok, (trial, result.problems)
         m = Manifests(store / "manifests")

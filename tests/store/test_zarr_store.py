@@ -8,7 +8,9 @@ import zarr
 from piv3etl.config import StoreConfig
 from piv3etl.errors import StoreLayoutError
 from piv3etl.hashing import sha256_array
-from piv3etl.store.zarr_store import ArrayStore, chunk_layout, stored_files_sha256
+from piv3etl.store.checksums import stored_files_sha256
+from piv3etl.store.chunking import chunk_layout
+from piv3etl.store.zarr_store import ArrayStore
 
 CFG = StoreConfig()
 
@@ -40,8 +42,9 @@ def test_staged_group_round_trips_bit_exactly_and_is_invisible_until_commit(tmp_
     assert np.array_equal(back, data)
     assert info.sha256 == sha256_array(data) and info.shards == [1536, 1300] and info.stored_bytes > 0
     array_dir = tmp_path / "s" / "data.zarr" / "images/canon/000001/x-0123456789/mosaic"
-    assert info.stored_bytes == sum(f.stat().st_size for f in array_dir.rglob("*")
-                                    if f.is_file() and f.name != "zarr.json")
+    assert info.stored_bytes == sum(
+        f.stat().st_size for f in array_dir.rglob("*") if f.is_file() and f.name != "zarr.json"
+    )
     assert [g.path for g in store.groups()] == ["images/canon/000001/x-0123456789"]
 
 
@@ -96,8 +99,9 @@ def test_frame_stream_writes_whole_shards_and_round_trips(tmp_path):
     store = ArrayStore.open(tmp_path / "s")
     frames = np.random.default_rng(1).integers(0, 255, size=(23, 70, 90, 3), dtype=np.uint8)
     with ThreadPoolExecutor(1) as writer, store.stage("videos/canon/set01/v-0123456789", {}, CFG) as staged:
-        stream = staged.stream("frames", (70, 90, 3), kind="frames", dims=("t", "y", "x", "c"),
-                               frames_per_shard=10, writer=writer)
+        stream = staged.stream(
+            "frames", (70, 90, 3), kind="frames", dims=("t", "y", "x", "c"), frames_per_shard=10, writer=writer
+        )
         for f in frames:
             stream.append(f)
         info = stream.close()
@@ -113,8 +117,7 @@ def test_frame_stream_writes_whole_shards_and_round_trips(tmp_path):
     # 3 shard files: 10 + 10 + 3 frames, each written once
     shards = sorted(p for p in path.rglob("*") if p.is_file() and p.name != "zarr.json")
     assert len(shards) == 3
-    lines = "".join(f"{p.relative_to(path).as_posix()} {hashlib.sha256(p.read_bytes()).hexdigest()}\n"
-                    for p in shards)
+    lines = "".join(f"{p.relative_to(path).as_posix()} {hashlib.sha256(p.read_bytes()).hexdigest()}\n" for p in shards)
     assert info.sha256 == hashlib.sha256(lines.encode()).hexdigest(), "the definition in the arrays schema"
     data = bytearray(shards[1].read_bytes())
     data[-1] ^= 1
@@ -126,10 +129,10 @@ def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(tmp_path):
     """Stores written before ``stored_files`` carry ``checksum_of = stored_bytes``: verify keeps checking them."""
     from deltalake import write_deltalake
 
+    from piv3etl.store.checksums import stored_sha256
     from piv3etl.store.manifest import Manifests
     from piv3etl.store.schema import to_table
     from piv3etl.store.verify import verify_store
-    from piv3etl.store.zarr_store import stored_sha256
     from tests.known_store import KnownVideo, build_store
 
     root = tmp_path / "store"
@@ -151,4 +154,3 @@ def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(tmp_path):
     shard.write_bytes(bytes(blob))
     problems = verify_store(root).problems
     assert len(problems) == 1 and path in problems[0], problems
-

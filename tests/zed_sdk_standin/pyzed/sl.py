@@ -72,7 +72,7 @@ class Camera:
         raw = open(init.svo_path, "rb").read()
         if not raw.startswith(MAGIC):
             return ERROR_CODE.INVALID_SVO_FILE
-        self._frames = dict(np.load(io.BytesIO(raw[len(MAGIC):])))
+        self._frames = dict(np.load(io.BytesIO(raw[len(MAGIC) :])))
         self._unrectified_only = init.depth_mode == DEPTH_MODE.NONE
         return ERROR_CODE.SUCCESS
 
@@ -104,12 +104,20 @@ class Camera:
         self._frames = None
 
 
-def write_standin_svo(path, pairs, *, fps: int = 30, serial: int = 1234, start_ns: int = 1_560_000_000_000_000_000,
-                      fail_at: int = -1) -> list[int]:
+def write_standin_svo(
+    path, pairs, *, fps: int = 30, serial: int = 1234, start_ns: int = 1_560_000_000_000_000_000, fail_at: int = -1
+) -> list[int]:
     stamps = [start_ns + round(k * 1e9 / fps) for k in range(len(pairs))]
     buf = io.BytesIO()
-    np.savez(buf, left=np.stack([p[0] for p in pairs]), right=np.stack([p[1] for p in pairs]), stamps=stamps,
-             fps=fps, serial=serial, fail_at=fail_at)
+    np.savez(
+        buf,
+        left=np.stack([p[0] for p in pairs]),
+        right=np.stack([p[1] for p in pairs]),
+        stamps=stamps,
+        fps=fps,
+        serial=serial,
+        fail_at=fail_at,
+    )
     with open(path, "wb") as fh:
         fh.write(MAGIC + buf.getvalue())
     return stamps

@@ -1,0 +1,235 @@
+"""``piv3etl stats | report | register | pairs``: commands that analyse an ingested store."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from piv3etl.cli_common import (
+    _fail,
+    _quiet_orchestration,
+    _reported,
+    command,
+    console,
+    counts_table,
+    locate,
+    out,
+    print_dashboard,
+    storage_options_param,
+    store_argument,
+)
+from piv3etl.errors import Piv3Error
+
+EXAMPLES = {
+    "stats": ("piv3etl stats demo/store --workers 2", "piv3etl stats demo/store --serial --no-detect --every 30"),
+    "report": ("piv3etl report demo/store", "piv3etl report s3://bucket/store --out report.html"),
+    "register": ("piv3etl register demo/store", "piv3etl register demo/store --pair p20:canon zed:canon --serial"),
+    "pairs": (
+        "piv3etl pairs demo/store --pair p20:canon --out pairs/",
+        "piv3etl pairs demo/store --pair p20:canon --out sr-pairs/ --mode sr --patch 128",
+    ),
+}
+
+
+def register_analysis_commands(app: typer.Typer) -> None:
+    for function in (stats, report, register, pairs_command):
+        name = "pairs" if function is pairs_command else function.__name__
+        command(app, name, examples=EXAMPLES[name])(function)
+
+
+def stats(
+    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
+    storage_option: list[str] = storage_options_param(),
+    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
+    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    config_file: Path | None = typer.Option(
+        None, "--config", exists=True, dir_okay=False, help="JSON file with statistics config (StatsConfig fields)."
+    ),
+    every: int | None = typer.Option(None, "--every", min=1, help="Sample every Nth video frame (default 10)."),
+    model: Path | None = typer.Option(
+        None,
+        "--model",
+        exists=True,
+        dir_okay=False,
+        help="Detector: a TensorFlow .pb (with .pbtxt beside it) or an .onnx file.",
+    ),
+    no_detect: bool = typer.Option(False, "--no-detect", help="Skip object detection."),
+    serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
+    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
+) -> None:
+    """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
+    STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
+    _quiet_orchestration(verbose)
+    store = locate(store, storage_option, exists=True)
+    from piv3etl.config import StatsConfig
+
+    try:
+        overrides = json.loads(config_file.read_text()) if config_file else {}
+        if every is not None:
+            overrides["video_every"] = every
+        if model is not None:
+            overrides.setdefault("detect", {})["model_path"] = str(model.resolve())
+        if no_detect:
+            overrides.setdefault("detect", {})["enabled"] = False
+        config = StatsConfig.from_dict(overrides)
+    except (ValueError, AttributeError, Piv3Error) as exc:
+        _fail(f"bad configuration: {exc}", 2)
+    with _reported("statistics", verbose):
+        from piv3etl.store.manifest import require_store
+
+        require_store(store)  # before a cluster starts
+        if serial:
+            from piv3etl.stats.run import stats_in_process
+
+            summary = stats_in_process(store, config, wait_for_lock_s=wait)
+        else:
+            from piv3etl.orchestration import stats_on_dask
+
+            summary = stats_on_dask(
+                store,
+                config=config,
+                workers=workers,
+                dask_address=dask_address,
+                wait_for_lock_s=wait,
+                on_dashboard=print_dashboard,
+            )
+    out.print(counts_table(f"statistics {summary['run_id']}", summary["counts"]))
+    if summary["objects_skipped"]:
+        console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
+    out.print(f"tables in {store / 'stats'}, plots in {store / 'stats' / 'plots'}")
+
+
+def report(
+    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
+    out_path: Path | None = typer.Option(None, "--out", dir_okay=False, help="HTML file (default STORE/report.html)."),
+    storage_option: list[str] = storage_options_param(),
+) -> None:
+    """Write one self-contained HTML page: run summary, failures, flagged shots, alignment and statistics."""
+    from piv3etl.report import write_report
+
+    store = locate(store, storage_option, exists=True)
+    try:
+        path = write_report(store, out_path)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    out.print(f"wrote {path}")
+
+
+def register(
+    store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
+    storage_option: list[str] = storage_options_param(),
+    pairs: list[str] = typer.Option(
+        [],
+        "--pair",
+        metavar="FROM:TO",
+        help="Camera pair, e.g. p20:canon; repeatable (default: p20:canon, zed:canon, zed:p20).",
+    ),
+    config_file: Path | None = typer.Option(
+        None, "--config", exists=True, dir_okay=False, help="JSON with RegisterConfig fields."
+    ),
+    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
+    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
+    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
+) -> None:
+    """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
+    (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""
+    _quiet_orchestration(verbose)
+    store = locate(store, storage_option, exists=True)
+    from piv3etl.config import RegisterConfig
+
+    try:
+        overrides = json.loads(config_file.read_text()) if config_file else {}
+        if pairs:
+            overrides["pairs"] = [p.split(":", 1) for p in pairs]
+            if any(len(p) != 2 for p in overrides["pairs"]):
+                raise ValueError("--pair takes FROM:TO, e.g. p20:canon")
+        cfg = RegisterConfig.from_dict(overrides)
+    except (ValueError, Piv3Error) as exc:
+        _fail(f"bad configuration: {exc}", 2)
+    with _reported("registration", verbose):
+        from piv3etl.store.manifest import require_store
+
+        require_store(store)  # before a cluster starts
+        if serial:
+            from piv3etl.register.run import register_in_process
+
+            with Progress(
+                TextColumn("registering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
+            ) as bar:
+                task = bar.add_task("", total=None)
+                summary = register_in_process(
+                    store,
+                    cfg,
+                    wait_for_lock_s=wait,
+                    progress=lambda n, total: bar.update(task, completed=n, total=total),
+                )
+        else:
+            from piv3etl.orchestration import register_on_dask
+
+            summary = register_on_dask(
+                store,
+                config=cfg,
+                workers=workers,
+                dask_address=dask_address,
+                wait_for_lock_s=wait,
+                on_dashboard=print_dashboard,
+            )
+    counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
+    out.print(counts_table(f"registration {summary['run_id']}", counts))
+
+
+def pairs_command(
+    store: str = store_argument("Store with a registration table (path or s3:// URL)."),
+    storage_option: list[str] = storage_options_param(),
+    pair: str | None = typer.Option(
+        None,
+        "--pair",
+        metavar="FROM:TO",
+        help="Low-quality / low-resolution camera, then the high-quality one, e.g. p20:canon (as register's --pair).",
+    ),
+    camera_from: str | None = typer.Option(None, "--from", hidden=True, help="Old spelling of --pair's FROM."),
+    camera_to: str | None = typer.Option(None, "--to", hidden=True, help="Old spelling of --pair's TO."),
+    out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Folder for low/, high/ and pairs.csv."),
+    patch: int = typer.Option(256, "--patch", min=16, help="Patch side in pixels of the high camera."),
+    stride: int | None = typer.Option(None, "--stride", min=1, help="Default: the patch size."),
+    mode: str = typer.Option("enhance", "--mode", help="enhance (same size) or sr (low = patch / scale)."),
+    min_status: str = typer.Option("ok", "--min-status", help="ok, or weak to include weaker registrations."),
+    keep_parallax: bool = typer.Option(False, "--keep-parallax", help="Also cut patches where parallax remains."),
+    colour_normalise: bool = typer.Option(
+        False, "--colour-normalise", help="Map the low patches' colours to the high camera's (recorded)."
+    ),
+) -> None:
+    """Export pixel-aligned patch pairs of registered views as PNG (for tools that do not use our loader)."""
+    from piv3etl.register.pairs import PatchPairs, export_pairs
+
+    if pair is not None:
+        camera_from, _, camera_to = pair.partition(":")
+    if not camera_from or not camera_to:
+        _fail("--pair takes FROM:TO, e.g. --pair p20:canon", 2)
+
+    if min_status not in ("ok", "weak"):
+        _fail("--min-status is ok or weak", 2)
+    store = locate(store, storage_option, exists=True)
+    try:
+        dataset = PatchPairs(
+            store,
+            camera_from,
+            camera_to,
+            patch=patch,
+            stride=stride,
+            mode=mode,
+            min_status=min_status,
+            exclude_parallax=not keep_parallax,
+            colour_normalise=colour_normalise,
+        )
+        n = export_pairs(dataset, out_dir)
+    except Piv3Error as exc:
+        _fail(str(exc))
+    out.print(f"wrote {n} pairs from {len(dataset.pairs)} registered views to {out_dir}")

@@ -1,0 +1,81 @@
+"""How an array is cut and compressed: chunk and shard shapes, and the codec chain per dtype and shape.
+
+Kept apart from the writer (``zarr_store``) because the benchmarks and the schema tests ask the same questions
+without writing anything.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from zarr.codecs import BloscCodec, ZstdCodec
+
+from piv3etl.config import StoreConfig
+
+
+def tile_size(n: int, target: int) -> int:
+    """The largest (even, for even ``n``) divisor of ``n`` in [target/2, target]: tiles then cover the image
+    exactly — no padded edge chunks to compress and store (a 1080-row frame in 512-row chunks pads 42 %).
+    Without such a divisor, ``target`` (the edge chunks are padded)."""
+    if n <= target:
+        return n
+    for d in range(target, target // 2 - 1, -1):
+        if n % d == 0 and (n % 2 or d % 2 == 0):
+            return d
+    return target
+
+
+def chunk_layout(shape: tuple[int, ...], cfg: StoreConfig) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
+    """Chunks of at most ``chunk_px`` square over the two image axes (``tile_size``; trailing channel axis
+    whole); one shard per image. Shards must be whole multiples of the chunk, so a shard is the image rounded up to
+    chunk multiples (exactly the image when the tiles divide it).
+    """
+    if len(shape) < 2:
+        raise ValueError(f"image arrays have at least 2 dimensions, got shape {shape}")
+    c = cfg.chunk_px
+    chunks = (tile_size(shape[0], c), tile_size(shape[1], c), *shape[2:])
+    if not cfg.shard_images or (shape[0] <= c and shape[1] <= c):
+        return chunks, None
+    shards = (math.ceil(shape[0] / chunks[0]) * chunks[0], math.ceil(shape[1] / chunks[1]) * chunks[1], *shape[2:])
+    return chunks, shards
+
+
+@dataclass(frozen=True)
+class Codecs:
+    """The codec chain of one array: what ``zarr.create_array`` takes, and how the manifest describes it."""
+
+    serializer: Any
+    compressors: Any
+    lossy: bool
+
+    @property
+    def kwargs(self) -> dict[str, Any]:
+        return {"serializer": self.serializer, "compressors": self.compressors}
+
+    def describe(self) -> str:
+        parts = [c.to_dict() for c in (self.serializer, self.compressors) if c not in (None, "auto")]
+        return json.dumps(parts, sort_keys=True)
+
+
+def array_codecs(dtype: np.dtype, shape: tuple[int, ...], cfg: StoreConfig) -> Codecs:
+    """8-bit RGB images and frames use ``cfg.rgb_codec``; everything else (mosaics, linear16) lossless Blosc."""
+    dtype = np.dtype(dtype)
+    if cfg.rgb_codec == "jpegxl" and dtype == np.uint8 and len(shape) >= 3 and shape[-1] == 3:
+        from piv3etl.store.codecs import JpegXLCodec
+
+        codec = JpegXLCodec(distance=cfg.jpegxl_distance, effort=cfg.jpegxl_effort)
+        return Codecs(codec, None, lossy=not codec.lossless)
+    shuffle = cfg.shuffle
+    if shuffle == "auto":
+        shuffle = "bitshuffle" if dtype.itemsize > 1 else "noshuffle"
+    if cfg.codec == "zstd" and shuffle == "noshuffle":
+        # Nothing to shuffle: plain Zstandard, whose window spans the whole chunk, is ~30 % smaller than Blosc's
+        # blocked zstd on 8-bit frames, at less CPU (bench/video_ingest.py --codecs).
+        return Codecs("auto", ZstdCodec(level=cfg.clevel), lossy=False)
+    return Codecs(
+        "auto", BloscCodec(cname=cfg.codec, clevel=cfg.clevel, shuffle=shuffle, typesize=dtype.itemsize), lossy=False
+    )
