@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[dev,detect]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,detect,view]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -34,7 +34,9 @@ demo: install
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, scenes, images_analysed, instances, round(instances_per_scene, 3) AS per_scene, model FROM summary"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT media, camera_from, camera_to, count(*) AS pairs, count(*) FILTER (WHERE status = 'ok') AS ok, round(median(uncertainty_px), 3) AS median_uncertainty_px FROM registration GROUP BY ALL ORDER BY ALL"
 	$(BIN)/piv3etl sql $(DEMO)/store "SELECT run_id, kind, status, json_extract(table_versions, '$$.frames') AS frames_version FROM runs ORDER BY finished_at"
+	$(BIN)/piv3etl view $(DEMO)/store --set set01 --out $(DEMO)/set01.rrd
 	@echo "report: $(DEMO)/store/report.html"
+	@echo "see set01 in sync: $(BIN)/rerun $(DEMO)/set01.rrd   (or: piv3etl view $(DEMO)/store --set set01 --serve)"
 
 # Style and layering, before the tests (.ci/run): ruff's rules and format in pyproject.toml and the import contracts.
 lint: install

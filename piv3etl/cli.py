@@ -39,6 +39,7 @@ from piv3etl.cli_common import (
 )
 from piv3etl.cli_nvs import nvs_app
 from piv3etl.cli_store import register_store_commands
+from piv3etl.cli_view import register_view_command
 from piv3etl.errors import Piv3Error
 
 HELP = reflowed("""piv3etl: raw multi-camera captures (Canon, Huawei P20, ZED) → Zarr v3 arrays + Delta Lake manifest
@@ -465,6 +466,7 @@ def export(
 
 register_analysis_commands(app)
 register_store_commands(app)
+register_view_command(app)
 
 
 if __name__ == "__main__":  # pragma: no cover

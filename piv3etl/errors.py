@@ -114,6 +114,22 @@ class ParserError(CorruptInputError):
     parser and where. Raised in place of the parser's internal exception (``IndexError``, ``struct.error``, …)."""
 
 
+class ViewerError(Piv3Error, RuntimeError):
+    """``piv3etl view`` could not start the Rerun web viewer."""
+
+
+class ViewerNotInstalledError(ViewerError, ImportError):
+    """``piv3etl view`` needs the optional ``view`` extra (the Rerun SDK), which is not installed."""
+
+
+class ViewSelectionError(Piv3Error, LookupError):
+    """``piv3etl view`` was asked for a video set or photo scene the store does not hold."""
+
+
+class NothingToViewError(ViewSelectionError):
+    """What ``piv3etl view`` was asked for exists, but none of it can be shown (e.g. a set with no aligned frame)."""
+
+
 def parser_boundary(where: str, parser: str, exc: BaseException) -> Piv3Error:
     """The error to raise when ``parser`` failed on ``where`` with an internal exception: ours pass unchanged."""
     if isinstance(exc, Piv3Error):

@@ -24,6 +24,7 @@ from piv3etl.stats.summary import read_summary
 from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests, newest_per_source, require_store
 from piv3etl.store.zarr_store import ArrayStore
+from piv3etl.view import view_command
 
 SECTIONS = ("run", "outputs", "failures", "flagged", "alignment", "registration", "statistics")
 THUMB_SIDE = 192
@@ -155,7 +156,11 @@ def _failures_section(manifests: Manifests) -> str:
     )
 
 
-def _flagged_section(store: ArrayStore, images: list[dict]) -> str:
+def _view_hint(command: str) -> str:
+    return f'<br><span class="note">play it: <code>{_e(command)}</code></span>'
+
+
+def _flagged_section(store: ArrayStore, images: list[dict], root: Any) -> str:
     flagged = sorted((r for r in images if r["flags"]), key=lambda r: (r["scene"], r["camera"]))
     if not flagged:
         return '<p class="note">no photo carries a quality flag</p>'
@@ -169,14 +174,20 @@ def _flagged_section(store: ArrayStore, images: list[dict]) -> str:
         figures.append(
             f"<figure>{img}<figcaption><b>{_e(r['flags'])}</b><br>{_e(r['source_path'])}<br>"
             f"sharpness {_e(r.get('sharpness'))}, clipped {_e(r.get('clipped_fraction'))}, "
-            f"cast {_e(r.get('color_cast'))}</figcaption></figure>"
+            f"cast {_e(r.get('color_cast'))}{_view_hint(view_command(str(root), scene=r['scene']))}"
+            "</figcaption></figure>"
         )
     return f'<p>{len(flagged)} flagged photos.</p><div class="thumbs">{"".join(figures)}</div>'
 
 
-def _alignment_section(manifests: Manifests) -> str:
+def _alignment_section(manifests: Manifests, root: Any) -> str:
     rows = sorted(manifests.read("alignment").to_pylist(), key=lambda r: (r["scene"], r["camera"]))
-    return table_html(
+    commands = "".join(
+        f"<li><code>{_e(view_command(str(root), video_set=scene))}</code></li>"
+        for scene in sorted({r["scene"] for r in rows})
+    )
+    hint = f'<p class="note">check a set by eye, its cameras in sync (Rerun viewer):</p><ul>{commands}</ul>'
+    return (hint if rows else "") + table_html(
         rows,
         [
             "scene",
@@ -228,6 +239,9 @@ def _registration_section(manifests: Manifests, root: Path) -> str:
             }
         )
     doubtful = sorted((r for r in rows if r["status"] != "ok"), key=lambda r: (r["status"], r["scene"], r["index"]))
+    for r in doubtful:  # the command that shows the pair (photos: the overlay) or the set, to judge it by eye
+        where = {"scene": r["scene"]} if r["media"] == "image" else {"video_set": r["scene"]}
+        r["view"] = view_command(str(root), **where)
     return (
         table_html(summary, list(summary[0]))
         + "<h3>Weak and failed pairs</h3>"
@@ -244,6 +258,7 @@ def _registration_section(manifests: Manifests, root: Path) -> str:
                 "uncertainty_px",
                 "inliers",
                 "overlap",
+                "view",
             ],
             empty="every pair registered ok",
         )
@@ -298,8 +313,8 @@ def render_report(store_root: str | os.PathLike) -> str:
         "run": ("Run summary", _run_section(manifests)),
         "outputs": ("Outputs", _outputs_section(manifests, images, videos)),
         "failures": ("Failures", _failures_section(manifests)),
-        "flagged": ("Quality-flagged shots", _flagged_section(store, images)),
-        "alignment": ("Video alignment", _alignment_section(manifests)),
+        "flagged": ("Quality-flagged shots", _flagged_section(store, images, root)),
+        "alignment": ("Video alignment", _alignment_section(manifests, root)),
         "registration": ("Registration", _registration_section(manifests, root)),
         "statistics": ("Statistics", _statistics_section(root)),
     }

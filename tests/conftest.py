@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -16,6 +18,12 @@ os.environ["PREFECT_SERVER_ANALYTICS_ENABLED"] = "false"
 os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
 os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
 os.environ.pop("PREFECT_API_URL", None)
+# A private config home, so no test or docs block touches the user's, and Rerun's usage analytics switched off in
+# it before any `rerun` command runs (piv3etl view's viewer; docs/view.md says how users do the same).
+os.environ["XDG_CONFIG_HOME"] = str(_PREFECT_HOME / "config")
+_RERUN = Path(sys.executable).with_name("rerun")
+if _RERUN.exists():
+    subprocess.run([str(_RERUN), "analytics", "disable"], capture_output=True, check=True)
 
 REPO = Path(__file__).resolve().parents[1]
 CORPUS = Path(os.environ.get("PIV3ETL_CORPUS", REPO.parent / "shared" / "corpus"))

@@ -537,3 +537,15 @@ def test_the_s3_server_going_away_mid_run_stops_the_run_cleanly_and_a_rerun_comp
     for table in INGEST_TABLES:
         assert rows[table] == local_rows[table], (table, _differing_columns(local_rows[table], rows[table]))
     proxy.cut()
+
+
+def test_view_writes_the_same_recording_from_the_bucket_as_from_the_local_store(s3_demo, tmp_path):
+    pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
+    from piv3etl.view.recording import ViewOptions
+    from piv3etl.view.run import write_recording
+
+    options = ViewOptions(every=20, max_side=128)
+    local = write_recording(s3_demo["stores"]["local"], tmp_path / "local.rrd", options=options)
+    remote = write_recording(s3_demo["stores"]["s3"], tmp_path / "s3.rrd", options=options)
+    assert remote.logged == local.logged and remote.sets == local.sets and remote.pairs == local.pairs
+    assert remote.logged and remote.problems == local.problems

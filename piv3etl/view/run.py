@@ -1,0 +1,153 @@
+"""Write a recording file for a selection of a store, and serve it to the web viewer on loopback."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.parse
+import urllib.request
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from piv3etl.errors import NothingToViewError, ViewerError, ViewerNotInstalledError
+from piv3etl.store.manifest import require_store
+from piv3etl.view.recording import ArrayReader, ViewOptions, log_photo_pairs, log_video_set
+from piv3etl.view.selection import photo_pairs, video_sets
+
+RERUN_VERSION = "0.46.1"  # the SDK the recordings are written and tested with (pyproject's view extra)
+INSTALL_HINT = f"pip install 'piv3etl[view]'  (the Rerun SDK, rerun-sdk=={RERUN_VERSION})"
+
+
+def require_rerun() -> Any:
+    try:
+        import rerun
+    except ImportError as exc:
+        raise ViewerNotInstalledError(f"piv3etl view needs the optional viewer: {INSTALL_HINT}") from exc
+    return rerun
+
+
+@dataclass
+class ViewSummary:
+    out: str
+    sets: list[str] = field(default_factory=list)
+    pairs: list[str] = field(default_factory=list)
+    logged: dict[str, int] = field(default_factory=dict)  # entity path → rows logged
+    problems: list[str] = field(default_factory=list)  # what was asked for and cannot be shown
+
+
+def write_recording(
+    store: str | os.PathLike[str] | Any,
+    out: str | os.PathLike[str],
+    *,
+    sets: list[str] | None = None,
+    scenes: list[str] | None = None,
+    options: ViewOptions | None = None,
+) -> ViewSummary:
+    """Log the video sets ``sets`` and the photo scenes ``scenes`` of ``store`` into the recording file ``out``.
+    Neither given: everything; one given: only that kind. The file appears complete or not at all."""
+    rr = require_rerun()
+    from piv3etl.view.layout import blueprint
+
+    options = options or ViewOptions()
+    root = require_store(store)
+    everything = not sets and not scenes
+    chosen_sets = video_sets(root, sets or None) if (sets or everything) else []
+    chosen_pairs = photo_pairs(root, scenes or None) if (scenes or everything) else []
+    summary = ViewSummary(out=str(out))
+    for vs in chosen_sets:
+        summary.problems += [f"set {vs.scene}: {p}" for p in vs.problems]
+    shown_sets = [vs for vs in chosen_sets if vs.clips]
+    if not shown_sets and not chosen_pairs:
+        raise NothingToViewError(
+            "nothing to show: " + ("; ".join(summary.problems) or "the store has no video set and no photo")
+        )
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(f".{out.name}.{uuid.uuid4().hex[:8]}.partial")
+    # One recording id per store and selection: opening a newer file of the same view replaces the older one.
+    key = f"{root}|{sorted(sets or [])}|{sorted(scenes or [])}"
+    rec = rr.RecordingStream("piv3etl", recording_id=uuid.uuid5(uuid.NAMESPACE_URL, key), send_properties=False)
+    try:
+        rec.save(str(partial), default_blueprint=blueprint(shown_sets, chosen_pairs))
+        reader = ArrayReader(root)
+        for vs in shown_sets:
+            summary.logged.update(log_video_set(rec, vs, reader, options))
+            summary.sets.append(vs.scene)
+        if chosen_pairs:
+            summary.logged.update(log_photo_pairs(rec, chosen_pairs, reader, options))
+            summary.pairs = [p.pair_index for p in chosen_pairs]
+        rec.flush()
+        rec.disconnect()
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
+    return summary
+
+
+def rerun_executable() -> str:
+    here = Path(sys.executable).with_name("rerun")
+    found = str(here) if here.exists() else shutil.which("rerun")
+    if not found:
+        raise ViewerNotInstalledError(f"the `rerun` command is not installed: {INSTALL_HINT}")
+    return found
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Served:
+    process: subprocess.Popen[bytes]
+    url: str
+
+    def stop(self) -> None:
+        self.process.terminate()
+        try:
+            self.process.wait(10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+
+
+def serve(recording: str | os.PathLike[str], *, web_port: int = 0, timeout: float = 60) -> Served:
+    """The web viewer and its data server on 127.0.0.1 only, showing ``recording``; returns once it answers."""
+    web_port = web_port or _free_port()
+    grpc_port = _free_port()
+    cmd = [
+        rerun_executable(),
+        "--serve-web",
+        "--bind",
+        "127.0.0.1",
+        "--web-viewer-port",
+        str(web_port),
+        "--port",
+        str(grpc_port),
+        str(recording),
+    ]
+    log = tempfile.TemporaryFile()  # not a pipe: the viewer logs for as long as it runs, and a full pipe blocks it
+    process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log)
+    data_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    url = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(data_url, safe='')}"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            log.seek(0)
+            err = log.read().decode(errors="replace")[-500:]
+            raise ViewerError(f"the Rerun web viewer did not start (exit {process.returncode}): {err}")
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2):
+                return Served(process, url)
+        except OSError:
+            time.sleep(0.2)
+    Served(process, url).stop()
+    raise ViewerError(f"the Rerun web viewer did not answer on 127.0.0.1:{web_port} in {timeout:.0f} s")
