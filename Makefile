@@ -44,9 +44,11 @@ lint: install
 	$(BIN)/python -m ruff format --check .
 	$(BIN)/lint-imports --no-cache
 
+# Two workers (pytest-xdist), one module at a time each: the suite is ~1.3× faster on 2 cores than serially.
+TEST_WORKERS ?= 2
 test: install
 	bash .ci/install-chromium
-	$(BIN)/python -m pytest -q --durations=30
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=30
 
 # The tests that need no flow, no server and no full ingest: the loop to run while editing.
 test-fast: install

@@ -33,10 +33,35 @@ CORPUS = Path(os.environ.get("PIV3ETL_CORPUS", REPO.parent / "shared" / "corpus"
 INGESTING_FIXTURES = {"small_store", "lived_store", "s3", "s3_demo"}
 
 
+# make test runs two pytest-xdist workers, one test module at a time each (--dist loadfile, so a module's fixtures
+# are built once). Modules are handed out in collection order: the longest go first, or one of them started last
+# would run alone at the end (longest-processing-time-first; seconds from a --durations=0 run, 2026-12).
+LONGEST_FIRST = (
+    "tests/flows/test_object_store.py",  # ~840 s on a shared 2-core machine
+    "tests/flows/test_ingest_flow.py",
+    "tests/flows/test_crash_safety.py",
+    "tests/flows/test_stats_flow.py",
+    "tests/bench/test_smoke.py",
+    "tests/store/test_migrate.py",
+    "tests/ingest/test_align_end_to_end.py",
+    "tests/view/test_view.py",
+    "tests/register/test_register.py",
+    "tests/flows/test_fuzz.py",
+    "tests/flows/test_deployment.py",
+    "tests/export/test_export.py",  # ~135 s; everything after it is shorter
+)
+
+
 def pytest_collection_modifyitems(items):
     for item in items:
         if INGESTING_FIXTURES & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
+    rank = {path: i for i, path in enumerate(LONGEST_FIRST)}
+
+    def weight(item) -> int:
+        return rank.get(Path(str(item.path)).relative_to(REPO).as_posix(), len(rank))
+
+    items.sort(key=weight)  # stable: within a module, and among the rest, the collection order stays
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -111,12 +112,17 @@ class Served:
     url: str
 
     def stop(self) -> None:
-        self.process.terminate()
-        try:
-            self.process.wait(10)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
+        # The whole process group: the `rerun` command may be a wrapper script that runs the viewer as its child.
+        for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 10)):
+            try:
+                os.killpg(self.process.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.process.wait(wait)
+                break
+            except subprocess.TimeoutExpired:
+                continue
 
 
 def serve(recording: str | os.PathLike[str], *, web_port: int = 0, timeout: float = 60) -> Served:
@@ -135,7 +141,7 @@ def serve(recording: str | os.PathLike[str], *, web_port: int = 0, timeout: floa
         str(recording),
     ]
     log = tempfile.TemporaryFile()  # not a pipe: the viewer logs for as long as it runs, and a full pipe blocks it
-    process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log)
+    process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
     data_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
     url = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(data_url, safe='')}"
     deadline = time.monotonic() + timeout

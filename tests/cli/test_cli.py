@@ -8,7 +8,8 @@ from typer.testing import CliRunner
 from piv3etl.cli import app
 from piv3etl.ingest.run import ingest_in_process
 
-runner = CliRunner()
+# Wide enough that no message is wrapped inside its box (temporary paths are long, longer still under xdist).
+runner = CliRunner(env={"COLUMNS": "400"})
 
 
 def test_bad_config_file_is_a_usage_error(tmp_path):

@@ -11,7 +11,8 @@ from typer.testing import CliRunner
 from piv3etl.cli import app
 from piv3etl.cli_common import spread_values
 
-runner = CliRunner()
+# Wide enough that no message is wrapped inside its box (temporary paths are long, longer still under xdist).
+runner = CliRunner(env={"COLUMNS": "400"})
 ROOT = get_command(app)
 
 

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
+import urllib.parse
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -288,3 +292,55 @@ def test_the_report_names_the_view_command_per_set_and_flagged_pair(store):
 
     html = render_report(store)
     assert view_command(str(store), video_set=_set_name(store)) in html.replace("&#x27;", "'")
+
+
+def _listening_addresses(port: int) -> set[str]:
+    """Local addresses (hex, as /proc/net/tcp writes them) with a socket listening on ``port``."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            address, _, hex_port = local.rpartition(":")
+            if state == "0A" and int(hex_port, 16) == port:
+                found.add(address)
+    return found
+
+
+def test_serve_prints_a_loopback_url_that_answers_and_ctrl_c_stops_it(store, rerun_env, tmp_path):
+    cmd = [
+        sys.executable,
+        "-c",
+        "from piv3etl.cli import app; app()",
+        "view",
+        str(store),
+        "--set",
+        _set_name(store),
+        "--every",
+        "20",
+        "--out",
+        str(tmp_path / "served.rrd"),
+        "--serve",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=rerun_env)
+    try:
+        url = None
+        for line in proc.stdout:
+            if line.startswith("web viewer: "):
+                url = line.split()[2]
+                break
+        assert url, proc.stderr.read()
+        parsed = urllib.parse.urlsplit(url)
+        assert parsed.hostname == "127.0.0.1"
+        with urllib.request.urlopen(url, timeout=30) as response:
+            assert response.status == 200 and b"<html" in response.read(4096).lower()
+        assert _listening_addresses(parsed.port) == {"0100007F"}  # 127.0.0.1 only, not every interface
+        data_port = urllib.parse.urlsplit(urllib.parse.parse_qs(parsed.query)["url"][0]).port
+        assert _listening_addresses(data_port) == {"0100007F"}
+    finally:
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(30)
+    assert code == 0
+    deadline = time.monotonic() + 10
+    while _listening_addresses(parsed.port) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _listening_addresses(parsed.port), "the web viewer outlived the command"
