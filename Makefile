@@ -38,10 +38,12 @@ demo: install
 	@echo "report: $(DEMO)/store/report.html"
 	@echo "see set01 in sync: $(BIN)/rerun $(DEMO)/set01.rrd   (or: piv3etl view $(DEMO)/store --set set01 --serve)"
 
-# Style and layering, before the tests (.ci/run): ruff's rules and format in pyproject.toml and the import contracts.
+# Style, types and layering, before the tests (.ci/run): ruff's rules and format, mypy (the packages listed in
+# pyproject.toml) and the import contracts.
 lint: install
 	$(BIN)/python -m ruff check .
 	$(BIN)/python -m ruff format --check .
+	$(BIN)/python -m mypy
 	$(BIN)/lint-imports --no-cache
 
 # Two workers (pytest-xdist), one module at a time each: the suite is ~1.3× faster on 2 cores than serially.

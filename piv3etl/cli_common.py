@@ -71,7 +71,7 @@ def storage_options_param():
     return typer.Option([], "--storage-option", metavar="KEY=VALUE", help=STORAGE_OPTION_HELP)
 
 
-def locate(text: str | os.PathLike, storage_options: list[str] | None = None, *, exists: bool = False):
+def locate(text: str | os.PathLike[str], storage_options: list[str] | None = None, *, exists: bool = False):
     """A store or input ``Location`` from a command-line path or URL; ``--storage-option`` values are parsed
     (exit 2 on a bad one) and remembered for the bucket, so flows and workers started from here see them too.
     ``exists``: a local path must be an existing folder (a usage error otherwise, as for any missing argument

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 from piv3etl.errors import ConfigError
 
@@ -488,12 +488,15 @@ class RegisterConfig:
         return _build(cls, data, "register")
 
 
-def _build(klass: type, values: Any, section: str) -> Any:
+_T = TypeVar("_T")
+
+
+def _build(klass: type[_T], values: Any, section: str) -> _T:
     if isinstance(values, klass):
         return values
     if not isinstance(values, dict):
         raise ConfigError(f"config section {section!r} must be a mapping, got {type(values).__name__}")
-    known = {f.name: f for f in dataclasses.fields(klass)}
+    known = {f.name: f for f in dataclasses.fields(klass)}  # type: ignore[arg-type]  # every config is a dataclass
     unknown = sorted(set(values) - set(known))
     if unknown:
         raise ConfigError(f"unknown key(s) {unknown} in config section {section!r}; known: {sorted(known)}")

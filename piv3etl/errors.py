@@ -6,6 +6,12 @@ Every class also subclasses the matching builtin (as zarr-python does), so calle
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import ParamSpec, TypeVar
+
+P = ParamSpec("P")
+R = TypeVar("R")
+
 
 class Piv3Error(Exception):
     """Root of all piv3etl errors."""
@@ -141,20 +147,21 @@ def parser_boundary(where: str, parser: str, exc: BaseException) -> Piv3Error:
     )
 
 
-def guarded_parser(parser: str):
+def guarded_parser(parser: str) -> Callable[[Callable[P, R]], Callable[P, R]]:
     """Decorator for a parser's public entry point whose first argument names the input (a path, or the text with
     ``where=``): any internal exception becomes a ``ParserError`` naming the input and the parser. ``OSError``
     (the file itself cannot be read) and ``MemoryError`` pass through: they are not about the bytes."""
     import functools
 
-    def wrap(fn):
+    def wrap(fn: Callable[P, R]) -> Callable[P, R]:
         @functools.wraps(fn)
-        def guarded(source, *args, **kwargs):
+        def guarded(*args: P.args, **kwargs: P.kwargs) -> R:
             try:
-                return fn(source, *args, **kwargs)
+                return fn(*args, **kwargs)
             except (Piv3Error, OSError, MemoryError):
                 raise
             except Exception as exc:  # noqa: BLE001 - the boundary itself
+                source = args[0] if args else "input"
                 where = kwargs.get("where") or (source if not isinstance(source, str) or len(source) < 300 else "input")
                 raise parser_boundary(str(where), parser, exc) from exc
 

@@ -14,7 +14,7 @@ from piv3etl import PIPELINE_VERSION
 _BLOCK = 4 << 20
 
 
-def sha256_file(path: str | os.PathLike) -> str:
+def sha256_file(path: str | os.PathLike[str]) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         while block := fh.read(_BLOCK):

@@ -303,7 +303,7 @@ def _statistics_section(root: Path) -> str:
     return "".join(parts)
 
 
-def render_report(store_root: str | os.PathLike) -> str:
+def render_report(store_root: str | os.PathLike[str]) -> str:
     """The report of the store at ``store_root`` as one HTML string."""
     root = require_store(store_root)
     manifests = Manifests(root / "manifests")
@@ -332,7 +332,7 @@ def render_report(store_root: str | os.PathLike) -> str:
     )
 
 
-def write_report(store_root: str | os.PathLike, out: str | os.PathLike | None = None) -> Path | Location:
+def write_report(store_root: str | os.PathLike[str], out: str | os.PathLike[str] | None = None) -> Path | Location:
     """Write the report (default ``STORE/report.html``, on S3 too) as one whole object; returns where (a
     ``Path`` when it is local)."""
     target = as_location(out) if out else as_location(store_root) / "report.html"

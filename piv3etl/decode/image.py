@@ -11,7 +11,7 @@ from piv3etl.decode.native_stderr import JPEG_CORRUPT, PNG_CORRUPT, watch_stderr
 from piv3etl.errors import CorruptInputError
 
 
-def decode_image(path: str | os.PathLike) -> np.ndarray:
+def decode_image(path: str | os.PathLike[str]) -> np.ndarray:
     """Decode a JPEG or PNG. Returns (H, W, 3) RGB uint8, or uint16 for 16-bit PNGs; (H, W) for grey PNGs."""
     path = str(path)
     data = np.fromfile(path, dtype=np.uint8)

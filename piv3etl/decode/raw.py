@@ -107,7 +107,7 @@ def _map_libraw_error(path: str, exc: Exception) -> InputError:
         return NoRawDataError(f"{path}: LibRaw found no raw image data it can decode ({name}: {exc})")
     if isinstance(exc, (rawpy.LibRawIOError, rawpy.LibRawDataError)):
         return CorruptInputError(f"{path}: raw data is damaged or truncated ({name}: {exc})")
-    if isinstance(exc, (rawpy.LibRawTooBigError, rawpy.LibRawMemoryError)):
+    if isinstance(exc, (rawpy.LibRawTooBigError, rawpy.LibRawMemoryError)):  # type: ignore[attr-defined]  # not in rawpy's stubs
         return CorruptInputError(f"{path}: raw header asks for an impossible allocation ({name}: {exc})")
     return UnsupportedFormatError(f"{path}: LibRaw could not decode this file ({name}: {exc})")
 
@@ -119,7 +119,7 @@ class RawReader:
     ``with RawReader(path, cfg) as r: r.mosaic, r.meta, r.develop(), r.develop_linear()``
     """
 
-    def __init__(self, path: str | os.PathLike, cfg: RawConfig):
+    def __init__(self, path: str | os.PathLike[str], cfg: RawConfig):
         self.path, self.cfg = str(path), cfg
         self._raw: rawpy.RawPy | None = None
         self.mosaic: np.ndarray | None = None
@@ -150,6 +150,8 @@ class RawReader:
         return self
 
     def _develop(self, linear: bool) -> np.ndarray:
+        if self._raw is None:
+            raise ValueError(f"{self.path}: developed after close()")
         try:
             image = self._raw.postprocess(**postprocess_kwargs(develop_params(self.cfg, linear=linear)))
         except rawpy.LibRawError as exc:
@@ -179,13 +181,14 @@ class RawReader:
             self._raw.close()
             self._raw = None
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-def decode_raw(path: str | os.PathLike, cfg: RawConfig) -> DecodedRaw:
+def decode_raw(path: str | os.PathLike[str], cfg: RawConfig) -> DecodedRaw:
     """Decode one raw file completely. Raises an ``InputError`` subclass naming the file on any decoder failure."""
     with RawReader(path, cfg) as reader:
         image = reader.develop()
         linear = reader.develop_linear() if cfg.linear16 else None
+        assert reader.mosaic is not None and reader.meta is not None  # set on entering
         return DecodedRaw(mosaic=reader.mosaic, image=image, linear16=linear, meta=reader.meta, params=reader.params)

@@ -10,6 +10,7 @@ import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, BinaryIO
 
 from piv3etl.decode.tiffmeta import PHOTOMETRIC_CFA, PHOTOMETRIC_LINEAR_RAW, TiffInfo, parse_tiff
 from piv3etl.errors import (
@@ -18,6 +19,7 @@ from piv3etl.errors import (
     ExtensionMismatchError,
     InputError,
     NoRawDataError,
+    Piv3Error,
     UnsupportedFormatError,
     parser_boundary,
 )
@@ -59,7 +61,7 @@ class Sniffed:
     width: int | None = None
     height: int | None = None
     orientation: int | None = None
-    error: InputError | None = None
+    error: Piv3Error | None = None  # an InputError, or what the parser boundary made of an internal one
 
 
 def _check_pixels(where: str, width: int, height: int, max_pixels: int) -> None:
@@ -70,7 +72,7 @@ def _check_pixels(where: str, width: int, height: int, max_pixels: int) -> None:
         )
 
 
-def _jpeg_info(fh, size: int, where: str, max_pixels: int) -> Sniffed:
+def _jpeg_info(fh: BinaryIO, size: int, where: str, max_pixels: int) -> Sniffed:
     """Walk JPEG markers up to the start of scan: EXIF (APP1) and frame size (SOFn); check the end marker."""
     fh.seek(2)
     exif: TiffInfo | None = None
@@ -104,7 +106,7 @@ def _jpeg_info(fh, size: int, where: str, max_pixels: int) -> Sniffed:
                 raise CorruptInputError(f"{where}: JPEG ends inside its frame header (SOF at byte {start - 4})")
             height, width = struct.unpack(">HH", dims)
         fh.seek(start + length - 2)
-    if width is None:
+    if width is None or height is None:
         raise CorruptInputError(f"{where}: JPEG has no frame header (SOF), so no image size")
     if width == 0 or height == 0:
         raise CorruptInputError(f"{where}: JPEG frame header gives a {width}×{height} image")
@@ -125,7 +127,7 @@ def _jpeg_info(fh, size: int, where: str, max_pixels: int) -> Sniffed:
     )
 
 
-def _tiff_info(fh, size: int, where: str, max_pixels: int) -> Sniffed:
+def _tiff_info(fh: BinaryIO, size: int, where: str, max_pixels: int) -> Sniffed:
     info = parse_tiff(fh, size=size, where=where)
     make = (info.make or "").lower()
     if info.variant == "cr2":
@@ -136,7 +138,7 @@ def _tiff_info(fh, size: int, where: str, max_pixels: int) -> Sniffed:
         fmt = "nef"
     else:
         fmt = "tiff"
-    base = dict(
+    base: dict[str, Any] = dict(
         make=info.make,
         model=info.model,
         exif_datetime=info.datetime_original or info.datetime,
@@ -214,7 +216,7 @@ def _text_format(path: Path, head: bytes) -> str:
     return "text"
 
 
-def sniff(path: str | os.PathLike, *, max_pixels: int = 250_000_000) -> Sniffed:
+def sniff(path: str | os.PathLike[str], *, max_pixels: int = 250_000_000) -> Sniffed:
     """Identify ``path`` by content and cross-check its extension. Never raises for bad content: see ``.error``."""
     path = Path(path)
     where = str(path)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib.util
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -53,11 +54,11 @@ class Svo1Reader:
     def __enter__(self) -> Svo1Reader:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self._camera.close()
 
     @staticmethod
-    def _rgb(mat) -> np.ndarray:
+    def _rgb(mat: Any) -> np.ndarray:  # a pyzed sl.Mat
         data = np.asarray(mat.get_data())
         return np.ascontiguousarray(data[..., 2::-1])  # BGRA → RGB
 

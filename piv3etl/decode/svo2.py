@@ -25,6 +25,7 @@ import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -62,7 +63,7 @@ class _Packet:
     height: int
 
 
-def _reader(stream):
+def _reader(stream: BinaryIO) -> Any:
     from mcap.reader import NonSeekingReader
 
     return NonSeekingReader(stream, validate_crcs=True)
@@ -146,7 +147,7 @@ class Svo2Reader(DecoderProcess):
         self.timeout_s = timeout_s
         self.info = probe_svo2(path)
         self.error: CorruptInputError | None = None
-        self._proc: subprocess.Popen | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
 
     def __enter__(self) -> Svo2Reader:
         return self
@@ -188,9 +189,11 @@ class Svo2Reader(DecoderProcess):
             "rgb24",
             "pipe:1",
         ]
-        self._proc = subprocess.Popen(
+        proc = self._proc = subprocess.Popen(
             args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0
         )
+        stdin, stdout, stderr = proc.stdin, proc.stdout, proc.stderr
+        assert stdin is not None and stdout is not None and stderr is not None  # all three are pipes
         stamps: list[tuple[int, int]] = []
         lock = threading.Lock()
 
@@ -205,12 +208,12 @@ class Svo2Reader(DecoderProcess):
                         break
                     with lock:
                         stamps.append((packet.index, packet.timestamp_ns))
-                    self._proc.stdin.write(packet.data)
+                    stdin.write(packet.data)
             except (BrokenPipeError, OSError, AttributeError):
                 pass
             finally:
                 try:
-                    self._proc.stdin.close()
+                    stdin.close()
                 except (OSError, AttributeError):
                     pass
 
@@ -223,7 +226,7 @@ class Svo2Reader(DecoderProcess):
                 buf = bytearray(frame_bytes)
                 view, got = memoryview(buf), 0
                 while got < frame_bytes:
-                    k = self._proc.stdout.readinto(view[got:])
+                    k = stdout.readinto(view[got:])  # type: ignore[attr-defined]  # a raw FileIO: bufsize=0
                     if not k:
                         break
                     got += k
@@ -236,9 +239,9 @@ class Svo2Reader(DecoderProcess):
                 yield StereoFrame(index, stamp, image[:, :w], image[:, w:])
                 n += 1
             feeder.join(self.timeout_s)
-            code = self._proc.wait(timeout=self.timeout_s)
+            code = proc.wait(timeout=self.timeout_s)
             if code != 0 and self.error is None:
-                message = self._proc.stderr.read().decode("utf-8", "replace").strip().splitlines()
+                message = stderr.read().decode("utf-8", "replace").strip().splitlines()
                 self.error = CorruptInputError(
                     f"{self.path}: decoding stopped after {n} frames "
                     f"({message[-1] if message else f'ffmpeg exit {code}'})"
@@ -269,13 +272,14 @@ class SideBySideReader:
         self.path = str(path)
         self._video = VideoReader(self.path, stall_timeout_s=timeout_s).__enter__()
         v = self._video.info
+        assert v is not None  # probed on entering
         self.info = SvoInfo(serial=0, width=v.width // 2, height=v.height, fps=v.fps or 0.0, codec=v.codec, frames=None)
         self.error: CorruptInputError | None = None
 
     def __enter__(self) -> SideBySideReader:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self._video.close()
 
     def frames(self) -> Iterator[StereoFrame]:

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from piv3etl.errors import CorruptInputError
+
+# A tag's value as read: a number, text, bytes or a tuple of numbers; the parser checks what it uses.
+TagValue = Any
 
 _TYPE_SIZE = {1: 1, 2: 1, 3: 2, 4: 4, 5: 8, 6: 1, 7: 1, 8: 2, 9: 4, 10: 8, 11: 4, 12: 8, 13: 4}
 _TYPE_CODE = {1: "B", 3: "H", 4: "I", 6: "b", 7: "B", 8: "h", 9: "i", 11: "f", 12: "d", 13: "I"}
@@ -118,11 +121,11 @@ class _Reader:
             raise CorruptInputError(f"{self.where}: file ended while reading the TIFF header at offset {offset}")
         return data
 
-    def unpack(self, fmt: str, offset: int):
+    def unpack(self, fmt: str, offset: int) -> tuple[Any, ...]:
         return struct.unpack(self.endian + fmt, self.read(offset, struct.calcsize(self.endian + fmt)))
 
 
-def _read_value(r: _Reader, typ: int, count: int, value_field_offset: int):
+def _read_value(r: _Reader, typ: int, count: int, value_field_offset: int) -> TagValue:
     size = _TYPE_SIZE.get(typ)
     if size is None or count > _MAX_VALUES:
         return None
@@ -137,11 +140,11 @@ def _read_value(r: _Reader, typ: int, count: int, value_field_offset: int):
     return struct.unpack(r.endian + _TYPE_CODE[typ] * count, raw)
 
 
-def _read_ifd(r: _Reader, offset: int) -> tuple[dict[int, object], int]:
+def _read_ifd(r: _Reader, offset: int) -> tuple[dict[int, TagValue], int]:
     (n,) = r.unpack("H", offset)
     if n > _MAX_ENTRIES:
         raise CorruptInputError(f"{r.where}: TIFF directory at offset {offset} claims {n} entries")
-    tags: dict[int, object] = {}
+    tags: dict[int, TagValue] = {}
     for i in range(n):
         entry = offset + 2 + 12 * i
         tag, typ, count = r.unpack("HHI", entry)
@@ -151,13 +154,13 @@ def _read_ifd(r: _Reader, offset: int) -> tuple[dict[int, object], int]:
     return tags, next_offset
 
 
-def _first(value) -> object | None:
+def _first(value: TagValue) -> Any:
     if isinstance(value, tuple):
         return value[0] if value else None
     return value
 
 
-def _image_of(tags: dict[int, object]) -> TiffImage | None:
+def _image_of(tags: dict[int, TagValue]) -> TiffImage | None:
     width, height = _first(tags.get(TAG_WIDTH)), _first(tags.get(TAG_HEIGHT))
     offsets = tags.get(TAG_TILE_OFFSETS) or tags.get(TAG_STRIP_OFFSETS) or ()
     counts = tags.get(TAG_TILE_BYTES) or tags.get(TAG_STRIP_BYTES) or ()
@@ -191,10 +194,10 @@ def parse_tiff(fh: BinaryIO, *, size: int, base: int = 0, where: str = "<file>")
     variant = "cr2" if size >= 12 and r.read(8, 2) == b"CR" else "tiff"
     first = r.unpack("I", 4)[0]
 
-    collected: list[dict[int, object]] = []
+    collected: list[dict[int, TagValue]] = []
     seen: set[int] = set()
     queue = [first]
-    exif: dict[int, object] = {}
+    exif: dict[int, TagValue] = {}
     while queue and len(seen) < _MAX_IFDS:
         off = queue.pop(0)
         if off == 0 or off in seen:
@@ -209,13 +212,13 @@ def parse_tiff(fh: BinaryIO, *, size: int, base: int = 0, where: str = "<file>")
             seen.add(int(exif_off))
             exif, _ = _read_ifd(r, int(exif_off))
 
-    def pick(tag: int) -> object | None:
+    def pick(tag: int) -> Any:
         for tags in (*collected, exif):
             if tag in tags and tags[tag] not in (None, ""):
                 return tags[tag]
         return None
 
-    def pick_exif_first(tag: int) -> object | None:
+    def pick_exif_first(tag: int) -> Any:
         return exif.get(tag) if exif.get(tag) else pick(tag)
 
     dng = pick(TAG_DNG_VERSION)

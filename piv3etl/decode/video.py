@@ -18,6 +18,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
+from typing import IO
 
 import numpy as np
 
@@ -60,7 +61,7 @@ class VideoInfo:
     creation_time: datetime | None = None
 
 
-def reap(proc: subprocess.Popen | None) -> None:
+def reap(proc: subprocess.Popen[bytes] | None) -> None:
     """Stop a decoder subprocess (if still running), wait for it and close its pipes: never leave a zombie."""
     if proc is None:
         return
@@ -75,9 +76,9 @@ def reap(proc: subprocess.Popen | None) -> None:
 class DecoderProcess:
     """A reader that owns one decoder subprocess (``_proc``): ``close()``, or leaving ``with``, reaps it."""
 
-    _proc: subprocess.Popen | None = None
+    _proc: subprocess.Popen[bytes] | None = None
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:
@@ -85,7 +86,7 @@ class DecoderProcess:
         reap(proc)
 
 
-def _run(args: list[str], timeout_s: float) -> subprocess.CompletedProcess:
+def _run(args: list[str], timeout_s: float) -> subprocess.CompletedProcess[bytes]:
     try:
         return subprocess.run(args, stdin=subprocess.DEVNULL, capture_output=True, timeout=timeout_s)
     except subprocess.TimeoutExpired as exc:  # subprocess.run kills and reaps the child
@@ -93,7 +94,7 @@ def _run(args: list[str], timeout_s: float) -> subprocess.CompletedProcess:
 
 
 @guarded_parser("ffmpeg stream summary parser")
-def probe(path: str | os.PathLike, *, timeout_s: float = 60.0) -> VideoInfo:
+def probe(path: str | os.PathLike[str], *, timeout_s: float = 60.0) -> VideoInfo:
     """Stream summary of ``path``'s first video track. Raises an ``InputError`` subclass for unusable files."""
     path = str(path)
     if os.path.getsize(path) == 0:
@@ -207,7 +208,7 @@ class VideoReader(DecoderProcess):
     info: VideoInfo | None = None
     warnings: list[str] = field(default_factory=list)
     error: CorruptInputError | None = None
-    _proc: subprocess.Popen | None = None
+    _proc: subprocess.Popen[bytes] | None = None
 
     def __enter__(self) -> VideoReader:
         self.path = str(self.path)
@@ -218,9 +219,10 @@ class VideoReader(DecoderProcess):
         """Decoded frames in order. ``buffer`` returns a writable (H, W, 3) uint8 array to decode the next frame
         into (e.g. the next slot of a shard being filled; a frame's image is valid until the next is asked for);
         without it, every frame gets a new array."""
-        width, height = output_size(self.info, self.max_side, self.scale)
+        info = self.info or probe(self.path, timeout_s=self.stall_timeout_s)
+        width, height = output_size(info, self.max_side, self.scale)
         vf = "showinfo" + (
-            f",scale={width}:{height}:flags=area" if (width, height) != (self.info.width, self.info.height) else ""
+            f",scale={width}:{height}:flags=area" if (width, height) != (info.width, info.height) else ""
         )
         threads = ["-threads", str(self.decoder_threads)] if self.decoder_threads else []
         args = [
@@ -247,17 +249,19 @@ class VideoReader(DecoderProcess):
             "rgb24",
             "pipe:1",
         ]
-        self._proc = subprocess.Popen(
+        proc = self._proc = subprocess.Popen(
             args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, bufsize=0
         )
-        _widen_pipe(self._proc.stdout)
+        stdout, stderr = proc.stdout, proc.stderr
+        assert stdout is not None and stderr is not None  # both are pipes
+        _widen_pipe(stdout)
         stamps: deque[tuple[int, float, str]] = deque()
         tail: deque[str] = deque(maxlen=20)
         ready = threading.Condition()
         done = threading.Event()
 
         def read_stderr() -> None:
-            for raw in iter(self._proc.stderr.readline, b""):
+            for raw in iter(stderr.readline, b""):
                 line = raw.decode("utf-8", "replace").rstrip()
                 m = _SHOWINFO.search(line)
                 with ready:
@@ -275,7 +279,7 @@ class VideoReader(DecoderProcess):
         reader = threading.Thread(target=read_stderr, daemon=True)
         reader.start()
         frame_bytes = width * height * 3
-        watchdog = _Watchdog(self._proc, self.stall_timeout_s)
+        watchdog = _Watchdog(proc, self.stall_timeout_s)
         index = 0
         unstamped = False
         try:
@@ -284,7 +288,8 @@ class VideoReader(DecoderProcess):
                 if image.shape != (height, width, 3) or not image.flags.c_contiguous:
                     raise ValueError(f"frame buffer is {image.shape}, expected a C-contiguous {(height, width, 3)}")
                 watchdog.waiting()
-                if _read_into(self._proc.stdout, memoryview(image).cast("B")) < frame_bytes:
+                # numpy arrays are buffers; its stubs do not say so to memoryview
+                if _read_into(stdout, memoryview(image).cast("B")) < frame_bytes:  # type: ignore[arg-type]
                     break
                 with ready:
                     ready.wait_for(lambda: stamps or done.is_set(), timeout=self.stall_timeout_s)
@@ -298,8 +303,8 @@ class VideoReader(DecoderProcess):
                 yield Frame(index=index, pts_s=pts, checksum=checksum, image=image)
                 index += 1
             if unstamped:
-                reap(self._proc)  # stop the decoder first: it may be blocked writing the next frame
-            returncode = self._proc.wait(timeout=self.stall_timeout_s)
+                reap(proc)  # stop the decoder first: it may be blocked writing the next frame
+            returncode = proc.wait(timeout=self.stall_timeout_s)
             reader.join(self.stall_timeout_s)
         except subprocess.TimeoutExpired:
             returncode = None
@@ -329,7 +334,7 @@ class _Watchdog:
     """Kills ``proc`` when one wait for its output lasts longer than ``timeout_s``. Only the time spent waiting
     for the decoder counts, not the time the caller takes per frame; one thread per decoder."""
 
-    def __init__(self, proc: subprocess.Popen, timeout_s: float):
+    def __init__(self, proc: subprocess.Popen[bytes], timeout_s: float):
         self._proc, self._timeout_s = proc, timeout_s
         self._waiting_since: float | None = None
         self._stopped = threading.Event()
@@ -352,7 +357,7 @@ class _Watchdog:
                 return
 
 
-def _widen_pipe(stream) -> None:
+def _widen_pipe(stream: IO[bytes]) -> None:
     """Ask Linux for a 1 MiB pipe (default 64 KiB): a 1080p frame then takes ~6 reads instead of ~95, and
     the decoder blocks (and context-switches) that much less. Elsewhere, or when refused, nothing changes."""
     try:
@@ -363,18 +368,18 @@ def _widen_pipe(stream) -> None:
         pass
 
 
-def _read_into(stream, view: memoryview) -> int:
+def _read_into(stream: IO[bytes], view: memoryview) -> int:
     """Fill ``view`` from an unbuffered pipe (no intermediate bytes objects); returns the bytes read."""
     got, n = 0, len(view)
     while got < n:
-        k = stream.readinto(view[got:])
+        k = stream.readinto(view[got:])  # type: ignore[attr-defined]  # a raw FileIO: bufsize=0
         if not k:
             break
         got += k
     return got
 
 
-def count_frames(path: str | os.PathLike, *, timeout_s: float = 300.0) -> int:
+def count_frames(path: str | os.PathLike[str], *, timeout_s: float = 300.0) -> int:
     """ffmpeg's own count of decoded frames of the first video track (an independent check)."""
     res = _run(
         [
@@ -399,7 +404,7 @@ def count_frames(path: str | os.PathLike, *, timeout_s: float = 300.0) -> int:
     return int(found[-1])
 
 
-def read_audio(path: str | os.PathLike, *, rate: int = 16000, timeout_s: float = 300.0) -> np.ndarray:
+def read_audio(path: str | os.PathLike[str], *, rate: int = 16000, timeout_s: float = 300.0) -> np.ndarray:
     """The first audio track, mixed to mono float32 at ``rate`` Hz (container start offsets respected)."""
     res = _run(
         [

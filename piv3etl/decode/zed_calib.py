@@ -99,6 +99,11 @@ class StereoCalibration:
         )
 
 
+def _three(values: list[float]) -> tuple[float, float, float]:
+    x, y, z = values  # the caller has checked the count
+    return x, y, z
+
+
 def resolution_for(width: int, height: int | None = None) -> str:
     """The .conf section name for per-eye images ``width`` px wide (side-by-side frames: pass half the width)."""
     for name, (w, h) in RESOLUTIONS.items():
@@ -151,7 +156,8 @@ def read_conf(source: str | Path, *, text: str | None = None) -> dict[str, Stere
                     *(_float(section, k, where, 0.0) for k in DISTORTION_KEYS),
                 )
             )
-        rotation = tuple(_float(stereo, f"{axis}_{name}", where, 0.0) for axis in ("rx", "cv", "rz"))
+        rx, cv, rz = (_float(stereo, f"{axis}_{name}", where, 0.0) for axis in ("rx", "cv", "rz"))
+        rotation = (rx, cv, rz)
         found[name] = StereoCalibration(
             name,
             w,
@@ -270,7 +276,7 @@ def read_calib_txt(source: str | Path, *, text: str | None = None) -> StereoCali
         values["baseline_mm"][0],
         ty,
         tz,
-        tuple(values["rotation_rodrigues"]),
+        _three(values["rotation_rodrigues"]),
         where,
     )
 

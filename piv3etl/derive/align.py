@@ -54,7 +54,7 @@ class MotionTracker:
 
     def __init__(self, analysis_width: int = 160):
         self.analysis_width = analysis_width
-        self._window = None
+        self._window: np.ndarray | None = None
         self._prev: np.ndarray | None = None
         self._prev_t: float | None = None
 
@@ -67,7 +67,7 @@ class MotionTracker:
         if self._window is None or self._window.shape[::-1] != size:
             self._window = cv2.createHanningWindow(size, cv2.CV_32F)
         shift = None
-        if self._prev is not None and self._prev.shape == grey.shape and t > self._prev_t:
+        if self._prev is not None and self._prev_t is not None and self._prev.shape == grey.shape and t > self._prev_t:
             (dx, dy), _ = cv2.phaseCorrelate(self._prev, grey, self._window)
             shift = (dx / size[0], dy / size[1])
         self._prev, self._prev_t = grey, t

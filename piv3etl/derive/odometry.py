@@ -20,11 +20,9 @@ from piv3etl.errors import TrackingError
 MIN_INLIERS = 20
 MIN_FLOW_TRACKS = 60  # fewer LK tracks with depth than this → fall back to ORB matching
 FB_MAX_PX = 0.5  # forward-backward LK disagreement above this → the track is dropped
-LK_PARAMS = {
-    "winSize": (21, 21),
-    "maxLevel": 4,
-    "criteria": (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 0.01),
-}
+LK_WINDOW = (21, 21)
+LK_LEVELS = 4
+LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 0.01)
 
 
 @dataclass(frozen=True)
@@ -68,7 +66,7 @@ class Odometry:
     ):
         self.K = np.asarray(K, dtype=np.float64)
         self.features = features
-        self.orb = cv2.ORB_create(nfeatures=features)
+        self.orb = cv2.ORB_create(nfeatures=features)  # type: ignore[attr-defined]  # missing from OpenCV's stubs
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.ratio, self.ransac_px = ratio, ransac_px
         self.depth_range = (min_depth_mm, max_depth_mm)
@@ -96,8 +94,10 @@ class Odometry:
         if corners is None or len(corners) < MIN_INLIERS:
             return np.empty((0, 2)), np.empty((0, 2))
         p0 = corners.astype(np.float32)
-        p1, ok1, _ = cv2.calcOpticalFlowPyrLK(grey0, grey1, p0, None, **LK_PARAMS)
-        back, ok2, _ = cv2.calcOpticalFlowPyrLK(grey1, grey0, p1, None, **LK_PARAMS)
+        lk = {"winSize": LK_WINDOW, "maxLevel": LK_LEVELS, "criteria": LK_CRITERIA}
+        # OpenCV's stubs want an initial guess for nextPts; None (no guess) is what the C++ API documents.
+        p1, ok1, _ = cv2.calcOpticalFlowPyrLK(grey0, grey1, p0, None, **lk)  # type: ignore[call-overload]
+        back, ok2, _ = cv2.calcOpticalFlowPyrLK(grey1, grey0, p1, None, **lk)  # type: ignore[call-overload]
         good = (ok1[:, 0] == 1) & (ok2[:, 0] == 1) & (np.linalg.norm((back - p0)[:, 0], axis=1) < FB_MAX_PX)
         return p0[good, 0].astype(np.float64), p1[good, 0].astype(np.float64)
 

@@ -27,7 +27,8 @@ import cv2
 import numpy as np
 
 from piv3etl.config import StereoConfig
-from piv3etl.decode.zed_calib import CalibrationError, StereoCalibration
+from piv3etl.decode.zed_calib import StereoCalibration
+from piv3etl.errors import CalibrationError
 
 VALID, NO_MATCH, OCCLUDED, TOO_NEAR, TOO_FAR = 0, 1, 2, 3, 4
 VALIDITY = {VALID: "valid", NO_MATCH: "no_match", OCCLUDED: "occluded", TOO_NEAR: "too_near", TOO_FAR: "too_far"}
@@ -97,7 +98,7 @@ def num_disparities_for(focal_px: float, baseline_mm: float, cfg: StereoConfig) 
 def sgbm_matcher(num_disparities: int, cfg: StereoConfig, channels: int) -> cv2.StereoSGBM:
     """OpenCV SGBM with the parameters of ``cfg`` (P1/P2 scaled to block size and channels)."""
     b = cfg.block_size
-    return cv2.StereoSGBM_create(
+    return cv2.StereoSGBM_create(  # type: ignore[attr-defined]  # present, missing from OpenCV's stubs
         minDisparity=0,
         numDisparities=num_disparities,
         blockSize=b,

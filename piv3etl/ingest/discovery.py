@@ -284,7 +284,7 @@ def _special_kind(mode: int) -> str:
 
 
 def discover(
-    root: str | os.PathLike,
+    root: str | os.PathLike[str],
     *,
     exclude: list[Path] | None = None,
     known: dict[str, tuple[int, int, str]] | None = None,

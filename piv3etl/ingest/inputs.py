@@ -43,9 +43,9 @@ class LocalInputs:
 
     def __init__(
         self,
-        root: str | os.PathLike | Location,
+        root: str | os.PathLike[str] | Location,
         files: Iterable[tuple[str, str | None, int | None]],
-        tmp_dir: str | os.PathLike | None = None,
+        tmp_dir: str | os.PathLike[str] | None = None,
     ):
         self.root = as_location(root)
         self.files = list(files)

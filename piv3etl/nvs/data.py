@@ -182,7 +182,9 @@ class StoreSequence:
     poses: tuple[np.ndarray | None, ...]
 
 
-def store_sequence_specs(store_root: str | os.PathLike, versions: dict[str, int] | None = None) -> list[StoreSequence]:
+def store_sequence_specs(
+    store_root: str | os.PathLike[str], versions: dict[str, int] | None = None
+) -> list[StoreSequence]:
     """ZED recordings of a store that have per-frame depth and poses (the left, rectified view), from the manifest
     tables at ``versions`` (``{table: Delta version}``; default the current ones). Call it in the main process:
     the Delta reader cannot run in a forked DataLoader worker."""
@@ -232,7 +234,7 @@ def store_sequence_specs(store_root: str | os.PathLike, versions: dict[str, int]
     return out
 
 
-def open_store_sequences(store_root: str | os.PathLike, specs: list[StoreSequence]) -> list[Sequence]:
+def open_store_sequences(store_root: str | os.PathLike[str], specs: list[StoreSequence]) -> list[Sequence]:
     """The sequences of ``specs`` with their arrays opened in this process (safe in a DataLoader worker)."""
     from piv3etl.store.zarr_store import ArrayStore, read_window
 
@@ -251,7 +253,7 @@ def open_store_sequences(store_root: str | os.PathLike, specs: list[StoreSequenc
     ]
 
 
-def store_sequences(store_root: str | os.PathLike, versions: dict[str, int] | None = None) -> list[Sequence]:
+def store_sequences(store_root: str | os.PathLike[str], versions: dict[str, int] | None = None) -> list[Sequence]:
     """``store_sequence_specs`` opened here. As an ``RGBDPairs`` factory with DataLoader workers, use
     ``functools.partial(open_store_sequences, root, store_sequence_specs(root))`` instead (see there)."""
     return open_store_sequences(store_root, store_sequence_specs(store_root, versions))
@@ -297,7 +299,11 @@ def _frames_in(folder: Path) -> list[Path]:
 
 
 def folder_sequence(
-    root: str | os.PathLike, *, K: np.ndarray | None = None, depth_scale: float = 1000.0, trajectory: str | None = None
+    root: str | os.PathLike[str],
+    *,
+    K: np.ndarray | None = None,
+    depth_scale: float = 1000.0,
+    trajectory: str | None = None,
 ) -> Sequence:
     """An RGB-D folder: ``color/`` and ``depth/`` (16-bit, ``depth_scale`` units per metre: 1000 Open3D/Redwood,
     5000 TUM), a trajectory (``odometry.log``/``trajectory.log`` Open3D, or TUM ``groundtruth.txt``; first found
@@ -354,7 +360,7 @@ def folder_sequence(
     )
 
 
-def folder_sequences(roots: list[str | os.PathLike], **kwargs: Any) -> list[Sequence]:
+def folder_sequences(roots: list[str | os.PathLike[str]], **kwargs: Any) -> list[Sequence]:
     """``folder_sequence`` of each root (a picklable factory for ``RGBDPairs`` with ``functools.partial``)."""
     return [folder_sequence(r, **kwargs) for r in roots]
 

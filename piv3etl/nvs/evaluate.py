@@ -26,7 +26,7 @@ def dataset_name(source: dict[str, Any]) -> str:
     return "rgbd:" + "+".join(Path(p).name for p in source["rgbd"])
 
 
-def load_run(run: str | os.PathLike) -> tuple[NVSConfig, dict[str, Any], torch.nn.Module, int]:
+def load_run(run: str | os.PathLike[str]) -> tuple[NVSConfig, dict[str, Any], torch.nn.Module, int]:
     """(config, the run's config.json — source and manifest_versions —, generator, steps trained)."""
     run = Path(run)
     meta = json.loads((run / CONFIG).read_text())
@@ -46,8 +46,8 @@ def predict(gen: torch.nn.Module, batch: dict[str, Any]) -> torch.Tensor:
 
 
 def evaluate(
-    runs: list[str | os.PathLike],
-    out_dir: str | os.PathLike,
+    runs: list[str | os.PathLike[str]],
+    out_dir: str | os.PathLike[str],
     source: dict[str, Any] | None = None,
     *,
     batch_size: int = 8,

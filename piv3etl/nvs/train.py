@@ -122,7 +122,7 @@ def batch_to(batch: dict[str, Any]) -> dict[str, Any]:
 
 
 def train(
-    run_dir: str | os.PathLike,
+    run_dir: str | os.PathLike[str],
     source: dict[str, Any],
     cfg: NVSConfig,
     steps: int,

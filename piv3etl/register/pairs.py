@@ -47,7 +47,11 @@ class PairGeometry:
 
 
 def registrations(
-    store_root: str | os.PathLike, camera_from: str, camera_to: str, min_status: str = "ok", version: int | None = None
+    store_root: str | os.PathLike[str],
+    camera_from: str,
+    camera_to: str,
+    min_status: str = "ok",
+    version: int | None = None,
 ) -> list[dict[str, Any]]:
     """Registration rows of a camera pair at or above ``min_status``, at the table's Delta ``version`` (default:
     current). The table holds one live row per pair: a re-registration replaced the older row."""
@@ -107,7 +111,7 @@ class PatchPairs(Dataset):
 
     def __init__(
         self,
-        store_root: str | os.PathLike,
+        store_root: str | os.PathLike[str],
         camera_from: str,
         camera_to: str,
         *,
@@ -249,7 +253,7 @@ class PatchPairs(Dataset):
         return tensor(low), tensor(high), meta
 
 
-def export_pairs(dataset: PatchPairs, out: str | os.PathLike) -> int:
+def export_pairs(dataset: PatchPairs, out: str | os.PathLike[str]) -> int:
     """Write every pair as ``low/NNNNNN.png`` + ``high/NNNNNN.png`` and ``pairs.csv``; existing files are kept
     (a rerun writes only what is missing). Returns the number of pairs."""
     import csv

@@ -215,7 +215,7 @@ def write_summaries(tables: dict[str, pa.Table], out_dir) -> None:
         write_parquet_atomic(table, out_dir / f"{name}.parquet")
 
 
-def read_summary(store_root: str | os.PathLike, table: str) -> pa.Table:
+def read_summary(store_root: str | os.PathLike[str], table: str) -> pa.Table:
     """A summary table of the last statistics run (empty, with its schema, before the first)."""
     from piv3etl.store.location import as_location
 

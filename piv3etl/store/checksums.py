@@ -13,7 +13,7 @@ import os
 from piv3etl.store.location import Location, as_location
 
 
-def _array_objects(array: Location | os.PathLike) -> list[tuple[str, Location]]:
+def _array_objects(array: Location | os.PathLike[str]) -> list[tuple[str, Location]]:
     """The stored objects of one array (chunks and shards; not its ``zarr.json``), by relative name, sorted."""
     array = as_location(array)
     return [

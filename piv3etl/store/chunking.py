@@ -76,6 +76,6 @@ def array_codecs(dtype: np.dtype, shape: tuple[int, ...], cfg: StoreConfig) -> C
         # Nothing to shuffle: plain Zstandard, whose window spans the whole chunk, is ~30 % smaller than Blosc's
         # blocked zstd on 8-bit frames, at less CPU (bench/video_ingest.py --codecs).
         return Codecs("auto", ZstdCodec(level=cfg.clevel), lossy=False)
-    return Codecs(
-        "auto", BloscCodec(cname=cfg.codec, clevel=cfg.clevel, shuffle=shuffle, typesize=dtype.itemsize), lossy=False
-    )
+    # StoreConfig validates both names against Blosc's (config.py); zarr's stubs want the literals.
+    blosc = BloscCodec(cname=cfg.codec, clevel=cfg.clevel, shuffle=shuffle, typesize=dtype.itemsize)  # type: ignore[arg-type]
+    return Codecs("auto", blosc, lossy=False)

@@ -23,7 +23,7 @@ from zarr.core.common import parse_named_configuration
 CODEC_NAME = "piv3etl.jpegxl"
 
 
-def _imagecodecs():
+def _imagecodecs() -> Any:
     try:
         import imagecodecs
     except ImportError as exc:  # an optional dependency; say which one
@@ -54,12 +54,15 @@ class JpegXLCodec(ArrayBytesCodec):
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> JpegXLCodec:
         _, config = parse_named_configuration(data, CODEC_NAME, require_configuration=False)
-        return cls(**(config or {}))
+        settings: dict[str, Any] = dict(config or {})
+        return cls(
+            distance=float(settings.get("distance", cls.distance)), effort=int(settings.get("effort", cls.effort))
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": CODEC_NAME, "configuration": {"distance": self.distance, "effort": self.effort}}
 
-    def validate(self, *, shape, dtype, chunk_grid) -> None:
+    def validate(self, *, shape: tuple[int, ...], dtype: Any, chunk_grid: Any) -> None:
         if dtype.to_native_dtype() != np.uint8:
             raise ValueError(f"{CODEC_NAME} stores 8-bit images; this array is {dtype}")
         if len(shape) < 3 or shape[-1] not in (1, 3, 4):

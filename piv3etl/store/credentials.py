@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import re
 from dataclasses import dataclass, field
+from typing import Any
 from urllib.parse import urlsplit
 
 from piv3etl.errors import ConfigError, StorageAccessError
@@ -93,10 +94,10 @@ class S3Settings:
 
     # -- the same settings in each client's vocabulary ------------------------------------------------------------
 
-    def obstore_kwargs(self) -> dict:
+    def obstore_kwargs(self) -> dict[str, Any]:
         from datetime import timedelta
 
-        kwargs: dict = {
+        kwargs: dict[str, Any] = {
             "region": self.region,
             # Fail in seconds, not after object_store's default 3 minutes of retries, when the endpoint
             # is down; transient errors are still retried with backoff.
@@ -122,8 +123,8 @@ class S3Settings:
             kwargs["skip_signature"] = True
         return kwargs
 
-    def s3fs_kwargs(self) -> dict:
-        kwargs: dict = {
+    def s3fs_kwargs(self) -> dict[str, Any]:
+        kwargs: dict[str, Any] = {
             "client_kwargs": {"region_name": self.region},
             "config_kwargs": {"connect_timeout": 5, "retries": {"max_attempts": 4, "mode": "standard"}},
         }

@@ -51,7 +51,7 @@ def _merge_predicate(key: tuple[str, ...]) -> str:
 class DeltaTables:
     """The manifest tables of one store (a local directory or an S3 prefix, ``piv3etl.store.location``)."""
 
-    def __init__(self, manifests_dir: str | os.PathLike | Location):
+    def __init__(self, manifests_dir: str | os.PathLike[str] | Location):
         self.dir = as_location(manifests_dir)
         self._options = self.dir.delta_options()
         self._known: set[str] = set()  # tables seen to exist (a table is never deleted under a live store)
@@ -79,6 +79,13 @@ class DeltaTables:
 
     def _delta(self, table: str, version: int | None = None) -> DeltaTable:
         return DeltaTable(self.uri(table), version=version, storage_options=self._options)
+
+    def created(self, table: str) -> DeltaTable:
+        """The table, which ``create`` has made (or another writer has): a commit needs it."""
+        dt = self.open(table)
+        if dt is None:
+            raise TableCommitError(f"{self.path(table)}: the Delta table vanished after it was created")
+        return dt
 
     def open(self, table: str, version: int | None = None) -> DeltaTable | None:
         """The table (at ``version``), or None when it was never created. Raises ``StoreLayoutError`` naming the
@@ -132,7 +139,7 @@ class DeltaTables:
         """Schema evolution, additive only: columns a newer JSON schema added (``x-since``) are added to a table
         written before them, in their own Delta commit, before the first rows that carry them. Older versions keep
         their schema; readers see nulls there."""
-        dt = self.open(table)
+        dt = self.created(table)
         found = set(pa.schema(dt.schema().to_arrow()).names)
         new = [arrow_schema(table).field(c) for c in added_columns(table) if c not in found]
         if not new:
@@ -176,7 +183,8 @@ class DeltaTables:
         except StorageAccessError:
             raise
         except OSError as exc:  # a data file the log names is gone
-            if version is not None and version < self.open(table).version():
+            current = self.open(table)
+            if version is not None and current is not None and version < current.version():
                 raise StoreLayoutError(
                     f"{self.path(table)}: version {version} cannot be read: its data files were "
                     "vacuumed by `piv3etl maintain` (time travel reaches back --vacuum-hours)"
@@ -218,7 +226,7 @@ class DeltaTables:
         app_id = txn_id(run_id)
         key = replace_key(table)
         for attempt in range(1, COMMIT_ATTEMPTS + 1):
-            dt = self.open(table)
+            dt = self.created(table)
             if dt.transaction_version(app_id) is not None:
                 return None
             # The table's own field metadata (column descriptions as they were when the table was created) wins
@@ -265,7 +273,7 @@ class DeltaTables:
         if len(dt.file_uris()) > COMPACT_AFTER_FILES:
             dt.optimize.compact(writer_properties=WRITER)
 
-    def compact(self, table: str) -> dict:
+    def compact(self, table: str) -> dict[str, Any]:
         dt = self.open(table)
         return {} if dt is None else dt.optimize.compact(writer_properties=WRITER)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 
 def fsync_dir(path: Path) -> None:
@@ -29,7 +30,7 @@ def fsync_tree(root: Path) -> None:
         fsync_dir(d)
 
 
-def write_parquet_atomic(table, path, *, row_group_rows: int = 65_536) -> None:
+def write_parquet_atomic(table: Any, path: Any, *, row_group_rows: int = 65_536) -> None:
     """Write a whole Parquet file (a local path or a ``Location``) so that readers see the old file or the new
     one, never a partial one: one object put (a temporary file and a rename on a local disk)."""
     import io

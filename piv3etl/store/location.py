@@ -24,7 +24,7 @@ from piv3etl.store.credentials import S3Settings, redact, resolve_s3
 from piv3etl.store.objects import LocalObjects, ObjectMeta, S3Objects
 
 _OPTIONS: dict[str, dict[str, str]] = {}  # bucket → --storage-option values given in this process
-_CLIENTS: dict[tuple, Any] = {}  # (pid, bucket, settings) → client; per process (clients do not survive fork)
+_CLIENTS: dict[tuple[Any, ...], Any] = {}  # (pid, bucket, settings) → client; per process (clients do not survive fork)
 _CLIENTS_LOCK = threading.Lock()
 # obstore's runtime does not survive fork(): a forked child (a torch DataLoader worker, say) that uses obstore
 # hangs, even through a store it creates itself (checked with obstore 0.12). Forked children read arrays through
@@ -48,7 +48,7 @@ def register_options(url: str, options: dict[str, str]) -> None:
         _OPTIONS[split.netloc] = dict(options)
 
 
-def is_url(text: str | os.PathLike) -> bool:
+def is_url(text: str | os.PathLike[str]) -> bool:
     return isinstance(text, str) and "://" in text
 
 
@@ -134,10 +134,10 @@ class Location:
     def __hash__(self) -> int:
         return hash((self.scheme, self.bucket, self.key))
 
-    def __getstate__(self):
+    def __getstate__(self) -> tuple[Any, ...]:
         return (self.scheme, self.bucket, self.key, self._options)
 
-    def __setstate__(self, state) -> None:
+    def __setstate__(self, state: tuple[Any, ...]) -> None:
         self.scheme, self.bucket, self.key, self._options = state
         self._settings = None
 
@@ -178,7 +178,7 @@ class Location:
                 )
         return client
 
-    def zarr_store(self, *, read_only: bool = False):
+    def zarr_store(self, *, read_only: bool = False) -> Any:
         """A zarr v3 store rooted here: ``LocalStore``, or s3fs's / obstore's store for S3 (``array_client``;
         always s3fs in a forked child)."""
         if self.is_local:
@@ -272,7 +272,7 @@ class Location:
 _LOCAL = LocalObjects()
 
 
-def as_location(root: str | os.PathLike | Location, options: dict[str, str] | None = None) -> Location:
+def as_location(root: str | os.PathLike[str] | Location, options: dict[str, str] | None = None) -> Location:
     """A ``Location`` for a path, a ``file://`` or ``s3://`` URL, or an existing ``Location``."""
     if isinstance(root, Location):
         return root

@@ -51,7 +51,7 @@ class StoreLease:
 
     def __init__(
         self,
-        root: str | os.PathLike | Location,
+        root: str | os.PathLike[str] | Location,
         run_id: str,
         *,
         wait_s: float = 0.0,
@@ -90,7 +90,7 @@ class StoreLease:
         except ValueError:
             return {}  # being written, or damaged: judged by its age
 
-    def _stale(self, info: dict[str, Any] | None, meta) -> bool:
+    def _stale(self, info: dict[str, Any] | None, meta: Any) -> bool:
         if not info:  # unreadable: a writer died mid-write (local) — stale once older than the TTL
             return meta is not None and time.time() - meta.mtime_ns / 1e9 > self.ttl_s
         if info.get("host") == socket.gethostname() and not pid_alive(int(info.get("pid", -1))):
@@ -201,7 +201,7 @@ class StoreLease:
         self.acquire()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.release()
 
 

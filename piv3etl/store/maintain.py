@@ -27,7 +27,7 @@ class MaintenanceReport:
 
 
 def maintain_store(
-    root: str | os.PathLike, *, vacuum_hours: float = 168.0, grace_hours: float = 24.0, wait_s: float = 0.0
+    root: str | os.PathLike[str], *, vacuum_hours: float = 168.0, grace_hours: float = 24.0, wait_s: float = 0.0
 ) -> MaintenanceReport:
     report = MaintenanceReport()
     with StoreSession(root, f"maintain-{new_run_id()}", wait_s=wait_s) as session:

@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import re
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -83,7 +84,7 @@ def old_layout_parts(manifests_dir: Path | Location) -> list[Path]:
 class Manifests:
     """The manifests of one store: staged rows of running jobs and the committed Delta tables."""
 
-    def __init__(self, root: str | os.PathLike | Location, *, check_layout: bool = True):
+    def __init__(self, root: str | os.PathLike[str] | Location, *, check_layout: bool = True):
         self.dir = as_location(root)
         self.tables = DeltaTables(self.dir)
         # Units staged through this object, as Arrow tables: the commit uses them instead of reading the files
@@ -214,7 +215,7 @@ class Manifests:
         run_id: str,
         extra: dict[str, list[dict[str, Any]]] | None = None,
         run_row: dict[str, Any] | None = None,
-        before_each=None,
+        before_each: Callable[[], None] | None = None,
     ) -> dict[str, int]:
         """Commit the pending rows of ``run_id`` (plus ``extra`` rows): one Delta transaction per table.
 
@@ -261,7 +262,7 @@ class Manifests:
         return _read_parquet(unit / f"{table}.parquet", table)
 
     def _superseded(self, units: list[Location]) -> set[tuple[str, str]]:
-        out = set()
+        out: set[tuple[str, str]] = set()
         for u in units:
             try:
                 replaced = json.loads((u / SUPERSEDES).read_bytes())
@@ -339,14 +340,14 @@ def newest_per_source(manifests: Manifests, table: str) -> list[dict[str, Any]]:
     return newest_rows(rows.sort_by("run_id"), ("camera", "source_path")).to_pylist()
 
 
-def check_manifest_layout(root: str | os.PathLike | Location) -> None:
+def check_manifest_layout(root: str | os.PathLike[str] | Location) -> None:
     """Refuse, with what to do, a store whose manifests this piv3etl cannot read (a new store passes)."""
     root = as_location(root)
     if (root / "manifests").is_dir():
         Manifests(root / "manifests")
 
 
-def require_store(root: str | os.PathLike | Location) -> Location:
+def require_store(root: str | os.PathLike[str] | Location) -> Location:
     """The store root, checked: a piv3etl store whose manifests this piv3etl reads (else a ``StoreError`` that
     says what to do)."""
     root = as_location(root)

@@ -19,6 +19,7 @@ import os
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -49,7 +50,7 @@ class MigrationReport:
     run_id: str | None = None
 
 
-def _write_json_atomic(path: Path, payload: dict) -> None:
+def _write_json_atomic(path: Path, payload: dict[str, Any]) -> None:
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     with open(tmp, "w") as fh:
         json.dump(payload, fh)
@@ -85,11 +86,13 @@ def _old_rows(table: str, parts: list[Path]) -> pa.Table:
     return pa.Table.from_arrays(columns, schema=target)
 
 
-def migrate_store(root: str | os.PathLike) -> MigrationReport:
+def migrate_store(root: str | os.PathLike[str]) -> MigrationReport:
     """Convert the store's manifests to Delta tables (see module doc). Safe to rerun after any interruption."""
     if is_url(root) and not str(root).startswith("file://"):
         raise StoreError(f"{root}: only local stores can have the part-file layout; nothing to migrate here")
-    root = as_location(root).path
+    local = as_location(root).path
+    assert local is not None  # a file:// URL or a path
+    root = local
     if not (root / "data.zarr" / "zarr.json").exists():
         raise StoreError(f"{root}: not a piv3etl store (no data.zarr/zarr.json)")
     manifests = Manifests(root / "manifests", check_layout=False)
@@ -104,8 +107,8 @@ def migrate_store(root: str | os.PathLike) -> MigrationReport:
             if manifests.layout() == MANIFEST_LAYOUT:  # finished while we waited for the lock
                 report.already = True
                 return report
-            parts = [p.relative_to(mdir).as_posix() for p in old_layout_parts(mdir)]
-            _write_json_atomic(journal, {"parts": parts, "from_layout": 1, "to_layout": MANIFEST_LAYOUT})
+            names = [p.relative_to(mdir).as_posix() for p in old_layout_parts(mdir)]
+            _write_json_atomic(journal, {"parts": names, "from_layout": 1, "to_layout": MANIFEST_LAYOUT})
         parts = [mdir / p for p in json.loads(journal.read_text())["parts"]]
         if manifests.layout() != MANIFEST_LAYOUT:
             report.run_id = _convert(manifests, parts, report)
@@ -127,7 +130,7 @@ def _convert(manifests: Manifests, parts: list[Path], report: MigrationReport) -
     started = utcnow()
     for table in COMMIT_ORDER:
         manifests.tables.create(table)
-        dt = manifests.tables.open(table)
+        dt = manifests.tables.created(table)
         if dt.transaction_version(txn_id(MIGRATE_RUN)) is not None:
             continue  # converted before an interruption
         data = _old_rows(table, sorted(by_table.get(table, [])))

@@ -14,11 +14,14 @@ import fcntl
 import os
 import shutil
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal, overload
 
 from piv3etl.errors import StorageAccessError
+
+Names = list[str]  # (a class's own `list` method would shadow the builtin in its annotations)
 
 CHUNK = 8 << 20  # streaming block: large enough for S3 throughput, small enough to keep worker memory flat
 
@@ -113,7 +116,7 @@ class LocalObjects:
                     continue
                 yield ObjectMeta(p, st.st_size, st.st_mtime_ns, _local_etag(st))
 
-    def list_dir(self, prefix: str) -> tuple[list[str], list[str]]:
+    def list_dir(self, prefix: str) -> tuple[Names, Names]:
         root = Path(prefix)
         if not root.is_dir():
             return [], []
@@ -144,10 +147,10 @@ class S3Objects:
 
     is_local = False
 
-    def __init__(self, bucket: str, store, url: str):
+    def __init__(self, bucket: str, store: Any, url: str):
         self.bucket, self._store, self.url = bucket, store, url
 
-    def _call(self, fn, key: str, *args, **kwargs):
+    def _call(self, fn: Callable[..., Any], key: str | list[str], *args: Any, **kwargs: Any) -> Any:
         try:
             return fn(self._store, key, *args, **kwargs)
         except FileNotFoundError as exc:
@@ -229,7 +232,7 @@ class S3Objects:
         except Exception as exc:
             raise classify(exc, f"s3://{self.bucket}/{prefix}") from exc
 
-    def list_dir(self, prefix: str) -> tuple[list[str], list[str]]:
+    def list_dir(self, prefix: str) -> tuple[Names, Names]:
         import obstore
 
         prefix = prefix.rstrip("/") + "/" if prefix else ""
@@ -261,10 +264,18 @@ class S3Objects:
                 fh.write(block)
 
 
-def _meta(meta: dict) -> ObjectMeta:
+def _meta(meta: Any) -> ObjectMeta:  # obstore's ObjectMeta (a TypedDict)
     return ObjectMeta(
         meta["path"], int(meta["size"]), int(meta["last_modified"].timestamp() * 1e9), str(meta.get("e_tag") or "")
     )
+
+
+@overload
+def classify(exc: BaseException, url: str, *, known_only: Literal[False] = False) -> StorageAccessError: ...
+
+
+@overload
+def classify(exc: BaseException, url: str, *, known_only: bool) -> StorageAccessError | None: ...
 
 
 def classify(exc: BaseException, url: str, *, known_only: bool = False) -> StorageAccessError | None:

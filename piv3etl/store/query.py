@@ -30,7 +30,7 @@ def extension_file(name: str) -> Path:
         raise StoreError(
             f"the DuckDB {name} extension is not installed; pip install duckdb-extension-{name}=={duckdb.__version__}"
         ) from exc
-    found = sorted(Path(module.__file__).parent.glob(f"extensions/v{duckdb.__version__}/{name}.duckdb_extension"))
+    found = sorted(Path(str(module.__file__)).parent.glob(f"extensions/v{duckdb.__version__}/{name}.duckdb_extension"))
     if not found:
         raise StoreError(
             f"duckdb-extension-{name} has no build for DuckDB {duckdb.__version__}; install the "
@@ -56,7 +56,7 @@ def tables_in(query: str) -> list[str] | None:
 
 
 def connect(
-    store: str | os.PathLike, *, as_of: str | None = None, only: list[str] | None = None
+    store: str | os.PathLike[str], *, as_of: str | None = None, only: list[str] | None = None
 ) -> duckdb.DuckDBPyConnection:
     """An in-memory DuckDB connection with one view per manifest table (``schema.TABLES``) and per statistics
     summary of the last ``piv3etl stats`` run (``schema.SUMMARY_TABLES``, empty before the first).
@@ -67,9 +67,10 @@ def connect(
     manifests = Manifests(root / "manifests")
     versions = manifests.versions_as_of(as_of) if as_of else {}
     con = duckdb.connect(":memory:")
-    if not root.is_local:
+    secret = root.duckdb_secret()
+    if secret is not None:  # object storage
         load_extension(con, "httpfs")
-        con.execute(root.duckdb_secret())
+        con.execute(secret)
     load_extension(con, "delta")
     wanted = set(only) if only else None
     for table in TABLES:
@@ -84,9 +85,9 @@ def connect(
     for table in SUMMARY_TABLES:
         if wanted is not None and table not in wanted:
             continue
-        path = root / "stats" / f"{table}.parquet"
-        if not as_of and path.exists():
-            con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet('{_quote(path.url)}')")
+        summary = root / "stats" / f"{table}.parquet"
+        if not as_of and summary.exists():
+            con.execute(f"CREATE VIEW {table} AS SELECT * FROM read_parquet('{_quote(summary.url)}')")
         else:  # summaries are rebuilt whole by each stats run and have no history: empty as of an older run
             _empty_view(con, table)
     return con

@@ -100,7 +100,7 @@ def _arrow_type(prop: dict[str, Any]) -> tuple[pa.DataType, bool]:
     types = prop.get("type")
     if types is None and "enum" in prop:
         types = "string"
-    types = [types] if isinstance(types, str) else list(types)
+    types = [types] if isinstance(types, str) else list(types or [])
     nullable = "null" in types
     base = next(t for t in types if t != "null")
     if base == "string":

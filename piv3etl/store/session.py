@@ -30,7 +30,7 @@ JOB_UNIT = "_job"  # the staging name of a job's own rows (units are named inges
 class StoreSession:
     """A job's exclusive, recovered view of one store (see module doc)."""
 
-    def __init__(self, root: str | os.PathLike | Location, run_id: str, *, wait_s: float = 0.0):
+    def __init__(self, root: str | os.PathLike[str] | Location, run_id: str, *, wait_s: float = 0.0):
         self.root = as_location(root)
         self.run_id = run_id
         self._lock = StoreLease(self.root, run_id, wait_s=wait_s)

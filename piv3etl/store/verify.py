@@ -8,6 +8,7 @@ import os
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import jsonschema
 import numpy as np
@@ -27,14 +28,14 @@ IMAGE_ARRAY_COLUMNS = ("array", "mosaic_array", "linear16_array", "companion_arr
 class VerifyReport:
     problems: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
-    checked: Counter = field(default_factory=Counter)
+    checked: Counter[str] = field(default_factory=Counter)
 
     @property
     def ok(self) -> bool:
         return not self.problems
 
 
-def _array_description(store: ArrayStore, path: str) -> dict:
+def _array_description(store: ArrayStore, path: str) -> dict[str, Any]:
     meta = json.loads((store.data / path / "zarr.json").read_bytes())
     attrs = meta.get("attributes", {})
     return {
@@ -46,7 +47,7 @@ def _array_description(store: ArrayStore, path: str) -> dict:
     }
 
 
-def _decode_blocks(arr) -> Iterator[np.ndarray]:
+def _decode_blocks(arr: Any) -> Iterator[np.ndarray]:
     """The array in blocks of whole shards (or chunks) along axis 0, so memory stays at one shard however long
     a video is."""
     if arr.ndim == 0:
@@ -58,7 +59,7 @@ def _decode_blocks(arr) -> Iterator[np.ndarray]:
 
 
 def verify_store(
-    root: str | os.PathLike, *, checksums: bool = True, on_array: Callable[[str], None] | None = None
+    root: str | os.PathLike[str], *, checksums: bool = True, on_array: Callable[[str], None] | None = None
 ) -> VerifyReport:
     """Check layout version, schemas, row↔array consistency and (with ``checksums``) every array's sha256."""
     report = VerifyReport()

@@ -53,7 +53,7 @@ MANIFEST_DIR = "manifests"
 # zarr would otherwise compare every chunk with the fill value before writing it — as much CPU as compressing it
 # (measured: a 30 MP RGB image writes in 0.15 s instead of 0.27 s). An all-fill chunk (an invalid depth tile)
 # is then stored, compressed to a few bytes.
-ARRAY_CONFIG = {"write_empty_chunks": True}
+ARRAY_CONFIG: Any = {"write_empty_chunks": True}  # zarr.core.array_spec.ArrayConfigParams
 
 
 @dataclass(frozen=True)
@@ -83,14 +83,14 @@ Window = tuple[int, int, int, int]  # (y0, y1, x0, x1) in pixels, end-exclusive
 def read_window(arr: Any, frame: int | None = None, window: Window | None = None) -> np.ndarray:
     """Pixels of one frame of a (T, H, W, …) array (``frame``), or of an (H, W, …) image (``frame=None``), cut to
     ``window``: zarr reads only the chunks the window touches."""
-    index: tuple = () if frame is None else (frame,)
+    index: tuple[int | slice, ...] = () if frame is None else (frame,)
     if window is not None:
         y0, y1, x0, x1 = window
         index += (slice(y0, y1), slice(x0, x1))
     return np.asarray(arr[index] if index else arr[...])
 
 
-class RecordingStore(WrapperStore):
+class RecordingStore(WrapperStore[Any]):
     """A zarr store for writing the arrays of one group (``group``): it notes the sha256 and size of every object
     written through it (not ``zarr.json``) — the array checksums and sizes of the ``arrays`` manifest, with no
     read-back (on S3 that would be a GET of every object just PUT) — and drops the metadata zarr writes for the
@@ -238,12 +238,12 @@ class StagedGroup:
     def __enter__(self) -> StagedGroup:
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         if exc_type is not None:
             self.abort()
 
 
-def _fsync_files(paths: list) -> None:
+def _fsync_files(paths: list[Any]) -> None:
     dirs = set()
     for p in paths:
         try:
@@ -303,11 +303,11 @@ class FrameStream:
         self.shards = (self.frames_per_shard, *(spatial_shards or self.frame_shape))
         self._codecs = array_codecs(self.dtype, self.frame_shape, staged._cfg)
         self._attributes = {"kind": kind, **(attributes or {})}
-        self._array: zarr.Array | None = None
+        self._array: zarr.Array[Any] | None = None
         self._capacity = max(self.frames_per_shard, expected_frames or 0)
         self._in_flight_max = max(1, in_flight) if writer is not None else 1
         self._buffers = [np.empty((self.frames_per_shard, *self.frame_shape), self.dtype)]
-        self._pending: list[Future] = []
+        self._pending: list[Future[None]] = []
         self._fill = 0  # frames in the current buffer
         self._count = 0
         self._writer = writer
@@ -377,6 +377,7 @@ class FrameStream:
     def _write_shard(self, start: int, block: np.ndarray) -> None:
         """Write one time shard (in the writer thread, overlapping the decoding of the next shard); the store
         hashes its objects as they are written."""
+        assert self._array is not None  # created by _ensure_array before any shard is written
         self._array[start : start + len(block)] = block
 
     def close(self) -> ArrayInfo:
@@ -422,16 +423,16 @@ class GroupInfo:
 class ArrayStore:
     """``STORE/data.zarr`` on a local disk or S3 (``piv3etl.store.location``)."""
 
-    def __init__(self, root: str | os.PathLike | Location):
+    def __init__(self, root: str | os.PathLike[str] | Location):
         self.root = as_location(root)
         self.data = self.root / DATA_DIR
         self._stores: dict[tuple[int, bool], Any] = {}
 
-    def __getstate__(self):
+    def __getstate__(self) -> dict[str, Any]:
         return {"root": self.root}
 
-    def __setstate__(self, state) -> None:
-        self.__init__(state["root"])
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        ArrayStore.__init__(self, state["root"])
 
     def zarr_store(self, *, read_only: bool = False) -> Any:
         """The zarr store of data.zarr, one per process (clients do not survive a fork)."""
@@ -442,7 +443,7 @@ class ArrayStore:
         return store
 
     @classmethod
-    def open(cls, root: str | os.PathLike | Location, *, create: bool = True) -> ArrayStore:
+    def open(cls, root: str | os.PathLike[str] | Location, *, create: bool = True) -> ArrayStore:
         store = cls(root)
         meta = store.data / "zarr.json"
         if not meta.exists():
@@ -491,13 +492,13 @@ class ArrayStore:
     def has_array(self, path: str) -> bool:
         return (self.data / path / "zarr.json").exists()
 
-    def open_array(self, path: str) -> zarr.Array:
+    def open_array(self, path: str) -> zarr.Array[Any]:
         return zarr.open_array(store=self.zarr_store(read_only=True), path=path, mode="r")
 
     def groups(self) -> list[GroupInfo]:
         """Every array group under ``images|videos/<camera>/<scene>/<stem>-<key10>``, complete or not (one
         listing of the bucket prefix on S3)."""
-        found: dict[str, list] = {}
+        found: dict[str, list[Any]] = {}
         for kind in ("images", "videos"):
             for rel, meta in (self.data / kind).walk():
                 parts = rel.split("/")

@@ -44,10 +44,10 @@ def resized(image: np.ndarray, scale: float, *, nearest: bool = False) -> np.nda
     return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
 
 
-def pixel_scale(scale: float) -> np.ndarray:
+def pixel_scale(scale: float, scale_y: float | None = None) -> np.ndarray:
     """(3, 3) map from stored pixels to displayed pixels, pixel centres at integers in both."""
-    offset = 0.5 * scale - 0.5
-    return np.array([[scale, 0.0, offset], [0.0, scale, offset], [0.0, 0.0, 1.0]])
+    sy = scale if scale_y is None else scale_y
+    return np.array([[scale, 0.0, 0.5 * scale - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
 def confidence_colours(confidence: np.ndarray) -> np.ndarray:
@@ -65,10 +65,18 @@ class ArrayReader:
         self._arrays = ArrayStore.open(store, create=False)
         self._open: dict[str, Any] = {}
 
-    def read(self, path: str, frame: int | None = None) -> np.ndarray:
+    def _array(self, path: str) -> Any:
         if path not in self._open:
             self._open[path] = self._arrays.open_array(path)
-        return read_window(self._open[path], frame)
+        return self._open[path]
+
+    def read(self, path: str, frame: int | None = None) -> np.ndarray:
+        return read_window(self._array(path), frame)
+
+    def frame_size(self, path: str) -> tuple[int, int]:
+        """(width, height) of the frames or image of the array at ``path``, from its metadata."""
+        height, width = self._array(path).shape[-2:]
+        return int(width), int(height)
 
 
 def _markdown_table(rows: list[dict[str, Any]], columns: list[str]) -> str:
@@ -105,7 +113,7 @@ def log_video_set(rec: Any, vs: VideoSet, reader: ArrayReader, opts: ViewOptions
     zed = vs.zed
     poses = dict(zed.poses) if zed else {}
     if zed is not None and zed.intrinsics is not None:
-        _log_zed_geometry(rec, vs, opts)
+        _log_zed_geometry(rec, vs, reader, opts)
     grid = max([vs.grid_frames, *(max(g) + 1 for g in by_grid.values() if g)])
     for i in range(0, grid, opts.every):
         for camera, frames in by_grid.items():
@@ -175,15 +183,17 @@ def _log_frame(
     return logged
 
 
-def _log_zed_geometry(rec: Any, vs: VideoSet, opts: ViewOptions) -> None:
+def _log_zed_geometry(rec: Any, vs: VideoSet, reader: ArrayReader, opts: ViewOptions) -> None:
     """Static: the world's axes, the pinhole of the displayed depth, and the whole camera path (metres)."""
     import rerun as rr
 
     zed = vs.zed
-    assert zed is not None and zed.intrinsics is not None and zed.size is not None
-    width, height = zed.size
+    assert zed is not None and zed.intrinsics is not None and zed.size is not None and zed.depth is not None
+    # The intrinsics belong to the calibration's image size; the depth is stored at its own and displayed smaller.
+    width, height = reader.frame_size(zed.depth)
+    stored = pixel_scale(width / zed.size[0], height / zed.size[1]) @ zed.intrinsics
     scale = scale_for(width, height, opts.max_side)
-    k = pixel_scale(scale) @ zed.intrinsics
+    k = pixel_scale(scale) @ stored
     shown = (max(1, round(width * scale)), max(1, round(height * scale))) if scale < 1 else (width, height)
     rec.log(ent.world(vs.scene), rr.ViewCoordinates.RDF, static=True)
     rec.log(

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -165,6 +166,15 @@ def test_a_video_set_plays_on_the_aligned_grid_with_depth_and_the_pose_path(stor
         fmt = formats[i][0]
         values = np.asarray(buffers[i][0], dtype=np.uint8).view(np.uint16).reshape(fmt["height"], fmt["width"])
         assert np.array_equal(values, stored[index_of[aligned[i]]]), aligned[i]
+
+    # The pinhole is the rectified left camera the depth was computed in (the ZED's frames come rectified).
+    calibration = json.loads(
+        con.execute("SELECT calibration FROM depth WHERE scene = ? AND kind = 'depth_left'", [scene]).fetchone()[0]
+    )
+    left = calibration["left"]
+    expected_k = np.array([[left["fx"], 0, left["cx"]], [0, left["fy"], left["cy"]], [0, 0, 1]])
+    (k,) = [v for v in _column(chunks[ent.zed_camera(scene)], "Pinhole:image_from_camera") if v]
+    assert np.allclose(np.array(k[0]).reshape(3, 3).T, expected_k)  # Rerun stores the matrix column-major
 
     # The camera path: the line strip is the poses table's translations, mm → m, in frame order.
     poses = con.execute("SELECT pose FROM poses WHERE scene = ? ORDER BY frame_index", [scene]).fetchall()
