@@ -5,8 +5,9 @@ from __future__ import annotations
 import contextlib
 import inspect
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -67,11 +68,11 @@ STORAGE_OPTION_HELP = (
 )
 
 
-def storage_options_param():
+def storage_options_param() -> Any:
     return typer.Option([], "--storage-option", metavar="KEY=VALUE", help=STORAGE_OPTION_HELP)
 
 
-def locate(text: str | os.PathLike[str], storage_options: list[str] | None = None, *, exists: bool = False):
+def locate(text: str | os.PathLike[str], storage_options: list[str] | None = None, *, exists: bool = False) -> Any:
     """A store or input ``Location`` from a command-line path or URL; ``--storage-option`` values are parsed
     (exit 2 on a bad one) and remembered for the bucket, so flows and workers started from here see them too.
     ``exists``: a local path must be an existing folder (a usage error otherwise, as for any missing argument
@@ -100,7 +101,7 @@ class MultiValueCommand(TyperCommand):
     Values are spread only once every positional argument of the command has been given before the option, so
     an old call such as ``register --pair zed:canon STORE`` keeps meaning what it meant."""
 
-    def parse_args(self, ctx, args: list[str]) -> list[str]:
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
         return super().parse_args(ctx, spread_values(self, list(args)))
 
 
@@ -148,13 +149,15 @@ def spread_values(command: TyperCommand, args: list[str]) -> list[str]:
     return spread
 
 
-def command(app: typer.Typer, name: str | None = None, *, examples: tuple[str, ...]):
+def command(
+    app: typer.Typer, name: str | None = None, *, examples: tuple[str, ...]
+) -> Callable[[Callable[..., Any]], Any]:
     """``app.command`` with repeatable options that take several values and an ``Examples:`` epilog (every
     command's help ends with one or two). The docstring's paragraphs become the help, re-flowed by the
     terminal's width instead of the source's line breaks."""
     epilog = "Examples:\n\n" + "\n\n".join(f"  $ {line}" for line in examples)
 
-    def declare(function):
+    def declare(function: Callable[..., Any]) -> Any:
         return app.command(name, cls=MultiValueCommand, epilog=epilog, help=reflowed(function.__doc__ or ""))(function)
 
     return declare
@@ -166,11 +169,11 @@ def reflowed(text: str) -> str:
     return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paragraphs)
 
 
-def store_argument(what: str = "Store (a path or s3://bucket/prefix).", *, required: bool = True):
+def store_argument(what: str = "Store (a path or s3://bucket/prefix).", *, required: bool = True) -> Any:
     return typer.Argument(... if required else None, metavar="STORE", show_default=False, help=what)
 
 
-def legacy_store_option():
+def legacy_store_option() -> Any:
     """``--store`` where it existed before the store became the first argument everywhere: hidden, still read."""
     return typer.Option(None, "--store", hidden=True, help="Old spelling of STORE (kept for scripts).")
 
@@ -178,7 +181,7 @@ def legacy_store_option():
 FORMATS = ("table", "csv", "json")
 
 
-def format_option(default: str = "table", formats: tuple[str, ...] = FORMATS):
+def format_option(default: str = "table", formats: tuple[str, ...] = FORMATS) -> Any:
     def check(value: str) -> str:
         if value not in formats:
             raise typer.BadParameter(f"{value!r}: use {', '.join(formats)}")
@@ -220,7 +223,7 @@ def print_dashboard(url: str) -> None:
     console.print(f"Dask dashboard: {url}")
 
 
-def counts_table(title: str, counts: dict) -> Table:
+def counts_table(title: str, counts: dict[str, Any]) -> Table:
     table = Table(title=title)
     table.add_column("count")
     table.add_column("value", justify="right")

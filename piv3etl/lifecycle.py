@@ -145,13 +145,12 @@ def execute(
     for phase, units in planned.phases:
         got = results.setdefault(phase, [])
         for unit, outcome in executor.map(job, phase, units):
-            if isinstance(outcome, BaseException):
-                outcome = job.unit_failed(phase, unit, outcome)
-                if outcome is None:
-                    continue
-            if any(outcome.rows.values()):
-                session.stage(unit.name, outcome.rows, supersedes=outcome.supersedes)
-            got.append(outcome)
+            result = job.unit_failed(phase, unit, outcome) if isinstance(outcome, BaseException) else outcome
+            if result is None:
+                continue
+            if any(result.rows.values()):
+                session.stage(unit.name, result.rows, supersedes=result.supersedes)
+            got.append(result)
     commit = executor.step("finish", job.finish, planned, results)
     committed = session.commit(run_row(job.kind, job.run_id, started, job.params(), commit), commit.extra)
     return job.summary(session, planned, commit, committed)

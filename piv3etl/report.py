@@ -127,8 +127,8 @@ def _run_section(manifests: Manifests) -> str:
     )
 
 
-def _outputs_section(manifests: Manifests, images: list[dict], videos: list[dict]) -> str:
-    per = Counter()
+def _outputs_section(manifests: Manifests, images: list[dict[str, Any]], videos: list[dict[str, Any]]) -> str:
+    per: Counter[tuple[str, str]] = Counter()
     for r in images:
         per[(r["camera"], "images")] += 1
     for r in videos:
@@ -160,7 +160,7 @@ def _view_hint(command: str) -> str:
     return f'<br><span class="note">play it: <code>{_e(command)}</code></span>'
 
 
-def _flagged_section(store: ArrayStore, images: list[dict], root: Any) -> str:
+def _flagged_section(store: ArrayStore, images: list[dict[str, Any]], root: Any) -> str:
     flagged = sorted((r for r in images if r["flags"]), key=lambda r: (r["scene"], r["camera"]))
     if not flagged:
         return '<p class="note">no photo carries a quality flag</p>'
@@ -212,11 +212,11 @@ def _median(values: list[Any]) -> float | None:
     return float(np.median(present)) if present else None
 
 
-def _registration_section(manifests: Manifests, root: Path) -> str:
+def _registration_section(manifests: Manifests, root: Location) -> str:
     rows = manifests.read("registration").to_pylist()
     if not rows:
         return f'<p class="note">no registration yet: run <code>piv3etl register {_e(root)}</code></p>'
-    groups: dict[tuple, list[dict]] = {}
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["media"], r["camera_from"], r["camera_to"]), []).append(r)
     summary = []
@@ -269,7 +269,7 @@ def _plot_uri(path: Location) -> str:
     return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
 
 
-def _statistics_section(root: Path) -> str:
+def _statistics_section(root: Location) -> str:
     summary = read_summary(root, "summary").to_pylist()
     if not summary:
         return f'<p class="note">no statistics yet: run <code>piv3etl stats {_e(root)}</code></p>'

@@ -31,11 +31,11 @@ def _rows_with_keys(manifests: Manifests, table: str, keys: set[str]) -> list[di
     return rows.filter(pc.is_in(rows.column("stats_key"), value_set=pa.array(sorted(keys)))).to_pylist()
 
 
-def scene_times(images: list[dict], videos: list[dict]) -> list[dict[str, Any]]:
+def scene_times(images: list[dict[str, Any]], videos: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Earliest capture time per scene (camera clock); scenes without any time get None."""
     out = []
     for media, rows, column in (("image", images, "capture_time"), ("video", videos, "recorded_at")):
-        by_scene: dict[str, list] = defaultdict(list)
+        by_scene: dict[str, list[Any]] = defaultdict(list)
         for r in rows:
             by_scene[r["scene"]].append(r.get(column))
         for scene in sorted(by_scene):
@@ -58,7 +58,9 @@ def _summed(rows: list[dict[str, Any]]) -> dict[tuple[str, str, str], np.ndarray
     return sums
 
 
-def colour_and_depth(hist_rows: list[dict[str, Any]], cfg: StatsConfig) -> tuple[list[dict], list[dict]]:
+def colour_and_depth(
+    hist_rows: list[dict[str, Any]], cfg: StatsConfig
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     colour, depth = [], []
     for (camera, media, statistic), counts in sorted(_summed(hist_rows).items()):
         edges = bin_edges(statistic, cfg)
@@ -94,7 +96,7 @@ def colour_and_depth(hist_rows: list[dict[str, Any]], cfg: StatsConfig) -> tuple
 
 
 def density_per_scene(density: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    groups: dict[tuple[str, str, str], list[dict]] = defaultdict(list)
+    groups: dict[tuple[str, str, str], list[dict[str, Any]]] = defaultdict(list)
     for r in density:
         groups[(r["scene"], r["camera"], r["media"])].append(r)
     out = []
@@ -115,7 +117,7 @@ def density_per_scene(density: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def flag_counts(images: list[dict], frames: list[dict]) -> list[dict[str, Any]]:
+def flag_counts(images: list[dict[str, Any]], frames: list[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for source, rows in (("images", images), ("frames", frames)):
         totals = Counter(r["camera"] for r in rows)
@@ -128,8 +130,12 @@ def flag_counts(images: list[dict], frames: list[dict]) -> list[dict[str, Any]]:
 
 
 def objects(
-    units: list[dict], detections: list[dict], top_k: int, model_message: str | None, scenes: dict[str, set[str]]
-) -> tuple[list[dict], list[dict], list[dict]]:
+    units: list[dict[str, Any]],
+    detections: list[dict[str, Any]],
+    top_k: int,
+    model_message: str | None,
+    scenes: dict[str, set[str]],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[dict[str, Any]]]:
     """(objects_per_scene, class_counts, summary)."""
     analysed = Counter((u["media"], u["scene"]) for u in units for _ in range(u["frames_analysed"]))
     found = Counter((d["media"], d["scene"]) for d in detections)
@@ -209,7 +215,7 @@ def build_summaries(
     return {name: to_table(name, r) if r else empty_table(name) for name, r in rows.items()}
 
 
-def write_summaries(tables: dict[str, pa.Table], out_dir) -> None:
+def write_summaries(tables: dict[str, pa.Table], out_dir: Any) -> None:
     """Each summary as one whole Parquet object under ``out_dir`` (a local path or a store ``Location``)."""
     for name, table in tables.items():
         write_parquet_atomic(table, out_dir / f"{name}.parquet")

@@ -15,14 +15,16 @@ def _set_tab(vs: VideoSet) -> Any:
     import rerun.blueprint as rrb
 
     s = vs.scene
-    top = [rrb.Spatial2DView(origin=ent.camera_image(s, c), name=c) for c in ("canon", "p20") if c in vs.clips]
+    top: list[Any] = [
+        rrb.Spatial2DView(origin=ent.camera_image(s, c), name=c) for c in ("canon", "p20") if c in vs.clips
+    ]
     if "zed" in vs.clips:
         top.append(rrb.Spatial2DView(origin=ent.zed_eye(s, "left"), name="zed left"))
         if vs.zed is not None and vs.zed.right:
             top.append(rrb.Spatial2DView(origin=ent.zed_eye(s, "right"), name="zed right"))
         if vs.zed is not None and vs.zed.confidence:
             top.append(rrb.Spatial2DView(origin=ent.zed_confidence(s), name="zed confidence (red: least trusted)"))
-    bottom = [
+    bottom: list[Any] = [
         rrb.Spatial3DView(origin=ent.world(s), name="zed depth and path (m)"),
         rrb.TimeSeriesView(origin=f"{ent.set_root(s)}/motion", name="motion cues per camera"),
         rrb.Vertical(
