@@ -28,6 +28,7 @@ from piv3etl.cli_common import (
     command,
     console,
     counts_table,
+    dask_address_option,
     legacy_store_option,
     locate,
     out,
@@ -36,6 +37,9 @@ from piv3etl.cli_common import (
     storage_options_param,
     store_argument,
     store_then_input,
+    verbose_option,
+    wait_option,
+    workers_option,
 )
 from piv3etl.cli_nvs import nvs_app
 from piv3etl.cli_store import register_store_commands
@@ -159,8 +163,8 @@ def ingest(
     ),
     legacy_store: str | None = legacy_store_option(),
     storage_option: list[str] = storage_options_param(),
-    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
-    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    workers: int = workers_option(),
+    dask_address: str | None = dask_address_option(),
     config_file: Path | None = typer.Option(
         None,
         "--config",
@@ -191,8 +195,8 @@ def ingest(
         "(the dataset's clip lengths); shorter sets are stored, not "
         "aligned.",
     ),
-    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
+    wait: float = wait_option(),
+    verbose: bool = verbose_option(),
 ) -> None:
     """Ingest every capture file under INPUT into STORE (Zarr v3 arrays + Delta Lake manifests). A rerun does
     only what is new or changed."""

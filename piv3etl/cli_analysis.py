@@ -16,11 +16,16 @@ from piv3etl.cli_common import (
     command,
     console,
     counts_table,
+    dask_address_option,
     locate,
     out,
     print_dashboard,
+    serial_option,
     storage_options_param,
     store_argument,
+    verbose_option,
+    wait_option,
+    workers_option,
 )
 from piv3etl.errors import Piv3Error
 
@@ -44,8 +49,8 @@ def register_analysis_commands(app: typer.Typer) -> None:
 def stats(
     store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
-    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
-    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
+    workers: int = workers_option(),
+    dask_address: str | None = dask_address_option(),
     config_file: Path | None = typer.Option(
         None, "--config", exists=True, dir_okay=False, help="JSON file with statistics config (StatsConfig fields)."
     ),
@@ -58,9 +63,9 @@ def stats(
         help="Detector: a TensorFlow .pb (with .pbtxt beside it) or an .onnx file.",
     ),
     no_detect: bool = typer.Option(False, "--no-detect", help="Skip object detection."),
-    serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
-    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
+    serial: bool = serial_option(),
+    wait: float = wait_option(),
+    verbose: bool = verbose_option(),
 ) -> None:
     """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
     STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
@@ -132,11 +137,11 @@ def register(
     config_file: Path | None = typer.Option(
         None, "--config", exists=True, dir_okay=False, help="JSON with RegisterConfig fields."
     ),
-    workers: int = typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes."),
-    dask_address: str | None = typer.Option(None, "--dask-address", help="Join this Dask scheduler instead."),
-    serial: bool = typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask)."),
-    wait: float = typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store."),
-    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks."),
+    workers: int = workers_option(),
+    dask_address: str | None = dask_address_option(),
+    serial: bool = serial_option(),
+    wait: float = wait_option(),
+    verbose: bool = verbose_option(),
 ) -> None:
     """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
     (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""

@@ -230,3 +230,24 @@ def counts_table(title: str, counts: dict[str, Any]) -> Table:
     for key, value in counts.items():
         table.add_row(key, str(value))
     return table
+
+
+# Options shared by the commands that run a job on Dask (ingest, stats, register): one spelling, one help text.
+def workers_option() -> Any:
+    return typer.Option(2, "--workers", min=1, max=256, help="Local Dask worker processes.")
+
+
+def dask_address_option() -> Any:
+    return typer.Option(None, "--dask-address", help="Join this Dask scheduler instead.")
+
+
+def serial_option() -> Any:
+    return typer.Option(False, "--serial", help="Run in this process (no Prefect, no Dask).")
+
+
+def wait_option() -> Any:
+    return typer.Option(0.0, "--wait", min=0, help="Wait up to this many seconds for a locked store.")
+
+
+def verbose_option() -> Any:
+    return typer.Option(False, "--verbose", "-v", help="Show Prefect/Dask logs and tracebacks.")
