@@ -85,13 +85,13 @@ def _commit_folder(
     report.written[rel] = info["files"]
 
 
-def _blocks(array, indices: list[int], block: int) -> Iterator[tuple[int, np.ndarray]]:
+def _blocks(array: Any, indices: list[int], block: int) -> Iterator[tuple[int, np.ndarray]]:
     """(index, frame) for ascending ``indices``, reading ``block`` frames (one shard) per request."""
-    cached_start, cached = -1, None
+    cached_start, cached = -1, np.empty((0,))
     for i in indices:
         start = i - i % block
         if start != cached_start:
-            cached_start, cached = start, array[start : min(start + block, array.shape[0])]
+            cached_start, cached = start, np.asarray(array[start : min(start + block, array.shape[0])])
         yield i, cached[i - start]
 
 
@@ -193,7 +193,7 @@ def _write_poses(
 
 def _write_frames(
     out: Path,
-    array,
+    array: Any,
     frames: list[dict[str, Any]],
     chosen: np.ndarray,
     filled: int,
@@ -271,7 +271,7 @@ def _export_images(
         final = out / rel
         final.parent.mkdir(parents=True, exist_ok=True)
         tmp = final.with_name(f".{final.stem}.{uuid.uuid4().hex}.partial{final.suffix}")
-        rgb = store.open_array(array)[...]
+        rgb = np.asarray(store.open_array(array)[...])
         if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, quality]):
             raise OSError(f"could not write {tmp}")
         tmp.rename(final)
@@ -308,7 +308,7 @@ def _export_zed(
     """Every stereo pair's images and maps, 16-bit depth PNGs exact (lossless); one calib.txt per capture."""
     from piv3etl.decode.zed_calib import StereoCalibration, write_calib_txt
 
-    by_key = {}
+    by_key: dict[str, dict[str, dict[str, Any]]] = {}
     for row in depth:
         by_key.setdefault(row["cache_key"], {})[row["kind"]] = row
     jobs, calibrations = [], set()
@@ -331,7 +331,7 @@ def _export_zed(
             "written from the first (pairs with another one need their own export)"
         )
     for (rel, _), _done in zip(
-        jobs, pool.map(lambda job: _write_png_atomic(out / job[0], store.open_array(job[1])[...]), jobs)
+        jobs, pool.map(lambda job: _write_png_atomic(out / job[0], np.asarray(store.open_array(job[1])[...])), jobs)
     ):
         folder = rel.rsplit("/", 1)[0]
         report.written[folder] = report.written.get(folder, 0) + 1
