@@ -18,6 +18,7 @@ from typing import Any, Protocol
 from piv3etl import PIPELINE_VERSION, __version__
 from piv3etl.hashing import stable_json
 from piv3etl.records import utcnow
+from piv3etl.store.location import Location
 from piv3etl.store.session import StoreSession
 
 Rows = dict[str, list[dict[str, Any]]]
@@ -65,7 +66,7 @@ class Job(Protocol):
     kind: str  # runs.kind: ingest | stats | register
     run_id: str
 
-    def plan(self, store_root: str) -> Planned:
+    def plan(self, store_root: Location) -> Planned:
         """Read the store's manifests and decide what is still to do."""
 
     def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:

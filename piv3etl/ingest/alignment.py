@@ -20,7 +20,6 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -78,7 +77,7 @@ def _combine(
 ) -> Estimate:
     trusted = [e for e in (audio, motion) if e is not None and e.confidence >= cfg.min_confidence]
     extra = {"motion": motion, "audio": audio}
-    if len(trusted) == 2:
+    if len(trusted) == 2 and audio is not None and motion is not None:
         apart = abs(audio.offset_s - motion.offset_s) * grid_fps
         if apart > cfg.max_disagreement_frames:
             return Estimate(
@@ -158,7 +157,7 @@ def estimate_offsets(
                 motion = align_motion(ref_signal, signal, max_offset_s=cfg.max_offset_s)
             except AlignmentError as exc:
                 notes.append(f"motion: {exc}")
-        if ref_sound is not None and video["has_audio"]:
+        if audio is not None and ref_sound is not None and video["has_audio"]:
             try:
                 sound = gcc_phat(ref_sound, audio(video), AUDIO_RATE_HZ, max_offset_s=cfg.max_offset_s)
             except (AlignmentError, InputError) as exc:
@@ -191,6 +190,8 @@ def common_grid(spans: list[tuple[float, float]], grid_fps: float, cfg: AlignCon
 
 def grid_positions(pts_s: np.ndarray, offset_s: float, grid: Grid, grid_fps: float) -> np.ndarray:
     """Aligned index per frame (−1: none); duplicates of a grid point go to the nearest frame only."""
+    if grid.start_s is None:
+        return np.full(len(pts_s), -1, np.int64)  # no common overlap: nothing is on the grid
     pos = (pts_s + offset_s - grid.start_s) * grid_fps
     idx = np.rint(pos).astype(np.int64)
     idx[(idx < 0) | (idx >= grid.frames)] = -1
@@ -249,7 +250,7 @@ def align_set(
         rows = [dict(f) for f in frames[video["cache_key"]]]
         positions = (
             grid_positions(pts[video["cache_key"]], est.offset_s, grid, grid_fps)
-            if est.status == "ok" and grid.frames
+            if est.status == "ok" and grid.frames and est.offset_s is not None
             else np.full(len(rows), -1)
         )
         for row, p in zip(rows, positions):
@@ -293,7 +294,9 @@ def align_set(
     return alignment_rows, new_frames
 
 
-def _rows_for(manifests: Manifests, run_id: str, table: str, keys: set[str]) -> tuple[list[dict], dict[str, str]]:
+def _rows_for(
+    manifests: Manifests, run_id: str, table: str, keys: set[str]
+) -> tuple[list[dict[str, Any]], dict[str, str]]:
     """Rows of ``table`` with ``cache_key`` in ``keys``: this run's pending rows, else committed ones.
     Also returns cache_key → pending unit for the pending rows."""
     pending = manifests.read_pending(run_id, table)
@@ -305,9 +308,7 @@ def _rows_for(manifests: Manifests, run_id: str, table: str, keys: set[str]) -> 
     return pending.drop_columns(["_unit"]).to_pylist() + committed.to_pylist(), units
 
 
-def align_scene(
-    job: dict[str, Any], input_root: str | Path, store_root: str | Path, cfg: IngestConfig, run_id: str
-) -> UnitResult:
+def align_scene(job: dict[str, Any], input_root: Any, store_root: Any, cfg: IngestConfig, run_id: str) -> UnitResult:
     """Align the videos of one set (``plan.align_jobs`` entry): its alignment rows and rewritten frames rows.
 
     Runs after the set's videos were ingested and staged; their frames rows (staged in this run, or committed

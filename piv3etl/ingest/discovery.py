@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path, PurePosixPath
+from typing import Any
 
 from piv3etl.decode.sniff import IMAGE_FORMATS, RAW_FORMATS, VIDEO_FORMATS, ZED_VIDEO_FORMATS, sniff
 from piv3etl.decode.timestamps import parse_exif_datetime
@@ -59,11 +60,11 @@ class InputFile:
     error_type: str | None = None
     error_message: str | None = None
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> InputFile:
+    def from_dict(cls, data: dict[str, Any]) -> InputFile:
         return cls(**data)
 
 

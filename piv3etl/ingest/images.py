@@ -38,6 +38,7 @@ def _ingest_raw(
         ThreadPoolExecutor(max_workers=1, thread_name_prefix="piv3etl-writer") as writer,
     ):
         mosaic, meta = reader.mosaic, reader.meta
+        assert mosaic is not None and meta is not None  # set on entering the reader
         writes = {
             "mosaic": writer.submit(
                 staged.write,

@@ -17,6 +17,7 @@ import tempfile
 import uuid
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 from piv3etl.errors import InputReadError
 from piv3etl.store.location import Location, as_location
@@ -98,7 +99,7 @@ def fetch_checked(obj: Location, target: Path, rel: str, sha256: str | None, siz
         )
 
 
-def unit_files(unit) -> list[tuple[str, str | None, int | None]]:
+def unit_files(unit: Any) -> list[tuple[str, str | None, int | None]]:
     """(relpath, sha256, size) of every input a unit reads: its primary, companion and calibration files."""
     files = [unit.primary, unit.companion, unit.calibration]
     return [(f.path, f.sha256, f.size_bytes) for f in files if f is not None]

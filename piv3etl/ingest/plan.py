@@ -16,7 +16,7 @@ from typing import Any
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.timestamps import lookup_time, parse_time_txt
-from piv3etl.decode.zed_calib import read_calibration
+from piv3etl.decode.zed_calib import Intrinsics, read_calibration
 from piv3etl.derive.stereo import rectification
 from piv3etl.errors import InputError
 from piv3etl.ingest.alignment import alignment_key
@@ -29,6 +29,8 @@ from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests
 
 log = logging.getLogger(__name__)
+
+TimeTable = dict[tuple[str | None, str], datetime]  # one time.txt: (camera or None, pairing index) → time
 
 
 @dataclass
@@ -91,7 +93,7 @@ def _stereo_side(path: str) -> str | None:
 
 def _stereo_pairs(files: list[InputFile]) -> tuple[list[tuple[InputFile, InputFile]], list[InputFile]]:
     """ZED stills → (left, right) pairs by pairing index; the rest (no side, no partner) stay single images."""
-    sides: dict[tuple[str, str], InputFile] = {}
+    sides: dict[tuple[str | None, str], InputFile] = {}
     rest = []
     for f in files:
         side = _stereo_side(f.path) if f.role in ("png", "jpeg") and f.pair_index else None
@@ -129,7 +131,6 @@ def calibration_rows(f: InputFile, root: Path, run_id: str) -> list[dict[str, An
     rows = []
     for calib in read_calibration(root / f.path).values():
         rect = rectification(calib)
-        eye = lambda e: [e.fx, e.fy, e.cx, e.cy, e.k1, e.k2, e.p1, e.p2, e.k3]  # noqa: E731
         rows.append(
             {
                 "path": f.path,
@@ -137,8 +138,8 @@ def calibration_rows(f: InputFile, root: Path, run_id: str) -> list[dict[str, An
                 "resolution": calib.resolution,
                 "width": calib.width,
                 "height": calib.height,
-                "left": eye(calib.left),
-                "right": eye(calib.right),
+                "left": _eye(calib.left),
+                "right": _eye(calib.right),
                 "baseline_mm": calib.baseline_mm,
                 "translation_mm": calib.T.tolist(),
                 "rotation_rodrigues": list(calib.rotation),
@@ -150,9 +151,13 @@ def calibration_rows(f: InputFile, root: Path, run_id: str) -> list[dict[str, An
     return rows
 
 
-def _time_tables(inputs: list[InputFile], root: Path, run_id: str) -> tuple[dict[str, dict], list[dict[str, Any]]]:
+def _eye(e: Intrinsics) -> list[float]:
+    return [e.fx, e.fy, e.cx, e.cy, e.k1, e.k2, e.p1, e.p2, e.k3]
+
+
+def _time_tables(inputs: list[InputFile], root: Path, run_id: str) -> tuple[dict[str, TimeTable], list[dict[str, Any]]]:
     """Parse every time.txt; returns ({directory: entries}, failure rows for unparseable ones)."""
-    tables: dict[str, dict] = {}
+    tables: dict[str, TimeTable] = {}
     failures = []
     for f in inputs:
         if f.role != "time" or f.status != "ok":
@@ -166,7 +171,7 @@ def _time_tables(inputs: list[InputFile], root: Path, run_id: str) -> tuple[dict
     return tables, failures
 
 
-def _time_for(f: InputFile, tables: dict[str, dict]) -> datetime | None:
+def _time_for(f: InputFile, tables: dict[str, TimeTable]) -> datetime | None:
     """The entry of the nearest time.txt whose folder contains the file."""
     parent = PurePosixPath(f.path).parent
     for folder in [parent, *parent.parents]:
@@ -204,7 +209,7 @@ def _discover(
     root: Location,
     store_root: Location,
     manifests: Manifests,
-    known: dict,
+    known: dict[str, Any],
     cfg: IngestConfig,
     on_file: Callable[[InputFile], None] | None,
 ) -> tuple[list[InputFile], list[Skipped]]:
@@ -272,8 +277,8 @@ def _plan_units(
     store_root: Location,
     manifests: Manifests,
     inputs: list[InputFile],
-    seen_inputs: set,
-    started_at,
+    seen_inputs: set[tuple[str, str | None]],
+    started_at: Any,
     clock: float,
     cfg: IngestConfig,
     run_id: str,

@@ -16,6 +16,7 @@ import logging
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from piv3etl.errors import InputError
 from piv3etl.ingest.discovery import InputFile, describe_file
@@ -30,14 +31,14 @@ def cache_object(store_manifests: Location, input_root: Location) -> Location:
     return store_manifests / CACHE_DIR / f"{digest}.json"
 
 
-def read_cache(obj: Location) -> dict[str, dict]:
+def read_cache(obj: Location) -> dict[str, dict[str, Any]]:
     try:
         return json.loads(obj.read_bytes()).get("files", {})
     except (FileNotFoundError, ValueError):
         return {}
 
 
-def write_cache(obj: Location, root: Location, entries: dict[str, dict]) -> None:
+def write_cache(obj: Location, root: Location, entries: dict[str, dict[str, Any]]) -> None:
     obj.write_bytes(json.dumps({"input_root": root.url, "files": entries}, default=str, sort_keys=True).encode())
 
 
@@ -45,10 +46,10 @@ def discover_objects(
     root: Location,
     *,
     exclude: list[Location] | None = None,
-    cache: dict[str, dict] | None = None,
+    cache: dict[str, dict[str, Any]] | None = None,
     max_pixels: int = 250_000_000,
     on_file: Callable[[InputFile], None] | None = None,
-) -> tuple[list[InputFile], dict[str, dict]]:
+) -> tuple[list[InputFile], dict[str, dict[str, Any]]]:
     """Describe every object under ``root`` (see module doc). Returns the files and the updated cache."""
     excluded = [e.key.rstrip("/") + "/" for e in exclude or [] if e.bucket == root.bucket]
     cache = cache or {}
@@ -81,7 +82,7 @@ def discover_objects(
     return found, new_cache
 
 
-def _from_cache(d: dict) -> InputFile:
+def _from_cache(d: dict[str, Any]) -> InputFile:
     from datetime import datetime
 
     d = dict(d)

@@ -194,7 +194,7 @@ def depth_rows(
     unit: Unit,
     group: Group,
     *,
-    index: int | None,
+    index: str | None,
     source_left: str,
     source_right: str,
     calibration: Any,
@@ -209,6 +209,8 @@ def depth_rows(
     """The ``depth`` rows of a ZED pair or recording: one per stored map, with the calibration it used
     (``calibration`` is the parsed ``ZedCalibration`` of the unit's calibration file)."""
     calib_file = unit.calibration
+    if calib_file is None:
+        raise ValueError("depth rows need the unit's calibration file")  # only units with one compute depth
     common = {
         "scene": group.scene,
         "camera": group.camera,

@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 GROUPS, ALIGN = "ingest", "align"
 
 
-def _decode_stage(unit) -> str:
+def _decode_stage(unit: Any) -> str:
     return {"raw": "decode_raw", "video": "decode_video", "zed_video": "decode_video"}.get(
         unit.primary.role, "decode_image"
     )

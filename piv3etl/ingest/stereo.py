@@ -11,10 +11,10 @@ import numpy as np
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.image import decode_image
-from piv3etl.decode.zed_calib import CalibrationError, calibration_for_size, read_calibration
+from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
 from piv3etl.derive.quality import flags_for, score_image
 from piv3etl.derive.stereo import compute_depth, rectification, rectify_pair
-from piv3etl.errors import InputError
+from piv3etl.errors import CalibrationError, InputError
 from piv3etl.ingest.rows import DepthMap, depth_rows, image_row
 from piv3etl.ingest.units import IMAGE_DIMS, Group, Unit, array_rows, group_attrs, group_path, unit_key
 from piv3etl.records import failure_row
@@ -56,6 +56,8 @@ def ingest_stereo(
     Without a usable calibration the two images are still ingested, each on its own through ``ingest_single``
     (``ingest.images.ingest_unit``), and the missing depth is a failure row saying what to provide."""
     left_f, right_f, calib_f = unit.primary, unit.companion, unit.calibration
+    if right_f is None:
+        raise ValueError(f"{left_f.path}: a stereo unit without its right image")  # planning pairs them
     try:
         left, right = decode_image(input_root / left_f.path), decode_image(input_root / right_f.path)
         if calib_f is None:

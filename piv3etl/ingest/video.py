@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from piv3etl.config import IngestConfig
-from piv3etl.decode.video import VideoReader, output_size
+from piv3etl.decode.video import VideoInfo, VideoReader, output_size
 from piv3etl.derive.align import MotionTracker
 from piv3etl.errors import InputError
 from piv3etl.ingest.rows import frame_rows, video_row
@@ -19,7 +19,7 @@ from piv3etl.store.zarr_store import ArrayStore
 FRAME_DIMS = ("t", "y", "x", "c")
 
 
-def _expected_frames(info) -> int | None:
+def _expected_frames(info: VideoInfo) -> int | None:
     """From the container's duration and rate; the array is sized to it once (and corrected at the end)."""
     if info.duration_s and info.fps:
         return int(info.duration_s * info.fps) + 1
@@ -43,6 +43,7 @@ def ingest_video(
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", exc, unit.key, run_id))
         return rows
     info = reader.info
+    assert info is not None  # probed on entering
     reader.decoder_threads = cfg.video.threads_for(info.width, info.height)
     width, height = output_size(info, cfg.video.max_side, cfg.video.scale)
     pts, checksums, shifts = [], [], []

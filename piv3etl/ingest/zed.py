@@ -69,7 +69,7 @@ def ingest_zed_video(
     attrs = {
         "units": "sRGB 8-bit",
         "rectified": rect is not None,
-        "calibration": unit.calibration.path if rect is not None else None,
+        "calibration": unit.calibration.path if rect is not None and unit.calibration is not None else None,
     }
     per_shard = cfg.video.frames_per_shard(info.width * info.height * 3)
     with_depth = rect is not None and cfg.stereo.video_depth
@@ -112,14 +112,14 @@ def ingest_zed_video(
                     in_flight=1,
                 )
         valid, poses = [], []
-        odometry = Odometry(rect.P1[:, :3]) if with_depth else None
+        odometry = Odometry(rect.P1[:, :3]) if with_depth and rect is not None else None
         for frame in reader.frames():
             left, right = frame.left, frame.right
             if rect is not None:
                 left, right = rectify_pair(left, right, rect)
             left_stream.append(left)
             right_stream.append(right)
-            if with_depth:
+            if rect is not None and odometry is not None:  # with_depth
                 result = compute_depth(left, right, rect.focal_px, rect.baseline_mm, cfg.stereo)
                 maps["depth"].append(result.depth_left)
                 maps["confidence"].append(result.confidence)
@@ -178,7 +178,7 @@ def ingest_zed_video(
         unit, group, pts=pts, checksums=checksums, shifts=shifts, fps=info.fps, array=arrays[0].path, run_id=run_id
     )
     rows["arrays"] = array_rows(arrays, unit, run_id)
-    if with_depth:
+    if with_depth and rect is not None:
         valid_fraction = float(np.mean(valid))
         rows["depth"] = depth_rows(
             unit,
