@@ -80,7 +80,8 @@ def residual_flow_px(warped_a: np.ndarray, grey_b: np.ndarray) -> np.ndarray:
     leaves unexplained (both uint8, same shape)."""
     if warped_a.shape != grey_b.shape or warped_a.ndim != 2:
         raise ValueError(f"residual flow needs two grey images of one shape, got {warped_a.shape} and {grey_b.shape}")
-    flow = cv2.calcOpticalFlowFarneback(grey_b, warped_a, None, 0.5, 3, 15, 3, 5, 1.2, 0)
+    # No initial flow: OpenCV takes None where its stubs want an array.
+    flow = cv2.calcOpticalFlowFarneback(grey_b, warped_a, None, 0.5, 3, 15, 3, 5, 1.2, 0)  # type: ignore[call-overload]
     return np.linalg.norm(flow, axis=2)
 
 
@@ -135,7 +136,7 @@ def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | No
     grey_a, grey_b = _grey(rgb_a), _grey(rgb_b)
     small_a, Sa = scaled(grey_a, cfg.analysis_px)
     small_b, Sb = scaled(grey_b, cfg.analysis_px)
-    sift = cv2.SIFT_create(nfeatures=cfg.features)
+    sift = cv2.SIFT_create(nfeatures=cfg.features)  # type: ignore[attr-defined]  # missing from OpenCV's stubs
     kp_a, des_a = sift.detectAndCompute(small_a, None)
     kp_b, des_b = sift.detectAndCompute(small_b, None)
     if des_a is None or des_b is None or len(kp_a) < cfg.min_inliers or len(kp_b) < cfg.min_inliers:
@@ -155,8 +156,8 @@ def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | No
             "different scenes, too little overlap or too blurred",
             matches=len(good),
         )
-    pa = np.float64([kp_a[m.queryIdx].pt for m in good])
-    pb = np.float64([kp_b[m.trainIdx].pt for m in good])
+    pa = np.array([kp_a[m.queryIdx].pt for m in good], np.float64)
+    pb = np.array([kp_b[m.trainIdx].pt for m in good], np.float64)
     H_s, inlier_mask = cv2.findHomography(pa, pb, cv2.USAC_MAGSAC, cfg.ransac_px, maxIters=10000, confidence=0.9999)
     if H_s is None:
         return Registration(None, "failed", "RANSAC found no homography", matches=len(good))
@@ -175,7 +176,7 @@ def register_pair(rgb_a: np.ndarray, rgb_b: np.ndarray, cfg: RegisterConfig | No
     H = cv2.findHomography(full_a, full_b, 0)[0]
     if H is None:
         H = np.linalg.inv(Sb) @ H_s @ Sa
-    H /= H[2, 2]
+    H = H / H[2, 2]
     width, height = grey_a.shape[1], grey_a.shape[0]
     feature_u = match_uncertainty(full_a, full_b, width, height)
     H, uncertainty, ecc_u, ecc, notes = _refined(rgb_a, rgb_b, grey_a, H, feature_u, cfg)

@@ -70,9 +70,9 @@ def registrations(
     )
 
 
-def warp_patch(arr, frame: int | None, M: np.ndarray, size: int, shape: tuple[int, int]) -> np.ndarray:
+def warp_patch(arr: Any, frame: int | None, M: np.ndarray, size: int, shape: tuple[int, int]) -> np.ndarray:
     """The size × size output of source pixels mapped by M (source → patch), reading only the window needed."""
-    corners = np.float64([[0, 0], [size, 0], [size, size], [0, size]]).reshape(-1, 1, 2)
+    corners = np.array([[0, 0], [size, 0], [size, size], [0, size]], np.float64).reshape(-1, 1, 2)
     src = cv2.perspectiveTransform(corners, np.linalg.inv(M))[:, 0]
     x0, y0 = np.floor(src.min(axis=0)).astype(int) - 2
     x1, y1 = np.ceil(src.max(axis=0)).astype(int) + 3
@@ -103,7 +103,7 @@ def _valid_origins(valid: np.ndarray, size: int, stride: int) -> list[tuple[int,
     return out
 
 
-class PatchPairs(Dataset):
+class PatchPairs(Dataset[Any]):
     """(low, high, metadata) patch pairs of registered ``camera_from`` → ``camera_to`` views (see module doc).
 
     low/high are (3, h, w) float tensors in [0, 1]. Safe with multi-worker DataLoaders (arrays opened per worker).
@@ -128,7 +128,8 @@ class PatchPairs(Dataset):
         self.root, self.patch, self.mode, self.colour_normalise = as_location(store_root), patch, mode, colour_normalise
         self.stride = stride or patch
         self.cfg = cfg or RegisterConfig()
-        self._store, self._pid = None, None
+        self._store: ArrayStore | None = None
+        self._pid: int | None = None
         # Lineage: the manifest state these pairs come from (every table's Delta version when the set was made).
         self.manifest_versions = Manifests(require_store(store_root) / "manifests").versions()
         self.pairs: list[PairGeometry] = []
@@ -170,12 +171,12 @@ class PatchPairs(Dataset):
         valid = cv2.warpPerspective(ones, S @ H, (w, h), flags=cv2.INTER_NEAREST) == 255
         parallax = exclude_parallax and row["parallax_fraction"]
         images = self._whole_images(row) if parallax or self.colour_normalise else None  # read once for both
-        if parallax:
+        if parallax and images is not None:
             valid &= ~self._parallax(*images, S @ H, (h, w))
         origins = _valid_origins(valid, self.patch, self.stride)
         if not origins:
             return None
-        colour = self._colour(*images, S @ H, (h, w), valid) if self.colour_normalise else None
+        colour = self._colour(*images, S @ H, (h, w), valid) if self.colour_normalise and images is not None else None
         return PairGeometry(row, H, frame_scale, low, tuple(origins), colour)
 
     @staticmethod

@@ -56,8 +56,9 @@ def local_scale(H: np.ndarray, x: float, y: float) -> float:
 
 def probe_points(width: int, height: int) -> np.ndarray:
     """(5, 2) A's four corner pixels and its centre: where the accuracy of a homography is judged."""
-    return np.float64(
-        [[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1], [(width - 1) / 2, (height - 1) / 2]]
+    return np.array(
+        [[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1], [(width - 1) / 2, (height - 1) / 2]],
+        np.float64,
     )
 
 
@@ -125,7 +126,8 @@ def _ecc(
     ones = np.full(image.shape, 255, np.uint8)
     try:
         if mask is None:
-            _, out = cv2.findTransformECC(
+            # No mask: OpenCV takes None where its stubs want an array.
+            _, out = cv2.findTransformECC(  # type: ignore[call-overload]
                 template, image, warp.astype(np.float32), cv2.MOTION_HOMOGRAPHY, criteria, None, 5
             )
         else:
@@ -151,7 +153,7 @@ def _mean_of(estimates: list[np.ndarray], width: int, height: int) -> np.ndarray
     """The homography through the mean positions of A's corners under several estimates."""
     corners = probe_points(width, height)[:4]
     mean = np.mean([map_points(H, corners) for H in estimates], axis=0)
-    H = cv2.getPerspectiveTransform(np.float32(corners), np.float32(mean)).astype(np.float64)
+    H = cv2.getPerspectiveTransform(corners.astype(np.float32), mean.astype(np.float32)).astype(np.float64)
     return H / H[2, 2]
 
 
@@ -182,9 +184,10 @@ def refine_ecc(grey_a: np.ndarray, grey_b: np.ndarray, H: np.ndarray, cfg: Regis
         start = np.linalg.inv(Sb @ H @ np.linalg.inv(Sa))
         masks = [m for k in range(cfg.ecc_splits) for m in _tile_halves(b.shape, k)] if fine else [None]
         runs = [_ecc(b32, a32, start, mask, cfg) for mask in masks]
-        if any(x is None for x in runs):
+        converged = [x for x in runs if x is not None]
+        if len(converged) < len(runs):
             return None
-        found = [np.linalg.inv(Sb) @ np.linalg.inv(x) @ Sa for x in runs]
+        found = [np.linalg.inv(Sb) @ np.linalg.inv(x) @ Sa for x in converged]
         H = _mean_of(found, w, h) if fine else found[0] / found[0][2, 2]
     gaps = [map_points(found[k], probes) - map_points(found[k + 1], probes) for k in range(0, len(found), 2)]
     spread = np.sqrt(np.mean([np.sum(g**2, axis=1) for g in gaps], axis=0))  # per probe point, RMS over splits

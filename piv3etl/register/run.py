@@ -57,7 +57,7 @@ def _key(sha: dict[str, str], job: dict[str, Any], cfg: RegisterConfig) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
-def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[RegisterPair], int]:
+def plan_register(store_root: str | Path | Location, cfg: RegisterConfig) -> tuple[list[RegisterPair], int]:
     """(pending jobs, jobs already done)."""
     manifests = Manifests(require_store(store_root) / "manifests")
     sha = {r["path"]: r["sha256"] for r in manifests.read("arrays", columns=["path", "sha256"]).to_pylist()}
@@ -111,7 +111,7 @@ def plan_register(store_root: str | Path, cfg: RegisterConfig) -> tuple[list[Reg
     return pending, len(jobs) - len(pending)
 
 
-def registration_row(job: RegisterPair, reg: Registration, a: np.ndarray, b: np.ndarray, run_id: str) -> dict:
+def registration_row(job: RegisterPair, reg: Registration, a: np.ndarray, b: np.ndarray, run_id: str) -> dict[str, Any]:
     return {
         **{k: v for k, v in asdict(job).items() if k != "key"},
         "width_from": a.shape[1],
@@ -137,7 +137,9 @@ def registration_row(job: RegisterPair, reg: Registration, a: np.ndarray, b: np.
     }
 
 
-def register_pair_rows(job: RegisterPair, store: ArrayStore, cfg: RegisterConfig, run_id: str) -> dict[str, list[dict]]:
+def register_pair_rows(
+    job: RegisterPair, store: ArrayStore, cfg: RegisterConfig, run_id: str
+) -> dict[str, list[dict[str, Any]]]:
     """The rows of one pair: its ``registration`` row, or a ``failures`` row when its arrays cannot be read."""
     try:
         a, b = (

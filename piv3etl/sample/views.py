@@ -35,7 +35,7 @@ def second_view(
     persp = np.array([[1, 0, 0], [0, 1, 0], [tilt[0], tilt[1], 1]])
     H0 = np.diag([scale, scale, 1.0]) @ persp @ turn @ centre
     width, height = max(16, int(scale * w * crop)), max(16, int(scale * h * crop))
-    mid = cv2.perspectiveTransform(np.float64([[[w / 2, h / 2]]]), H0)[0, 0]
+    mid = cv2.perspectiveTransform(np.array([[[w / 2, h / 2]]], np.float64), H0)[0, 0]
     H = np.array([[1, 0, width / 2 - mid[0]], [0, 1, height / 2 - mid[1]], [0, 0, 1.0]]) @ H0
     H /= H[2, 2]
     # A sensor integrates light over each pixel: render m× finer and average m × m blocks, so a reduced view is

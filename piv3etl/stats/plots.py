@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 from collections import defaultdict
+from typing import Any
 
 import matplotlib
 
@@ -11,12 +12,14 @@ matplotlib.use("Agg")  # no display here, and none on workers
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pyarrow as pa  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 CHANNEL_COLOURS = {"red": "#d62728", "green": "#2ca02c", "blue": "#1f77b4"}
 CAMERA_ORDER = ("canon", "p20", "zed", "unknown")
 
 
-def _save(fig: plt.Figure, path) -> str:
+def _save(fig: Figure, path: Any) -> str:
     """Write the figure as one whole PNG object at ``path`` (a local path or a store ``Location``)."""
     from piv3etl.store.location import as_location
 
@@ -28,13 +31,13 @@ def _save(fig: plt.Figure, path) -> str:
     return target.url
 
 
-def _empty(ax: plt.Axes, text: str) -> None:
+def _empty(ax: Axes, text: str) -> None:
     ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes, color="0.4")
     ax.set_xticks([])
     ax.set_yticks([])
 
 
-def time_of_day_figure(table: pa.Table) -> plt.Figure:
+def time_of_day_figure(table: pa.Table) -> Figure:
     rows = table.to_pylist()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.2), sharey=True, layout="constrained")
     for ax, media in zip(axes, ("image", "video")):
@@ -52,9 +55,9 @@ def time_of_day_figure(table: pa.Table) -> plt.Figure:
     return fig
 
 
-def colour_figure(table: pa.Table) -> plt.Figure:
+def colour_figure(table: pa.Table) -> Figure:
     """Per camera (rows): RGB channel histograms and the hue, saturation and value distributions (columns)."""
-    groups: dict[tuple[str, str], dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    groups: dict[tuple[str, str], dict[str, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
     for r in table.to_pylist():
         groups[(r["camera"], r["media"])][r["statistic"]].append(r)
     keys = sorted(groups, key=lambda k: (CAMERA_ORDER.index(k[0]) if k[0] in CAMERA_ORDER else 9, k[1]))
@@ -79,6 +82,7 @@ def colour_figure(table: pa.Table) -> plt.Figure:
                 continue
             lo = np.array([b["lo"] for b in bins])
             width = bins[0]["hi"] - bins[0]["lo"]
+            colours: Any
             if statistic == "hue":
                 colours = matplotlib.colors.hsv_to_rgb(
                     np.stack([(lo + width / 2) / 360, np.ones(len(lo)), np.ones(len(lo))], axis=1)
@@ -90,7 +94,7 @@ def colour_figure(table: pa.Table) -> plt.Figure:
     return fig
 
 
-def depth_figure(density: list[dict], histogram: pa.Table) -> plt.Figure:
+def depth_figure(density: list[dict[str, Any]], histogram: pa.Table) -> Figure:
     """Left: histogram of the valid-pixel fraction of every analysed depth map; right: depth histogram."""
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.2), layout="constrained")
     fractions = defaultdict(list)
@@ -122,7 +126,7 @@ def depth_figure(density: list[dict], histogram: pa.Table) -> plt.Figure:
 MIN_CLASS_SLOTS = 10
 
 
-def classes_figure(table: pa.Table, media: str) -> plt.Figure:
+def classes_figure(table: pa.Table, media: str) -> Figure:
     rows = [r for r in table.to_pylist() if r["media"] == media and r["top"]]
     rows.sort(key=lambda r: r["rank"])
     fig, ax = plt.subplots(figsize=(10, 3.4), layout="constrained")
@@ -138,7 +142,7 @@ def classes_figure(table: pa.Table, media: str) -> plt.Figure:
     return fig
 
 
-def write_plots(tables: dict[str, pa.Table], density: list[dict], out_dir) -> list[str]:
+def write_plots(tables: dict[str, pa.Table], density: list[dict[str, Any]], out_dir: Any) -> list[str]:
     """Write every figure as PNG into ``out_dir`` (``density``: depth_density rows); returns the paths."""
     return [
         _save(time_of_day_figure(tables["time_of_day"]), out_dir / "time_of_day.png"),

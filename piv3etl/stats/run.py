@@ -18,6 +18,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from piv3etl import PIPELINE_VERSION
 from piv3etl.config import DetectConfig, StatsConfig
 from piv3etl.detect.base import Detector
@@ -109,7 +111,9 @@ def _key(part: str, array_sha: str, extra: dict[str, Any]) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()
 
 
-def plan_stats(store_root: str | Path, cfg: StatsConfig | None = None, *, run_id: str | None = None) -> StatsPlan:
+def plan_stats(
+    store_root: str | Path | Location, cfg: StatsConfig | None = None, *, run_id: str | None = None
+) -> StatsPlan:
     cfg = cfg or StatsConfig()
     root = require_store(store_root)
     manifests = Manifests(root / "manifests")
@@ -187,7 +191,7 @@ def cached_detector(cfg: DetectConfig) -> Detector:
     return load_detector(cfg)
 
 
-def _measure_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str) -> tuple[dict, int]:
+def _measure_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str) -> tuple[dict[str, Any], int]:
     common = {"stats_key": job.stats_key, "scene": job.scene, "camera": job.camera, "media": job.media}
     arr = store.open_array(job.array)
     if job.media == "video":
@@ -227,13 +231,13 @@ def _measure_rows(job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: s
 
 def _detect_rows(
     job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str, model: ModelInfo
-) -> tuple[dict, int]:
+) -> tuple[dict[str, Any], int]:
     detector = cached_detector(cfg.detect)
     arr = store.open_array(job.array)
     if job.media == "video":
         found, analysed = measure.detect_frames(arr, detector, cfg.video_every)
     else:
-        found, analysed = [(0, d) for d in detector.detect(arr[...])], 1
+        found, analysed = [(0, d) for d in detector.detect(np.asarray(arr[...]))], 1
     rows = [
         {
             "stats_key": job.stats_key,
@@ -261,7 +265,7 @@ def _detect_rows(
 
 def stats_unit_rows(
     job: StatsUnit, store: ArrayStore, cfg: StatsConfig, run_id: str, model: ModelInfo | None
-) -> tuple[dict[str, list[dict]], dict[str, Any]]:
+) -> tuple[dict[str, list[dict[str, Any]]], dict[str, Any]]:
     """Compute one unit: its rows and counts. A bad array becomes a failures row."""
     t0 = time.perf_counter()
     try:
