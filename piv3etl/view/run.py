@@ -93,11 +93,31 @@ def write_recording(
 
 
 def rerun_executable() -> str:
+    """The viewer binary itself: the `rerun` command is a Python wrapper that runs it as a child, and a wrapper
+    killed alone leaves the viewer serving (and busy) with no owner."""
+    try:
+        import rerun_cli
+
+        binary = Path(str(rerun_cli.__file__)).with_name("rerun")
+        if binary.is_file():
+            return str(binary)
+    except ImportError:
+        pass
     here = Path(sys.executable).with_name("rerun")
     found = str(here) if here.exists() else shutil.which("rerun")
     if not found:
         raise ViewerNotInstalledError(f"the `rerun` command is not installed: {INSTALL_HINT}")
     return found
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: Linux sends it SIGTERM when piv3etl dies, however piv3etl dies."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass  # not Linux: stop() still ends it on every normal exit
 
 
 def _free_port() -> int:
@@ -141,7 +161,9 @@ def serve(recording: str | os.PathLike[str], *, web_port: int = 0, timeout: floa
         str(recording),
     ]
     log = tempfile.TemporaryFile()  # not a pipe: the viewer logs for as long as it runs, and a full pipe blocks it
-    process = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
+    process = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=log, start_new_session=True, preexec_fn=_die_with_parent
+    )
     data_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
     url = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(data_url, safe='')}"
     deadline = time.monotonic() + timeout

@@ -316,7 +316,7 @@ def _listening_addresses(port: int) -> set[str]:
     return found
 
 
-def test_serve_prints_a_loopback_url_that_answers_and_ctrl_c_stops_it(store, rerun_env, tmp_path):
+def _serve(store: Path, out: Path, env: dict[str, str]) -> tuple[subprocess.Popen, str]:
     cmd = [
         sys.executable,
         "-c",
@@ -328,18 +328,28 @@ def test_serve_prints_a_loopback_url_that_answers_and_ctrl_c_stops_it(store, rer
         "--every",
         "20",
         "--out",
-        str(tmp_path / "served.rrd"),
+        str(out),
         "--serve",
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=rerun_env)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    for line in proc.stdout:
+        if line.startswith("web viewer: "):
+            return proc, line.split()[2]
+    proc.wait(30)
+    raise AssertionError(f"no URL printed: {proc.stderr.read()}")
+
+
+def _closes(port: int, seconds: float = 15) -> bool:
+    deadline = time.monotonic() + seconds
+    while _listening_addresses(port) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    return not _listening_addresses(port)
+
+
+def test_serve_prints_a_loopback_url_that_answers_and_ctrl_c_stops_it(store, rerun_env, tmp_path):
+    proc, url = _serve(store, tmp_path / "served.rrd", rerun_env)
+    parsed = urllib.parse.urlsplit(url)
     try:
-        url = None
-        for line in proc.stdout:
-            if line.startswith("web viewer: "):
-                url = line.split()[2]
-                break
-        assert url, proc.stderr.read()
-        parsed = urllib.parse.urlsplit(url)
         assert parsed.hostname == "127.0.0.1"
         with urllib.request.urlopen(url, timeout=30) as response:
             assert response.status == 200 and b"<html" in response.read(4096).lower()
@@ -350,7 +360,13 @@ def test_serve_prints_a_loopback_url_that_answers_and_ctrl_c_stops_it(store, rer
         proc.send_signal(signal.SIGINT)
         code = proc.wait(30)
     assert code == 0
-    deadline = time.monotonic() + 10
-    while _listening_addresses(parsed.port) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not _listening_addresses(parsed.port), "the web viewer outlived the command"
+    assert _closes(parsed.port), "the web viewer outlived the command"
+
+
+def test_a_killed_command_takes_its_web_viewer_with_it(store, rerun_env, tmp_path):
+    proc, url = _serve(store, tmp_path / "killed.rrd", rerun_env)
+    port = urllib.parse.urlsplit(url).port
+    assert _listening_addresses(port)
+    proc.kill()  # SIGKILL: no handler runs; the viewer must not stay behind serving (and using CPU)
+    proc.wait(10)
+    assert _closes(port), "an orphaned web viewer kept serving"
