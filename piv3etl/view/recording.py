@@ -35,13 +35,26 @@ def scale_for(width: int, height: int, max_side: int) -> float:
     return min(1.0, max_side / max(width, height))
 
 
+def shown_size(width: int, height: int, scale: float) -> tuple[int, int]:
+    """(width, height) of an image scaled by ``scale`` ≤ 1: what ``resized`` makes, and what a pinhole of the
+    displayed depth must say."""
+    if scale >= 1.0:
+        return width, height
+    return max(1, round(width * scale)), max(1, round(height * scale))
+
+
 def resized(image: np.ndarray, scale: float, *, nearest: bool = False) -> np.ndarray:
     """``image`` (H, W[, C]) scaled by ``scale`` ≤ 1; nearest neighbour for measurements (depth, confidence)."""
     if scale >= 1.0:
         return image
-    h, w = image.shape[:2]
-    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    size = shown_size(image.shape[1], image.shape[0], scale)
     return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+
+
+def fit(image: np.ndarray, max_side: int, *, nearest: bool = False) -> tuple[np.ndarray, float]:
+    """``image`` shrunk so its longest side is at most ``max_side``, and the scale used."""
+    scale = scale_for(image.shape[1], image.shape[0], max_side)
+    return resized(image, scale, nearest=nearest), scale
 
 
 def pixel_scale(scale: float, scale_y: float | None = None) -> np.ndarray:
@@ -146,8 +159,7 @@ def _log_frame(
     scene, logged = vs.scene, []
 
     def image(path: str, pixels: np.ndarray) -> None:
-        scale = scale_for(pixels.shape[1], pixels.shape[0], opts.max_side)
-        rec.log(path, rr.Image(resized(pixels, scale)).compress(jpeg_quality=opts.jpeg_quality))
+        rec.log(path, rr.Image(fit(pixels, opts.max_side)[0]).compress(jpeg_quality=opts.jpeg_quality))
         logged.append(path)
 
     target = ent.zed_eye(scene, "left") if camera == "zed" else ent.camera_image(scene, camera)
@@ -168,13 +180,11 @@ def _log_frame(
     if zed.right:
         image(ent.zed_eye(scene, "right"), reader.read(zed.right, frame.array_index))
     if zed.confidence:
-        conf = reader.read(zed.confidence, frame.array_index)
-        scale = scale_for(conf.shape[1], conf.shape[0], opts.max_side)
-        image(ent.zed_confidence(scene), confidence_colours(resized(conf, scale, nearest=True)))
+        conf, _ = fit(reader.read(zed.confidence, frame.array_index), opts.max_side, nearest=True)
+        image(ent.zed_confidence(scene), confidence_colours(conf))
     if zed.depth:
-        depth = reader.read(zed.depth, frame.array_index)
-        scale = scale_for(depth.shape[1], depth.shape[0], opts.max_side)
-        rec.log(ent.zed_depth(scene), rr.DepthImage(resized(depth, scale, nearest=True), meter=1000.0))
+        depth, _ = fit(reader.read(zed.depth, frame.array_index), opts.max_side, nearest=True)
+        rec.log(ent.zed_depth(scene), rr.DepthImage(depth, meter=1000.0))
         logged.append(ent.zed_depth(scene))
     pose = poses.get(frame.frame_index)
     if pose is not None:
@@ -194,7 +204,7 @@ def _log_zed_geometry(rec: Any, vs: VideoSet, reader: ArrayReader, opts: ViewOpt
     stored = pixel_scale(width / zed.size[0], height / zed.size[1]) @ zed.intrinsics
     scale = scale_for(width, height, opts.max_side)
     k = pixel_scale(scale) @ stored
-    shown = (max(1, round(width * scale)), max(1, round(height * scale))) if scale < 1 else (width, height)
+    shown = shown_size(width, height, scale)
     rec.log(ent.world(vs.scene), rr.ViewCoordinates.RDF, static=True)
     rec.log(
         ent.zed_camera(vs.scene),
@@ -230,9 +240,7 @@ def log_photo_pairs(rec: Any, pairs: list[PhotoPair], reader: ArrayReader, opts:
         shown: set[str] = set()
         displayed: dict[str, tuple[np.ndarray, float]] = {}
         for camera, shot in sorted(pair.shots.items()):
-            pixels = reader.read(shot.array)
-            scale = scale_for(pixels.shape[1], pixels.shape[0], opts.max_side)
-            small = resized(pixels, scale)
+            small, scale = fit(reader.read(shot.array), opts.max_side)
             displayed[camera] = (small, scale)
             rec.log(ent.photo(camera), rr.Image(small).compress(jpeg_quality=opts.jpeg_quality))
             shown.add(ent.photo(camera))

@@ -98,12 +98,9 @@ def _rows(con: Any, sql: str, params: list[Any] | None = None) -> list[dict[str,
     return [dict(zip(names, row)) for row in cursor.fetchall()]
 
 
-def available(store: str | os.PathLike[str] | Any) -> tuple[list[str], list[str]]:
-    """(video sets, photo scenes) the store holds, sorted."""
-    con = connect(store, only=["videos", "images"])
-    sets = [r[0] for r in con.execute("SELECT DISTINCT scene FROM videos ORDER BY scene").fetchall()]
-    scenes = [r[0] for r in con.execute("SELECT DISTINCT scene FROM images ORDER BY scene").fetchall()]
-    return sets, scenes
+def _scenes(con: Any, table: str) -> list[str]:
+    """The scenes of ``videos`` (video sets) or ``images`` (photo scenes), sorted."""
+    return [r[0] for r in con.execute(f"SELECT DISTINCT scene FROM {table} ORDER BY scene").fetchall()]
 
 
 def _check_names(asked: list[str], known: list[str], what: str) -> None:
@@ -168,9 +165,9 @@ def _has_array(con: Any, path: str) -> bool:
 
 def video_sets(store: str | os.PathLike[str] | Any, names: list[str] | None = None) -> list[VideoSet]:
     """The video sets ``names`` (default: all), each with its clips' aligned frames."""
-    known, _ = available(store)
-    _check_names(names or [], known, "video set")
     con = connect(store, only=[*TABLES, "arrays"])
+    known = _scenes(con, "videos")
+    _check_names(names or [], known, "video set")
     result = []
     for scene in names or known:
         videos = _rows(
@@ -232,9 +229,9 @@ def video_sets(store: str | os.PathLike[str] | Any, names: list[str] | None = No
 
 def photo_pairs(store: str | os.PathLike[str] | Any, scenes: list[str] | None = None) -> list[PhotoPair]:
     """The photo scenes ``scenes`` (default: all), one pair per scene and pairing index."""
-    _, known = available(store)
-    _check_names(scenes or [], known, "photo scene")
     con = connect(store, only=["images", "registration"])
+    known = _scenes(con, "images")
+    _check_names(scenes or [], known, "photo scene")
     wanted = scenes or known
     images = _rows(
         con,
