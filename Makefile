@@ -38,8 +38,8 @@ demo: install
 	@echo "report: $(DEMO)/store/report.html"
 	@echo "see set01 in sync: $(BIN)/rerun $(DEMO)/set01.rrd   (or: piv3etl view $(DEMO)/store --set set01 --serve)"
 
-# Style, types and layering, before the tests (.ci/run): ruff's rules and format, mypy (the packages listed in
-# pyproject.toml) and the import contracts.
+# Style, types and layering, before the tests (.ci/run): ruff's rules and format, mypy --strict on all of piv3etl
+# (pyproject.toml) and the import contracts.
 lint: install
 	$(BIN)/python -m ruff check .
 	$(BIN)/python -m ruff format --check .

@@ -12,6 +12,7 @@ import json
 import os
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.markup import escape
@@ -45,6 +46,9 @@ from piv3etl.cli_nvs import nvs_app
 from piv3etl.cli_store import register_store_commands
 from piv3etl.cli_view import register_view_command
 from piv3etl.errors import Piv3Error
+
+if TYPE_CHECKING:
+    from piv3etl.store.location import Location
 
 HELP = reflowed("""piv3etl: raw multi-camera captures (Canon, Huawei P20, ZED) → Zarr v3 arrays + Delta Lake manifest
 tables.
@@ -110,7 +114,7 @@ def sample(
     )
 
 
-def _watch_progress(store, run_id: str, stop: threading.Event, failed: threading.Event) -> None:
+def _watch_progress(store: Location, run_id: str, stop: threading.Event, failed: threading.Event) -> None:
     from piv3etl.store.manifest import PENDING
     from piv3etl.store.session import PLAN_FILE
 
@@ -201,10 +205,10 @@ def ingest(
     """Ingest every capture file under INPUT into STORE (Zarr v3 arrays + Delta Lake manifests). A rerun does
     only what is new or changed."""
     _quiet_orchestration(verbose)
-    store, input_root = store_then_input(store, input_root, legacy_store, "ingest")
-    input_root, store = locate(input_root, storage_option), locate(store, storage_option)
-    if input_root.is_local and not input_root.path.is_dir():
-        _fail(f"input root {input_root} is not a directory", 2)
+    store_name, input_name = store_then_input(store, input_root, legacy_store, "ingest")
+    source, target = locate(input_name, storage_option), locate(store_name, storage_option)
+    if source.is_local and not source.path.is_dir():
+        _fail(f"input root {source} is not a directory", 2)
     from piv3etl.config import IngestConfig
     from piv3etl.records import new_run_id
 
@@ -233,16 +237,16 @@ def ingest(
         from piv3etl.store.manifest import check_manifest_layout
         from piv3etl.store.preflight import check_writable
 
-        check_writable(store)  # reachable, a store or empty, readable manifests: before a cluster starts
-        check_manifest_layout(store)
+        check_writable(target)  # reachable, a store or empty, readable manifests: before a cluster starts
+        check_manifest_layout(target)
     stop, failed = threading.Event(), threading.Event()
-    watcher = threading.Thread(target=_watch_progress, args=(store, run_id, stop, failed), daemon=True)
+    watcher = threading.Thread(target=_watch_progress, args=(target, run_id, stop, failed), daemon=True)
     watcher.start()
     try:
         with _reported("ingest", verbose):
             summary = ingest_on_dask(
-                input_root,
-                store,
+                source,
+                target,
                 config=config,
                 workers=workers,
                 dask_address=dask_address,
@@ -257,12 +261,12 @@ def ingest(
         stop.set()
         watcher.join()
     out.print(counts_table(f"run {summary['run_id']} — {summary['status']}", summary["counts"]))
-    _print_alignment_warnings(store, run_id)
+    _print_alignment_warnings(target, run_id)
     if summary["status"] == "completed_with_failures":
         from piv3etl.store.query import connect
 
         rows = (
-            connect(store)
+            connect(target)
             .execute("SELECT path, stage, error_type, message FROM failures WHERE run_id = ? ORDER BY path", [run_id])
             .fetchall()
         )
@@ -276,7 +280,7 @@ def ingest(
         if earlier > 0:
             console.print(
                 f"{earlier} input(s) failed in earlier runs and still do (not retried without "
-                f"--retry-failed); list them with: piv3etl sql {store} 'SELECT * FROM failures'"
+                f"--retry-failed); list them with: piv3etl sql {target} 'SELECT * FROM failures'"
             )
         raise typer.Exit(EXIT_FAILED_INPUTS)
 
@@ -290,7 +294,7 @@ def _parse_offset(spec: str) -> tuple[str, str, float]:
         raise ValueError(f"--offset {spec!r}: write SET:CAMERA=SECONDS, e.g. set01:p20=0.233") from None
 
 
-def _print_alignment_warnings(store, run_id: str) -> None:
+def _print_alignment_warnings(store: Location, run_id: str) -> None:
     from piv3etl.store.query import connect
 
     rows = (
@@ -439,13 +443,13 @@ def export(
 
     if layout != "piv3cams":
         _fail(f"--layout {layout!r}: only piv3cams is supported", 2)
-    store = locate(store, storage_option)
+    root = locate(store, storage_option)
     if images not in IMAGE_SOURCES:
         _fail(f"--images {images!r}: choose {' or '.join(IMAGE_SOURCES)}", 2)
     try:
         with console.status("exporting"):
             report = export_piv3cams(
-                store,
+                root,
                 out_dir,
                 sets=sets or None,
                 images=images,

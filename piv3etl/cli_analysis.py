@@ -70,7 +70,7 @@ def stats(
     """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
     STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
     _quiet_orchestration(verbose)
-    store = locate(store, storage_option, exists=True)
+    root = locate(store, storage_option, exists=True)
     from piv3etl.config import StatsConfig
 
     try:
@@ -87,16 +87,16 @@ def stats(
     with _reported("statistics", verbose):
         from piv3etl.store.manifest import require_store
 
-        require_store(store)  # before a cluster starts
+        require_store(root)  # before a cluster starts
         if serial:
             from piv3etl.stats.run import stats_in_process
 
-            summary = stats_in_process(store, config, wait_for_lock_s=wait)
+            summary = stats_in_process(root, config, wait_for_lock_s=wait)
         else:
             from piv3etl.orchestration import stats_on_dask
 
             summary = stats_on_dask(
-                store,
+                root,
                 config=config,
                 workers=workers,
                 dask_address=dask_address,
@@ -106,7 +106,7 @@ def stats(
     out.print(counts_table(f"statistics {summary['run_id']}", summary["counts"]))
     if summary["objects_skipped"]:
         console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
-    out.print(f"tables in {store / 'stats'}, plots in {store / 'stats' / 'plots'}")
+    out.print(f"tables in {root / 'stats'}, plots in {root / 'stats' / 'plots'}")
 
 
 def report(
@@ -117,9 +117,9 @@ def report(
     """Write one self-contained HTML page: run summary, failures, flagged shots, alignment and statistics."""
     from piv3etl.report import write_report
 
-    store = locate(store, storage_option, exists=True)
+    root = locate(store, storage_option, exists=True)
     try:
-        path = write_report(store, out_path)
+        path = write_report(root, out_path)
     except Piv3Error as exc:
         _fail(str(exc))
     out.print(f"wrote {path}")
@@ -146,7 +146,7 @@ def register(
     """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
     (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""
     _quiet_orchestration(verbose)
-    store = locate(store, storage_option, exists=True)
+    root = locate(store, storage_option, exists=True)
     from piv3etl.config import RegisterConfig
 
     try:
@@ -161,7 +161,7 @@ def register(
     with _reported("registration", verbose):
         from piv3etl.store.manifest import require_store
 
-        require_store(store)  # before a cluster starts
+        require_store(root)  # before a cluster starts
         if serial:
             from piv3etl.register.run import register_in_process
 
@@ -170,7 +170,7 @@ def register(
             ) as bar:
                 task = bar.add_task("", total=None)
                 summary = register_in_process(
-                    store,
+                    root,
                     cfg,
                     wait_for_lock_s=wait,
                     progress=lambda n, total: bar.update(task, completed=n, total=total),
@@ -179,7 +179,7 @@ def register(
             from piv3etl.orchestration import register_on_dask
 
             summary = register_on_dask(
-                store,
+                root,
                 config=cfg,
                 workers=workers,
                 dask_address=dask_address,
@@ -221,10 +221,10 @@ def pairs_command(
 
     if min_status not in ("ok", "weak"):
         _fail("--min-status is ok or weak", 2)
-    store = locate(store, storage_option, exists=True)
+    root = locate(store, storage_option, exists=True)
     try:
         dataset = PatchPairs(
-            store,
+            root,
             camera_from,
             camera_to,
             patch=patch,

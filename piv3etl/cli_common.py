@@ -7,7 +7,7 @@ import inspect
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import typer
 from rich.console import Console
@@ -17,6 +17,9 @@ from typer.core import TyperArgument, TyperCommand, TyperOption
 
 from piv3etl.errors import Piv3Error
 
+if TYPE_CHECKING:  # the CLI starts without importing the store layer
+    from piv3etl.store.location import Location
+
 console = Console(stderr=True)
 out = Console()
 
@@ -24,7 +27,7 @@ EXIT_FAILED_INPUTS = 3
 EXIT_LOCKED = 4
 
 
-def _fail(message: str, code: int = 1) -> None:
+def _fail(message: str, code: int = 1) -> NoReturn:
     console.print(f"[bold red]error:[/] {escape(message)}")  # a message's [brackets] are text, not markup
     raise typer.Exit(code)
 
@@ -72,7 +75,7 @@ def storage_options_param() -> Any:
     return typer.Option([], "--storage-option", metavar="KEY=VALUE", help=STORAGE_OPTION_HELP)
 
 
-def locate(text: str | os.PathLike[str], storage_options: list[str] | None = None, *, exists: bool = False) -> Any:
+def locate(text: str | os.PathLike[str], storage_options: list[str] | None = None, *, exists: bool = False) -> Location:
     """A store or input ``Location`` from a command-line path or URL; ``--storage-option`` values are parsed
     (exit 2 on a bad one) and remembered for the bucket, so flows and workers started from here see them too.
     ``exists``: a local path must be an existing folder (a usage error otherwise, as for any missing argument

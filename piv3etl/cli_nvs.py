@@ -84,7 +84,7 @@ def train_command(
     ) as bar:
         task = bar.add_task(f"training {variant}", total=steps, loss="")
 
-        def progress(step: int, row: dict) -> None:
+        def progress(step: int, row: dict[str, float]) -> None:
             bar.update(task, completed=step, loss=f"loss {row['total']:.3f}")
 
         try:

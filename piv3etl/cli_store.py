@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import typer
@@ -48,9 +49,9 @@ def verify(
     points to (exists, shape, dtype, checksum)."""
     from piv3etl.store.verify import verify_store
 
-    store = locate(store, storage_option)
+    root = locate(store, storage_option)
     with console.status("verifying"), _reported("verify", False):
-        report = verify_store(store, checksums=not quick)
+        report = verify_store(root, checksums=not quick)
     for warning in report.warnings:
         console.print(f"[yellow]warning:[/] {warning}")
     for problem in report.problems:
@@ -76,11 +77,11 @@ def status(
     from piv3etl.ingest.run import store_status
     from piv3etl.store.manifest import require_store
 
-    store = locate(store, storage_option)
-    input_root = locate(input_root, storage_option) if input_root is not None else None
+    root = locate(store, storage_option)
+    source = locate(input_root, storage_option) if input_root is not None else None
     try:
-        require_store(store)
-        info = store_status(store, input_root)
+        require_store(root)
+        info = store_status(root, source)
     except Piv3Error as exc:
         _fail(str(exc))
     if as_json or fmt == "json":
@@ -104,7 +105,7 @@ def status(
     out.print(table)
 
 
-def _write_csv(columns: list[str], rows) -> None:
+def _write_csv(columns: list[str], rows: Iterable[Sequence[object]]) -> None:
     import csv
 
     writer = csv.writer(sys.stdout)
@@ -135,9 +136,9 @@ def sql(
 
     from piv3etl.store.query import connect, tables_in
 
-    store = locate(store, storage_option)
+    root = locate(store, storage_option)
     try:
-        con = connect(store, as_of=as_of, only=tables_in(query))
+        con = connect(root, as_of=as_of, only=tables_in(query))
         result = con.execute(query)
     except Piv3Error as exc:
         _fail(str(exc))
@@ -193,9 +194,9 @@ def maintain(
     """Checkpoint, compact and vacuum every manifest table; remove orphaned array groups."""
     from piv3etl.store.maintain import maintain_store
 
-    store = locate(store, storage_option)
+    root = locate(store, storage_option)
     with console.status("maintaining"), _reported("maintain", False):
-        report = maintain_store(store, vacuum_hours=vacuum_hours, grace_hours=grace_hours, wait_s=wait)
+        report = maintain_store(root, vacuum_hours=vacuum_hours, grace_hours=grace_hours, wait_s=wait)
     out.print(
         f"compacted {sum(report.files_compacted.values())} file(s), vacuumed "
         f"{sum(report.files_vacuumed.values())} file(s), removed {len(report.orphan_groups)} orphaned "

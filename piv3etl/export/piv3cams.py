@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from piv3etl.errors import StoreError
+from piv3etl.store.location import Location
 from piv3etl.store.manifest import Manifests, require_store
 from piv3etl.store.zarr_store import ArrayStore
 
@@ -349,7 +350,7 @@ def _export_zed(
 
 
 def export_piv3cams(
-    store_root: str | Path,
+    store_root: str | Path | Location,
     out: str | Path,
     *,
     sets: list[str] | None = None,

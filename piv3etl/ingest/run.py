@@ -241,7 +241,9 @@ def work_due(input_root: str | Path, store_root: str | Path, cfg: IngestConfig |
 
 
 def store_status(
-    store_root: str | Path, input_root: str | Path | None = None, cfg: IngestConfig | None = None
+    store_root: str | Path | Location,
+    input_root: str | Path | Location | None = None,
+    cfg: IngestConfig | None = None,
 ) -> dict[str, Any]:
     """What the store holds, and — given an input root — what a run would do now (writes nothing).
 

@@ -87,7 +87,7 @@ def view(
     return rgb[y0 : y0 + size, x0 : x0 + size], depth_mm[y0 : y0 + size, x0 : x0 + size], K
 
 
-class RGBDPairs(Dataset):
+class RGBDPairs(Dataset[dict[str, Any]]):
     """(source, target) pairs within ``max_gap`` frames over a list of sequences (see the module doc).
 
     ``frames`` keeps, per sequence, only frames with index in it (e.g. a train/held-out split); ``sequences`` is a
@@ -105,7 +105,9 @@ class RGBDPairs(Dataset):
         seed: int = 0,
         frames: Callable[[Sequence], set[int]] | None = None,
     ):
-        self._factory, self._sequences, self._pid = sequences, None, None
+        self._factory = sequences
+        self._sequences: list[Sequence] | None = None
+        self._pid: int | None = None
         self.size, self.max_gap, self.random_crop, self.short_side = size, max_gap, random_crop, short_side
         self.seed = seed
         self.pairs: list[tuple[int, int, int]] = []
@@ -134,20 +136,22 @@ class RGBDPairs(Dataset):
         s, i, j = self.pairs[pair]
         seq = self.sequences[s]
         rng = np.random.default_rng([self.seed, epoch, pair]) if self.random_crop else None
-        state = rng.bit_generator.state if rng is not None else None
+        state = rng.bit_generator.state if rng is not None else {}
         views = []
         for k in (i, j):
             if rng is not None:
                 rng.bit_generator.state = state  # the same window in both frames
             views.append(view(seq, k, self.size, self.short_side, rng))
         (rgb_s, d_s, K), (rgb_t, d_t, _) = views
-        T = relative_pose(seq.poses[i], seq.poses[j])
+        pose_i, pose_j = seq.poses[i], seq.poses[j]
+        assert pose_i is not None and pose_j is not None  # untracked frames make no pairs (__init__)
+        T = relative_pose(pose_i, pose_j)
         T[:3, 3] /= 1000.0  # mm → m
 
-        def rgb(x):
+        def rgb(x: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(x)).permute(2, 0, 1).float() / 255.0
 
-        def depth(x):
+        def depth(x: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(x.astype(np.float32) / 1000.0)[None]
 
         return {
@@ -226,7 +230,7 @@ def store_sequence_specs(
                 frames=video["array"],
                 depth=d["array"],
                 length=min(frames.shape[0], depth.shape[0]),
-                frame_shape=tuple(frames.shape[1:3]),
+                frame_shape=(int(frames.shape[1]), int(frames.shape[2])),
                 K=K,
                 poses=tuple(by_frame.get(i) for i in range(frames.shape[0])),
             )
@@ -331,7 +335,7 @@ def folder_sequence(
     for p in mm:
         p[:3, 3] *= 1000.0  # metres → mm, as the store's poses
 
-    def read_depth(i: int, window=None) -> np.ndarray:
+    def read_depth(i: int, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
         raw = cv2.imread(str(depth[i]), cv2.IMREAD_UNCHANGED)
         if raw is None or raw.dtype != np.uint16:
             raise InputError(f"{depth[i]}: not a 16-bit depth PNG")
@@ -340,7 +344,7 @@ def folder_sequence(
             raw if depth_scale == 1000.0 else np.clip(np.rint(raw * (1000.0 / depth_scale)), 0, 65535).astype(np.uint16)
         )
 
-    def read_rgb(i: int, window=None) -> np.ndarray:
+    def read_rgb(i: int, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
         bgr = cv2.imread(str(colour[i]), cv2.IMREAD_COLOR)
         if bgr is None:
             raise InputError(f"{colour[i]}: unreadable image")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from piv3etl.config import NVSConfig
-from piv3etl.nvs.metrics import l1, psnr, ssim
+from piv3etl.nvs.metrics import l1_per_image, psnr, ssim_per_image
 from piv3etl.nvs.train import CONFIG, batch_to, build_models, load_checkpoint, make_dataset, manifest_versions
 
 
@@ -46,7 +47,7 @@ def predict(gen: torch.nn.Module, batch: dict[str, Any]) -> torch.Tensor:
 
 
 def evaluate(
-    runs: list[str | os.PathLike[str]],
+    runs: Sequence[str | os.PathLike[str]],
     out_dir: str | os.PathLike[str],
     source: dict[str, Any] | None = None,
     *,
@@ -63,11 +64,15 @@ def evaluate(
         # The run's own store is read as it was trained on it; another source as it is now.
         versions = meta.get("manifest_versions") if source is None else manifest_versions(data)
         test = make_dataset(data, cfg, "test", random_crop=False, versions=versions)
-        l1s, ssims, psnrs, examples = [], [], [], []
+        l1s: list[float] = []
+        ssims: list[float] = []
+        psnrs: list[float] = []
+        examples: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         for batch in DataLoader(test, batch_size=batch_size, shuffle=False):
             pred = predict(gen, batch)
-            l1s += l1(pred, batch["tgt"]).tolist()
-            ssims += ssim(pred, batch["tgt"]).tolist()
+            pred64, tgt64 = pred.to(torch.float64), batch["tgt"].to(torch.float64)  # as l1() / ssim() score
+            l1s += l1_per_image(pred64, tgt64).tolist()
+            ssims += ssim_per_image(pred64, tgt64).tolist()
             psnrs += [psnr(p[None], t[None]) for p, t in zip(pred, batch["tgt"])]
             if len(examples) < grid_examples:
                 examples += [(s, p, t) for s, p, t in zip(batch["src"], pred, batch["tgt"])]

@@ -10,10 +10,14 @@ from __future__ import annotations
 import logging
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+if TYPE_CHECKING:
+    from piv3etl.nvs.models import Synthesis
 
 log = logging.getLogger(__name__)
 
@@ -60,11 +64,15 @@ def lsgan_g_loss(fake_scores: torch.Tensor) -> torch.Tensor:
 class VGG16Features(nn.Module):
     """VGG16's convolutional layers up to relu4_3, frozen; ``forward`` returns the four relu activations."""
 
-    def __init__(self):
+    mean: torch.Tensor  # buffers, declared for the type checker
+    std: torch.Tensor
+
+    def __init__(self) -> None:
         super().__init__()
-        layers, c_in = [], 3
+        layers: list[nn.Module] = []
+        c_in = 3
         for item in VGG16_CONFIG:
-            if item == "M":
+            if isinstance(item, str):  # "M"
                 layers.append(nn.MaxPool2d(2, 2))
             else:
                 layers += [nn.Conv2d(c_in, item, 3, padding=1), nn.ReLU(inplace=False)]
@@ -109,11 +117,12 @@ def load_vgg(path: str | None) -> VGG16Features | None:
 
 
 def perceptual_loss(vgg: VGG16Features, output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    return sum(F.l1_loss(a, b) for a, b in zip(vgg(output), vgg(target)))
+    terms = [F.l1_loss(a, b) for a, b in zip(vgg(output), vgg(target))]
+    return torch.stack(terms).sum()
 
 
 def generator_losses(
-    out: dict,
+    out: Synthesis,
     target: torch.Tensor,
     fake_scores: torch.Tensor | None,
     *,

@@ -5,6 +5,7 @@ use_sample_covariance=False, data_range=1)``: an 11-tap Gaussian window (σ = 1.
 C2 = 0.03², the SSIM map averaged over pixels at least 5 px from the border and over channels.
 
 Inputs: one H×W×3 image (numpy array or tensor) → a float; a batch B×3×H×W (tensor or array) → a (B,) tensor.
+``l1_per_image`` / ``ssim_per_image`` take B×3×H×W tensors only and always return the (B,) tensor.
 """
 
 from __future__ import annotations
@@ -15,11 +16,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+ImageLike = np.ndarray | torch.Tensor
+
 SIGMA, TRUNCATE = 1.5, 3.5
 C1, C2 = 0.01**2, 0.03**2
 
 
-def _as_batch(x) -> tuple[torch.Tensor, bool]:
+def _as_batch(x: ImageLike) -> tuple[torch.Tensor, bool]:
     """(B, C, H, W) float64 tensor, and whether the input was a single H×W×C image."""
     t = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x)
     if t.ndim == 3:
@@ -31,7 +34,7 @@ def _as_batch(x) -> tuple[torch.Tensor, bool]:
     raise ValueError(f"expected H×W×3 or B×3×H×W, got {tuple(t.shape)}")
 
 
-def _pair(a, b) -> tuple[torch.Tensor, torch.Tensor, bool]:
+def _pair(a: ImageLike, b: ImageLike) -> tuple[torch.Tensor, torch.Tensor, bool]:
     x, single = _as_batch(a)
     y, _ = _as_batch(b)
     if x.shape != y.shape:
@@ -39,11 +42,16 @@ def _pair(a, b) -> tuple[torch.Tensor, torch.Tensor, bool]:
     return x, y, single
 
 
-def l1(a, b):
+def l1(a: ImageLike, b: ImageLike) -> float | torch.Tensor:
     """Mean absolute difference."""
     x, y, single = _pair(a, b)
-    per_image = (x - y).abs().mean(dim=(1, 2, 3))
+    per_image = l1_per_image(x, y)
     return float(per_image[0]) if single else per_image
+
+
+def l1_per_image(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """(B,) mean absolute differences of (B, C, H, W) images."""
+    return (x - y).abs().mean(dim=(1, 2, 3))
 
 
 def gaussian_window(sigma: float = SIGMA, truncate: float = TRUNCATE) -> torch.Tensor:
@@ -73,14 +81,19 @@ def ssim_map(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return ((2 * ux * uy + C1) * (2 * vxy + C2)) / ((ux * ux + uy * uy + C1) * (vx + vy + C2))
 
 
-def ssim(a, b):
+def ssim(a: ImageLike, b: ImageLike) -> float | torch.Tensor:
     """Structural similarity (see the module doc); 1 for identical images."""
     x, y, single = _pair(a, b)
-    per_image = ssim_map(x, y).mean(dim=(1, 2, 3))
+    per_image = ssim_per_image(x, y)
     return float(per_image[0]) if single else per_image
 
 
-def psnr(a, b) -> float:
+def ssim_per_image(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """(B,) structural similarities of (B, C, H, W) images; float64 as ``ssim`` computes it."""
+    return ssim_map(x.to(torch.float64), y.to(torch.float64)).mean(dim=(1, 2, 3))
+
+
+def psnr(a: ImageLike, b: ImageLike) -> float:
     """Peak signal-to-noise ratio in dB for [0, 1] images (mean over a batch)."""
     x, y, _ = _pair(a, b)
     mse = float(((x - y) ** 2).mean())

@@ -24,6 +24,7 @@ closes V morphologically (3×3) and fills the depth inside it by normalised aver
 from __future__ import annotations
 
 import math
+from typing import TypedDict
 
 import torch
 import torch.nn as nn
@@ -34,6 +35,20 @@ from piv3etl.config import NVSVariant as Variant  # noqa: F401
 from piv3etl.nvs.warp import forward_splat, inverse_warp
 
 MIN_DEPTH_M, MAX_DEPTH_M = 0.5, 20.0
+
+
+class Synthesis(TypedDict):
+    """What ``NVSGenerator.forward`` returns: images (B, 3, S, S) in [0, 1], masks and depths (B, 1, S, S), depth
+    in metres."""
+
+    output: torch.Tensor  # the synthesised target view I
+    warped: torch.Tensor  # the source inverse-warped by ``warp_depth``
+    warp_valid: torch.Tensor  # 1 where the warp sampled inside the source
+    pixels: torch.Tensor  # the pixel decoder's image
+    mask: torch.Tensor  # M
+    depth: torch.Tensor  # the depth decoder's target depth
+    warp_depth: torch.Tensor  # the depth the variant warps with
+    visible: torch.Tensor | None  # V, for the variants that have one
 
 
 def variant(name: str) -> Variant:
@@ -75,7 +90,7 @@ class Decoder(nn.Module):
         chans = _channels(_layers(size), base)[::-1]
         self.start = chans[0]
         self.fc = nn.Linear(points * 3, chans[0] * 4)
-        layers = []
+        layers: list[nn.Module] = []
         for i, c in enumerate(chans):
             last = i == len(chans) - 1
             c_out = out if last else chans[i + 1]
@@ -151,7 +166,7 @@ class NVSGenerator(nn.Module):
         K: torch.Tensor,
         depth_src: torch.Tensor | None = None,
         depth_tgt: torch.Tensor | None = None,
-    ) -> dict:
+    ) -> Synthesis:
         b, _, h, w = src.shape
         if (h, w) != (self.size, self.size):
             raise ValueError(f"images must be {self.size}×{self.size}, got {h}×{w}")
@@ -173,11 +188,14 @@ class NVSGenerator(nn.Module):
             depth = predicted
         elif v.depth in ("tgt", "mean"):
             gt = depth_tgt
+            assert gt is not None  # checked above, with the message users see
             known = gt > 0
             depth = torch.where(known, gt if v.depth == "tgt" else (gt + predicted) / 2, predicted)
             if v.visibility:
+                assert depth_src is not None
                 visible = target_visibility(gt, depth_src, T_src_to_tgt, K).to(src.dtype)
         else:
+            assert depth_src is not None
             splat, landed, _ = forward_splat(depth_src, T_src_to_tgt, K)
             depth = splat
             visible = landed
@@ -187,6 +205,7 @@ class NVSGenerator(nn.Module):
             if not v.visibility:
                 visible = None
         if v.visibility == "dense" and v.visibility_from == "tgt":
+            assert visible is not None  # the "tgt" branch set it
             _, visible = densify(depth, visible)
         T_tgt_to_src = torch.linalg.inv(T_src_to_tgt)
         warped, valid = inverse_warp(src, depth, T_tgt_to_src, K)

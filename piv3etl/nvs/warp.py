@@ -11,13 +11,15 @@ import torch
 import torch.nn.functional as F
 
 
-def _check(name: str, t: torch.Tensor, shape: tuple) -> None:
+def _check(name: str, t: torch.Tensor, shape: tuple[int | None, ...]) -> None:
     if t.ndim != len(shape) or any(s is not None and t.shape[i] != s for i, s in enumerate(shape)):
         want = "×".join("*" if s is None else str(s) for s in shape)
         raise ValueError(f"{name}: expected shape {want}, got {tuple(t.shape)}")
 
 
-def pixel_grid(h: int, w: int, device=None, dtype=torch.float32) -> torch.Tensor:
+def pixel_grid(
+    h: int, w: int, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     """(3, H·W) homogeneous pixel centres [u, v, 1] (u = column, v = row)."""
     v, u = torch.meshgrid(
         torch.arange(h, device=device, dtype=dtype), torch.arange(w, device=device, dtype=dtype), indexing="ij"
@@ -95,7 +97,7 @@ def forward_splat(
         nearest = nearest.scatter_reduce(0, idx, zi, reduce="amin")
         hit = torch.isfinite(nearest)
         out_depth[i, hit] = nearest[hit]
-        if values is not None:
+        if values is not None and out_values is not None:
             winner = zi == nearest[idx]  # the points that are the nearest of their target pixel
             src_values = values[i].reshape(values.shape[1], -1)[:, ok[i]]
             out_values[i][:, idx[winner]] = src_values[:, winner]

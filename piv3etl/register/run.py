@@ -214,7 +214,7 @@ class RegisterJob:
 
 
 def register_in_process(
-    store_root: str | Path,
+    store_root: str | Path | Location,
     cfg: RegisterConfig | None = None,
     *,
     run_id: str | None = None,

@@ -22,6 +22,7 @@ from __future__ import annotations
 import io
 import json
 import struct
+from dataclasses import dataclass
 from datetime import datetime, timedelta
 from fractions import Fraction
 from pathlib import Path
@@ -37,8 +38,56 @@ from piv3etl.sample.render import encode_srgb, mosaic_rggb_like, render_scene, v
 from piv3etl.sample.rig import Rig, rig_audio
 from piv3etl.sample.video import encode_video
 
+
+@dataclass(frozen=True)
+class PhotoCamera:
+    """How the sample writes one camera's photos (``size`` at full resolution: the default divides it by
+    ``SMALL_DIVISOR``)."""
+
+    folder: str
+    prefix: str
+    raw_ext: str
+    jpg_ext: str
+    make: str
+    model: str
+    cfa: str
+    black: int
+    white: int
+    neutral: tuple[float, float, float]  # AsShotNeutral
+    size: tuple[int, int]  # (H, W)
+    zoom: float  # framing relative to the Canon's
+    shift: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class VideoCamera:
+    """How the sample writes one camera's clips."""
+
+    name: str  # file name, formatted with the set number
+    fps: str  # the exact rate, as ffmpeg takes it
+    codec: str
+    audio_codec: str
+    size: tuple[int, int]  # (W, H) of the default sample
+    full_size: tuple[int, int]  # (W, H) with --full-res
+    zoom: float
+    shift: tuple[float, float]  # mount offset in pixels
+    gain: float  # microphone level
+
+
+@dataclass(frozen=True)
+class ZedVideo:
+    """How the sample writes the ZED's side-by-side recording."""
+
+    name: str
+    fps: int
+    size: tuple[int, int]  # (W, H) per eye
+    zoom: float
+    shift: tuple[float, float]
+    eye_shift: float  # the right eye's offset in pixels (rendered views are rectified)
+
+
 CAMERAS = {
-    "canon": dict(
+    "canon": PhotoCamera(
         folder="Canon",
         prefix="Canon",
         raw_ext=".dng",
@@ -53,7 +102,7 @@ CAMERAS = {
         zoom=1.0,
         shift=(0.0, 0.0),
     ),
-    "p20": dict(
+    "p20": PhotoCamera(
         folder="P20",
         prefix="P20",
         raw_ext=".dng",
@@ -107,7 +156,7 @@ def _patch_dimensions(path: Path, width: int, height: int) -> None:
 
 
 VIDEO_CAMERAS = {
-    "canon": dict(
+    "canon": VideoCamera(
         name="Canon_{:02d}.MOV",
         fps="30000/1001",
         codec="libx264",
@@ -118,7 +167,7 @@ VIDEO_CAMERAS = {
         shift=(0.0, 0.0),
         gain=1.0,
     ),
-    "p20": dict(
+    "p20": VideoCamera(
         name="P20_{:02d}.mp4",
         fps="2976/100",
         codec="libx265",
@@ -134,7 +183,7 @@ VIDEO_SECONDS = 8.0
 AUDIO_RATE = 48000
 
 
-ZED_VIDEO = dict(name="ZED_{:02d}.svo2", fps=30, size=(336, 188), zoom=0.9, shift=(-30.0, 10.0), eye_shift=6.0)
+ZED_VIDEO = ZedVideo(name="ZED_{:02d}.svo2", fps=30, size=(336, 188), zoom=0.9, shift=(-30.0, 10.0), eye_shift=6.0)
 
 
 def _write_zed_video(
@@ -144,29 +193,29 @@ def _write_zed_video(
     from piv3etl.sample.svo2 import write_svo2
 
     spec = ZED_VIDEO
-    start, fps = 1.0 + k / canon_fps, spec["fps"]
+    start, fps = 1.0 + k / canon_fps, spec.fps
     count = int(VIDEO_SECONDS * fps)
-    dx, dy = spec["shift"]
+    dx, dy = spec.shift
     pairs = [
         (
-            rig.view(start + j / fps, spec["size"], spec["zoom"], (dx, dy)),
-            rig.view(start + j / fps, spec["size"], spec["zoom"], (dx + spec["eye_shift"], dy)),
+            rig.view(start + j / fps, spec.size, spec.zoom, (dx, dy)),
+            rig.view(start + j / fps, spec.size, spec.zoom, (dx + spec.eye_shift, dy)),
         )
         for j in range(count)
     ]
-    path = folder / spec["name"].format(n)
+    path = folder / spec.name.format(n)
     recorded = datetime.fromisoformat(entry["recorded_at"]) + timedelta(seconds=start - 1.0)
     write_svo2(
         path,
         pairs,
-        size=spec["size"],
+        size=spec.size,
         fps=fps,
         serial=20000000 + n,
         start_ns=round((recorded - datetime(1970, 1, 1)).total_seconds() * 1e6) * 1000,
     )
     from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, write_calib_txt
 
-    w, h = spec["size"]
+    w, h = spec.size
     eye = Intrinsics(0.8 * w, 0.8 * w, w / 2, h / 2)  # rendered views: already rectified, so no distortion
     (folder / "calib.txt").write_text(
         write_calib_txt(StereoCalibration(f"{w}x{h}", w, h, eye, eye, 120.0, 0.0, 0.0, (0.0, 0.0, 0.0)))
@@ -180,7 +229,7 @@ def _write_video_sets(
     out: Path, n_sets: int, seed: int, full_res: bool, truth: dict[str, Any], rng: np.random.Generator, zed: bool = True
 ) -> None:
     """Rigid-rig recordings with exactly known start offsets: t_reference = t_camera + offset_s."""
-    canon_fps = float(Fraction(VIDEO_CAMERAS["canon"]["fps"]))
+    canon_fps = float(Fraction(VIDEO_CAMERAS["canon"].fps))
     for n in range(1, n_sets + 1):
         folder = out / "VIDEO_DATA" / "RAW" / f"set{n:02d}"
         folder.mkdir(parents=True, exist_ok=True)
@@ -201,22 +250,22 @@ def _write_video_sets(
             "recorded_at": recorded.isoformat(),
         }
         for cam, spec in VIDEO_CAMERAS.items():
-            fps = float(Fraction(spec["fps"]))
-            size = spec["full_size"] if full_res else spec["size"]
+            fps = float(Fraction(spec.fps))
+            size = spec.full_size if full_res else spec.size
             count = int(VIDEO_SECONDS * fps)
-            frames = (rig.view(starts[cam] + j / fps, size, spec["zoom"], spec["shift"]) for j in range(count))
+            frames = (rig.view(starts[cam] + j / fps, size, spec.zoom, spec.shift) for j in range(count))
             a0 = int(starts[cam] * AUDIO_RATE)
-            mic = spec["gain"] * sound[a0 : a0 + int(VIDEO_SECONDS * AUDIO_RATE)]
+            mic = spec.gain * sound[a0 : a0 + int(VIDEO_SECONDS * AUDIO_RATE)]
             mic = mic + 0.01 * rng.normal(size=mic.shape).astype(np.float32)
-            path = folder / spec["name"].format(n)
+            path = folder / spec.name.format(n)
             encode_video(
                 frames,
                 path,
                 size=size,
-                fps=spec["fps"],
-                codec=spec["codec"],
+                fps=spec.fps,
+                codec=spec.codec,
                 audio=(mic, AUDIO_RATE),
-                audio_codec=spec["audio_codec"],
+                audio_codec=spec.audio_codec,
                 creation_time=recorded + timedelta(seconds=starts[cam] - starts["canon"]),
             )
             entry["offset_s"][cam] = starts[cam] - starts["canon"]
@@ -267,8 +316,8 @@ def make_sample(
     out = Path(out)
     rng = np.random.default_rng(seed)
     image_root = out / "IMAGE_DATA"
-    raw_dirs = {cam: image_root / "RAW" / spec["folder"] for cam, spec in CAMERAS.items()}
-    jpg_dirs = {cam: image_root / "Compressed" / spec["folder"] for cam, spec in CAMERAS.items()}
+    raw_dirs = {cam: image_root / "RAW" / spec.folder for cam, spec in CAMERAS.items()}
+    jpg_dirs = {cam: image_root / "Compressed" / spec.folder for cam, spec in CAMERAS.items()}
     for d in (*raw_dirs.values(), *jpg_dirs.values()):
         d.mkdir(parents=True, exist_ok=True)
 
@@ -292,14 +341,14 @@ def make_sample(
         time_lines.append(f"{tag}  {trigger.isoformat(sep=' ', timespec='milliseconds')}")
         truth["time_txt"][tag] = trigger.isoformat(timespec="milliseconds")
         jpeg_only = index == scenes + 1
-        h0, w0 = CAMERAS["canon"]["size"]
+        h0, w0 = CAMERAS["canon"].size
         div = 1 if full_res else SMALL_DIVISOR
         master = render_scene(rng, h0 // div, w0 // div)
         for cam, spec in CAMERAS.items():
             if jpeg_only and cam != "p20":
                 continue
-            h, w = (s // div for s in spec["size"])
-            linear = view(master, h, w, zoom=spec["zoom"], shift=spec["shift"])
+            h, w = (s // div for s in spec.size)
+            linear = view(master, h, w, zoom=spec.zoom, shift=spec.shift)
             kind = bad.get((index, cam))
             exposure = 0.75
             if kind == "blur":
@@ -314,29 +363,25 @@ def make_sample(
                 + timedelta(milliseconds=int(rng.integers(-400, 400)))
                 + clock_off.get((index, cam), timedelta())
             )
-            stem = f"{spec['prefix']}_{tag}"
-            raw_path = raw_dirs[cam] / f"{stem}{spec['raw_ext']}"
-            jpg_path = jpg_dirs[cam] / f"{stem}{spec['jpg_ext']}"
+            stem = f"{spec.prefix}_{tag}"
+            raw_path = raw_dirs[cam] / f"{stem}{spec.raw_ext}"
+            jpg_path = jpg_dirs[cam] / f"{stem}{spec.jpg_ext}"
             if not jpeg_only:
-                mosaic = mosaic_rggb_like(
-                    linear, spec["cfa"], spec["neutral"], spec["black"], spec["white"], exposure, rng
-                )
+                mosaic = mosaic_rggb_like(linear, spec.cfa, spec.neutral, spec.black, spec.white, exposure, rng)
                 stamp, subsec = _exif_stamp(when)
                 write_dng(
                     raw_path,
                     mosaic,
-                    make=spec["make"],
-                    model=spec["model"],
-                    cfa=spec["cfa"],
-                    black=spec["black"],
-                    white=spec["white"],
-                    as_shot_neutral=spec["neutral"],
+                    make=spec.make,
+                    model=spec.model,
+                    cfa=spec.cfa,
+                    black=spec.black,
+                    white=spec.white,
+                    as_shot_neutral=spec.neutral,
                     datetime_original=stamp,
                     subsec=subsec,
                 )
-            _write_jpeg(
-                jpg_path, encode_srgb(np.clip(linear * exposure / 0.75, 0, 1)), spec["make"], spec["model"], when
-            )
+            _write_jpeg(jpg_path, encode_srgb(np.clip(linear * exposure / 0.75, 0, 1)), spec.make, spec.model, when)
             flags = [kind] if kind else []
             if (index, cam) in clock_off:
                 flags.append("time_mismatch")

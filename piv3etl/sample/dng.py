@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ _CFA_CODES = {"R": 0, "G": 1, "B": 2}
 XYZ_TO_SRGB = np.array([[3.2406, -1.5372, -0.4986], [-0.9689, 1.8758, 0.0415], [0.0557, -0.2040, 1.0570]])
 
 
-def _srational(values) -> tuple[int, ...]:
+def _srational(values: Iterable[float]) -> tuple[int, ...]:
     return tuple(x for v in values for x in (int(round(v * 10000)), 10000))
 
 

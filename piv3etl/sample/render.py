@@ -14,7 +14,7 @@ def render_scene(rng: np.random.Generator, height: int, width: int) -> np.ndarra
     """
     yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
     base = rng.uniform(0.12, 0.22)
-    img = np.empty((height, width, 3), np.float32)
+    img: np.ndarray = np.empty((height, width, 3), np.float32)
     tilt = rng.uniform(-0.06, 0.06, size=3)
     for ch in range(3):
         img[..., ch] = base + tilt[ch] * (yy / height - 0.5) + 0.05 * (xx / width)
@@ -35,7 +35,7 @@ def render_scene(rng: np.random.Generator, height: int, width: int) -> np.ndarra
     mask = canvas.sum(axis=2, keepdims=True) > 0
     img = np.where(mask, canvas, img)
     # Fine texture (band-limited noise) so that a sharp image has real high frequencies at any resolution.
-    grain = rng.normal(0, 1, size=(max(8, height // 4), max(8, width // 4))).astype(np.float32)
+    grain: np.ndarray = rng.normal(0, 1, size=(max(8, height // 4), max(8, width // 4))).astype(np.float32)
     grain = cv2.resize(grain, (width, height), interpolation=cv2.INTER_CUBIC)
     img *= 1.0 + 0.12 * grain[..., None]
     step = max(8, scale // 24)

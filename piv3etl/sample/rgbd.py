@@ -31,7 +31,9 @@ def camera_pose(k: int) -> np.ndarray:
     return T
 
 
-def render(pose: np.ndarray, K: np.ndarray, size: tuple[int, int], textures: list[np.ndarray]):
+def render(
+    pose: np.ndarray, K: np.ndarray, size: tuple[int, int], textures: list[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
     """(RGB uint8, depth uint16 mm) of the scene from camera-to-world ``pose``."""
     w, h = size
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))

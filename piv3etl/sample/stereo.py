@@ -26,7 +26,7 @@ def make_spec(
         cx, cy = rng.uniform(-0.5, 0.5) * half_w, rng.uniform(-0.4, 0.4) * half_h
         bw, bh = rng.uniform(0.2, 0.4) * half_w, rng.uniform(0.25, 0.45) * half_h
         layers.append({"depth_mm": z, "x_mm": [cx - bw, cx + bw], "y_mm": [cy - bh, cy + bh]})
-    layers.sort(key=lambda layer: -layer["depth_mm"])  # far to near: nearer layers are drawn over
+    layers.sort(key=lambda layer: -float(layer["depth_mm"]))  # type: ignore[arg-type]  # always a float  # far to near: nearer layers are drawn over
     return {"seed": seed, "size": [w, h], "focal_px": focal_px, "baseline_mm": baseline_mm, "layers": layers}
 
 

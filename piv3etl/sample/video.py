@@ -80,6 +80,7 @@ def encode_video(
             args += ["-metadata", f"creation_time={creation_time.isoformat(timespec='microseconds')}Z"]
         args += ["-c:v", codec, *quality, *extra, str(path)]
         proc = subprocess.Popen(args, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+        assert proc.stdin is not None and proc.stderr is not None  # both are pipes
         try:
             for frame in frames:
                 proc.stdin.write(np.ascontiguousarray(frame, dtype=np.uint8).tobytes())

@@ -10,7 +10,9 @@ import skimage.data
 
 def photo(name: str) -> np.ndarray:
     """One of scikit-image's photos by name ("motorcycle": the left view of its Middlebury stereo pair)."""
-    return skimage.data.stereo_motorcycle()[0] if name == "motorcycle" else getattr(skimage.data, name)()
+    if name == "motorcycle":
+        return skimage.data.stereo_motorcycle()[0]
+    return getattr(skimage.data, name)()
 
 
 def second_view(
@@ -47,4 +49,6 @@ def second_view(
     grain = np.random.default_rng(seed).normal(0, noise, out.shape)
     out = np.clip(out * np.asarray(gains) + grain, 0, 255).astype(np.uint8)
     _, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(out[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    return np.ascontiguousarray(cv2.imdecode(jpeg, cv2.IMREAD_COLOR)[..., ::-1]), H
+    decoded = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+    assert decoded is not None  # bytes OpenCV has just encoded
+    return np.ascontiguousarray(decoded[..., ::-1]), H

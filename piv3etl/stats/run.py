@@ -397,7 +397,7 @@ class StatsJob:
 
 
 def stats_in_process(
-    store_root: str | Path,
+    store_root: str | Path | Location,
     cfg: StatsConfig | None = None,
     *,
     run_id: str | None = None,
