@@ -11,7 +11,7 @@ from prefect.artifacts import create_markdown_artifact
 
 from flows.executor import PrefectDaskExecutor, run_on_dask
 from piv3etl.config import IngestConfig
-from piv3etl.ingest.run import GROUPS, IngestJob, ingest_in_process, work_due
+from piv3etl.ingest.run import GROUPS, IngestJob, ingest_unless_work_due
 from piv3etl.lifecycle import Planned, execute
 from piv3etl.records import new_run_id
 from piv3etl.store.location import as_location
@@ -85,10 +85,13 @@ def ingest_on_dask(
     Blocking; returns the summary. A run with nothing to decode or align runs in this process instead
     (``plan_first=False``: the caller has just checked that work is due)."""
     config = config or IngestConfig()
-    if plan_first and not work_due(input_root, store, config):
+    run_id = run_id or new_run_id()
+    if plan_first:
         # Planned first: a rerun with nothing to do is planned, recorded and committed here, through the same
         # store session, without a Prefect server and a Dask cluster (their start-up is most of a 30 s rerun).
-        return ingest_in_process(input_root, store, config, run_id=run_id, wait_for_lock_s=wait_for_lock_s)
+        done = ingest_unless_work_due(input_root, store, config, run_id=run_id, wait_for_lock_s=wait_for_lock_s)
+        if done is not None:
+            return done
     return run_on_dask(
         ingest_flow,
         workers,
@@ -97,7 +100,7 @@ def ingest_on_dask(
         input_root=as_location(input_root).url,
         store=as_location(store).url,
         config=config.to_dict(),
-        run_id=run_id or new_run_id(),
+        run_id=run_id,
         workers=None if dask_address else workers,
         dask_address=dask_address,
         wait_for_lock_s=wait_for_lock_s,

@@ -48,6 +48,8 @@ from piv3etl.cli_view import register_view_command
 from piv3etl.errors import Piv3Error
 
 if TYPE_CHECKING:
+    import duckdb
+
     from piv3etl.store.location import Location
 
 HELP = reflowed("""piv3etl: raw multi-camera captures (Canon, Huawei P20, ZED) → Zarr v3 arrays + Delta Lake manifest
@@ -261,15 +263,14 @@ def ingest(
         stop.set()
         watcher.join()
     out.print(counts_table(f"run {summary['run_id']} — {summary['status']}", summary["counts"]))
-    _print_alignment_warnings(target, run_id)
-    if summary["status"] == "completed_with_failures":
-        from piv3etl.store.query import connect
+    from piv3etl.store.query import connect
 
-        rows = (
-            connect(target)
-            .execute("SELECT path, stage, error_type, message FROM failures WHERE run_id = ? ORDER BY path", [run_id])
-            .fetchall()
-        )
+    con = connect(target, only=["alignment", "failures"])  # one Delta-extension load, only the views read here
+    _print_alignment_warnings(con, run_id)
+    if summary["status"] == "completed_with_failures":
+        rows = con.execute(
+            "SELECT path, stage, error_type, message FROM failures WHERE run_id = ? ORDER BY path", [run_id]
+        ).fetchall()
         for path, stage, etype, message in rows:
             console.print(f"[yellow]failed[/] {escape(path)} \\[{stage}] {etype}: {escape(message)}")
         earlier = (
@@ -294,18 +295,12 @@ def _parse_offset(spec: str) -> tuple[str, str, float]:
         raise ValueError(f"--offset {spec!r}: write SET:CAMERA=SECONDS, e.g. set01:p20=0.233") from None
 
 
-def _print_alignment_warnings(store: Location, run_id: str) -> None:
-    from piv3etl.store.query import connect
-
-    rows = (
-        connect(store)
-        .execute(
-            "SELECT scene, camera, status, message FROM alignment WHERE run_id = ? AND status <> 'ok' "
-            "ORDER BY scene, camera",
-            [run_id],
-        )
-        .fetchall()
-    )
+def _print_alignment_warnings(con: duckdb.DuckDBPyConnection, run_id: str) -> None:
+    rows = con.execute(
+        "SELECT scene, camera, status, message FROM alignment WHERE run_id = ? AND status <> 'ok' "
+        "ORDER BY scene, camera",
+        [run_id],
+    ).fetchall()
     for scene, camera, status, message in rows:
         console.print(f"[yellow]not aligned[/] {escape(scene)}/{camera} ({status}): {escape(message or '')}")
     if rows:

@@ -134,11 +134,18 @@ def run_row(kind: str, run_id: str, started_at: datetime, params: str, commit: C
 
 
 def execute(
-    job: Job, session: StoreSession, executor: Executor, on_plan: Callable[[Planned], None] | None = None
+    job: Job,
+    session: StoreSession,
+    executor: Executor,
+    on_plan: Callable[[Planned], None] | None = None,
+    *,
+    planned: Planned | None = None,
 ) -> dict[str, Any]:
-    """Plan, run every unit through ``executor``, stage each result as it arrives, commit, summarise."""
+    """Plan, run every unit through ``executor``, stage each result as it arrives, commit, summarise.
+    ``planned``: the job's plan, already made under this ``session`` (so under its lease)."""
     started = utcnow()
-    planned = executor.step("plan", job.plan, session.store_root)
+    if planned is None:
+        planned = executor.step("plan", job.plan, session.store_root)
     session.record_plan(sum(len(units) for _, units in planned.phases))
     if on_plan:
         on_plan(planned)

@@ -21,11 +21,14 @@ def ingest_on_dask(
 ) -> Any:
     """The ingest flow on Dask, unless nothing is due: then the run is planned, recorded and committed in this
     process, before Prefect is even imported. An unchanged rerun of the demo store took 30–33 s through Prefect
-    and Dask, and takes 3–5 s this way (most of it imports and DuckDB's Delta extension)."""
-    from piv3etl.ingest.run import ingest_in_process, work_due
+    and Dask; this way it is planned once, with no server and no cluster (``bench/noop_rerun.py``)."""
+    from piv3etl.ingest.run import ingest_unless_work_due
+    from piv3etl.records import new_run_id
 
-    if not work_due(input_root, store, config):
-        return ingest_in_process(input_root, store, config, run_id=run_id, wait_for_lock_s=wait_for_lock_s)
+    run_id = run_id or new_run_id()
+    summary = ingest_unless_work_due(input_root, store, config, run_id=run_id, wait_for_lock_s=wait_for_lock_s)
+    if summary is not None:
+        return summary
     from flows.ingest import ingest_on_dask as run
 
     return run(

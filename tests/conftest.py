@@ -68,6 +68,31 @@ def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(_PREFECT_HOME, ignore_errors=True)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def prefect_api_url(request, tmp_path_factory):
+    """One real Prefect server per test process, for every flow the tests run: in this process, in CLI
+    subprocesses and on Dask workers (all read ``PREFECT_API_URL``). Without it each Dask run would start a
+    temporary server of its own, 10–20 s of CPU and more of wall time each. Users get that temporary server when
+    nothing is configured: ``make demo`` (run by .ci/run) takes that path, as does the one test that unsets the
+    URL. Not started for a session without flows or slow tests (``make test-fast``)."""
+    wanted = ("flow", "slow")
+    if not any(item.get_closest_marker(m) for item in request.session.items for m in wanted):
+        yield None
+        return
+    from tests.services import prefect_server
+
+    home = tmp_path_factory.mktemp("prefect-server")
+    with prefect_server(home) as url:
+        from prefect.settings import PREFECT_API_URL, temporary_settings
+
+        os.environ["PREFECT_API_URL"] = url  # inherited by Dask workers and CLI subprocesses
+        try:
+            with temporary_settings({PREFECT_API_URL: url}):
+                yield url
+        finally:
+            os.environ.pop("PREFECT_API_URL", None)
+
+
 @pytest.fixture(scope="session")
 def corpus() -> Path:
     if not (CORPUS / "MANIFEST.md").exists():

@@ -233,11 +233,24 @@ def ingest_in_process(
         return execute(job, session, SerialExecutor())
 
 
-def work_due(input_root: str | Path, store_root: str | Path, cfg: IngestConfig | None = None) -> bool:
-    """Whether a run would decode or align anything now (read-only, as ``store_status``). When nothing is due, a
-    run's planning, bookkeeping rows and record need no cluster: ``flows.ingest`` then runs it in process."""
-    plan = plan_run(input_root, as_location(store_root), cfg or IngestConfig(), run_id="work-due-check")
-    return bool(plan.groups or plan.align_jobs)
+def ingest_unless_work_due(
+    input_root: str | Path | Location,
+    store_root: str | Path | Location,
+    cfg: IngestConfig | None = None,
+    *,
+    run_id: str,
+    wait_for_lock_s: float = 0.0,
+) -> dict[str, Any] | None:
+    """The run, in this process, when it has nothing to decode or align: planned once under the store's lease,
+    then recorded and committed as ``ingest_in_process`` would. ``None`` when a unit is due (nothing written, the
+    lease released): the caller starts a cluster for it. An unchanged rerun thus needs no Prefect server, no
+    Dask cluster and no second plan."""
+    job = IngestJob(as_location(input_root), as_location(store_root), cfg or IngestConfig(), run_id)
+    with StoreSession(job.store_root, job.run_id, wait_s=wait_for_lock_s) as session:
+        planned = job.plan(session.store_root)
+        if any(units for _, units in planned.phases):
+            return None
+        return execute(job, session, SerialExecutor(), planned=planned)
 
 
 def store_status(

@@ -35,6 +35,7 @@ class StoreSession:
         self.run_id = run_id
         self._lock = StoreLease(self.root, run_id, wait_s=wait_s)
         self.recovered: list[str] = []
+        self._units_staged = 0
 
     def __enter__(self) -> StoreSession:
         # Reachability, permissions and what is already at the prefix first; then the layout checks: an old or
@@ -81,6 +82,7 @@ class StoreSession:
     ) -> None:
         """Stage one finished unit's rows (invisible to readers until ``commit``; recovered after a crash)."""
         self.manifests.stage_unit(self.run_id, unit, rows, supersedes=supersedes)
+        self._units_staged += 1
 
     def commit(
         self, run_row: dict[str, Any] | None = None, extra: dict[str, list[dict[str, Any]]] | None = None
@@ -91,7 +93,11 @@ class StoreSession:
         # unit's first, so a crash during the commit leaves them to the next run's recovery too (only the runs
         # row, which marks the run complete, is lost then).
         self._lock.check()
-        self.arrays.consolidate()
+        # A run that staged no unit wrote no array, and the metadata is current: each commit and each recovery
+        # consolidates after arrays were written. Skipping it keeps an unchanged rerun cheap (it reads the
+        # metadata of every array: 2.5 s for a store of 1,000 photos).
+        if self._units_staged:
+            self.arrays.consolidate()
         if extra and any(extra.values()):
             self.stage(JOB_UNIT, extra)
         self._lock.check()

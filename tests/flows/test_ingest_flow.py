@@ -172,12 +172,17 @@ def test_a_rerun_with_nothing_to_do_starts_no_cluster_and_is_recorded(
     capture, store = tmp_path / "capture", tmp_path / "store"
     shutil.copytree(small_capture, capture)
     shutil.copytree(small_store, store)
-    started = []
+    import piv3etl.ingest.run as run_module
+
+    started, plans = [], []
     monkeypatch.setattr(ingest_module, "run_on_dask", lambda *args, **kwargs: started.append(args) or {})
+    plan_run = run_module.plan_run
+    monkeypatch.setattr(run_module, "plan_run", lambda *a, **k: plans.append(a) or plan_run(*a, **k))
     runs = Manifests(store / "manifests").read("runs").num_rows
     config = IngestConfig.from_dict(SMALL_INGEST)
     summary = ingest_module.ingest_on_dask(capture, store, config=config, workers=2)
     assert not started, "a Prefect server and a Dask cluster were started for a run with nothing to do"
+    assert len(plans) == 1, "the run was planned more than once"
     assert summary["counts"]["units"] == 0 and summary["counts"]["skipped_done"] > 0, summary["counts"]
     assert Manifests(store / "manifests").read("runs").num_rows == runs + 1
     # The command line's way in checks before it imports Prefect at all.
@@ -194,3 +199,30 @@ def test_a_rerun_with_nothing_to_do_starts_no_cluster_and_is_recorded(
     tiny_dng(capture / "IMAGE_DATA" / "RAW" / "Canon" / "Canon_000050.dng")
     ingest_module.ingest_on_dask(capture, store, config=config, workers=2)
     assert len(started) == 1, "a new file is work: the run goes to the cluster"
+
+
+def test_with_no_api_configured_a_run_reports_to_its_own_temporary_server(small_capture, small_store, tmp_path):
+    """What a user gets with nothing configured: the run starts a temporary Prefect server on 127.0.0.1 for itself
+    and its Dask workers, and stops it (the rest of the suite shares one server through ``PREFECT_API_URL``)."""
+    import shutil
+
+    from tests.helpers import tiny_dng
+
+    capture, store = tmp_path / "capture", tmp_path / "store"
+    shutil.copytree(small_capture, capture)
+    shutil.copytree(small_store, store)
+    tiny_dng(capture / "IMAGE_DATA" / "RAW" / "Canon" / "Canon_000050.dng")  # one new input: a unit is due
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
+    env["PREFECT_HOME"] = str(tmp_path / "prefect-home")  # an empty home: nothing configured, no database yet
+    res = subprocess.run(
+        [PIV3ETL, "ingest", str(store), str(capture), "--workers", "1", "--no-clip-limits"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    assert res.returncode in (0, 3), res.stderr[-3000:]
+    assert "Traceback" not in res.stderr, res.stderr[-3000:]
+    images = Manifests(store / "manifests").read("images").to_pylist()
+    assert any(r["source_path"].endswith("Canon_000050.dng") for r in images)
+    assert (tmp_path / "prefect-home" / "prefect.db").exists(), "the temporary server kept its database here"

@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import zarr
 from typer.testing import CliRunner
 
 from piv3etl.cli import app
@@ -25,10 +26,17 @@ def test_rerun_of_a_50_input_capture_recomputes_nothing(tmp_path):
     assert (before["pending"], before["done"]) == (0, truth["counts"]["images"] + truth["counts"]["videos"])
     assert before["failed"] == truth["counts"]["failures"]
     rows = {t: Manifests(store / "manifests").read(t).num_rows for t in ("inputs", "images", "arrays", "failures")}
+    arrays_before = {p: p.stat().st_mtime_ns for p in (store / "data.zarr").rglob("*") if p.is_file()}
     again = ingest_in_process(capture, store)
     c = again["counts"]
     assert (c["units"], c["images_written"], c["arrays_written"], c["failures_new"], c["new_inputs"]) == (0,) * 5
     assert {t: Manifests(store / "manifests").read(t).num_rows for t in rows} == rows
+    arrays_after = {p: p.stat().st_mtime_ns for p in (store / "data.zarr").rglob("*") if p.is_file()}
+    assert arrays_after == arrays_before, "an unchanged rerun wrote under data.zarr (the consolidated metadata?)"
+    # ...and the consolidated metadata still opens every committed array.
+    root = zarr.open_group(store / "data.zarr", mode="r", use_consolidated=True)
+    for path in Manifests(store / "manifests").read("arrays", ["path"]).column("path").to_pylist():
+        assert root[path].shape
 
 
 def test_status_cli_reports_pending_after_new_files(tmp_path):
