@@ -70,9 +70,8 @@ def evaluate(
         examples: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         for batch in DataLoader(test, batch_size=batch_size, shuffle=False):
             pred = predict(gen, batch)
-            pred64, tgt64 = pred.to(torch.float64), batch["tgt"].to(torch.float64)  # as l1() / ssim() score
-            l1s += l1_per_image(pred64, tgt64).tolist()
-            ssims += ssim_per_image(pred64, tgt64).tolist()
+            l1s += l1_per_image(pred, batch["tgt"]).tolist()
+            ssims += ssim_per_image(pred, batch["tgt"]).tolist()
             psnrs += [psnr(p[None], t[None]) for p, t in zip(pred, batch["tgt"])]
             if len(examples) < grid_examples:
                 examples += [(s, p, t) for s, p, t in zip(batch["src"], pred, batch["tgt"])]

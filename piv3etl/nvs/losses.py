@@ -7,7 +7,9 @@ without ``features.``); only the convolutional part is used (relu1_2, relu2_2, r
 
 from __future__ import annotations
 
+import functools
 import logging
+import operator
 import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -118,7 +120,7 @@ def load_vgg(path: str | None) -> VGG16Features | None:
 
 def perceptual_loss(vgg: VGG16Features, output: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     terms = [F.l1_loss(a, b) for a, b in zip(vgg(output), vgg(target))]
-    return torch.stack(terms).sum()
+    return functools.reduce(operator.add, terms)  # t1 + t2 + …: the order builtin sum() added them in
 
 
 def generator_losses(

@@ -50,8 +50,8 @@ def l1(a: ImageLike, b: ImageLike) -> float | torch.Tensor:
 
 
 def l1_per_image(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """(B,) mean absolute differences of (B, C, H, W) images."""
-    return (x - y).abs().mean(dim=(1, 2, 3))
+    """(B,) mean absolute differences of (B, C, H, W) images; float64 as ``l1`` computes it."""
+    return (x.to(torch.float64) - y.to(torch.float64)).abs().mean(dim=(1, 2, 3))
 
 
 def gaussian_window(sigma: float = SIGMA, truncate: float = TRUNCATE) -> torch.Tensor:

@@ -19,14 +19,16 @@ def make_spec(
     """A background wall at 2.5–5 m and two boxes at 0.8–2 m, placed from ``seed``."""
     rng = np.random.default_rng(seed)
     w, h = size
-    layers = [{"depth_mm": float(rng.uniform(2500, 5000)), "x_mm": [-1e9, 1e9], "y_mm": [-1e9, 1e9]}]
+    layers: list[dict[str, Any]] = [
+        {"depth_mm": float(rng.uniform(2500, 5000)), "x_mm": [-1e9, 1e9], "y_mm": [-1e9, 1e9]}
+    ]
     for _ in range(2):
         z = float(rng.uniform(800, 2000))
         half_w, half_h = w / 2 / focal_px * z, h / 2 / focal_px * z  # the view's half extent at depth z
         cx, cy = rng.uniform(-0.5, 0.5) * half_w, rng.uniform(-0.4, 0.4) * half_h
         bw, bh = rng.uniform(0.2, 0.4) * half_w, rng.uniform(0.25, 0.45) * half_h
         layers.append({"depth_mm": z, "x_mm": [cx - bw, cx + bw], "y_mm": [cy - bh, cy + bh]})
-    layers.sort(key=lambda layer: -float(layer["depth_mm"]))  # type: ignore[arg-type]  # always a float  # far to near: nearer layers are drawn over
+    layers.sort(key=lambda layer: -layer["depth_mm"])  # far to near: nearer layers are drawn over
     return {"seed": seed, "size": [w, h], "focal_px": focal_px, "baseline_mm": baseline_mm, "layers": layers}
 
 
