@@ -35,6 +35,7 @@ from piv3etl.cli_common import (
     out,
     print_dashboard,
     reflowed,
+    serial_option,
     storage_options_param,
     store_argument,
     store_then_input,
@@ -160,6 +161,7 @@ def _watch_progress(store: Location, run_id: str, stop: threading.Event, failed:
     examples=(
         "piv3etl ingest demo/store demo/capture --workers 2 --no-clip-limits",
         "piv3etl ingest s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786",
+        "piv3etl ingest demo/store demo/capture --serial",
     ),
 )
 def ingest(
@@ -202,6 +204,7 @@ def ingest(
         "aligned.",
     ),
     wait: float = wait_option(),
+    serial: bool = serial_option(),
     verbose: bool = verbose_option(),
 ) -> None:
     """Ingest every capture file under INPUT into STORE (Zarr v3 arrays + Delta Lake manifests). A rerun does
@@ -232,8 +235,6 @@ def ingest(
         config = IngestConfig.from_dict(overrides)
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    from piv3etl.orchestration import ingest_on_dask
-
     run_id = new_run_id()
     with _reported("ingest", verbose):
         from piv3etl.store.manifest import check_manifest_layout
@@ -246,16 +247,23 @@ def ingest(
     watcher.start()
     try:
         with _reported("ingest", verbose):
-            summary = ingest_on_dask(
-                source,
-                target,
-                config=config,
-                workers=workers,
-                dask_address=dask_address,
-                run_id=run_id,
-                wait_for_lock_s=wait,
-                on_dashboard=print_dashboard,
-            )
+            if serial:
+                from piv3etl.ingest.run import ingest_in_process
+
+                summary = ingest_in_process(source, target, config, run_id=run_id, wait_for_lock_s=wait)
+            else:
+                from piv3etl.orchestration import ingest_on_dask
+
+                summary = ingest_on_dask(
+                    source,
+                    target,
+                    config=config,
+                    workers=workers,
+                    dask_address=dask_address,
+                    run_id=run_id,
+                    wait_for_lock_s=wait,
+                    on_dashboard=print_dashboard,
+                )
     except BaseException:
         failed.set()
         raise

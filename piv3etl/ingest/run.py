@@ -220,8 +220,8 @@ class IngestJob:
 
 
 def ingest_in_process(
-    input_root: str | Path,
-    store_root: str | Path,
+    input_root: str | Path | Location,
+    store_root: str | Path | Location,
     cfg: IngestConfig | None = None,
     *,
     run_id: str | None = None,

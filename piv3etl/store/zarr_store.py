@@ -28,6 +28,7 @@ import logging
 import os
 import threading
 import warnings
+from collections.abc import Iterable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -90,20 +91,42 @@ def read_window(arr: Any, frame: int | None = None, window: Window | None = None
     return np.asarray(arr[index] if index else arr[...])
 
 
+# What the staging store answers when zarr asks about the group or one of its ancestors (see RecordingStore.get).
+_GROUP_METADATA = json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {}}).encode()
+
+
 class RecordingStore(WrapperStore[Any]):
     """A zarr store for writing the arrays of one group (``group``): it notes the sha256 and size of every object
     written through it (not ``zarr.json``) — the array checksums and sizes of the ``arrays`` manifest, with no
     read-back (on S3 that would be a GET of every object just PUT) — and drops the metadata zarr writes for the
-    group itself and its parents: the group's ``zarr.json`` marks it complete, so only ``commit`` writes it."""
+    group itself and its parents: the group's ``zarr.json`` marks it complete, so only ``commit`` writes it.
 
-    def __init__(self, store: Any, group: str):
+    The group belongs to the writer while it is staged, so the store answers zarr's own checks from what it knows
+    instead of asking the backend: ``existing`` is what one listing of the group found when staging began (what a
+    crashed earlier attempt left). On S3 that is two requests per array (its metadata and its shard) instead of
+    about nineteen (zarr's existence checks of every ancestor, its clearing of the array's prefix and its read of
+    a shard it only partly fills, each a HEAD plus a LIST through s3fs)."""
+
+    def __init__(self, store: Any, group: str, existing: Iterable[str] = ()):
         super().__init__(store)
         self.group = group.strip("/") + "/"
         self.written: dict[str, tuple[int, str]] = {}
+        self._existing = {self.group + rel for rel in existing}
         self._lock = threading.Lock()
 
     def _is_group_metadata(self, key: str) -> bool:
         return key.endswith("zarr.json") and self.group.startswith(key[: -len("zarr.json")])
+
+    async def get(self, key: str, prototype: Any, byte_range: Any = None) -> Any:
+        if self._is_group_metadata(key):
+            # zarr reads each ancestor's metadata before creating an array, to refuse an array inside an array.
+            # The ancestors are piv3etl's groups by the layout, and commit() writes their metadata.
+            return prototype.buffer.from_bytes(_GROUP_METADATA)
+        if key.startswith(self.group) and key not in self._existing:
+            # zarr reads a shard before writing part of it (an image smaller than its shard): nothing is there
+            # unless this store wrote it or the listing found it.
+            return None
+        return await self._store.get(key, prototype, byte_range)
 
     async def set_if_not_exists(self, key: str, value: Any) -> None:
         if not self._is_group_metadata(key):  # zarr writes parents this way
@@ -119,11 +142,28 @@ class RecordingStore(WrapperStore[Any]):
             with self._lock:
                 self.written[key] = (int(view.nbytes), digest)
         await self._store.set(key, value)
+        with self._lock:
+            self._existing.add(key)
 
     async def delete(self, key: str) -> None:
         with self._lock:
             self.written.pop(key, None)
-        await self._store.delete(key)
+            there = key in self._existing or not key.startswith(self.group)
+            self._existing.discard(key)
+        if there:  # a resize deletes every shard past the new end, most of them never written
+            await self._store.delete(key)
+
+    async def delete_dir(self, prefix: str) -> None:
+        """zarr clears an array's prefix before it creates the array (``overwrite=True``): inside the group,
+        delete what is known to be there (usually nothing) rather than list the prefix again."""
+        prefix = prefix.strip("/") + "/"
+        if not prefix.startswith(self.group):
+            await self._store.delete_dir(prefix)
+            return
+        with self._lock:
+            stale = sorted(k for k in self._existing if k.startswith(prefix))
+        for key in stale:
+            await self.delete(key)
 
     def under(self, prefix: str) -> dict[str, tuple[int, str]]:
         prefix = prefix.rstrip("/") + "/"
@@ -140,9 +180,14 @@ class StagedGroup:
         self._cfg = cfg
         self._attributes = attributes
         # A group written before (a run that died before its rows were committed) is rewritten: first its marker
-        # goes, so a crash in between leaves an incomplete group, never a complete-looking mix.
-        (store.data / self.final_path / "zarr.json").unlink()
-        self._zarr = RecordingStore(store.zarr_store(), self.final_path)
+        # goes, so a crash in between leaves an incomplete group, never a complete-looking mix. One listing finds
+        # what such a run left; each array's leftovers go when the array is created again.
+        group = store.data / self.final_path
+        existing = [rel for rel, _ in group.walk()]
+        if "zarr.json" in existing:
+            (group / "zarr.json").unlink()
+            existing.remove("zarr.json")
+        self._zarr = RecordingStore(store.zarr_store(), self.final_path, existing)
         self._written: list[tuple[str, ArrayInfo]] = []
 
     def _array_path(self, name: str) -> str:
@@ -427,6 +472,7 @@ class ArrayStore:
         self.root = as_location(root)
         self.data = self.root / DATA_DIR
         self._stores: dict[tuple[int, bool], Any] = {}
+        self._parents_seen: set[str] = set()
 
     def __getstate__(self) -> dict[str, Any]:
         return {"root": self.root}
@@ -478,9 +524,13 @@ class ArrayStore:
         """Create the zarr.json of every intermediate group of ``path`` (idempotent, safe under concurrency)."""
         parts = path.strip("/").split("/")[:-1]
         for i in range(1, len(parts) + 1):
-            meta = self.data / "/".join(parts[:i]) / "zarr.json"
+            parent = "/".join(parts[:i])
+            if parent in self._parents_seen:  # groups are never removed: a parent seen once is there for good
+                continue
+            meta = self.data / parent / "zarr.json"
             if not meta.exists():
-                meta.create(json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {}}).encode())
+                meta.create(_GROUP_METADATA)
+            self._parents_seen.add(parent)
 
     def stage(self, final_path: str, attributes: dict[str, Any], cfg: StoreConfig) -> StagedGroup:
         return StagedGroup(self, final_path, attributes, cfg)

@@ -110,8 +110,9 @@ def test_cli_exit_codes(prefect_api_url, sample_copy, tmp_path):
     for item in truth["images"][:2]:
         src = capture / item["source_path"]
         (good_only / "Canon" / src.name).write_bytes(src.read_bytes())
-    ok = run("ingest", str(good_only), "--store", str(tmp_path / "store2"), "--workers", "1")
+    ok = run("ingest", str(good_only), "--store", str(tmp_path / "store2"), "--serial")
     assert ok.returncode == 0, ok.stderr
+    assert "Dask dashboard" not in ok.stderr + ok.stdout, "--serial starts no cluster"
 
     with StoreLock(store, "someone-else"):
         locked = run("ingest", str(capture), "--store", str(store))

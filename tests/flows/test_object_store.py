@@ -321,13 +321,14 @@ def test_an_input_that_vanishes_or_changes_after_planning_is_a_failure_row(s3, s
 
 def test_two_runs_started_at_once_on_one_s3_store(s3, small_capture, tmp_path):
     """One takes the lease; the other refuses with who holds it (exit 4) — or, with --wait, runs after it and
-    finds nothing left to do. The store verifies and holds each row once."""
+    finds nothing left to do. The store verifies and holds each row once. In process (``--serial``): the lease
+    is the library's, whichever executor runs the units."""
     from piv3etl.store.verify import verify_store
 
     bucket = s3.bucket("twice")
     capture = s3.upload(small_capture, bucket, "capture")
     store = f"s3://{bucket}/store"
-    args = ["ingest", capture, "--store", store, "--workers", "1", "--no-clip-limits"]
+    args = ["ingest", capture, "--store", store, "--serial", "--no-clip-limits"]
     procs = [
         subprocess.Popen([PIV3ETL, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)
     ]
@@ -525,8 +526,7 @@ def test_the_s3_server_going_away_mid_run_stops_the_run_cleanly_and_a_rerun_comp
         capture,
         "--store",
         store,
-        "--workers",
-        "1",
+        "--serial",
         "--no-clip-limits",
         check_codes=(3,),
         env={"AWS_ENDPOINT_URL": proxy.url},

@@ -159,26 +159,48 @@ def _run_migrate(store: Path) -> subprocess.Popen:
     return subprocess.Popen([*CLI, "migrate", str(store)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
+def _journal_phases(proc: subprocess.Popen, journal: Path) -> tuple[float, float]:
+    """(seconds until the migration's journal appeared, seconds it existed) for a migration left to finish."""
+    started = time.monotonic()
+    appeared = gone = None
+    while proc.poll() is None and gone is None:
+        there = journal.exists()
+        if appeared is None and there:
+            appeared = time.monotonic()
+        elif appeared is not None and not there:
+            gone = time.monotonic()  # the process still has to exit: that is not inside the migration
+        time.sleep(0.002)
+    assert proc.wait(timeout=60) == 0 and appeared is not None, "the probe migration never wrote its journal"
+    return appeared - started, (gone or time.monotonic()) - appeared
+
+
 def test_migrate_killed_at_any_point_finishes_on_rerun(layout1_store, tmp_path):
-    """SIGKILL at delays spread over a whole migration (measured first), then a rerun: every trial ends in a
-    store that verifies with the release's rows."""
+    """SIGKILL at points spread over a whole migration, then a rerun: every trial ends in a store that verifies
+    with the release's rows. The kills are placed by the migration's own progress, not by a clock measured
+    once: half before its journal is written (start-up, the lock), half while the journal exists (tables
+    converted one by one, old parts removed). A machine that is slower or faster than during the probe still
+    gets its kills inside the migration."""
     probe = tmp_path / "probe"
     shutil.copytree(layout1_store, probe)
-    started = time.monotonic()
-    assert _run_migrate(probe).wait(timeout=300) == 0
-    whole = time.monotonic() - started
+    before, inside = _journal_phases(_run_migrate(probe), probe / "manifests" / JOURNAL)
+    print(f"migration: journal written after {before:.2f} s, there for {inside:.2f} s")
     rng = random.Random(14)
     trials, interrupted = 12, 0
     for trial in range(trials):
         store = tmp_path / f"trial{trial}"
         shutil.copytree(layout1_store, store)
+        journal = store / "manifests" / JOURNAL
         proc = _run_migrate(store)
-        time.sleep(rng.uniform(0.3, 1.0) * whole)
+        if trial % 2:
+            while proc.poll() is None and not journal.exists():
+                time.sleep(0.002)
+            time.sleep(rng.uniform(0.0, 0.9) * inside)
+        else:
+            time.sleep(rng.uniform(0.3, 1.0) * before)
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=60)
-        m = Manifests(store / "manifests", check_layout=False)
-        if (store / "manifests" / JOURNAL).exists():
+        if journal.exists():
             interrupted += 1  # killed mid-way: some tables converted, the old parts still there
         lock = store / ".lock"
         assert subprocess.run([*CLI, "migrate", str(store)], capture_output=True, timeout=300).returncode == 0, (
@@ -189,4 +211,4 @@ def test_migrate_killed_at_any_point_finishes_on_rerun(layout1_store, tmp_path):
         m = Manifests(store / "manifests")
         for table in TABLES:
             assert release_digest(m, table) == EXPECTED[table], (trial, table)
-    assert interrupted >= 3, f"only {interrupted} of {trials} kills landed inside the migration"
+    assert interrupted >= 4, f"only {interrupted} of {trials // 2} kills aimed inside the migration landed there"

@@ -73,6 +73,54 @@ def test_a_group_left_incomplete_is_rewritten_in_place_and_completes(tmp_path):
     assert info.sha256 == sha256_array(data)
 
 
+def test_leftovers_of_an_earlier_attempt_go_when_its_array_is_written_again(tmp_path):
+    """A first attempt wrote a larger array (more chunk files) and died: the second attempt's array has exactly
+    the files a fresh store gets, and its checksum and size count only those."""
+    path = "images/zed/1/z-0123456789"
+    cfg = StoreConfig(chunk_px=256, shard_images=False)  # one file per tile: the first attempt leaves several
+    first = ArrayStore.open(tmp_path / "crashed")
+    first.stage(path, {}, cfg).write("mosaic", np.ones((900, 1100), np.uint16), kind="mosaic", dims=("y", "x"))
+    small = np.arange(300 * 200, dtype=np.uint16).reshape(300, 200)
+    for root in ("crashed", "fresh"):
+        with ArrayStore.open(tmp_path / root).stage(path, {}, cfg) as staged:
+            info = staged.write("mosaic", small, kind="mosaic", dims=("y", "x"))
+            staged.commit()
+        files = sorted(p.relative_to(tmp_path / root).as_posix() for p in (tmp_path / root).rglob("*") if p.is_file())
+        if root == "crashed":
+            crashed_files, crashed_info = files, info
+    assert crashed_files == files and crashed_info == info
+    back = ArrayStore(tmp_path / "crashed").open_array(f"{path}/mosaic")[...]
+    assert np.array_equal(back, small)
+
+
+@pytest.mark.slow  # a moto server
+def test_on_s3_an_array_costs_two_requests_its_metadata_and_its_shard(s3):
+    """zarr's own checks (every ancestor's metadata, the array's prefix, the shard it only partly fills) are
+    answered by the staging store: on S3 each would be a HEAD plus a LIST."""
+    bucket = s3.bucket("requests")
+    store = ArrayStore.open(f"s3://{bucket}/store")
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 255, (300, 500, 3), np.uint8)  # smaller than its shard: a partial shard write
+    mosaic = rng.integers(0, 65535, (600, 1000), np.uint16)
+    with s3.recording() as staging:
+        staged = store.stage("images/canon/000001/x-0123456789", {"camera": "canon"}, CFG)
+    with s3.recording() as writes:
+        staged.write("image", image, kind="image", dims=("y", "x", "c"))
+        staged.write("mosaic", mosaic, kind="mosaic", dims=("y", "x"))
+    staged.commit()
+    assert [r["method"] for r in staging] == ["GET"]  # one listing of the group
+    assert sorted((r["method"], r["url"].rsplit("/x-0123456789/", 1)[-1]) for r in writes) == [
+        ("PUT", "image/c/0/0/0"),
+        ("PUT", "image/zarr.json"),
+        ("PUT", "mosaic/c/0/0"),
+        ("PUT", "mosaic/zarr.json"),
+    ]
+    reader = ArrayStore(f"s3://{bucket}/store")
+    assert reader.is_committed("images/canon/000001/x-0123456789")
+    assert np.array_equal(reader.open_array("images/canon/000001/x-0123456789/image")[...], image)
+    assert np.array_equal(reader.open_array("images/canon/000001/x-0123456789/mosaic")[...], mosaic)
+
+
 def test_layout_version_is_checked(tmp_path):
     store = ArrayStore.open(tmp_path / "s")
     meta = store.data.path / "zarr.json"
