@@ -525,7 +525,8 @@ class ArrayStore:
         parts = path.strip("/").split("/")[:-1]
         for i in range(1, len(parts) + 1):
             parent = "/".join(parts[:i])
-            if parent in self._parents_seen:  # groups are never removed: a parent seen once is there for good
+            # Intermediate groups are never removed (maintain removes array groups, not their parents).
+            if parent in self._parents_seen:
                 continue
             meta = self.data / parent / "zarr.json"
             if not meta.exists():
