@@ -105,7 +105,7 @@ class RecordingStore(WrapperStore[Any]):
     instead of asking the backend: ``existing`` is what one listing of the group found when staging began (what a
     crashed earlier attempt left). On S3 that is two requests per array (its metadata and its shard) instead of
     about nineteen (zarr's existence checks of every ancestor, its clearing of the array's prefix and its read of
-    a shard it only partly fills, each a HEAD plus a LIST through s3fs)."""
+    the shard it is about to write, each a HEAD plus a LIST through s3fs)."""
 
     def __init__(self, store: Any, group: str, existing: Iterable[str] = ()):
         super().__init__(store)
@@ -123,8 +123,8 @@ class RecordingStore(WrapperStore[Any]):
             # The ancestors are piv3etl's groups by the layout, and commit() writes their metadata.
             return prototype.buffer.from_bytes(_GROUP_METADATA)
         if key.startswith(self.group) and key not in self._existing:
-            # zarr reads a shard before writing part of it (an image smaller than its shard): nothing is there
-            # unless this store wrote it or the listing found it.
+            # zarr reads a shard before it writes into it, even a whole one: nothing is there unless this store
+            # wrote it or the listing found it.
             return None
         return await self._store.get(key, prototype, byte_range)
 

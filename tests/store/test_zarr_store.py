@@ -95,12 +95,12 @@ def test_leftovers_of_an_earlier_attempt_go_when_its_array_is_written_again(tmp_
 
 @pytest.mark.slow  # a moto server
 def test_on_s3_an_array_costs_two_requests_its_metadata_and_its_shard(s3):
-    """zarr's own checks (every ancestor's metadata, the array's prefix, the shard it only partly fills) are
+    """zarr's own checks (every ancestor's metadata, the array's prefix, the shard it is about to write) are
     answered by the staging store: on S3 each would be a HEAD plus a LIST."""
     bucket = s3.bucket("requests")
     store = ArrayStore.open(f"s3://{bucket}/store")
     rng = np.random.default_rng(3)
-    image = rng.integers(0, 255, (300, 500, 3), np.uint8)  # smaller than its shard: a partial shard write
+    image = rng.integers(0, 255, (448, 672, 3), np.uint8)  # both sharded: zarr reads a shard before writing it
     mosaic = rng.integers(0, 65535, (600, 1000), np.uint16)
     with s3.recording() as staging:
         staged = store.stage("images/canon/000001/x-0123456789", {"camera": "canon"}, CFG)
