@@ -458,7 +458,10 @@ class RegisterConfig:
     # ecc_agreement × both uncertainties combined + ecc_agreement_px (full-res px of `to`): a wrong basin is further.
     ecc_agreement: float = 3.0
     ecc_agreement_px: float = 1.0
-    ecc_iterations: int = 100
+    # An ECC run that converges does so well within 30 iterations (the accuracy sweep's 42 pairs: the same errors and
+    # scores with 30 as with 100); one that cannot (parallax, the half-masks of a weak pair) only spends the rest:
+    # 100 made `piv3etl register` 2.6 times as slow on the sample store, with the same statuses.
+    ecc_iterations: int = 30
     # The split-half corner uncertainty of the kept homography (refine.py; full-res px of `to`) decides the status:
     # above weak_uncertainty_px → weak, above max_uncertainty_px → failed. In the accuracy sweep the true corner
     # error was at most a few times the uncertainty (tests/register/test_register.py prints the ratio).
