@@ -68,29 +68,59 @@ def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(_PREFECT_HOME, ignore_errors=True)
 
 
+# Under pytest-xdist the controller starts the one Prefect server its workers share, before it starts them (they
+# inherit this variable). A server per worker cost 11 s of CPU to start and 2–3 % of a core while idle, each.
+SHARED_PREFECT_API = "PIV3ETL_TESTS_PREFECT_API_URL"
+
+
+def pytest_configure(config):
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None):
+        return  # a worker (the controller's server is in its environment), or no workers at all
+    from tests.services import prefect_server
+
+    home = Path(tempfile.mkdtemp(prefix="piv3etl-test-prefect-server-"))
+    server = prefect_server(home)
+    os.environ[SHARED_PREFECT_API] = server.__enter__()
+
+    def stop() -> None:
+        server.__exit__(None, None, None)
+        os.environ.pop(SHARED_PREFECT_API, None)
+        shutil.rmtree(home, ignore_errors=True)
+
+    config.add_cleanup(stop)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def prefect_api_url(request, tmp_path_factory):
     """One real Prefect server per test process, for every flow the tests run: in this process, in CLI
     subprocesses and on Dask workers (all read ``PREFECT_API_URL``). Without it each Dask run would start a
     temporary server of its own, 10–20 s of CPU and more of wall time each. Users get that temporary server when
     nothing is configured: ``make demo`` (run by .ci/run) takes that path, as does the one test that unsets the
-    URL. Not started for a session without flows or slow tests (``make test-fast``)."""
+    URL. Not started for a session without flows or slow tests (``make test-fast``); under pytest-xdist the
+    workers share the controller's (``pytest_configure``)."""
     wanted = ("flow", "slow")
     if not any(item.get_closest_marker(m) for item in request.session.items for m in wanted):
         yield None
         return
+    shared = os.environ.get(SHARED_PREFECT_API)
+    if shared:
+        yield from _using_prefect_api(shared)
+        return
     from tests.services import prefect_server
 
-    home = tmp_path_factory.mktemp("prefect-server")
-    with prefect_server(home) as url:
-        from prefect.settings import PREFECT_API_URL, temporary_settings
+    with prefect_server(tmp_path_factory.mktemp("prefect-server")) as url:
+        yield from _using_prefect_api(url)
 
-        os.environ["PREFECT_API_URL"] = url  # inherited by Dask workers and CLI subprocesses
-        try:
-            with temporary_settings({PREFECT_API_URL: url}):
-                yield url
-        finally:
-            os.environ.pop("PREFECT_API_URL", None)
+
+def _using_prefect_api(url: str):
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    os.environ["PREFECT_API_URL"] = url  # inherited by Dask workers and CLI subprocesses
+    try:
+        with temporary_settings({PREFECT_API_URL: url}):
+            yield url
+    finally:
+        os.environ.pop("PREFECT_API_URL", None)
 
 
 @pytest.fixture(scope="session")
