@@ -35,20 +35,22 @@ INGESTING_FIXTURES = {"small_store", "lived_store", "s3", "s3_demo"}
 
 # make test runs two pytest-xdist workers, one test module at a time each (--dist loadfile, so a module's fixtures
 # are built once). Modules are handed out in collection order: the longest go first, or one of them started last
-# would run alone at the end (longest-processing-time-first; seconds from a --durations=0 run, 2026-12).
+# would run alone at the end (longest-processing-time-first; per-module seconds from a --durations=0 run, 2026-12-17).
 LONGEST_FIRST = (
-    "tests/flows/test_object_store.py",  # ~840 s on a shared 2-core machine
+    "tests/flows/test_object_store.py",  # ~740 s on a shared 2-core machine (before its S3 requests were cut)
     "tests/flows/test_ingest_flow.py",
     "tests/flows/test_crash_safety.py",
-    "tests/flows/test_stats_flow.py",
     "tests/bench/test_smoke.py",
-    "tests/store/test_migrate.py",
+    "tests/flows/test_stats_flow.py",
+    "tests/ingest/test_pipeline.py",
     "tests/ingest/test_align_end_to_end.py",
     "tests/view/test_view.py",
-    "tests/register/test_register.py",
-    "tests/flows/test_fuzz.py",
     "tests/flows/test_deployment.py",
-    "tests/export/test_export.py",  # ~135 s; everything after it is shorter
+    "tests/store/test_migrate.py",
+    "tests/store/test_delta_manifests.py",
+    "tests/register/test_register.py",
+    "tests/export/test_export.py",
+    "tests/flows/test_fuzz.py",  # ~70 s; everything after it is shorter
 )
 
 
