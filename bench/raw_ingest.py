@@ -12,7 +12,9 @@ Baselines run in subprocesses so that LibRaw's OpenMP thread count can be fixed 
 Ours does strictly more per file: sha256 of the input, header sniffing, the mosaic copy, development, quality
 scores, sha256 of every array, Zarr writes (zstd) and the manifest rows. Ratios are throughput ratios
 (bare time / our time); "flow" time is the flow body (plan → commit), "wall" adds Prefect and Dask start-up.
-Peak RSS is sampled from every worker process during the run.
+Peak RSS is sampled from every worker process during the run, and CPU (user + system) from every process: the
+figure this shared machine cannot blur is ours CPU per file ÷ bare CPU per file. A stage table then times each
+of our per-file steps alone on one thread, with the library's own calls.
 """
 
 from __future__ import annotations
@@ -40,11 +42,61 @@ from piv3etl.config import RawConfig
 from piv3etl.decode.raw import develop_params, postprocess_kwargs
 kw = postprocess_kwargs(develop_params(RawConfig()))
 files = json.loads(sys.argv[1])
-t = time.perf_counter()
+t, c = time.perf_counter(), time.process_time()
 for f in files:
     with rawpy.imread(f) as raw:
         raw.postprocess(**kw)
-print(time.perf_counter() - t)
+print(time.perf_counter() - t, time.process_time() - c)
+"""
+
+# The stages of one raw as our ingest runs them, each timed alone on one thread (process CPU, OMP_NUM_THREADS=1 as
+# in our workers): the same library calls, in the same order, on the same files. Zarr writes are timed whole
+# (compression + the hash of each stored object + files + fsync) and the codec alone into memory, so the file part
+# is their difference.
+STAGES = r"""
+import json, sys, time, tempfile
+import numpy as np, rawpy, zarr
+from piv3etl.config import IngestConfig
+from piv3etl.decode.raw import develop_params, postprocess_kwargs, _meta
+from piv3etl.decode.sniff import sniff
+from piv3etl.derive.quality import score_image
+from piv3etl.hashing import sha256_array, sha256_file
+from piv3etl.store.chunking import array_codecs, chunk_layout
+from piv3etl.store.zarr_store import ArrayStore, ARRAY_CONFIG
+cfg = IngestConfig()
+kw = postprocess_kwargs(develop_params(cfg.raw))
+totals = {}
+def timed(stage, fn, *a, **k):
+    c = time.process_time()
+    out = fn(*a, **k)
+    totals[stage] = totals.get(stage, 0.0) + time.process_time() - c
+    return out
+def encode_only(arr):
+    chunks, shards = chunk_layout(arr.shape, cfg.store)
+    z = zarr.create_array(store=zarr.storage.MemoryStore(), shape=arr.shape, dtype=arr.dtype, chunks=chunks,
+                          shards=shards, fill_value=0, config=ARRAY_CONFIG,
+                          **array_codecs(arr.dtype, arr.shape, cfg.store).kwargs)
+    z[...] = arr
+store = ArrayStore.open(tempfile.mkdtemp())
+files = json.loads(sys.argv[1])
+for i, f in enumerate(files):
+    timed("input sha256", sha256_file, f)
+    timed("header sniff", sniff, f)
+    raw = timed("LibRaw open + unpack", rawpy.imread, f)
+    meta = timed("LibRaw open + unpack", _meta, raw)
+    mosaic = timed("mosaic copy", lambda: np.array(raw.raw_image_visible, dtype=np.uint16, copy=True))
+    image = timed("develop (postprocess)", raw.postprocess, **kw)
+    raw.close()
+    timed("quality scores", score_image, image, cfg.quality, mosaic=mosaic, white_level=meta.white_level)
+    timed("array sha256 (values)", lambda: (sha256_array(image), sha256_array(mosaic)))
+    timed("compression alone (in memory)", lambda: (encode_only(image), encode_only(mosaic)))
+    def write():
+        staged = store.stage(f"images/bench/{i}/x-0123456789", {}, cfg.store)
+        staged.write("mosaic", mosaic, kind="mosaic", dims=("y", "x"))
+        staged.write("image", image, kind="image", dims=("y", "x", "c"))
+        staged.commit()
+    timed("zarr writes (all of it)", write)
+print(json.dumps(totals))
 """
 
 
@@ -87,60 +139,120 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
     return sorted(out)
 
 
-def bare_loop(files: list[Path], threads: int | None) -> float:
+def _subprocess(code: str, files: list[Path], threads: int | None) -> str:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     env.pop("OMP_NUM_THREADS", None)
     if threads:
         env["OMP_NUM_THREADS"] = str(threads)
+        env["BLOSC_NTHREADS"] = str(threads)
     res = subprocess.run(
-        [sys.executable, "-c", BARE, json.dumps([str(f) for f in files])],
+        [sys.executable, "-c", code, json.dumps([str(f) for f in files])],
         env=env,
         capture_output=True,
         text=True,
         check=True,
     )
-    return float(res.stdout.strip().splitlines()[-1])
+    return res.stdout.strip().splitlines()[-1]
 
 
-class RssSampler:
-    """Max RSS per descendant process (Dask workers), excluding the Prefect server."""
+def bare_loop(files: list[Path], threads: int | None) -> tuple[float, float]:
+    """(wall s, CPU s of the process) of the bare rawpy loop."""
+    wall, cpu = map(float, _subprocess(BARE, files, threads).split())
+    return wall, cpu
+
+
+def stage_table(files: list[Path], ours_cpu_per_file: float, bare_cpu_per_file: float) -> None:
+    totals = json.loads(_subprocess(STAGES, files, threads=1))
+    per = {k: v / len(files) for k, v in totals.items()}
+    zarr_all = per.pop("zarr writes (all of it)")
+    per["files (zarr writes - compression - object sha256)"] = max(
+        0.0, zarr_all - per["compression alone (in memory)"] - per["array sha256 (values)"]
+    )
+    staged = sum(per.values())
+    print(f"\nCPU per file by stage (each alone, one thread, mean of {len(files)} files):")
+    print(f"{'stage':52s} {'CPU s':>7s} {'share of ours':>14s}")
+    for name, sec in per.items():
+        print(f"{name:52s} {sec:7.3f} {sec / ours_cpu_per_file:13.1%}")
+    rest = ours_cpu_per_file - staged
+    label = "the rest (plan, rows, commit, Prefect/Dask, processes)"
+    print(f"{label:52s} {rest:7.3f} {rest / ours_cpu_per_file:13.1%}")
+    print(
+        f"sum of the stages {staged:.3f} s = {staged / bare_cpu_per_file:.2f}× the bare loop's CPU per file "
+        f"({bare_cpu_per_file:.3f} s); LibRaw's own part (unpack + develop) "
+        f"{(per['LibRaw open + unpack'] + per['develop (postprocess)']) / bare_cpu_per_file:.2f}×"
+    )
+
+
+def _role(cmd: str) -> str:
+    if "uvicorn" in cmd or "prefect" in cmd:
+        return "prefect server"
+    if "resource_tracker" in cmd or "python" not in cmd:
+        return "other"
+    return "worker"
+
+
+class ProcessSampler:
+    """Every 50 ms: the peak RSS of each Dask worker process, and the CPU (user + system) each descendant process
+    has used so far, by role (workers, the Prefect server, others); this process's own CPU from start to end (the
+    flow runner and the Dask scheduler live here). Only what is used inside the block counts; a process's last
+    50 ms before it exits can be missed."""
 
     def __init__(self) -> None:
         self.peaks: dict[int, int] = {}
+        self.cpu: dict[int, tuple[str, float]] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
+        self._me = psutil.Process()
 
     def _run(self) -> None:
-        me = psutil.Process()
         while not self._stop.is_set():
-            for child in me.children(recursive=True):
+            for child in self._me.children(recursive=True):
                 try:
-                    cmd = " ".join(child.cmdline())
-                    if "uvicorn" in cmd or "python" not in cmd:
-                        continue
-                    self.peaks[child.pid] = max(self.peaks.get(child.pid, 0), child.memory_info().rss)
+                    role = _role(" ".join(child.cmdline()))
+                    t = child.cpu_times()
+                    used = t.user + t.system - self._base.get(child.pid, 0.0)
+                    self.cpu[child.pid] = (role, max(self.cpu.get(child.pid, (role, 0.0))[1], used))
+                    if role == "worker":
+                        self.peaks[child.pid] = max(self.peaks.get(child.pid, 0), child.memory_info().rss)
                 except psutil.Error:
                     continue
             self._stop.wait(0.05)
 
-    def __enter__(self) -> RssSampler:
+    def __enter__(self) -> ProcessSampler:
+        t = self._me.cpu_times()
+        self._self_start = t.user + t.system
+        self._base: dict[int, float] = {}  # what processes alive now (a Prefect server) had used before
+        for child in self._me.children(recursive=True):
+            try:
+                c = child.cpu_times()
+                self._base[child.pid] = c.user + c.system
+            except psutil.Error:
+                continue
         self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
         self._stop.set()
         self._thread.join()
+        t = self._me.cpu_times()
+        self.self_cpu = t.user + t.system - self._self_start
 
     def worker_peaks_mib(self) -> list[float]:
         return sorted((v / 2**20 for v in self.peaks.values()), reverse=True)
 
+    def cpu_by_role(self) -> dict[str, float]:
+        out = {"this process (flow runner, scheduler)": self.self_cpu}
+        for role, sec in self.cpu.values():
+            out[role] = out.get(role, 0.0) + sec
+        return out
 
-def ours(files_root: Path, store: Path, workers: int) -> tuple[float, float, list[float]]:
+
+def ours(files_root: Path, store: Path, workers: int) -> tuple[float, float, list[float], dict[str, float]]:
     from flows.ingest import ingest_on_dask
     from piv3etl.store.manifest import Manifests
 
     shutil.rmtree(store, ignore_errors=True)
-    with RssSampler() as rss:
+    with ProcessSampler() as rss:
         t = time.perf_counter()
         summary = ingest_on_dask(files_root, store, workers=workers)
         wall = time.perf_counter() - t
@@ -151,7 +263,9 @@ def ours(files_root: Path, store: Path, workers: int) -> tuple[float, float, lis
         f"  {workers} worker(s): discover {counts['discover_seconds']:.2f} s, sum of group tasks "
         f"{counts['group_seconds']:.2f} s, flow body {run['duration_s']:.2f} s, wall {wall:.2f} s"
     )
-    return wall, run["duration_s"], rss.worker_peaks_mib()[:workers]
+    cpu = rss.cpu_by_role()
+    print("    CPU s by process: " + ", ".join(f"{k} {v:.1f}" for k, v in cpu.items()))
+    return wall, run["duration_s"], rss.worker_peaks_mib()[:workers], cpu
 
 
 def codecs_table(path: Path) -> None:
@@ -211,13 +325,14 @@ def main() -> None:
 
     from flows._server import prefect_api
 
-    bare1 = bare_loop(files, threads=1)
-    bare_mt = bare_loop(files, threads=None)
+    bare1, bare1_cpu = bare_loop(files, threads=1)
+    bare_mt, _ = bare_loop(files, threads=None)
     with prefect_api():
-        wall1, flow1, rss1 = ours(files_root, args.workdir / "store1", workers=1)
-        wall2, flow2, rss2 = ours(files_root, args.workdir / "store2", workers=2)
-    bare1_again = bare_loop(files, threads=1)  # the machine is shared: bracket our runs with the baseline
+        wall1, flow1, rss1, cpu1 = ours(files_root, args.workdir / "store1", workers=1)
+        wall2, flow2, rss2, cpu2 = ours(files_root, args.workdir / "store2", workers=2)
+    bare1_again, bare1_cpu_again = bare_loop(files, threads=1)  # the machine is shared: bracket our runs with it
     base = (bare1 + bare1_again) / 2
+    bare_cpu_file = (bare1_cpu + bare1_cpu_again) / 2 / n_files
 
     print(f"\n{'path':38s} {'seconds':>8s} {'files/s':>8s} {'vs bare/1 thread':>17s}")
     rows = [
@@ -230,6 +345,16 @@ def main() -> None:
     ]
     for name, sec in rows:
         print(f"{name:38s} {sec:8.2f} {n_files / sec:8.2f} {base / sec:16.2f}×")
+    # CPU is the noise-robust figure: another tenant slows the wall clock, not the work done.
+    print(f"\nCPU per file (user + system of every process, s): bare/1 thread {bare_cpu_file:.3f}")
+    for label, cpu in (("1 worker", cpu1), ("2 workers", cpu2)):
+        total = sum(cpu.values())
+        print(
+            f"  ours, {label}: {total / n_files:.3f} = {total / n_files / bare_cpu_file:.2f}× bare (goal ≤ 1.15×); "
+            f"workers alone {cpu.get('worker', 0.0) / n_files / bare_cpu_file:.2f}×; outside the workers "
+            + ", ".join(f"{k} {v / total:.1%}" for k, v in cpu.items() if k != "worker")
+            + " of the run's CPU (goal ≤ 5 % each)"
+        )
     print(f"\nratio 1 worker  (bare/1 thread ÷ ours, flow): {base / flow1:.2f}×   goal ≥ 0.90×")
     print(f"scaling 2 vs 1 worker (flow):                 {flow1 / flow2:.2f}×   goal ≥ 1.80×")
     print(f"ratio 2 workers vs bare default threads:       {bare_mt / flow2:.2f}×")
@@ -237,6 +362,7 @@ def main() -> None:
         f"peak RSS per worker: 1 worker {', '.join(f'{v:.0f}' for v in rss1)} MiB; "
         f"2 workers {', '.join(f'{v:.0f}' for v in rss2)} MiB   goal ≤ 1536 MiB"
     )
+    stage_table(files, sum(cpu1.values()) / n_files, bare_cpu_file)
     if args.codecs:
         codecs_table(files[0])
 
