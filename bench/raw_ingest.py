@@ -51,8 +51,8 @@ print(time.perf_counter() - t, time.process_time() - c)
 
 # The stages of one raw as our ingest runs them, each timed alone on one thread (process CPU, OMP_NUM_THREADS=1 as
 # in our workers): the same library calls, in the same order, on the same files. Zarr writes are timed whole
-# (compression + the hash of each stored object + files + fsync) and the codec alone into memory, so the file part
-# is their difference.
+# (compression + the value sha256 + the sha256 of each stored object + files + fsync) and the codec alone into
+# memory, so files and object hashes are what remains.
 STAGES = r"""
 import json, sys, time, tempfile
 import numpy as np, rawpy, zarr
@@ -165,7 +165,7 @@ def stage_table(files: list[Path], ours_cpu_per_file: float, bare_cpu_per_file: 
     totals = json.loads(_subprocess(STAGES, files, threads=1))
     per = {k: v / len(files) for k, v in totals.items()}
     zarr_all = per.pop("zarr writes (all of it)")
-    per["files (zarr writes - compression - object sha256)"] = max(
+    per["files + stored-object sha256 (writes - compression - value sha256)"] = max(
         0.0, zarr_all - per["compression alone (in memory)"] - per["array sha256 (values)"]
     )
     staged = sum(per.values())
