@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import threading
 import time
 from typing import Any
@@ -38,6 +39,10 @@ TABLE_CONFIGURATION = {"delta.checkpointInterval": "10"}
 COMPACT_AFTER_FILES = 8
 COMMIT_ATTEMPTS = 5
 WRITER = WriterProperties(compression="ZSTD")
+
+
+# What makes a table version: a commit (00000000000000000000.json), a checkpoint, or the pointer to the last one.
+_LOG_ENTRY = re.compile(r"^(\d{20}\.(json|checkpoint(\.\d+\.\d+)?\.parquet)|_last_checkpoint)$")
 
 
 def txn_id(run_id: str) -> str:
@@ -73,8 +78,12 @@ class DeltaTables:
         return self.path(table).delta_uri()
 
     def exists(self, table: str) -> bool:
-        if table not in self._known and (self.path(table) / "_delta_log").is_dir():
-            self._known.add(table)
+        """The table has a version: its log holds a commit or a checkpoint. A ``_delta_log`` folder alone is a
+        creation cut off between delta-rs making the folder and writing version 0 (a process killed there, seen
+        in the migrate kill test): such a table was never created, and ``create`` makes it."""
+        if table not in self._known:
+            if any(_LOG_ENTRY.match(name) for name in (self.path(table) / "_delta_log").list_dir()[1]):
+                self._known.add(table)
         return table in self._known
 
     def _delta(self, table: str, version: int | None = None) -> DeltaTable:

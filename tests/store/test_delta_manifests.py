@@ -228,6 +228,29 @@ def test_a_commit_is_idempotent_under_concurrent_writers(tmp_path):
     assert tables.read("failures").num_rows == 3, "the same run's rows once, however many writers tried"
 
 
+def test_a_table_whose_creation_was_cut_off_is_created_by_the_next_job(tmp_path):
+    # What a process killed inside DeltaTable.create leaves (the migrate kill test found it): the log folder,
+    # no version 0. Before, every later job stopped on "not a Delta table ... restore it from a backup".
+    m = Manifests(tmp_path)
+    (tmp_path / "failures" / "_delta_log").mkdir(parents=True)
+    assert not m.tables.exists("failures")
+    assert m.read("failures").num_rows == 0
+    row = {
+        "path": "f",
+        "sha256": None,
+        "stage": "inspect",
+        "error_type": "E",
+        "message": "m",
+        "cache_key": None,
+        "run_id": "r1",
+        "failed_at": datetime(2026, 1, 1, tzinfo=UTC),
+    }
+    m.stage_unit("r1", "u", {"failures": [row]})
+    m.commit_pending("r1")
+    assert [r["path"] for r in m.read("failures").to_pylist()] == ["f"]
+    assert Manifests(tmp_path).tables.exists("failures"), "a table with a version is found by a new reader"
+
+
 def test_a_merge_keeps_one_row_per_key_and_a_predicate_overwrite_is_not_needed(tmp_path):
     m = Manifests(tmp_path)
     frame = lambda i, aligned, run: {  # noqa: E731
