@@ -194,24 +194,23 @@ def test_an_unchanged_rerun_commits_only_its_runs_row(small_store, small_capture
     assert sorted((store / "data.zarr").rglob("*")) == files, "no array file written"
 
 
+def _failure_row(path: str) -> dict:
+    """One `failures` row of run r1: the smallest table to commit."""
+    return {
+        "path": path,
+        "sha256": None,
+        "stage": "inspect",
+        "error_type": "E",
+        "message": "m",
+        "cache_key": None,
+        "run_id": "r1",
+        "failed_at": datetime(2026, 1, 1, tzinfo=UTC),
+    }
+
+
 def test_a_commit_is_idempotent_under_concurrent_writers(tmp_path):
     tables = DeltaTables(tmp_path)
-    rows = to_table(
-        "failures",
-        [
-            {
-                "path": f"f{i}",
-                "sha256": None,
-                "stage": "inspect",
-                "error_type": "E",
-                "message": "m",
-                "cache_key": None,
-                "run_id": "r1",
-                "failed_at": datetime(2026, 1, 1, tzinfo=UTC),
-            }
-            for i in range(3)
-        ],
-    )
+    rows = to_table("failures", [_failure_row(f"f{i}") for i in range(3)])
     tables.create("failures")
     barrier, results = threading.Barrier(4), []
 
@@ -235,17 +234,7 @@ def test_a_table_whose_creation_was_cut_off_is_created_by_the_next_job(tmp_path)
     (tmp_path / "failures" / "_delta_log").mkdir(parents=True)
     assert not m.tables.exists("failures")
     assert m.read("failures").num_rows == 0
-    row = {
-        "path": "f",
-        "sha256": None,
-        "stage": "inspect",
-        "error_type": "E",
-        "message": "m",
-        "cache_key": None,
-        "run_id": "r1",
-        "failed_at": datetime(2026, 1, 1, tzinfo=UTC),
-    }
-    m.stage_unit("r1", "u", {"failures": [row]})
+    m.stage_unit("r1", "u", {"failures": [_failure_row("f")]})
     m.commit_pending("r1")
     assert [r["path"] for r in m.read("failures").to_pylist()] == ["f"]
     assert Manifests(tmp_path).tables.exists("failures"), "a table with a version is found by a new reader"
