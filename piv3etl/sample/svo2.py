@@ -14,6 +14,7 @@ import numpy as np
 
 from piv3etl.decode.svo2 import FOOTER_BYTES
 from piv3etl.decode.video import ffmpeg_exe
+from piv3etl.sample.video import x264_params
 
 _AUD = {"h264": lambda nal: (nal & 0x1F) == 9, "hevc": lambda nal: ((nal >> 1) & 0x3F) == 35}
 
@@ -37,7 +38,7 @@ def encode_side_by_side(
     w, h = size
     encoder = {
         "hevc": ["-c:v", "libx265", "-x265-params", "aud=1:bframes=0:log-level=error", "-f", "hevc"],
-        "h264": ["-c:v", "libx264", "-bf", "0", "-x264-params", "aud=1", "-f", "h264"],
+        "h264": ["-c:v", "libx264", "-bf", "0", *x264_params("aud=1"), "-f", "h264"],
     }[codec]
     args = [
         ffmpeg_exe(),

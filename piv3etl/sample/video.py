@@ -14,6 +14,26 @@ import numpy as np
 from piv3etl.decode.video import ffmpeg_exe
 
 
+def x264_params(*params: str) -> list[str]:
+    """``-x264-params`` for ffmpeg's libx264, capped below AVX-512 on a CPU that has it.
+
+    Why: x264's AVX-512 kernels do not produce the same bitstream as its AVX2/SSE ones (seen on the sample's
+    Canon clip: every byte differed, while ``asm=AVX2`` and ``asm=SSE4.2`` agreed with an AVX2-only machine), so
+    without the cap the sample capture, and every checksum of it, depends on the machine that rendered it.
+    """
+    if _has_avx512():
+        params = (*params, "asm=AVX2")
+    return ["-x264-params", ":".join(params)] if params else []
+
+
+def _has_avx512() -> bool:
+    try:
+        cpuinfo = Path("/proc/cpuinfo").read_text()
+    except OSError:  # not Linux: x264 picks its own kernels and the bytes may differ from Linux machines
+        return False
+    return any(line.startswith("flags") and " avx512f" in line for line in cpuinfo.splitlines())
+
+
 def _write_wav(path: Path, samples: np.ndarray, rate: int) -> None:
     pcm = (np.clip(samples, -1, 1) * 32767).astype("<i2")
     with wave.open(str(path), "wb") as w:
@@ -67,6 +87,7 @@ def encode_video(
             args += ["-vf", vf, "-fps_mode", "passthrough"]
         if codec == "libx264":
             quality = ["-qp", "0", "-pix_fmt", "yuv444p"] if lossless else ["-crf", "18", "-pix_fmt", "yuv420p"]
+            quality += x264_params()
         else:
             quality = [
                 "-x265-params",

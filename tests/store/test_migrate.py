@@ -45,12 +45,14 @@ def release_digest(manifests: Manifests, table: str) -> dict:
 
 # The sample is deterministic on one machine, not across all of them: the fixture first built on an earlier
 # machine differed from this (AVX2-only) machine's capture in every video and in the blurred photo, a few hundred
-# bytes each. NumPy and OpenCV pick kernels by CPU feature at run time, and their AVX-512 kernels are the suspected
-# difference, so the fixture is built with AVX-512 off (build_with_release.py) and so is the capture here; the
-# fixture below checks every byte and names the files if a machine still renders them differently.
+# bytes each. NumPy and OpenCV pick kernels by CPU feature at run time, so the fixture is built with AVX-512 off
+# (build_with_release.py) and so is the capture here (libx264, the third, is capped by the sample itself); the
+# fixture below checks every byte and names the files if a machine still renders them differently. The names are
+# each library's own: NumPy 2.4 groups AVX-512 as X86_V4 (the older names alone left it on, seen on an AVX-512
+# machine), OpenCV spells its features with hyphens (it warned "unknown CPU feature" for AVX512_SKX and ran it).
 BASELINE_CPU = {
-    "NPY_DISABLE_CPU_FEATURES": "AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR",
-    "OPENCV_CPU_DISABLE": "AVX512_SKX,AVX512_COMMON,AVX512_KNL",
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR",
+    "OPENCV_CPU_DISABLE": "AVX512F,AVX512-COMMON,AVX512-SKX",
 }
 
 
@@ -85,7 +87,8 @@ def layout1_store(fixture_capture, tmp_path_factory) -> Path:
     release) over the arrays today's ingest writes for the same capture (the sample is deterministic)."""
     capture = fixture_capture
     store = tmp_path_factory.mktemp("layout1") / "store"
-    ingest_in_process(capture, store, IngestConfig.from_dict(SMALL_INGEST))
+    # with the release's codec: its frames rows carry the checksums of Zstandard-coded shards
+    ingest_in_process(capture, store, IngestConfig.from_dict({**SMALL_INGEST, "store": {"rgb_codec": "blosc"}}))
     shutil.rmtree(store / "manifests")
     shutil.copytree(FIXTURE / "manifests", store / "manifests")
     return store
