@@ -77,12 +77,14 @@ class StoreConfig:
     # data in uint16 and hurts 8-bit RGB ("auto" picks per dtype). `python bench/raw_ingest.py --codecs` measures it.
     clevel: int = 1
     shuffle: str = "auto"
-    # 8-bit RGB images and video frames: "blosc" (lossless, the codec above) or "jpegxl" (per-chunk JPEG-XL,
-    # read back by plain zarr through our registered codec). Mosaics and linear16 always stay lossless.
-    rgb_codec: str = "blosc"
-    # JPEG-XL Butteraugli distance: 1.0 visually lossless, 0 lossless; effort 1 (fast) … 9 (small).
-    jpegxl_distance: float = 1.0
-    jpegxl_effort: int = 3
+    # 8-bit RGB images and video frames: "jpegxl" (per-chunk JPEG-XL, read back by plain zarr through our registered
+    # codec) or "blosc" (the lossless codec above). Mosaics and linear16 always stay lossless. The default, JPEG-XL
+    # lossless at effort 1, stores 0.69x the bytes of a PNG per frame on the corpus's camera clips, where Zstandard 1
+    # stores 1.73x, and encodes ~10x faster than PNG (bench/frame_codecs.py); it decodes ~7x slower than Zstandard.
+    rgb_codec: str = "jpegxl"
+    # JPEG-XL Butteraugli distance: 0 lossless (the default), 1.0 visually lossless; effort 1 (fast) … 9 (small).
+    jpegxl_distance: float = 0.0
+    jpegxl_effort: int = 1
 
     def __post_init__(self) -> None:
         if self.chunk_px < 64 or self.chunk_px % 2:
@@ -99,6 +101,24 @@ class StoreConfig:
             raise ConfigError(
                 "store.jpegxl_distance must be 0–25 (1 = visually lossless, 0 = lossless) and store.jpegxl_effort 1–9"
             )
+
+    @property
+    def rgb_lossless(self) -> bool:
+        return self.rgb_codec == "blosc" or self.jpegxl_distance == 0
+
+    def keyed_params(self) -> dict[str, Any]:
+        """The settings that enter a unit's cache key (and so its array paths).
+
+        How a lossless codec encodes a chunk does not change what it decodes to, so those settings enter the key at
+        fixed values: the values they had when the key was defined. A store then keeps its keys and paths when the
+        codec changes (as the default did, from Zstandard to lossless JPEG-XL), a rerun re-encodes nothing, and
+        each array's own codec is in the ``arrays`` table. A lossy RGB codec changes values: it enters as set.
+        """
+        settings = {k: v for k, v in dataclasses.asdict(self).items() if k != "fsync"}  # durability, not content
+        settings.update(codec="zstd", clevel=1, shuffle="auto")
+        if self.rgb_lossless:
+            settings.update(rgb_codec="blosc", jpegxl_distance=1.0, jpegxl_effort=3)
+        return settings
 
 
 @dataclass(frozen=True)
@@ -261,14 +281,13 @@ class IngestConfig:
 
     def output_params(self) -> dict[str, Any]:
         """The parameters that change what ingest writes for an image; they enter its cache key."""
-        store = {k: v for k, v in dataclasses.asdict(self.store).items() if k != "fsync"}  # durability, not content
         video = {
             k: v for k, v in dataclasses.asdict(self.video).items() if k not in ("stall_timeout_s", "decoder_threads")
         }  # speed, not content
         return {
             "raw": dataclasses.asdict(self.raw),
             "quality": dataclasses.asdict(self.quality),
-            "store": store,
+            "store": self.store.keyed_params(),
             "video": video,
             "time_tolerance_s": self.time_tolerance_s,
         }

@@ -4,8 +4,9 @@ Registered with zarr through the ``zarr.codecs`` entry point in ``pyproject.toml
 ``zarr.open_array`` decodes these arrays wherever piv3etl is installed — no piv3etl import needed.
 
 ``distance`` is JPEG-XL's Butteraugli target: 1.0 is "visually lossless" (the JPEG-XL reference's own default),
-0 is mathematically lossless (JPEG-XL's modular mode; at effort 1 it encodes faster than Blosc-zstd here and
-about halves the size, but decodes ~4× slower). Chunks are single images: shape (1, …, 1, H, W, C), C in 1, 3, 4.
+0 is mathematically lossless (JPEG-XL's modular mode, the store's default at effort 1: 0.69× the bytes of a PNG per
+frame on real footage where Zstandard 1 takes 1.73×, but ~7× slower to decode; bench/frame_codecs.py). Chunks are
+single images: shape (1, …, 1, H, W, C), C in 1, 3, 4.
 """
 
 from __future__ import annotations
@@ -26,8 +27,10 @@ CODEC_NAME = "piv3etl.jpegxl"
 def _imagecodecs() -> Any:
     try:
         import imagecodecs
-    except ImportError as exc:  # an optional dependency; say which one
-        raise ImportError("the piv3etl.jpegxl codec needs imagecodecs (pip install 'piv3etl[jpegxl]')") from exc
+    except ImportError as exc:  # a broken environment: say which package is missing
+        raise ImportError(
+            "the piv3etl.jpegxl codec needs imagecodecs, a dependency of piv3etl: reinstall piv3etl in this environment"
+        ) from exc
     return imagecodecs
 
 

@@ -341,8 +341,10 @@ class FrameStream:
         self.frame_shape, self.dims, self.dtype = tuple(frame_shape), dims, np.dtype(dtype)
         self.frames_per_shard = max(1, frames_per_shard)
         spatial_chunks, spatial_shards = chunk_layout(self.frame_shape, staged._cfg)
-        if staged._cfg.rgb_codec == "jpegxl" and self.dtype == np.uint8:
-            spatial_chunks = self.frame_shape  # one image per chunk: the codec sees whole frames
+        if staged._cfg.rgb_codec == "jpegxl" and not staged._cfg.rgb_lossless and self.dtype == np.uint8:
+            # Lossy: one image per chunk, so tile edges cannot show. Lossless tiles cost nothing in size (0.69x the
+            # PNG bytes tiled, 0.68x whole, bench/frame_codecs.py) and keep a training crop's read to a few tiles.
+            spatial_chunks = self.frame_shape
             spatial_shards = None
         self.chunks = (1, *spatial_chunks)
         self.shards = (self.frames_per_shard, *(spatial_shards or self.frame_shape))

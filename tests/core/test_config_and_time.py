@@ -1,3 +1,4 @@
+import hashlib
 from datetime import datetime
 
 import pytest
@@ -21,26 +22,42 @@ def test_config_from_partial_dict_and_errors():
     assert IngestConfig.from_dict(IngestConfig().to_dict()) == IngestConfig()
 
 
-def test_cache_key_changes_with_output_params_only():
-    f = InputFile(
-        path="a.dng",
-        sha256="1" * 64,
+def _input(path: str, fmt: str, role: str, scene: str, pair_index: str) -> InputFile:
+    return InputFile(
+        path=path,
+        sha256=hashlib.sha256(path.encode()).hexdigest(),
         size_bytes=1,
         mtime_ns=0,
-        format="dng",
+        format=fmt,
         camera="canon",
         camera_source="metadata",
-        scene="000001",
-        pair_index="000001",
-        role="raw",
+        scene=scene,
+        pair_index=pair_index,
+        role=role,
         status="ok",
     )
+
+
+def test_cache_key_changes_with_output_params_only():
+    f = _input("a.dng", "dng", "raw", "000001", "000001")
     base = unit_key(f, None, IngestConfig())
     assert unit_key(f, None, IngestConfig()) == base
     assert unit_key(f, None, IngestConfig.from_dict({"raw": {"linear16": True}})) != base
     assert unit_key(f, None, IngestConfig(retry_failed=True)) == base
     assert unit_key(f, None, IngestConfig.from_dict({"store": {"fsync": False}})) == base
-    assert unit_key(f, None, IngestConfig.from_dict({"store": {"clevel": 3}})) != base
+    assert unit_key(f, None, IngestConfig.from_dict({"store": {"chunk_px": 256}})) != base, "the layout is keyed"
+    lossy = {"rgb_codec": "jpegxl", "jpegxl_distance": 1.0}
+    assert unit_key(f, None, IngestConfig.from_dict({"store": lossy})) != base, "lossy values are other values"
+
+
+def test_a_lossless_codec_change_keeps_every_cache_key():
+    """Stores written with Zstandard (the default before lossless JPEG-XL) keep their keys and array paths, so an
+    upgrade re-ingests nothing: ``test_a_migrated_store_is_recognised_by_the_next_ingest`` runs this on a store
+    the old release wrote."""
+    f = _input("v.MOV", "mov", "video", "set01", "")
+    base = unit_key(f, None, IngestConfig())
+    for store in ({"rgb_codec": "blosc"}, {"clevel": 5, "codec": "lz4"}, {"jpegxl_effort": 7}, {"shuffle": "shuffle"}):
+        assert unit_key(f, None, IngestConfig.from_dict({"store": store})) == base, store
 
 
 def test_exif_datetimes():

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 import zarr
+from zarr.codecs import ZstdCodec
 
 from piv3etl.config import IngestConfig, StoreConfig
 from piv3etl.errors import ConfigError
@@ -73,11 +74,14 @@ def test_plain_zarr_reads_it_in_a_fresh_process(tmp_path):
 
 
 def test_codec_choice_applies_to_8_bit_rgb_only():
-    cfg = StoreConfig(rgb_codec="jpegxl")
+    cfg = StoreConfig(rgb_codec="jpegxl", jpegxl_distance=1.0)
     assert array_codecs(np.uint8, (10, 1080, 1920, 3), cfg).lossy
     assert not array_codecs(np.uint16, (4480, 6720), cfg).lossy, "mosaics stay lossless"
     assert not array_codecs(np.uint16, (100, 100, 3), cfg).lossy, "linear16 stays lossless"
-    assert not array_codecs(np.uint8, (100, 100, 3), StoreConfig(rgb_codec="jpegxl", jpegxl_distance=0)).lossy
+    assert not array_codecs(np.uint8, (1080, 1920), cfg).lossy, "single-channel maps stay lossless"
+    default = array_codecs(np.uint8, (1080, 1920, 3), StoreConfig())
+    assert isinstance(default.serializer, JpegXLCodec) and default.serializer.effort == 1 and not default.lossy
+    assert isinstance(array_codecs(np.uint8, (1080, 1920, 3), StoreConfig(rgb_codec="blosc")).compressors, ZstdCodec)
     with pytest.raises(ConfigError):
         StoreConfig(rgb_codec="webp")
     with pytest.raises(ConfigError):
@@ -97,7 +101,7 @@ def test_codec_choice_applies_to_8_bit_rgb_only():
 def test_ingest_with_jpegxl_is_recorded_and_verified(sample_capture, tmp_path):
     capture, _ = sample_capture
     store = tmp_path / "store"
-    ingest_in_process(capture, store, IngestConfig.from_dict({"store": {"rgb_codec": "jpegxl"}}))
+    ingest_in_process(capture, store, IngestConfig.from_dict({"store": {"rgb_codec": "jpegxl", "jpegxl_distance": 1}}))
     arrays = {r["kind"]: r for r in Manifests(store / "manifests").read("arrays").to_pylist()}
     assert arrays["frames"]["lossy"] and arrays["frames"]["checksum_of"] == "stored_files"
     assert json.loads(arrays["frames"]["codec"])[0]["name"] == "piv3etl.jpegxl"
@@ -112,3 +116,58 @@ def test_ingest_with_jpegxl_is_recorded_and_verified(sample_capture, tmp_path):
     shard.write_bytes(bytes(data))
     report = verify_store(store)
     assert not report.ok and any(arrays["frames"]["path"] in p for p in report.problems)
+
+
+# Columns that name the run or the machine's clock, and the runs row's own parameters (the codec is one of them).
+_PER_RUN = {"run_id", "started_at", "finished_at", "duration_s", "failed_at", "aligned_at", "computed_at"}
+_PER_STORE = {"runs": {"params", "store", "table_versions"}}
+
+
+def _rows(manifests: Manifests, table: str) -> list[str]:
+    dropped = _PER_RUN | _PER_STORE.get(table, set())
+    rows = []
+    for row in manifests.read(table).to_pylist():
+        if table == "runs":  # its counts, without the stage timings
+            counts = json.loads(row["counts"])
+            row["counts"] = {k: v for k, v in counts.items() if not k.endswith("_seconds")}
+        if table == "arrays":
+            # How the bytes are coded: the codec, its output size and, where the checksum is of the stored files
+            # (frames, always), that checksum. Everything else about an array must stay.
+            dropped_here = {"codec", "stored_bytes"} | ({"sha256"} if row["checksum_of"] == "stored_files" else set())
+        else:
+            dropped_here = set()
+        rows.append(json.dumps({k: v for k, v in row.items() if k not in dropped | dropped_here}, default=str))
+    return sorted(rows)
+
+
+@pytest.mark.slow
+def test_the_jpegxl_default_changes_nothing_stored_but_the_codec(small_capture, tmp_path):
+    """Issue 18: the same capture ingested with the old default (Zstandard) and the new (lossless JPEG-XL) gives
+    the same rows in every table (up to run ids and times) and bit-identical arrays, in fewer bytes."""
+    from piv3etl.store.schema import TABLES
+    from tests.conftest import SMALL_INGEST
+
+    stores = {}
+    for name, store_cfg in (("zstd", {"rgb_codec": "blosc"}), ("default", {})):
+        stores[name] = tmp_path / name
+        cfg = IngestConfig.from_dict({**SMALL_INGEST, "store": store_cfg})
+        ingest_in_process(small_capture, stores[name], cfg)
+    old, new = (Manifests(stores[n] / "manifests") for n in ("zstd", "default"))
+    for table in TABLES:
+        assert _rows(new, table) == _rows(old, table), table
+
+    arrays = {r["path"]: r for r in old.read("arrays").to_pylist()}
+    coded = {r["path"]: r for r in new.read("arrays").to_pylist()}
+    assert arrays.keys() == coded.keys()
+    rgb = [p for p, r in arrays.items() if r["dtype"] == "uint8" and r["shape"][-1] == 3]
+    assert {arrays[p]["kind"] for p in rgb} >= {"frames", "image", "jpeg"}, "every kind of 8-bit RGB array is here"
+    for path in arrays:
+        before = zarr.open_array(stores["zstd"] / "data.zarr" / path, mode="r")
+        after = zarr.open_array(stores["default"] / "data.zarr" / path, mode="r")
+        assert (after.chunks, after.shards) == (before.chunks, before.shards), path
+        assert np.array_equal(after[...], before[...]), f"{path}: the values changed"
+        names = [c["name"] for c in json.loads(coded[path]["codec"])]
+        assert ("piv3etl.jpegxl" in names) == (path in rgb), (path, names)
+    assert sum(coded[p]["stored_bytes"] for p in rgb) < sum(arrays[p]["stored_bytes"] for p in rgb)
+    report = verify_store(stores["default"])
+    assert report.ok, report.problems
