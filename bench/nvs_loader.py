@@ -6,7 +6,8 @@
    ``RGBDPairs`` through a DataLoader (1 worker process), vs. the same batches already in memory as tensors.
    Goal from the issue: ≤ 1.1×.
 2. Random 256² crop reads of 1920×1080 frames: from Zarr (``Sequence.read_rgb`` with a window: only the chunks it
-   touches) vs. from the same frames as PNG files (decode, then crop). Goal: ≥ 5× faster.
+   touches) vs. from the same frames as PNG files (decode, then crop). Goal: ≥ 5× faster. Timed for the default
+   frame codec (lossless JPEG-XL) and for Zstandard (``store.rgb_codec = "blosc"``), the same frames.
 
 The recording is written with the store's own chunking (``ArrayStore`` + ``FrameStream``, as ingest writes ZED
 recordings); frames are rendered textured planes, depth is exact.
@@ -42,13 +43,19 @@ W, H = 1920, 1080
 K = np.array([[1060.0, 0, 959.5], [0, 1060.0, 539.5], [0, 0, 1.0]])
 
 
-def write_recording(root: Path, frames: int) -> tuple[Path, list[Path]]:
-    store = ArrayStore.open(root / "store")
+CODECS = {
+    "lossless JPEG-XL (default)": StoreConfig(fsync=False),
+    "Zstandard": StoreConfig(fsync=False, rgb_codec="blosc"),
+}
+
+
+def write_recording(root: Path, frames: int, cfg: StoreConfig, name: str) -> tuple[Path, list[Path]]:
+    store = ArrayStore.open(root / name / "store")
     rng = np.random.default_rng(0)
     textures = [texture(rng) for _ in PLANES]
     pngs = []
-    (root / "png").mkdir()
-    with store.stage("videos/zed/set01/bench-0000000000", {}, StoreConfig(fsync=False)) as staged:
+    (root / "png").mkdir(exist_ok=True)
+    with store.stage("videos/zed/set01/bench-0000000000", {}, cfg) as staged:
         rgb_s = staged.stream(
             "frames",
             (H, W, 3),
@@ -78,7 +85,7 @@ def write_recording(root: Path, frames: int) -> tuple[Path, list[Path]]:
         rgb_s.close()
         depth_s.close()
         staged.commit()
-    return root / "store", pngs
+    return root / name / "store", pngs
 
 
 def zarr_sequence(store_root: Path, frames: int) -> Sequence:
@@ -138,7 +145,10 @@ def main() -> None:
         args.frames, args.steps, args.batch, args.crops = 8, 1, 2, 4
     work = Path(tempfile.mkdtemp(prefix="piv3etl-bench-nvs-"))
     try:
-        store_root, pngs = write_recording(work, args.frames)
+        roots = {}
+        for i, (name, store_cfg) in enumerate(CODECS.items()):
+            roots[name], pngs = write_recording(work, args.frames, store_cfg, f"store{i}")
+        store_root = roots[next(iter(CODECS))]
         ds = RGBDPairs(ZarrFactory(store_root, args.frames), size=256, max_gap=3, random_crop=True)
         cfg = NVSConfig(variant="nd-tgt", batch_size=args.batch)
         loader = DataLoader(
@@ -166,24 +176,29 @@ def main() -> None:
             f"{zarr_s:.2f} s → {zarr_s / memory_s:.3f}× (goal ≤ 1.1×)"
         )
 
-        seq = zarr_sequence(store_root, args.frames)
         rng = np.random.default_rng(1)
         windows = [
             (int(rng.integers(0, args.frames)), int(rng.integers(0, H - 256)), int(rng.integers(0, W - 256)))
             for _ in range(args.crops)
         ]
-        t0 = time.perf_counter()
-        for i, y, x in windows:
-            seq.read_rgb(i, (y, y + 256, x, x + 256))
-        zarr_crop = (time.perf_counter() - t0) / len(windows)
-        t0 = time.perf_counter()
-        for i, y, x in windows:
-            cv2.cvtColor(cv2.imread(str(pngs[i]))[y : y + 256, x : x + 256], cv2.COLOR_BGR2RGB)
-        png_crop = (time.perf_counter() - t0) / len(windows)
-        print(
-            f"random 256² crop of a 1080p frame: Zarr {zarr_crop * 1000:.1f} ms, PNG {png_crop * 1000:.1f} ms → "
-            f"{png_crop / zarr_crop:.1f}× faster (goal ≥ 5×)"
-        )
+
+        def crops_from_png() -> float:
+            t0 = time.perf_counter()
+            for i, y, x in windows:
+                cv2.cvtColor(cv2.imread(str(pngs[i]))[y : y + 256, x : x + 256], cv2.COLOR_BGR2RGB)
+            return (time.perf_counter() - t0) / len(windows)
+
+        for name, root in roots.items():
+            seq = zarr_sequence(root, args.frames)
+            png_crop = crops_from_png()  # next to each codec's reads: this VM's speed drifts
+            t0 = time.perf_counter()
+            for i, y, x in windows:
+                seq.read_rgb(i, (y, y + 256, x, x + 256))
+            zarr_crop = (time.perf_counter() - t0) / len(windows)
+            print(
+                f"random 256² crop of a 1080p frame, {name}: Zarr {zarr_crop * 1000:.1f} ms, PNG "
+                f"{png_crop * 1000:.1f} ms → {png_crop / zarr_crop:.1f}× faster (goal ≥ 5×)"
+            )
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

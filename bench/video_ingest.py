@@ -1,6 +1,6 @@
 """Video ingest throughput on one clip as the rig's cameras record it, in one run:
 
-    python bench/video_ingest.py [--camera canon|p20] [--seconds 10] [--codecs zstd,jpegxl,lz4,jpegxl-lossless]
+    python bench/video_ingest.py [--camera canon|p20] [--seconds 10] [--codecs jpegxl-lossless,zstd,lz4,jpegxl]
                                  [--repeat 3]
 
 ``--camera canon`` (default): 1920×1080 H.264 at 29.97 fps; ``--camera p20``: 3840×2160 H.265 at 29.76 fps.
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -55,7 +56,7 @@ cfg = IngestConfig.from_dict(__import__("json").loads(config))
 # the same chunks, shards and codec as ours (taken from our config helpers), written by zarr alone
 per_shard = cfg.video.frames_per_shard(w * h * 3)
 chunks, shards = chunk_layout((h, w, 3), cfg.store)
-if cfg.store.rgb_codec == "jpegxl":
+if cfg.store.rgb_codec == "jpegxl" and not cfg.store.rgb_lossless:  # as FrameStream: lossy JPEG-XL, whole frames
     chunks, shards = (h, w, 3), None
 codecs = array_codecs(np.uint8, (h, w, 3), cfg.store)
 t = time.perf_counter()
@@ -105,10 +106,17 @@ def make_clip(path: Path, seconds: float, camera: str) -> None:
     encode_video(frames, path, size=size, fps=rate, codec=codec, extra=["-preset", "veryfast"])
 
 
-def timed(args: list[str]) -> float:
-    t = time.perf_counter()
+def children_cpu() -> float:
+    """User + system seconds of every finished child process (and theirs: ffmpeg under ours), so far."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def timed(args: list[str]) -> tuple[float, float]:
+    """(wall, CPU) seconds of one command."""
+    t, c = time.perf_counter(), children_cpu()
     subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t
+    return time.perf_counter() - t, children_cpu() - c
 
 
 def ours(clip: Path, work: Path, config: dict, name: str) -> dict:
@@ -121,6 +129,7 @@ def ours(clip: Path, work: Path, config: dict, name: str) -> dict:
         os.link(clip, inputs / name)
     except OSError:
         shutil.copy(clip, inputs / name)
+    c = children_cpu()
     res = subprocess.run(
         [sys.executable, "-c", OURS, str(inputs), str(store), json.dumps(config)],
         capture_output=True,
@@ -129,6 +138,7 @@ def ours(clip: Path, work: Path, config: dict, name: str) -> dict:
         env=ENV,
     )
     info = json.loads(res.stdout.strip().splitlines()[-1])
+    info["cpu"] = children_cpu() - c  # the whole process, its imports and its ffmpeg included
     info["stored_bytes"] = sum(p.stat().st_size for p in (store / "data.zarr" / "videos").rglob("*") if p.is_file())
     return info
 
@@ -156,12 +166,12 @@ def bare_zarr(clip: Path, out: Path, config: dict, write_empty_chunks: bool, siz
 
 
 CODECS = {
-    "zstd": ("lossless default: Zstandard level 1", {}),
-    "lz4": ("lossless, faster, larger: Blosc-LZ4 level 1", {"store": {"codec": "lz4"}}),
-    "jpegxl": ("visually lossless: JPEG-XL distance 1", {"store": {"rgb_codec": "jpegxl"}}),
-    "jpegxl-lossless": (
-        "lossless JPEG-XL, effort 1",
-        {"store": {"rgb_codec": "jpegxl", "jpegxl_distance": 0.0, "jpegxl_effort": 1}},
+    "jpegxl-lossless": ("lossless default: JPEG-XL lossless, effort 1, per tile (480×360 at 1080p)", {}),
+    "zstd": ("lossless, the default until 2026-12: Zstandard level 1", {"store": {"rgb_codec": "blosc"}}),
+    "lz4": ("lossless, faster, larger: Blosc-LZ4 level 1", {"store": {"rgb_codec": "blosc", "codec": "lz4"}}),
+    "jpegxl": (
+        "visually lossless: JPEG-XL distance 1, effort 3, whole frames",
+        {"store": {"rgb_codec": "jpegxl", "jpegxl_distance": 1.0, "jpegxl_effort": 3}},
     ),
 }
 
@@ -170,13 +180,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--camera", choices=sorted(CAMERAS), default="canon")
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--codecs", default="zstd,jpegxl", help="comma-separated: zstd, lz4, jpegxl, jpegxl-lossless")
+    ap.add_argument("--codecs", default="jpegxl-lossless,zstd", help="comma-separated: " + ", ".join(CODECS))
     ap.add_argument("--repeat", type=int, default=1, help="best of N runs of (b) and ours (this VM is noisy)")
     ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "piv3etl-bench-video")
     ap.add_argument("--small", action="store_true", help="a tiny smoke run (the test suite runs it), not the figure")
     args = ap.parse_args()
     if args.small:
-        args.seconds, args.codecs, args.repeat = 1.0, "zstd", 1
+        args.seconds, args.codecs, args.repeat = 1.0, "jpegxl-lossless", 1
     from piv3etl.decode.video import ffmpeg_exe
 
     args.workdir.mkdir(parents=True, exist_ok=True)
@@ -189,15 +199,17 @@ def main() -> None:
             make_clip(clip, seconds, args.camera)
     name = f"{'Canon' if args.camera == 'canon' else 'P20'}_01.{suffix}"  # named as the camera names its files
     ff = ffmpeg_exe()
-    bare_decode = timed([ff, "-v", "error", "-i", str(short), "-f", "rawvideo", "-pix_fmt", "rgb24", "-y", "/dev/null"])
+    bare_decode, _ = timed(
+        [ff, "-v", "error", "-i", str(short), "-f", "rawvideo", "-pix_fmt", "rgb24", "-y", "/dev/null"]
+    )
     png_dir = args.workdir / "png"
 
-    def png_export() -> float:
+    def png_export() -> tuple[float, float]:
         shutil.rmtree(png_dir, ignore_errors=True)
         png_dir.mkdir()
         return timed([ff, "-v", "error", "-i", str(short), str(png_dir / "%06d.png")])
 
-    png = png_export()
+    png, png_cpu = png_export()
     png_bytes = sum(p.stat().st_size for p in png_dir.iterdir())
     n_png = len(list(png_dir.iterdir()))
     print(
@@ -224,7 +236,9 @@ def main() -> None:
         b_default = min(r[0] for r in runs)
         b = min(r[1] for r in runs)
         mine = min((r[2] for r in runs), key=lambda r: r["seconds"])
-        png = min([png, *(r[3] for r in runs)])
+        png = min([png, *(r[3][0] for r in runs)])
+        png_cpu = min([png_cpu, *(r[3][1] for r in runs)])
+        mine_cpu = min(r[2]["cpu"] for r in runs)
         mine_long = ours(long, args.workdir / f"ours-{codec_name}-long", config, name)
         frames, sec = mine["frames"], mine["seconds"]
         print(f"\n[{label}]")
@@ -239,6 +253,10 @@ def main() -> None:
         )
         print(f"  ours vs (b): {b / sec:.2f}× (goal ≥ 1.0; vs zarr's default config {b_default / sec:.2f}×)")
         print(f"  ours vs (c) PNG export: {png / sec:.2f}× (goal ≥ 3)")
+        print(
+            f"  CPU: ours {mine_cpu:.1f} s (whole process: imports, ffmpeg, writers), PNG export {png_cpu:.1f} s "
+            f"→ {png_cpu / mine_cpu:.2f}× less CPU than the PNG export"
+        )
         print(
             f"  peak RSS: {mine['rss_mib']:.0f} MiB for {frames} frames, {mine_long['rss_mib']:.0f} MiB for "
             f"{mine_long['frames']} frames ({mine_long['rss_mib'] / mine['rss_mib'] - 1:+.1%}; goal within 10 %)"
