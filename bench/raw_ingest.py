@@ -195,7 +195,8 @@ class ProcessSampler:
     """Every 50 ms: the peak RSS of each Dask worker process, and the CPU (user + system) each descendant process
     has used so far, by role (workers, the Prefect server, others); this process's own CPU from start to end (the
     flow runner and the Dask scheduler live here). Only what is used inside the block counts; a process's last
-    50 ms before it exits can be missed."""
+    50 ms before it exits can be missed. The sampler's own CPU (listing every process of the machine 20 times a
+    second) is measured on its thread and left out of this process's figure: it is the bench's, not the flow's."""
 
     def __init__(self) -> None:
         self.peaks: dict[int, int] = {}
@@ -203,8 +204,10 @@ class ProcessSampler:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._me = psutil.Process()
+        self.sampler_cpu = 0.0
 
     def _run(self) -> None:
+        start = time.thread_time()
         while not self._stop.is_set():
             for child in self._me.children(recursive=True):
                 try:
@@ -216,6 +219,7 @@ class ProcessSampler:
                         self.peaks[child.pid] = max(self.peaks.get(child.pid, 0), child.memory_info().rss)
                 except psutil.Error:
                     continue
+            self.sampler_cpu = time.thread_time() - start
             self._stop.wait(0.05)
 
     def __enter__(self) -> ProcessSampler:
@@ -241,7 +245,7 @@ class ProcessSampler:
         return sorted((v / 2**20 for v in self.peaks.values()), reverse=True)
 
     def cpu_by_role(self) -> dict[str, float]:
-        out = {"this process (flow runner, scheduler)": self.self_cpu}
+        out = {"this process (flow runner, scheduler)": self.self_cpu - self.sampler_cpu}
         for role, sec in self.cpu.values():
             out[role] = out.get(role, 0.0) + sec
         return out
@@ -264,7 +268,11 @@ def ours(files_root: Path, store: Path, workers: int) -> tuple[float, float, lis
         f"{counts['group_seconds']:.2f} s, flow body {run['duration_s']:.2f} s, wall {wall:.2f} s"
     )
     cpu = rss.cpu_by_role()
-    print("    CPU s by process: " + ", ".join(f"{k} {v:.1f}" for k, v in cpu.items()))
+    print(
+        "    CPU s by process: "
+        + ", ".join(f"{k} {v:.1f}" for k, v in cpu.items())
+        + f" (the bench's own sampler, not counted: {rss.sampler_cpu:.1f})"
+    )
     return wall, run["duration_s"], rss.worker_peaks_mib()[:workers], cpu
 
 
