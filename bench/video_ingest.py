@@ -49,15 +49,13 @@ BARE_ZARR = r"""
 import subprocess, sys, time, numpy as np, zarr
 from piv3etl.config import IngestConfig
 from piv3etl.decode.video import ffmpeg_exe
-from piv3etl.store.chunking import array_codecs, chunk_layout
+from piv3etl.store.chunking import array_codecs, frame_layout
 path, out, w, h, config = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), sys.argv[5]
 array_config = {"write_empty_chunks": sys.argv[6] == "1"}
 cfg = IngestConfig.from_dict(__import__("json").loads(config))
 # the same chunks, shards and codec as ours (taken from our config helpers), written by zarr alone
 per_shard = cfg.video.frames_per_shard(w * h * 3)
-chunks, shards = chunk_layout((h, w, 3), cfg.store)
-if cfg.store.rgb_codec == "jpegxl" and not cfg.store.rgb_lossless:  # as FrameStream: lossy JPEG-XL, whole frames
-    chunks, shards = (h, w, 3), None
+chunks, shards = frame_layout((h, w, 3), np.uint8, cfg.store)
 codecs = array_codecs(np.uint8, (h, w, 3), cfg.store)
 t = time.perf_counter()
 proc = subprocess.Popen([ffmpeg_exe(), "-v", "error", "-i", path, "-f", "rawvideo", "-pix_fmt", "rgb24", "pipe:1"],

@@ -44,6 +44,18 @@ def chunk_layout(shape: tuple[int, ...], cfg: StoreConfig) -> tuple[tuple[int, .
     return chunks, shards
 
 
+def frame_layout(
+    frame_shape: tuple[int, ...], dtype: np.dtype, cfg: StoreConfig
+) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
+    """The spatial chunks and shards of one frame of a frame stream: ``chunk_layout``'s tiles, except for 8-bit frames
+    under lossy JPEG-XL, which get one chunk per frame so no tile edge can show. Lossless tiles cost nothing in size
+    (0.69x the PNG bytes tiled, 0.68x whole, bench/frame_codecs.py) and keep a training crop's read to a few tiles.
+    """
+    if not cfg.rgb_lossless and np.dtype(dtype) == np.uint8:
+        return tuple(frame_shape), None
+    return chunk_layout(tuple(frame_shape), cfg)
+
+
 @dataclass(frozen=True)
 class Codecs:
     """The codec chain of one array: what ``zarr.create_array`` takes, and how the manifest describes it."""

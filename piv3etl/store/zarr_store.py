@@ -42,7 +42,7 @@ from piv3etl.config import StoreConfig
 from piv3etl.errors import StoreError, StoreLayoutError
 from piv3etl.hashing import sha256_array
 from piv3etl.store.checksums import digest_lines
-from piv3etl.store.chunking import array_codecs, chunk_layout
+from piv3etl.store.chunking import array_codecs, chunk_layout, frame_layout
 from piv3etl.store.location import Location, as_location
 
 log = logging.getLogger(__name__)
@@ -340,12 +340,7 @@ class FrameStream:
         self._staged, self.name, self.kind = staged, name, kind
         self.frame_shape, self.dims, self.dtype = tuple(frame_shape), dims, np.dtype(dtype)
         self.frames_per_shard = max(1, frames_per_shard)
-        spatial_chunks, spatial_shards = chunk_layout(self.frame_shape, staged._cfg)
-        if staged._cfg.rgb_codec == "jpegxl" and not staged._cfg.rgb_lossless and self.dtype == np.uint8:
-            # Lossy: one image per chunk, so tile edges cannot show. Lossless tiles cost nothing in size (0.69x the
-            # PNG bytes tiled, 0.68x whole, bench/frame_codecs.py) and keep a training crop's read to a few tiles.
-            spatial_chunks = self.frame_shape
-            spatial_shards = None
+        spatial_chunks, spatial_shards = frame_layout(self.frame_shape, self.dtype, staged._cfg)
         self.chunks = (1, *spatial_chunks)
         self.shards = (self.frames_per_shard, *(spatial_shards or self.frame_shape))
         self._codecs = array_codecs(self.dtype, self.frame_shape, staged._cfg)
