@@ -49,12 +49,23 @@ CODECS = {
 }
 
 
-def write_recording(root: Path, frames: int, cfg: StoreConfig, name: str) -> tuple[Path, list[Path]]:
-    store = ArrayStore.open(root / name / "store")
+def render_frames(root: Path, frames: int) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[Path]]:
+    """The recording's (RGB, depth) frames, rendered once for every codec's store, and the same RGB as PNG files."""
     rng = np.random.default_rng(0)
     textures = [texture(rng) for _ in PLANES]
-    pngs = []
-    (root / "png").mkdir(exist_ok=True)
+    rendered, pngs = [], []
+    (root / "png").mkdir()
+    for k in range(frames):
+        rgb, depth = render(camera_pose(k), K, (W, H), textures)
+        rendered.append((rgb, depth))
+        path = root / "png" / f"{k:05d}.png"
+        cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        pngs.append(path)
+    return rendered, pngs
+
+
+def write_recording(root: Path, rendered: list[tuple[np.ndarray, np.ndarray]], cfg: StoreConfig) -> Path:
+    store = ArrayStore.open(root)
     with store.stage("videos/zed/set01/bench-0000000000", {}, cfg) as staged:
         rgb_s = staged.stream(
             "frames",
@@ -75,17 +86,13 @@ def write_recording(root: Path, frames: int, cfg: StoreConfig, name: str) -> tup
             writer=None,
             dtype=np.uint16,
         )
-        for k in range(frames):
-            rgb, depth = render(camera_pose(k), K, (W, H), textures)
+        for rgb, depth in rendered:
             rgb_s.append(rgb)
             depth_s.append(depth)
-            path = root / "png" / f"{k:05d}.png"
-            cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-            pngs.append(path)
         rgb_s.close()
         depth_s.close()
         staged.commit()
-    return root / name / "store", pngs
+    return root
 
 
 def zarr_sequence(store_root: Path, frames: int) -> Sequence:
@@ -145,9 +152,12 @@ def main() -> None:
         args.frames, args.steps, args.batch, args.crops = 8, 1, 2, 4
     work = Path(tempfile.mkdtemp(prefix="piv3etl-bench-nvs-"))
     try:
-        roots = {}
-        for i, (name, store_cfg) in enumerate(CODECS.items()):
-            roots[name], pngs = write_recording(work, args.frames, store_cfg, f"store{i}")
+        rendered, pngs = render_frames(work, args.frames)
+        roots = {
+            name: write_recording(work / f"store{i}", rendered, store_cfg)
+            for i, (name, store_cfg) in enumerate(CODECS.items())
+        }
+        del rendered
         store_root = roots[next(iter(CODECS))]
         ds = RGBDPairs(ZarrFactory(store_root, args.frames), size=256, max_gap=3, random_crop=True)
         cfg = NVSConfig(variant="nd-tgt", batch_size=args.batch)
