@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import subprocess
 import tempfile
 import wave
@@ -26,6 +27,7 @@ def x264_params(*params: str) -> list[str]:
     return ["-x264-params", ":".join(params)] if params else []
 
 
+@functools.cache  # read once per process, not once per encoded clip
 def _has_avx512() -> bool:
     try:
         cpuinfo = Path("/proc/cpuinfo").read_text()
