@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import fcntl
 import os
+import re
 import shutil
 import uuid
 from collections.abc import Callable, Iterator
@@ -270,6 +271,12 @@ def _meta(meta: Any) -> ObjectMeta:  # obstore's ObjectMeta (a TypedDict)
     )
 
 
+# The status code as the clients print it ("403 Forbidden", "(403)"), never digits inside another number: a failed
+# request's message carries its elapsed time ("in 5.403811ms"), its port and its key, and a bare "403" substring
+# once turned an unreachable endpoint into "access denied" in CI.
+_HTTP_403 = re.compile(r"(?<![\w.:/])403(?![\w.])")
+
+
 @overload
 def classify(exc: BaseException, url: str, *, known_only: Literal[False] = False) -> StorageAccessError: ...
 
@@ -283,13 +290,14 @@ def classify(exc: BaseException, url: str, *, known_only: bool = False) -> Stora
     ``known_only`` when it is none of them)."""
     text = str(exc)
     low = text.lower()
+    forbidden = _HTTP_403.search(text) is not None
     if (
         any(s in text for s in ("InvalidAccessKeyId", "SignatureDoesNotMatch", "ExpiredToken"))
-        or "403" in text
+        or forbidden
         and "signature" in low
     ):
         cause = "the credentials were refused (check AWS_ACCESS_KEY_ID / AWS_PROFILE / --storage-option)"
-    elif "AccessDenied" in text or "403" in text or "forbidden" in low:
+    elif "AccessDenied" in text or forbidden or "forbidden" in low:
         cause = "access denied: these credentials may not read or write here"
     elif "NoSuchBucket" in text:
         cause = "the bucket does not exist"

@@ -1,12 +1,15 @@
 """One contract for the object-IO boundary: a local directory and an S3 bucket (moto's real HTTP server) pass the
 same tests, as zarr-python runs one store suite against every store."""
 
+import http.server
+import re
 import threading
 
 import pytest
 
 from piv3etl.errors import ConfigError, StorageAccessError
 from piv3etl.store.location import Location, as_location
+from piv3etl.store.objects import classify
 
 
 @pytest.fixture(params=["local", pytest.param("s3", marks=pytest.mark.slow)])  # s3: a moto server
@@ -102,3 +105,47 @@ def test_missing_bucket_and_unreachable_endpoint_are_named(s3, monkeypatch):
     with pytest.raises(StorageAccessError, match="cannot be reached") as err:
         as_location("s3://any-bucket/p").list_dir()
     assert s3.env["AWS_SECRET_ACCESS_KEY"] not in str(err.value)
+
+    # The client's message carries the elapsed time; a run whose digits happen to hold "403" is still unreachable.
+    text = str(err.value.__cause__)
+    assert re.search(r"\d+\.\d+m?s", text), text
+    unlucky = re.sub(r"(\d+)\.(\d+)(m?s)", r"\1.\g<2>403\3", text)
+    assert "cannot be reached" in str(classify(RuntimeError(unlucky), "s3://any-bucket/p"))
+
+
+class _Forbidding(http.server.BaseHTTPRequestHandler):
+    """An S3 endpoint that refuses everything as AWS does for a bucket policy's deny: 403 with AccessDenied."""
+
+    def _refuse(self) -> None:
+        body = b"<?xml version='1.0'?><Error><Code>AccessDenied</Code><Message>Access Denied</Message></Error>"
+        self.send_response(403, "Forbidden")
+        self.send_header("Content-Length", "0" if self.command == "HEAD" else str(len(body)))
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    do_GET = do_HEAD = do_PUT = do_POST = do_DELETE = _refuse
+
+    def log_message(self, *args: object) -> None:
+        pass
+
+
+def test_a_forbidding_endpoint_is_access_denied_for_every_operation(monkeypatch, tmp_path):
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Forbidding)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        monkeypatch.setenv("AWS_ENDPOINT_URL", f"http://127.0.0.1:{server.server_port}")
+        monkeypatch.setenv("AWS_ACCESS_KEY_ID", "AKIDEXAMPLE")
+        monkeypatch.setenv("AWS_SECRET_ACCESS_KEY", "not-a-real-secret")
+        root = as_location("s3://guarded/p")
+        operations = {
+            "get": lambda: (root / "a.json").read_bytes(),
+            "put": lambda: (root / "a.json").write_bytes(b"{}"),
+            "list": root.list_dir,
+        }
+        for name, operation in operations.items():
+            with pytest.raises(StorageAccessError, match=r"s3://guarded/p.*access denied") as err:
+                operation()
+            assert "not-a-real-secret" not in str(err.value), name
+    finally:
+        server.shutdown()
