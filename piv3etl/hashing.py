@@ -23,8 +23,17 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
 
 
 def sha256_array(array: np.ndarray) -> str:
-    """sha256 of the array's bytes in C order (dtype and shape are checked separately)."""
-    return hashlib.sha256(np.ascontiguousarray(array).data).hexdigest()
+    """sha256 of the array's bytes in C order (dtype and shape are checked separately).
+
+    A strided view (a raw's visible area inside LibRaw's buffer) is hashed a few MiB of rows at a time: the same
+    digest as of a C-order copy, without a second full-size copy in memory."""
+    if array.flags.c_contiguous or array.ndim == 0 or array.size == 0:
+        return hashlib.sha256(np.ascontiguousarray(array).data).hexdigest()
+    digest = hashlib.sha256()
+    rows = max(1, _BLOCK // array[0].nbytes)
+    for start in range(0, array.shape[0], rows):
+        digest.update(np.ascontiguousarray(array[start : start + rows]).data)
+    return digest.hexdigest()
 
 
 def stable_json(value: Any) -> str:

@@ -117,6 +117,12 @@ class RawReader:
     other; rawpy releases the GIL while it develops). Every LibRaw error becomes an ``InputError`` naming the file.
 
     ``with RawReader(path, cfg) as r: r.mosaic, r.meta, r.develop(), r.develop_linear()``
+
+    ``mosaic`` is a read-only view of LibRaw's own raw buffer (the visible area), valid until the reader is closed:
+    a 30 MP mosaic is 60 MB, and copying it cost 1–3 % of a file's development (bench/raw_ingest.py). Developing
+    does not touch that buffer (LibRaw develops from its own copy, which is why one raw can be developed twice), so
+    the view can be stored on another thread while LibRaw develops. Copy it to keep it past ``close()``
+    (``decode_raw`` does).
     """
 
     def __init__(self, path: str | os.PathLike[str], cfg: RawConfig):
@@ -130,7 +136,11 @@ class RawReader:
             with watch_stderr(self.path, LIBRAW_CORRUPT):  # LibRaw reports damaged data only on stderr
                 self._raw = rawpy.imread(self.path)
                 self.meta = _meta(self._raw)
-                self.mosaic = np.array(self._raw.raw_image_visible, dtype=np.uint16, copy=True)
+                mosaic = self._raw.raw_image_visible
+                if mosaic.dtype != np.uint16:
+                    raise CorruptInputError(f"raw samples are {mosaic.dtype}, expected uint16")
+                mosaic.flags.writeable = False  # LibRaw's memory: nobody may write into it
+                self.mosaic = mosaic
         except rawpy.LibRawError as exc:
             self.close()
             raise _map_libraw_error(self.path, exc) from exc
@@ -191,4 +201,6 @@ def decode_raw(path: str | os.PathLike[str], cfg: RawConfig) -> DecodedRaw:
         image = reader.develop()
         linear = reader.develop_linear() if cfg.linear16 else None
         assert reader.mosaic is not None and reader.meta is not None  # set on entering
-        return DecodedRaw(mosaic=reader.mosaic, image=image, linear16=linear, meta=reader.meta, params=reader.params)
+        return DecodedRaw(
+            mosaic=reader.mosaic.copy(), image=image, linear16=linear, meta=reader.meta, params=reader.params
+        )

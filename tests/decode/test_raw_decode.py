@@ -3,7 +3,7 @@ import pytest
 import rawpy
 
 from piv3etl.config import RawConfig
-from piv3etl.decode.raw import decode_raw, develop_params, postprocess_kwargs
+from piv3etl.decode.raw import RawReader, decode_raw, develop_params, postprocess_kwargs
 from piv3etl.errors import InputError
 from tests.helpers import jpeg_bytes, known_mosaic, textured, tiny_dng
 
@@ -31,6 +31,23 @@ def test_developed_image_equals_bare_rawpy_with_recorded_params(tmp_path):
     assert np.array_equal(out.image, bare)
     assert out.linear16 is not None and out.linear16.dtype == np.uint16 and out.linear16.shape == bare.shape
     assert out.params["develop"]["demosaic_algorithm"] == "AHD"
+
+
+def test_the_reader_lends_libraws_mosaic_read_only_and_developing_leaves_it_unchanged(tmp_path):
+    """The ingest stores the mosaic on a writer thread while LibRaw develops from the same file: the view it gets
+    must be LibRaw's untouched raw samples, which nobody can write into; ``decode_raw`` hands out its own copy."""
+    p = tmp_path / "x.dng"
+    mosaic = tiny_dng(p, mosaic=known_mosaic(black=512, white=16383))
+    with RawReader(p, RawConfig(linear16=True)) as reader:
+        lent = reader.mosaic
+        assert lent is not None and not lent.flags.writeable and not lent.flags.owndata
+        with pytest.raises(ValueError, match="read-only"):
+            lent[0, 0] = 0
+        reader.develop()
+        reader.develop_linear()
+        assert lent.dtype == np.uint16 and np.array_equal(lent, mosaic)
+    owned = decode_raw(p, RawConfig()).mosaic
+    assert owned.flags.owndata and owned.flags.writeable and np.array_equal(owned, mosaic)
 
 
 def test_non_raw_content_raises_input_error_naming_file(tmp_path):

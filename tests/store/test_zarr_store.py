@@ -202,3 +202,23 @@ def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(tmp_path):
     shard.write_bytes(bytes(blob))
     problems = verify_store(root).problems
     assert len(problems) == 1 and path in problems[0], problems
+
+
+def test_a_strided_view_is_stored_and_hashed_as_its_contiguous_copy(tmp_path):
+    """The ingest stores a raw's mosaic as a view of the visible area inside LibRaw's larger buffer: the arrays,
+    their checksums and their files are those of a C-order copy."""
+    rng = np.random.default_rng(3)
+    buffer = rng.integers(0, 1 << 14, size=(1300, 1700), dtype=np.uint16)  # a sensor's rows with margins
+    view = buffer[11:1291, 37:1661]
+    view.flags.writeable = False
+    assert not view.flags.c_contiguous
+    store = ArrayStore.open(tmp_path / "s")
+    infos = {}
+    for name, data in (("view", view), ("copy", view.copy())):
+        with store.stage(f"images/canon/{name}/k-0123456789", {}, CFG) as staged:
+            infos[name] = staged.write("mosaic", data, kind="mosaic", dims=("y", "x"))
+            staged.commit()
+    assert infos["view"].sha256 == infos["copy"].sha256 == sha256_array(view.copy())
+    assert infos["view"].stored_bytes == infos["copy"].stored_bytes
+    stored = store.open_array("images/canon/view/k-0123456789/mosaic")[...]
+    assert np.array_equal(stored, view)
