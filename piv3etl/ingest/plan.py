@@ -32,6 +32,13 @@ log = logging.getLogger(__name__)
 
 TimeTable = dict[tuple[str | None, str], datetime]  # one time.txt: (camera or None, pairing index) → time
 
+# The hashes this process computed in its latest plan of each local input root, trusted for an unchanged size and
+# modification time exactly as the inputs manifest's are. A run with work due is planned twice in one process
+# (``ingest_unless_work_due`` before any cluster starts, then the flow under its own lease), and on a first ingest
+# the manifest knows none of the files yet: without this every new input was read and hashed twice, in the
+# process that schedules the workers. (Objects on S3 have the store's discovery cache, written at each plan.)
+_LAST_LOCAL_PLAN: dict[Path, dict[str, tuple[int, int, str]]] = {}
+
 
 @dataclass
 class RunPlan:
@@ -218,9 +225,17 @@ def _discover(
     skipped: list[Skipped] = []
     if root.is_local:
         exclude = [store_root.path] if store_root.is_local else []
-        return discover(
-            root.path, exclude=exclude, known=known, max_pixels=max_pixels, on_file=on_file, on_skip=skipped.append
-        ), skipped
+        tree = root.path.resolve()
+        found = discover(
+            tree,
+            exclude=exclude,
+            known={**known, **_LAST_LOCAL_PLAN.get(tree, {})},
+            max_pixels=max_pixels,
+            on_file=on_file,
+            on_skip=skipped.append,
+        )
+        _LAST_LOCAL_PLAN[tree] = {f.path: (f.size_bytes, f.mtime_ns, f.sha256) for f in found if f.sha256}
+        return found, skipped
     cache = cache_object(manifests.dir, root)
     inputs, entries = discover_objects(
         root, exclude=[store_root], cache=read_cache(cache), max_pixels=max_pixels, on_file=on_file

@@ -53,3 +53,31 @@ def test_status_cli_reports_pending_after_new_files(tmp_path):
     assert info["new_files"] == 1
     missing = CliRunner().invoke(app, ["status", str(tmp_path / "nope")])
     assert missing.exit_code == 1
+
+
+def test_a_run_with_work_due_reads_each_new_input_once_though_it_plans_twice(tmp_path, monkeypatch):
+    """``ingest_on_dask`` plans before starting a cluster, and the flow plans again under its own lease: a first
+    ingest must not hash the whole capture twice. A file that changes in between is hashed again."""
+    from piv3etl.config import IngestConfig
+    from piv3etl.ingest import discovery
+    from piv3etl.ingest.plan import plan_run
+    from piv3etl.ingest.run import ingest_unless_work_due
+
+    capture = tmp_path / "capture"
+    make_sample(capture, scenes=2, seed=5)
+    files = sorted(p for p in capture.rglob("*") if p.is_file())
+    hashed: list[str] = []
+    real = discovery.sha256_file
+    monkeypatch.setattr(discovery, "sha256_file", lambda path: hashed.append(str(path)) or real(path))
+
+    assert ingest_unless_work_due(capture, tmp_path / "store", IngestConfig(), run_id="run-first") is None
+    assert sorted(hashed) == sorted(str(p) for p in files)
+    hashed.clear()
+    plan = plan_run(capture, tmp_path / "store", IngestConfig(), run_id="run-first")
+    assert hashed == [] and plan.groups, "the second plan of the same run read the inputs again"
+
+    changed = files[0]
+    changed.write_bytes(changed.read_bytes() + b"\0")
+    again = plan_run(capture, tmp_path / "store", IngestConfig(), run_id="run-first")
+    assert hashed == [str(changed)]
+    assert {f.path: f.sha256 for f in again.inputs}[changed.relative_to(capture).as_posix()] == real(changed)
