@@ -15,10 +15,8 @@ Ours does strictly more per file: sha256 of the input, header sniffing, the mosa
 scores, sha256 of every array, Zarr writes (zstd) and the manifest rows. Ratios are throughput ratios
 (bare time / our time); "flow" time is the flow body (plan → commit), "wall" adds Prefect and Dask start-up.
 Peak RSS is sampled from every worker process during the run, and CPU (user + system) from every process: the
-figure this shared machine cannot blur is ours CPU per file ÷ bare CPU per file. Both runs are repeated on every
-other file, so that each process's CPU splits into a part per file (the slope) and a part per run (the intercept:
-process start-up, imports, the Prefect flow run, planning and commit overheads). A stage table then times each of
-our per-file steps alone on one thread, with the library's own calls.
+figure this shared machine cannot blur is ours CPU per file ÷ bare CPU per file. A stage table then times each
+of our per-file steps alone on one thread, with the library's own calls.
 """
 
 from __future__ import annotations
@@ -33,7 +31,6 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -165,30 +162,6 @@ def bare_loop(files: list[Path], threads: int | None) -> tuple[float, float]:
     """(wall s, CPU s of the process) of the bare rawpy loop."""
     wall, cpu = map(float, _subprocess(BARE, files, threads).split())
     return wall, cpu
-
-
-def half_tree(files: list[Path], files_root: Path, target: Path) -> Path:
-    """Every other input (as many of each camera) under ``target``, hard-linked: the same bytes, half the files."""
-    shutil.rmtree(target, ignore_errors=True)
-    for f in files[0::2]:
-        dest = target / f.relative_to(files_root)
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            os.link(f, dest)
-        except OSError:
-            shutil.copy2(f, dest)
-    return target
-
-
-def split_fixed(
-    full: dict[str, float], half: dict[str, float], n_full: int, n_half: int, counted: Callable[[str], bool]
-) -> tuple[float, float]:
-    """(CPU s per file, CPU s per run) of the processes ``counted`` picks, from runs on ``n_full`` and ``n_half``
-    files: the slope and the intercept of CPU against the number of files."""
-    big = sum(v for k, v in full.items() if counted(k))
-    small = sum(v for k, v in half.items() if counted(k))
-    per_file = (big - small) / (n_full - n_half)
-    return per_file, big - per_file * n_full
 
 
 def bare_pair(files: list[Path]) -> tuple[float, float]:
@@ -377,10 +350,6 @@ def main() -> None:
     with prefect_api():
         wall1, flow1, rss1, cpu1, tasks1 = ours(files_root, args.workdir / "store1", workers=1)
         wall2, flow2, rss2, cpu2, tasks2 = ours(files_root, args.workdir / "store2", workers=2)
-        half = half_tree(files, files_root, args.workdir / "inputs-half")
-        n_half = len(files[0::2])
-        print(f"  the same runs on {n_half} of the files (every other one), to split per-run from per-file costs:")
-        halves = {w: ours(half, args.workdir / f"store-half{w}", workers=w) for w in (1, 2)}
     bare1_again, bare1_cpu_again = bare_loop(files, threads=1)  # the machine is shared: bracket our runs with it
     base = (bare1 + bare1_again) / 2
     bare_cpu_file = (bare1_cpu + bare1_cpu_again) / 2 / n_files
@@ -405,18 +374,6 @@ def main() -> None:
             f"workers alone {cpu.get('worker', 0.0) / n_files / bare_cpu_file:.2f}×; outside the workers "
             + ", ".join(f"{k} {v / total:.1%}" for k, v in cpu.items() if k != "worker")
             + " of the run's CPU (goal ≤ 5 % each)"
-        )
-    # Fixed and per-file parts from the two run sizes (the same mix of cameras): what a long run costs per file.
-    for label, full_cpu, full_flow, w in (("1 worker", cpu1, flow1, 1), ("2 workers", cpu2, flow2, 2)):
-        _, half_flow, _, half_cpu, _ = halves[w]
-        extra = n_files - n_half
-        outside = split_fixed(full_cpu, half_cpu, n_files, n_half, lambda role: role != "worker")
-        total = split_fixed(full_cpu, half_cpu, n_files, n_half, lambda role: True)
-        print(
-            f"  ours, {label}, per file at the margin ({n_half} → {n_files} files): {total[0]:.3f} s CPU = "
-            f"{total[0] / bare_cpu_file:.2f}× bare, {(full_flow - half_flow) / extra:.2f} s of flow time; "
-            f"fixed per run {total[1]:.1f} s CPU, of it {outside[1]:.1f} s outside the workers "
-            f"(which take {outside[0]:.3f} s per file at the margin)"
         )
     print(f"\nratio 1 worker  (bare/1 thread ÷ ours, flow): {base / flow1:.2f}×   goal ≥ 0.85×")
     print(f"scaling 2 vs 1 worker (flow):                 {flow1 / flow2:.2f}×   goal ≥ 1.70×")

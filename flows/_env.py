@@ -26,6 +26,12 @@ WORKER_ENV = {
     "BLOSC_NTHREADS": "1",
     "OPENBLAS_NUM_THREADS": "1",
     "MKL_NUM_THREADS": "1",
+    # zarr compresses chunks on its own thread pool, by default cores + 4 threads in every process: two workers on
+    # two cores ran ~12 encoder threads against each other. bench/raw_ingest.py, 2026-12-20, two runs each: the sum
+    # of the 2-worker task times was 40–52 % above one worker's with zarr's pool, 23–36 % with one pool thread per
+    # worker (the single worker keeping both cores); the pool only helps a worker that has a spare core, so
+    # ``local_cluster`` gives each worker its share of the host's cores (both cores to a single worker).
+    "ZARR_THREADING__MAX_WORKERS": "1",
     # Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536, which also switches off glibc's dynamic mmap threshold:
     # every buffer above 128 KiB (zarr chunks, LibRaw rows) is then mmapped and page-faulted afresh. Measured here:
     # +33 % time per raw. Serve buffers below 32 MiB from the heap and trim it above 64 MiB free instead.
@@ -34,13 +40,27 @@ WORKER_ENV = {
 }
 
 
-def dask_worker_config() -> dict:
+_ZARR_POOL = "ZARR_THREADING__MAX_WORKERS"
+# What the user set, seen before any nanny of this process wrote its environment into ours.
+_SET_BY_THE_USER = frozenset(k for k in WORKER_ENV if k in os.environ)
+
+
+def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
     """Dask config for worker nannies: Dask's own pre-spawn defaults overlaid with ``WORKER_ENV``.
 
-    For a local cluster ``flows.executor.task_runner`` applies it; for workers you start yourself, write it to a
-    YAML file in a folder and start them with ``DASK_CONFIG=<folder> dask worker ...`` (see docs/operations.md).
+    For a local cluster ``flows.executor.local_cluster`` applies it with its number of workers, and each worker's
+    zarr pool gets that share of this host's cores; for workers you start yourself, write it to a YAML file in a
+    folder and start them with ``DASK_CONFIG=<folder> dask worker ...`` (see docs/operations.md): one pool thread
+    per worker, for one worker per core.
     """
     import dask
 
     current = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
-    return {"distributed": {"nanny": {"pre-spawn-environ": {**current, **WORKER_ENV}}}}
+    env = {**current, **WORKER_ENV}
+    if workers_on_this_host and _ZARR_POOL not in _SET_BY_THE_USER:
+        share = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
+        env[_ZARR_POOL] = share
+        # A nanny prefers the process environment to its config, and writes its environment into this process's
+        # at every spawn: the share an earlier cluster of this process left there would otherwise win.
+        os.environ[_ZARR_POOL] = share
+    return {"distributed": {"nanny": {"pre-spawn-environ": env}}}

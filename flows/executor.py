@@ -87,7 +87,7 @@ def local_cluster(workers: int, on_dashboard: Callable[[str], None] | None = Non
     ``on_dashboard`` receives the dashboard's address. Yields the scheduler address."""
     from distributed import LocalCluster
 
-    dask.config.update(dask.config.config, dask_worker_config(), priority="new")  # read by the nannies at spawn
+    dask.config.update(dask.config.config, dask_worker_config(workers), priority="new")  # read by nannies at spawn
     with LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
     ) as cluster:

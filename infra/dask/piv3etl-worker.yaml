@@ -9,3 +9,4 @@ distributed:
       MKL_NUM_THREADS: '1'
       OMP_NUM_THREADS: '1'
       OPENBLAS_NUM_THREADS: '1'
+      ZARR_THREADING__MAX_WORKERS: '1'
