@@ -11,8 +11,8 @@ Baselines run in subprocesses so that LibRaw's OpenMP thread count can be fixed 
 - bare/two loops at once: two one-thread loops, each on every other file — what the machine itself gives two
   processes, the ceiling for two workers' scaling and CPU per file.
 
-Ours does strictly more per file: sha256 of the input, header sniffing, the mosaic copy, development, quality
-scores, sha256 of every array, Zarr writes (zstd) and the manifest rows. Ratios are throughput ratios
+Ours does strictly more per file: sha256 of the input, header sniffing, development, quality scores, sha256 of
+every array, Zarr writes (the store's default codecs) and the manifest rows. Ratios are throughput ratios
 (bare time / our time); "flow" time is the flow body (plan → commit), "wall" adds Prefect and Dask start-up.
 Peak RSS is sampled from every worker process during the run, and CPU (user + system) from every process: the
 figure this shared machine cannot blur is ours CPU per file ÷ bare CPU per file. A stage table then times each

@@ -48,7 +48,7 @@ _SET_BY_THE_USER = frozenset(k for k in WORKER_ENV if k in os.environ)
 def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
     """Dask config for worker nannies: Dask's own pre-spawn defaults overlaid with ``WORKER_ENV``.
 
-    For a local cluster ``flows.executor.local_cluster`` applies it with its number of workers, and each worker's
+    For a local cluster ``use_local_worker_env`` applies it with the cluster's number of workers, and each worker's
     zarr pool gets that share of this host's cores; for workers you start yourself, write it to a YAML file in a
     folder and start them with ``DASK_CONFIG=<folder> dask worker ...`` (see docs/operations.md): one pool thread
     per worker, for one worker per core.
@@ -58,9 +58,17 @@ def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
     current = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
     env = {**current, **WORKER_ENV}
     if workers_on_this_host and _ZARR_POOL not in _SET_BY_THE_USER:
-        share = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
-        env[_ZARR_POOL] = share
-        # A nanny prefers the process environment to its config, and writes its environment into this process's
-        # at every spawn: the share an earlier cluster of this process left there would otherwise win.
-        os.environ[_ZARR_POOL] = share
+        env[_ZARR_POOL] = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
     return {"distributed": {"nanny": {"pre-spawn-environ": env}}}
+
+
+def use_local_worker_env(workers: int) -> None:
+    """Make the nannies this process starts next spawn ``workers`` workers with ``dask_worker_config(workers)``."""
+    import dask
+
+    config = dask_worker_config(workers)
+    dask.config.update(dask.config.config, config, priority="new")
+    # A nanny prefers the process environment to its config, and writes its environment into this process's at
+    # every spawn: the zarr share an earlier cluster of this process left there would otherwise win.
+    if _ZARR_POOL not in _SET_BY_THE_USER:
+        os.environ[_ZARR_POOL] = config["distributed"]["nanny"]["pre-spawn-environ"][_ZARR_POOL]

@@ -11,12 +11,11 @@ import contextlib
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from flows._env import configure_prefect_env, dask_worker_config
+from flows._env import configure_prefect_env, use_local_worker_env
 
 configure_prefect_env()  # before the first `import prefect`
 
 # ruff: noqa: E402  (the imports below must follow configure_prefect_env)
-import dask
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
@@ -87,7 +86,7 @@ def local_cluster(workers: int, on_dashboard: Callable[[str], None] | None = Non
     ``on_dashboard`` receives the dashboard's address. Yields the scheduler address."""
     from distributed import LocalCluster
 
-    dask.config.update(dask.config.config, dask_worker_config(workers), priority="new")  # read by nannies at spawn
+    use_local_worker_env(workers)  # read by the nannies at spawn
     with LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
     ) as cluster:

@@ -130,7 +130,7 @@ class _Forbidding(http.server.BaseHTTPRequestHandler):
         pass
 
 
-def test_a_forbidding_endpoint_is_access_denied_for_every_operation(monkeypatch, tmp_path):
+def test_a_forbidding_endpoint_is_access_denied_for_every_operation(monkeypatch):
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Forbidding)
     threading.Thread(target=server.serve_forever, daemon=True).start()
     try:
