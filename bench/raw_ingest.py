@@ -15,7 +15,10 @@ Ours does strictly more per file: sha256 of the input, header sniffing, developm
 every array, Zarr writes (the store's default codecs) and the manifest rows. Ratios are throughput ratios
 (bare time / our time); "flow" time is the flow body (plan → commit), "wall" adds Prefect and Dask start-up.
 Peak RSS is sampled from every worker process during the run, and CPU (user + system) from every process: the
-figure this shared machine cannot blur is ours CPU per file ÷ bare CPU per file. A stage table then times each
+figure this shared machine cannot blur is ours CPU per file ÷ bare CPU per file. Our runs share one process and
+one Prefect server: a first run on 1/10-size copies of the files takes what a process pays once (imports on first
+use, first calls), and is not counted; after the full runs, the same runs on the small copies, less those files'
+own steps, give what a run costs whatever its size, and ours per file without it. A stage table then times each
 of our per-file steps alone on one thread, with the library's own calls.
 """
 
@@ -55,7 +58,8 @@ print(time.perf_counter() - t, time.process_time() - c)
 # The stages of one raw as our ingest runs them, each timed alone on one thread (process CPU, OMP_NUM_THREADS=1 as
 # in our workers): the same library calls, in the same order, on the same files. Zarr writes are timed whole
 # (compression + the value sha256 + the sha256 of each stored object + files + fsync) and the codec alone into
-# memory, so files and object hashes are what remains.
+# memory (the store's shard encoder), so files and object hashes are what remains; zarr's own write path with the
+# same codecs is timed beside it, for comparison only.
 STAGES = r"""
 import json, sys, time, tempfile
 import numpy as np, rawpy, zarr
@@ -65,21 +69,31 @@ from piv3etl.decode.sniff import sniff
 from piv3etl.derive.quality import score_image
 from piv3etl.hashing import sha256_array, sha256_file
 from piv3etl.store.chunking import array_codecs, chunk_layout
+from piv3etl.store.shards import ShardEncoder
 from piv3etl.store.zarr_store import ArrayStore, ARRAY_CONFIG
 cfg = IngestConfig()
 kw = postprocess_kwargs(develop_params(cfg.raw))
 totals = {}
+ZARR_PATH = "compression through zarr's own write path"
 def timed(stage, fn, *a, **k):
     c = time.process_time()
     out = fn(*a, **k)
     totals[stage] = totals.get(stage, 0.0) + time.process_time() - c
     return out
-def encode_only(arr):
+def in_memory(arr):
     chunks, shards = chunk_layout(arr.shape, cfg.store)
-    z = zarr.create_array(store=zarr.storage.MemoryStore(), shape=arr.shape, dtype=arr.dtype, chunks=chunks,
-                          shards=shards, fill_value=0, config=ARRAY_CONFIG,
-                          **array_codecs(arr.dtype, arr.shape, cfg.store).kwargs)
-    z[...] = arr
+    return zarr.create_array(store=zarr.storage.MemoryStore(), shape=arr.shape, dtype=arr.dtype, chunks=chunks,
+                             shards=shards, fill_value=0, config=ARRAY_CONFIG,
+                             **array_codecs(arr.dtype, arr.shape, cfg.store).kwargs)
+def encode_only(arr):  # what the store does: its shard encoder (zarr's own write for an unsharded array)
+    z = in_memory(arr)
+    encoder = ShardEncoder.for_array(z)
+    if encoder is None:
+        z[...] = arr
+    else:
+        encoder.encode(arr)
+def encode_through_zarr(arr):  # zarr's general write path, the same codecs: for comparison only
+    in_memory(arr)[...] = arr
 store = ArrayStore.open(tempfile.mkdtemp())
 files = json.loads(sys.argv[1])
 for i, f in enumerate(files):
@@ -92,6 +106,7 @@ for i, f in enumerate(files):
     timed("quality scores", score_image, image, cfg.quality, mosaic=mosaic, white_level=meta.white_level)
     timed("array sha256 (values)", lambda: (sha256_array(image), sha256_array(mosaic)))
     timed("compression alone (in memory)", lambda: (encode_only(image), encode_only(mosaic)))
+    timed(ZARR_PATH, lambda: (encode_through_zarr(image), encode_through_zarr(mosaic)))
     def write():
         staged = store.stage(f"images/bench/{i}/x-0123456789", {}, cfg.store)
         staged.write("mosaic", mosaic, kind="mosaic", dims=("y", "x"))
@@ -148,6 +163,7 @@ def _subprocess(code: str, files: list[Path], threads: int | None) -> str:
     if threads:
         env["OMP_NUM_THREADS"] = str(threads)
         env["BLOSC_NTHREADS"] = str(threads)
+        env["ZARR_THREADING__MAX_WORKERS"] = str(threads)
     res = subprocess.run(
         [sys.executable, "-c", code, json.dumps([str(f) for f in files])],
         env=env,
@@ -172,15 +188,22 @@ def bare_pair(files: list[Path]) -> tuple[float, float]:
     return max(wall for wall, _ in halves), sum(cpu for _, cpu in halves)
 
 
-def stage_table(files: list[Path], ours_cpu_per_file: float, bare_cpu_per_file: float) -> None:
+def stages_per_file(files: list[Path]) -> tuple[dict[str, float], float]:
+    """CPU s per file of each of our per-file steps, each alone on one thread; and, for comparison, the
+    compression of the same arrays through zarr's own write path."""
     totals = json.loads(_subprocess(STAGES, files, threads=1))
     per = {k: v / len(files) for k, v in totals.items()}
     zarr_all = per.pop("zarr writes (all of it)")
+    through_zarr = per.pop("compression through zarr's own write path")
     per["files + stored-object sha256 (writes - compression - value sha256)"] = max(
         0.0, zarr_all - per["compression alone (in memory)"] - per["array sha256 (values)"]
     )
+    return per, through_zarr
+
+
+def stage_table(per: dict[str, float], through_zarr: float, ours_cpu_per_file: float, bare_cpu_per_file: float) -> None:
     staged = sum(per.values())
-    print(f"\nCPU per file by stage (each alone, one thread, mean of {len(files)} files):")
+    print("\nCPU per file by stage (each alone, one thread, mean of the files):")
     print(f"{'stage':52s} {'CPU s':>7s} {'share of ours':>14s}")
     for name, sec in per.items():
         print(f"{name:52s} {sec:7.3f} {sec / ours_cpu_per_file:13.1%}")
@@ -192,6 +215,25 @@ def stage_table(files: list[Path], ours_cpu_per_file: float, bare_cpu_per_file: 
         f"({bare_cpu_per_file:.3f} s); LibRaw's own part (unpack + develop) "
         f"{(per['LibRaw open + unpack'] + per['develop (postprocess)']) / bare_cpu_per_file:.2f}×"
     )
+    ours_codec = per["compression alone (in memory)"]
+    print(
+        f"compression: ours (the store's shard encoder) {ours_codec:.3f} s per file, zarr's own write path with the "
+        f"same codecs {through_zarr:.3f} s: {through_zarr / ours_codec:.2f}× ours"
+    )
+
+
+def per_run_cost(small_root: Path, workdir: Path) -> tuple[dict[int, float], float]:
+    """({workers: CPU s of the whole run}, CPU s of the files' own steps timed alone) for the same runs on the
+    1/10-size DNGs under ``small_root``: the difference is what a run costs whatever its files (worker start-up,
+    Prefect, Dask, plan and commit)."""
+    small = sorted(small_root.rglob("*.dng"))
+    steps = sum(stages_per_file(small)[0].values()) * len(small)
+    print(f"\nthe same runs on {len(small)} 1/10-size DNGs (their own steps: {steps:.2f} s CPU):")
+    return {w: run_cpu(small_root, workdir / f"store-small{w}", w) for w in (1, 2)}, steps
+
+
+def run_cpu(files_root: Path, store: Path, workers: int) -> float:
+    return sum(ours(files_root, store, workers)[3].values())
 
 
 def _role(cmd: str) -> str:
@@ -347,9 +389,16 @@ def main() -> None:
     bare1, bare1_cpu = bare_loop(files, threads=1)
     bare_mt, _ = bare_loop(files, threads=None)
     pair_wall, pair_cpu = bare_pair(files)
+    small_root = args.workdir / "inputs-small"
+    make_inputs(small_root, n_files, small=True)
     with prefect_api():
+        # A process's first run also pays what it pays once (imports on first use, Prefect's and Dask's first
+        # calls): taken here, so that the runs below compare like with like, and printed.
+        print(f"\na first run in this process, on {n_files} 1/10-size DNGs (not counted below):")
+        first = run_cpu(small_root, args.workdir / "store-small-first", 1)
         wall1, flow1, rss1, cpu1, tasks1 = ours(files_root, args.workdir / "store1", workers=1)
         wall2, flow2, rss2, cpu2, tasks2 = ours(files_root, args.workdir / "store2", workers=2)
+        small_runs, small_steps = ({}, 0.0) if args.small else per_run_cost(small_root, args.workdir)
     bare1_again, bare1_cpu_again = bare_loop(files, threads=1)  # the machine is shared: bracket our runs with it
     base = (bare1 + bare1_again) / 2
     bare_cpu_file = (bare1_cpu + bare1_cpu_again) / 2 / n_files
@@ -388,7 +437,20 @@ def main() -> None:
         f"peak RSS per worker: 1 worker {', '.join(f'{v:.0f}' for v in rss1)} MiB; "
         f"2 workers {', '.join(f'{v:.0f}' for v in rss2)} MiB   goal ≤ 1536 MiB"
     )
-    stage_table(files, sum(cpu1.values()) / n_files, bare_cpu_file)
+    if small_runs:
+        print(
+            f"a fresh process's first run costs {first - small_runs[1]:.1f} s CPU more than the same run later "
+            "(paid once per process, not counted above)"
+        )
+    for workers, cpu in ((1, cpu1), (2, cpu2)):
+        if workers in small_runs:
+            fixed = small_runs[workers] - small_steps
+            per_file = (sum(cpu.values()) - fixed) / n_files
+            print(
+                f"{workers} worker(s): per-run cost {fixed:.1f} s CPU; ours per file without it "
+                f"{per_file:.3f} s = {per_file / bare_cpu_file:.2f}× bare (what a long run approaches)"
+            )
+    stage_table(*stages_per_file(files), sum(cpu1.values()) / n_files, bare_cpu_file)
     if args.codecs:
         codecs_table(files[0])
 

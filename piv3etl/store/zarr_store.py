@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 import zarr
+from zarr.core.buffer import default_buffer_prototype
+from zarr.core.sync import sync
 from zarr.storage import WrapperStore
 
 from piv3etl import __version__
@@ -44,6 +46,7 @@ from piv3etl.hashing import sha256_array
 from piv3etl.store.checksums import digest_lines
 from piv3etl.store.chunking import array_codecs, chunk_layout, frame_layout
 from piv3etl.store.location import Location, as_location
+from piv3etl.store.shards import ShardEncoder, shard_coords_of
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +101,8 @@ _GROUP_METADATA = json.dumps({"zarr_format": 3, "node_type": "group", "attribute
 class RecordingStore(WrapperStore[Any]):
     """A zarr store for writing the arrays of one group (``group``): it notes the sha256 and size of every object
     written through it (not ``zarr.json``) — the array checksums and sizes of the ``arrays`` manifest, with no
-    read-back (on S3 that would be a GET of every object just PUT) — and drops the metadata zarr writes for the
+    read-back (on S3 that would be a GET of every object just PUT); only the size under the prefixes in
+    ``sized_only``, arrays whose checksum is of their values — and drops the metadata zarr writes for the
     group itself and its parents: the group's ``zarr.json`` marks it complete, so only ``commit`` writes it.
 
     The group belongs to the writer while it is staged, so the store answers zarr's own checks from what it knows
@@ -111,6 +115,7 @@ class RecordingStore(WrapperStore[Any]):
         super().__init__(store)
         self.group = group.strip("/") + "/"
         self.written: dict[str, tuple[int, str]] = {}
+        self.sized_only: set[str] = set()
         self._existing = {self.group + rel for rel in existing}
         self._lock = threading.Lock()
 
@@ -137,8 +142,11 @@ class RecordingStore(WrapperStore[Any]):
             return  # the group's own or a parent's metadata
         if not key.endswith("zarr.json"):
             view = value.as_numpy_array()
-            # In a thread (hashlib releases the GIL): zarr's event loop keeps other writes going meanwhile.
-            digest = await asyncio.to_thread(lambda: hashlib.sha256(view).hexdigest())
+            if any(key.startswith(prefix) for prefix in self.sized_only):
+                digest = ""  # the array's checksum is its values' (StagedGroup.write): a second hash would be unused
+            else:
+                # In a thread (hashlib releases the GIL): zarr's event loop keeps other writes going meanwhile.
+                digest = await asyncio.to_thread(lambda: hashlib.sha256(view).hexdigest())
             with self._lock:
                 self.written[key] = (int(view.nbytes), digest)
         await self._store.set(key, value)
@@ -215,7 +223,9 @@ class StagedGroup:
             attributes={"kind": kind, **(attributes or {})},
             config=ARRAY_CONFIG,
         )
-        arr[...] = data
+        if not codecs.lossy:
+            self._zarr.sized_only.add(self._array_path(name) + "/")
+        _write_shard(self._zarr, arr, (0,) * data.ndim, data)
         objects = self._zarr.under(self._array_path(name))
         info = ArrayInfo(
             path=self._array_path(name),
@@ -286,6 +296,18 @@ class StagedGroup:
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         if exc_type is not None:
             self.abort()
+
+
+def _write_shard(store: RecordingStore, array: Any, start: tuple[int, ...], block: np.ndarray) -> None:
+    """Write ``block``, the data of the one shard of ``array`` that starts at element ``start``: encoded by this
+    thread (``piv3etl.store.shards``) into the same bytes zarr would store, or by zarr when the array is not
+    sharded or has a codec that encoder cannot drive."""
+    encoder = ShardEncoder.for_array(array)
+    if encoder is None:
+        array[tuple(slice(o, o + n) for o, n in zip(start, block.shape, strict=True))] = block
+        return
+    key = encoder.key(shard_coords_of(start, encoder.shard_shape))
+    sync(store.set(key, default_buffer_prototype().buffer.from_bytes(encoder.encode(block))))
 
 
 def _fsync_files(paths: list[Any]) -> None:
@@ -420,7 +442,7 @@ class FrameStream:
         """Write one time shard (in the writer thread, overlapping the decoding of the next shard); the store
         hashes its objects as they are written."""
         assert self._array is not None  # created by _ensure_array before any shard is written
-        self._array[start : start + len(block)] = block
+        _write_shard(self._staged._zarr, self._array, (start, *(0,) * len(self.frame_shape)), block)
 
     def close(self) -> ArrayInfo:
         """Write the last (partial) shard and describe the array. A stream with no frame writes nothing."""

@@ -222,3 +222,35 @@ def test_a_strided_view_is_stored_and_hashed_as_its_contiguous_copy(tmp_path):
     assert infos["view"].stored_bytes == infos["copy"].stored_bytes
     stored = store.open_array("images/canon/view/k-0123456789/mosaic")[...]
     assert np.array_equal(stored, view)
+
+
+def test_objects_of_arrays_checksummed_by_their_values_are_sized_but_not_hashed_again(tmp_path, monkeypatch):
+    """A lossless array's checksum is its values' sha256; hashing its stored objects too would be unused work
+    (0.04 s per 30 MP raw). A lossy array's checksum is that of its stored files, which are then hashed."""
+    hashed = []
+    real = hashlib.sha256
+
+    def counting(data=b""):
+        hashed.append(memoryview(data).nbytes)
+        return real(data)
+
+    monkeypatch.setattr("piv3etl.store.zarr_store.hashlib.sha256", counting)
+    rng = np.random.default_rng(5)
+    image = rng.integers(0, 255, size=(700, 900, 3), dtype=np.uint8)
+    store = ArrayStore.open(tmp_path / "s")
+    infos = {}
+    for name, cfg in (("lossless", CFG), ("lossy", StoreConfig(jpegxl_distance=1.0))):
+        hashed.clear()
+        with store.stage(f"images/canon/{name}/k-0123456789", {}, cfg) as staged:
+            infos[name] = staged.write("image", image, kind="image", dims=("y", "x", "c"))
+            staged.commit()
+        infos[name + " objects hashed"] = list(hashed)
+    assert infos["lossless"].checksum_of == "values" and infos["lossless"].sha256 == sha256_array(image)
+    assert infos["lossless objects hashed"] == [image.nbytes]  # its values, once; not its stored shard
+    assert infos["lossy"].checksum_of == "stored_files"
+    # Its one shard, then the short list of '<file> <sha256>' lines that is its checksum.
+    assert infos["lossy objects hashed"][0] == infos["lossy"].stored_bytes
+    files = tmp_path / "s" / "data.zarr" / "images/canon/lossless/k-0123456789/image"
+    assert infos["lossless"].stored_bytes == sum(
+        f.stat().st_size for f in files.rglob("*") if f.is_file() and f.name != "zarr.json"
+    )
