@@ -40,13 +40,21 @@ WORKER_ENV = {
 }
 
 
+# Dask config for the workers themselves. Dask's statistical profiler samples every thread's stack every 10 ms in
+# each worker, for the dashboard's Profile page: 2.7 % of a core in a worker busy in C code next to 8 idle threads,
+# as ours are (0.40 s of CPU over 15 s, in two runs each way on this machine). A batch pipeline has no use for it
+# by default; ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=True`` turns it back on.
+WORKER_DASK_CONFIG = {"profile": {"enabled": False}}
+_PROFILER_SET_BY_THE_USER = "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED" in os.environ
+
 _ZARR_POOL = "ZARR_THREADING__MAX_WORKERS"
 # What the user set, seen before any nanny of this process wrote its environment into ours.
 _SET_BY_THE_USER = frozenset(k for k in WORKER_ENV if k in os.environ)
 
 
 def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
-    """Dask config for worker nannies: Dask's own pre-spawn defaults overlaid with ``WORKER_ENV``.
+    """Dask config for worker nannies: Dask's own pre-spawn defaults overlaid with ``WORKER_ENV``, and
+    ``WORKER_DASK_CONFIG`` for the workers (a nanny hands its config to the worker it starts).
 
     For a local cluster ``use_local_worker_env`` applies it with the cluster's number of workers, and each worker's
     zarr pool gets that share of this host's cores; for workers you start yourself, write it to a YAML file in a
@@ -59,7 +67,10 @@ def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
     env = {**current, **WORKER_ENV}
     if workers_on_this_host and _ZARR_POOL not in _SET_BY_THE_USER:
         env[_ZARR_POOL] = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
-    return {"distributed": {"nanny": {"pre-spawn-environ": env}}}
+    config: dict = {"distributed": {"nanny": {"pre-spawn-environ": env}}}
+    if not _PROFILER_SET_BY_THE_USER:
+        config["distributed"]["worker"] = WORKER_DASK_CONFIG
+    return config
 
 
 def use_local_worker_env(workers: int) -> None:

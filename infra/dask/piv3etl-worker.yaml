@@ -1,5 +1,5 @@
 # Dask config for piv3etl worker nannies (DASK_CONFIG=infra/dask dask worker ...). Generated from
-# flows/_env.py WORKER_ENV; tests/core/test_infra.py keeps it in sync.
+# flows/_env.py WORKER_ENV and WORKER_DASK_CONFIG; tests/core/test_infra.py keeps it in sync.
 distributed:
   nanny:
     pre-spawn-environ:
@@ -10,3 +10,6 @@ distributed:
       OMP_NUM_THREADS: '1'
       OPENBLAS_NUM_THREADS: '1'
       ZARR_THREADING__MAX_WORKERS: '1'
+  worker:
+    profile:
+      enabled: false

@@ -10,10 +10,11 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def test_worker_config_file_matches_the_code():
-    from flows._env import WORKER_ENV
+    from flows._env import WORKER_DASK_CONFIG, WORKER_ENV
 
     doc = yaml.safe_load((REPO / "infra/dask/piv3etl-worker.yaml").read_text())
     assert doc["distributed"]["nanny"]["pre-spawn-environ"] == WORKER_ENV
+    assert doc["distributed"]["worker"] == WORKER_DASK_CONFIG
 
 
 @pytest.mark.slow

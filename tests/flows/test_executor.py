@@ -1,5 +1,6 @@
 """The local cluster's worker processes start with the environment that keeps each worker on its share of the
-cores: one OpenMP/Blosc thread, and a zarr pool of this host's cores divided among the workers."""
+cores: one OpenMP/Blosc thread, and a zarr pool of this host's cores divided among the workers; and without Dask's
+statistical profiler."""
 
 import os
 
@@ -9,12 +10,14 @@ pytestmark = pytest.mark.slow  # starts real Dask clusters
 
 
 def _threads_seen_by_the_worker() -> dict:
+    import dask
     import zarr
 
     return {
         "omp": os.environ.get("OMP_NUM_THREADS"),
         "blosc": os.environ.get("BLOSC_NTHREADS"),
         "zarr_pool": zarr.config.get("threading.max_workers"),
+        "profiler": dask.config.get("distributed.worker.profile.enabled"),
     }
 
 
@@ -30,4 +33,4 @@ def test_each_worker_gets_its_share_of_the_cores(workers):
     assert len(seen) == workers
     share = max(1, cores // workers)
     # (parametrised in this order, the 2-worker cluster also shows that the 1-worker one's share does not linger)
-    assert all(s == {"omp": "1", "blosc": "1", "zarr_pool": share} for s in seen.values()), seen
+    assert all(s == {"omp": "1", "blosc": "1", "zarr_pool": share, "profiler": False} for s in seen.values()), seen
