@@ -3,9 +3,9 @@
 Every array of the store is written one whole shard at a time (an image is one shard; a frame stream writes each
 time shard once). For such a write zarr still takes its general path: it asks for the shard it is about to
 replace, allocates a fill-valued shard buffer, copies the data into it, and hands every chunk to its thread pool
-through its event loop. On a 30 MP photo that cost up to as much CPU again as the compression itself: in five
-runs of ``python bench/raw_ingest.py`` (2026-12-20), which times both on the same photos, the developed image and
-the mosaic took 1.24-1.62x the CPU through zarr's path that they take here.
+through its event loop. In five runs of ``python bench/raw_ingest.py`` (2026-12-20), which times both on the same
+30 MP and 20 MP photos, the developed image and the mosaic took 1.24-1.62x the CPU through zarr's path that they
+take here.
 
 ``ShardEncoder`` produces the bytes zarr would store: chunks in zarr's Morton order, edge chunks padded with the
 fill value, chunks outside the written block left out of the index, the index encoded by the array's index codecs.
