@@ -13,7 +13,7 @@ Readers, the checksums of stored files and the store's contents are exactly what
 (``tests/store/test_shards.py`` compares every stored byte). It drives the codecs through their synchronous
 ``_encode_sync``, which every codec zarr ships and ``piv3etl.jpegxl`` implement. ``for_array`` returns ``None``
 for an array it cannot encode (not sharded, a codec without a synchronous encoder or one that reshapes the
-chunk, all-fill chunks to be dropped), and the caller then lets zarr write.
+chunk, all-fill chunks to be dropped), and ``write_shard`` then lets zarr write it.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from zarr.core.buffer import Buffer, default_buffer_prototype
 from zarr.core.buffer.cpu import NDBuffer
 from zarr.core.dtype import UInt64
 from zarr.core.indexing import morton_order_iter
+from zarr.core.sync import sync
 
 _EMPTY = np.uint64(2**64 - 1)  # an index entry for a chunk the shard does not hold
 _pools: dict[int, ThreadPoolExecutor] = {}
@@ -158,3 +159,15 @@ def shard_coords_of(start: tuple[int, ...], shard_shape: tuple[int, ...]) -> tup
     if any(o % s for o, s in zip(start, shard_shape, strict=True)):
         raise ValueError(f"{start} is not the start of a shard of shape {shard_shape}")
     return tuple(o // s for o, s in zip(start, shard_shape, strict=True))
+
+
+def write_shard(store: Any, array: Any, start: tuple[int, ...], block: np.ndarray) -> None:
+    """Write ``block``, the data of the one shard of ``array`` that starts at element ``start``, to ``store`` (the
+    zarr store the array lives in): encoded by this thread into the bytes zarr would store, or by zarr when
+    ``ShardEncoder`` cannot drive the array."""
+    encoder = ShardEncoder.for_array(array)
+    if encoder is None:
+        array[tuple(slice(o, o + n) for o, n in zip(start, block.shape, strict=True))] = block
+        return
+    key = encoder.key(shard_coords_of(start, encoder.shard_shape))
+    sync(store.set(key, default_buffer_prototype().buffer.from_bytes(encoder.encode(block))))

@@ -35,8 +35,6 @@ from typing import Any
 
 import numpy as np
 import zarr
-from zarr.core.buffer import default_buffer_prototype
-from zarr.core.sync import sync
 from zarr.storage import WrapperStore
 
 from piv3etl import __version__
@@ -46,7 +44,7 @@ from piv3etl.hashing import sha256_array
 from piv3etl.store.checksums import digest_lines
 from piv3etl.store.chunking import array_codecs, chunk_layout, frame_layout
 from piv3etl.store.location import Location, as_location
-from piv3etl.store.shards import ShardEncoder, shard_coords_of
+from piv3etl.store.shards import write_shard
 
 log = logging.getLogger(__name__)
 
@@ -225,7 +223,7 @@ class StagedGroup:
         )
         if not codecs.lossy:
             self._zarr.sized_only.add(self._array_path(name) + "/")
-        _write_shard(self._zarr, arr, (0,) * data.ndim, data)
+        write_shard(self._zarr, arr, (0,) * data.ndim, data)
         objects = self._zarr.under(self._array_path(name))
         info = ArrayInfo(
             path=self._array_path(name),
@@ -296,18 +294,6 @@ class StagedGroup:
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         if exc_type is not None:
             self.abort()
-
-
-def _write_shard(store: RecordingStore, array: Any, start: tuple[int, ...], block: np.ndarray) -> None:
-    """Write ``block``, the data of the one shard of ``array`` that starts at element ``start``: encoded by this
-    thread (``piv3etl.store.shards``) into the same bytes zarr would store, or by zarr when the array is not
-    sharded or has a codec that encoder cannot drive."""
-    encoder = ShardEncoder.for_array(array)
-    if encoder is None:
-        array[tuple(slice(o, o + n) for o, n in zip(start, block.shape, strict=True))] = block
-        return
-    key = encoder.key(shard_coords_of(start, encoder.shard_shape))
-    sync(store.set(key, default_buffer_prototype().buffer.from_bytes(encoder.encode(block))))
 
 
 def _fsync_files(paths: list[Any]) -> None:
@@ -442,7 +428,7 @@ class FrameStream:
         """Write one time shard (in the writer thread, overlapping the decoding of the next shard); the store
         hashes its objects as they are written."""
         assert self._array is not None  # created by _ensure_array before any shard is written
-        _write_shard(self._staged._zarr, self._array, (start, *(0,) * len(self.frame_shape)), block)
+        write_shard(self._staged._zarr, self._array, (start, *(0,) * len(self.frame_shape)), block)
 
     def close(self) -> ArrayInfo:
         """Write the last (partial) shard and describe the array. A stream with no frame writes nothing."""
