@@ -45,11 +45,11 @@ WORKER_ENV = {
 # as ours are (0.40 s of CPU over 15 s, in two runs each way on this machine). A batch pipeline has no use for it
 # by default; ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=True`` turns it back on.
 WORKER_DASK_CONFIG = {"profile": {"enabled": False}}
-_PROFILER_SET_BY_THE_USER = "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED" in os.environ
+_PROFILER = "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED"
 
 _ZARR_POOL = "ZARR_THREADING__MAX_WORKERS"
 # What the user set, seen before any nanny of this process wrote its environment into ours.
-_SET_BY_THE_USER = frozenset(k for k in WORKER_ENV if k in os.environ)
+_SET_BY_THE_USER = frozenset(k for k in (*WORKER_ENV, _PROFILER) if k in os.environ)
 
 
 def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
@@ -68,7 +68,7 @@ def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
     if workers_on_this_host and _ZARR_POOL not in _SET_BY_THE_USER:
         env[_ZARR_POOL] = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
     config: dict = {"distributed": {"nanny": {"pre-spawn-environ": env}}}
-    if not _PROFILER_SET_BY_THE_USER:
+    if _PROFILER not in _SET_BY_THE_USER:
         config["distributed"]["worker"] = WORKER_DASK_CONFIG
     return config
 

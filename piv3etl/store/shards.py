@@ -161,13 +161,13 @@ def shard_coords_of(start: tuple[int, ...], shard_shape: tuple[int, ...]) -> tup
     return tuple(o // s for o, s in zip(start, shard_shape, strict=True))
 
 
-def write_shard(store: Any, array: Any, start: tuple[int, ...], block: np.ndarray) -> None:
-    """Write ``block``, the data of the one shard of ``array`` that starts at element ``start``, to ``store`` (the
-    zarr store the array lives in): encoded by this thread into the bytes zarr would store, or by zarr when
-    ``ShardEncoder`` cannot drive the array."""
+def write_shard(array: Any, start: tuple[int, ...], block: np.ndarray) -> None:
+    """Write ``block``, the data of the one shard of ``array`` that starts at element ``start``, to the array's own
+    store: encoded by this thread into the bytes zarr would store, or by zarr when ``ShardEncoder`` cannot drive
+    the array."""
     encoder = ShardEncoder.for_array(array)
     if encoder is None:
         array[tuple(slice(o, o + n) for o, n in zip(start, block.shape, strict=True))] = block
         return
     key = encoder.key(shard_coords_of(start, encoder.shard_shape))
-    sync(store.set(key, default_buffer_prototype().buffer.from_bytes(encoder.encode(block))))
+    sync(array.store.set(key, default_buffer_prototype().buffer.from_bytes(encoder.encode(block))))

@@ -223,7 +223,7 @@ class StagedGroup:
         )
         if not codecs.lossy:
             self._zarr.sized_only.add(self._array_path(name) + "/")
-        write_shard(self._zarr, arr, (0,) * data.ndim, data)
+        write_shard(arr, (0,) * data.ndim, data)
         objects = self._zarr.under(self._array_path(name))
         info = ArrayInfo(
             path=self._array_path(name),
@@ -428,7 +428,7 @@ class FrameStream:
         """Write one time shard (in the writer thread, overlapping the decoding of the next shard); the store
         hashes its objects as they are written."""
         assert self._array is not None  # created by _ensure_array before any shard is written
-        write_shard(self._staged._zarr, self._array, (start, *(0,) * len(self.frame_shape)), block)
+        write_shard(self._array, (start, *(0,) * len(self.frame_shape)), block)
 
     def close(self) -> ArrayInfo:
         """Write the last (partial) shard and describe the array. A stream with no frame writes nothing."""
