@@ -75,20 +75,29 @@ def test_sigkill_at_random_points_then_verify_and_rerun(request, tmp_path, backe
     proc = start_child(capture, reference)
     t0 = time.monotonic()
     assert proc.stdout.readline().strip() == "done"
-    work_s = time.monotonic() - t0
+    # Kill points are fractions of the shortest run seen so far, not of the reference alone: under the suite's
+    # parallel workers a trial can run faster than the reference, and a kill drawn past its end tests nothing.
+    shortest_s = time.monotonic() - t0
     proc.wait(60)
     expected = fingerprint(reference)
     assert expected["images"] and expected["failures"]
 
     rng = np.random.default_rng(2026 + video_sets)
     killed_mid_run = 0
-    for trial in range(trials):
+    # A run that still outran its kill converged without being interrupted; it is checked like any other but
+    # does not count, and another trial takes its place, up to twice as many runs in all.
+    for trial in range(2 * trials):
+        if killed_mid_run == trials:
+            break
         store = tmp_path / f"trial{trial}"
         proc = start_child(capture, store)
-        time.sleep(float(rng.uniform(0.0, work_s)))
+        kill_at_s = float(rng.uniform(0.0, shortest_s))
+        time.sleep(kill_at_s)
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
             killed_mid_run += 1
+        else:
+            shortest_s = kill_at_s  # the run ended before this point
         proc.wait(60)
         if (as_location(store) / "data.zarr" / "zarr.json").exists():
             report = verify_store(store)
@@ -102,4 +111,4 @@ def test_sigkill_at_random_points_then_verify_and_rerun(request, tmp_path, backe
             for r in Manifests(as_location(store) / "manifests").read("arrays", ["path"]).to_pylist()
         }
         assert {g.path for g in ArrayStore(store).groups()} == referenced, "an array group was left behind"
-    assert killed_mid_run >= int(trials * 0.8), f"only {killed_mid_run} kills landed before the run finished"
+    assert killed_mid_run == trials, f"only {killed_mid_run} of {trials} kills landed in {2 * trials} runs"
