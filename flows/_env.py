@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -40,21 +41,66 @@ WORKER_ENV = {
 }
 
 
-# Dask config for the workers themselves. Dask's statistical profiler samples every thread's stack every 10 ms in
-# each worker, for the dashboard's Profile page: 2.7 % of a core in a worker busy in C code next to 8 idle threads,
-# as ours are (0.40 s of CPU over 15 s, in two runs each way on this machine). A batch pipeline has no use for it
-# by default; ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=True`` turns it back on.
-WORKER_DASK_CONFIG = {"profile": {"enabled": False}}
-_PROFILER = "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED"
+# Dask settings for the scheduler, the nannies and the workers of a run, by Dask key. A local cluster's scheduler
+# and nannies live in the flow's process, and a nanny hands its config to the worker it starts.
+# - Dask's statistical profiler samples every thread's stack every 10 ms in each worker, for the dashboard's Profile
+#   page: 2.7 % of a core in a worker busy in C code next to 8 idle threads, as ours are (0.40 s of CPU over 15 s,
+#   in two runs each way on this machine). A batch pipeline has no use for it by default.
+# - Every scheduler, nanny and worker checks its event loop's health every 20 ms, and each nanny and worker checks
+#   its worker's memory every 100 ms. An idle local cluster with the profiler off, over 20 s on this machine
+#   (2026-12-21, CPU s of the flow's process / of each worker): 1 worker 1.13 / 0.58, 2 workers 1.28 / 0.58;
+#   with the health check every 500 ms (Dask's own test suite runs so) 0.38 / 0.25 and 0.65 / 0.23; with the
+#   memory check every 500 ms as well 0.28 / 0.12 and 0.37 / 0.13. A blocked loop is still reported after 3 s
+#   (``distributed.admin.tick.limit``), and a worker far past its memory limit is still stopped, 0.4 s later.
+DASK_SETTINGS = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.worker.memory.monitor-interval": "500ms",
+}
 
 _ZARR_POOL = "ZARR_THREADING__MAX_WORKERS"
 # What the user set, seen before any nanny of this process wrote its environment into ours.
-_SET_BY_THE_USER = frozenset(k for k in (*WORKER_ENV, _PROFILER) if k in os.environ)
+_SET_BY_THE_USER = frozenset(k for k in WORKER_ENV if k in os.environ)
+
+
+@functools.cache
+def _dask_settings_set_by_the_user() -> frozenset[str]:
+    """Keys of ``DASK_SETTINGS`` the user set: in the environment or a Dask config file (even to Dask's default), or
+    in this process (a value other than Dask's default). Read once, before this module's first change to Dask's
+    config."""
+    import dask
+    import distributed  # noqa: F401  (registers distributed's defaults)
+
+    from_files_and_env = dask.config.collect()
+
+    def default(key: str):
+        value = None
+        for defaults in dask.config.defaults:
+            value = dask.config.get(key, value, config=defaults)
+        return value
+
+    return frozenset(
+        key
+        for key in DASK_SETTINGS
+        if dask.config.get(key, None, config=from_files_and_env) is not None
+        or dask.config.get(key, None) != default(key)
+    )
+
+
+def _nested(flat: dict[str, object]) -> dict:
+    out: dict = {}
+    for key, value in flat.items():
+        *parents, leaf = key.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[leaf] = value
+    return out
 
 
 def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
-    """Dask config for worker nannies: Dask's own pre-spawn defaults overlaid with ``WORKER_ENV``, and
-    ``WORKER_DASK_CONFIG`` for the workers (a nanny hands its config to the worker it starts).
+    """Dask config for a run's cluster: Dask's own pre-spawn defaults overlaid with ``WORKER_ENV`` for the nannies,
+    and ``DASK_SETTINGS`` (those the user did not set) for the scheduler, the nannies and their workers.
 
     For a local cluster ``use_local_worker_env`` applies it with the cluster's number of workers, and each worker's
     zarr pool gets that share of this host's cores; for workers you start yourself, write it to a YAML file in a
@@ -67,9 +113,9 @@ def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
     env = {**current, **WORKER_ENV}
     if workers_on_this_host and _ZARR_POOL not in _SET_BY_THE_USER:
         env[_ZARR_POOL] = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
-    config: dict = {"distributed": {"nanny": {"pre-spawn-environ": env}}}
-    if _PROFILER not in _SET_BY_THE_USER:
-        config["distributed"]["worker"] = WORKER_DASK_CONFIG
+    ours = {k: v for k, v in DASK_SETTINGS.items() if k not in _dask_settings_set_by_the_user()}
+    config = _nested(ours)
+    config.setdefault("distributed", {}).setdefault("nanny", {})["pre-spawn-environ"] = env
     return config
 
 

@@ -27,6 +27,8 @@ spec:
         - name: scheduler
           image: piv3etl:latest
           args: [dask, scheduler]
+          env:
+            - {name: DASK_CONFIG, value: /app/infra/dask}
           ports: [{name: tcp-comm, containerPort: 8786}]
     service:
       type: ClusterIP

@@ -1,6 +1,9 @@
-# Dask config for piv3etl worker nannies (DASK_CONFIG=infra/dask dask worker ...). Generated from
-# flows/_env.py WORKER_ENV and WORKER_DASK_CONFIG; tests/core/test_infra.py keeps it in sync.
+# Dask config for piv3etl's scheduler and worker nannies (DASK_CONFIG=infra/dask dask scheduler / dask worker ...).
+# Written from flows/_env.py WORKER_ENV and DASK_SETTINGS; tests/core/test_infra.py keeps it in sync.
 distributed:
+  admin:
+    tick:
+      interval: 500ms
   nanny:
     pre-spawn-environ:
       BLOSC_NTHREADS: '1'
@@ -11,5 +14,7 @@ distributed:
       OPENBLAS_NUM_THREADS: '1'
       ZARR_THREADING__MAX_WORKERS: '1'
   worker:
+    memory:
+      monitor-interval: 500ms
     profile:
       enabled: false

@@ -9,12 +9,23 @@ import yaml
 REPO = Path(__file__).resolve().parents[2]
 
 
+def _leaves(doc: dict, prefix: str = "") -> set[str]:
+    return {
+        leaf
+        for key, value in doc.items()
+        for leaf in (_leaves(value, f"{prefix}{key}.") if isinstance(value, dict) else {f"{prefix}{key}"})
+    }
+
+
 def test_worker_config_file_matches_the_code():
-    from flows._env import WORKER_DASK_CONFIG, WORKER_ENV
+    import dask
+
+    from flows._env import DASK_SETTINGS, WORKER_ENV
 
     doc = yaml.safe_load((REPO / "infra/dask/piv3etl-worker.yaml").read_text())
     assert doc["distributed"]["nanny"]["pre-spawn-environ"] == WORKER_ENV
-    assert doc["distributed"]["worker"] == WORKER_DASK_CONFIG
+    assert {key: dask.config.get(key, None, config=doc) for key in DASK_SETTINGS} == DASK_SETTINGS
+    assert _leaves(doc) == set(DASK_SETTINGS) | {f"distributed.nanny.pre-spawn-environ.{k}" for k in WORKER_ENV}
 
 
 @pytest.mark.slow

@@ -1,8 +1,11 @@
 """The local cluster's worker processes start with the environment that keeps each worker on its share of the
-cores: one OpenMP/Blosc thread, and a zarr pool of this host's cores divided among the workers; and without Dask's
-statistical profiler."""
+cores: one OpenMP/Blosc thread, and a zarr pool of this host's cores divided among the workers; and with Dask's
+settings for a batch run (no statistical profiler, slower health and memory checks) unless the user set them."""
 
+import json
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -18,6 +21,8 @@ def _threads_seen_by_the_worker() -> dict:
         "blosc": os.environ.get("BLOSC_NTHREADS"),
         "zarr_pool": zarr.config.get("threading.max_workers"),
         "profiler": dask.config.get("distributed.worker.profile.enabled"),
+        "tick": dask.config.get("distributed.admin.tick.interval"),
+        "memory_check": dask.config.get("distributed.worker.memory.monitor-interval"),
     }
 
 
@@ -33,4 +38,32 @@ def test_each_worker_gets_its_share_of_the_cores(workers):
     assert len(seen) == workers
     share = max(1, cores // workers)
     # (parametrised in this order, the 2-worker cluster also shows that the 1-worker one's share does not linger)
-    assert all(s == {"omp": "1", "blosc": "1", "zarr_pool": share, "profiler": False} for s in seen.values()), seen
+    expected = {"omp": "1", "blosc": "1", "zarr_pool": share}
+    expected |= {"profiler": False, "tick": "500ms", "memory_check": "500ms"}
+    assert all(s == expected for s in seen.values()), seen
+
+
+def test_dask_settings_the_user_made_win():
+    """One setting in the environment, one in a Dask config file: both stay; the third is ours."""
+    code = """
+import json, dask
+from flows._env import use_local_worker_env
+use_local_worker_env(2)
+print(json.dumps([dask.config.get(k) for k in (
+    "distributed.admin.tick.interval", "distributed.worker.profile.enabled",
+    "distributed.worker.memory.monitor-interval")]))
+"""
+    env = {
+        **os.environ,
+        "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "50ms",
+        "DASK_INTERNAL_INHERIT_CONFIG": dask_config_with_the_profiler_on(),
+    }
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.splitlines()[-1]) == ["50ms", True, "500ms"]
+
+
+def dask_config_with_the_profiler_on() -> str:
+    """Dask's own way to hand a config to a child process (what a config file gives it)."""
+    from dask.config import serialize
+
+    return serialize({"distributed": {"worker": {"profile": {"enabled": True}}}})
