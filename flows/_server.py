@@ -12,33 +12,65 @@ from __future__ import annotations
 import contextlib
 import os
 from collections.abc import Iterator
+from pathlib import Path
+from urllib.parse import urlsplit
+
+# Every Prefect API client builds an SSL context from the whole CA bundle, whether its URL is http or https: 26 ms
+# of CPU here, and a worker builds two or three clients per task run. 40 no-op tasks on a 1-worker cluster, on this
+# machine (2026-12-21), CPU per task in the flow's process / the server / the worker: 52–58 / 58–84 / 117–151 ms
+# with the bundle, 38–40 / 35–36 / 42–45 ms with this file of one certificate. A plain-http API never checks a
+# certificate, so it is given that file; an https API keeps its settings. The file's key was discarded: nothing
+# can chain to it.
+PLAIN_HTTP_CA = Path(__file__).with_name("plain-http-ca.pem")
+_CERT_FILE = "PREFECT_API_SSL_CERT_FILE"
 
 
 @contextlib.contextmanager
 def prefect_api() -> Iterator[str | None]:
     """Yield the API URL the run reports to, starting a local temporary server (127.0.0.1) if none is set."""
-    from prefect.settings import PREFECT_API_URL, temporary_settings
-
     configured = configured_api_url()
     if configured:
-        os.environ["PREFECT_API_URL"] = configured
-        # Also in this thread's settings: Prefect reads them from a context that a thread started after import
-        # does not inherit, so a flow run from such a thread would otherwise start a temporary server.
-        with temporary_settings({PREFECT_API_URL: configured}):
+        with _reporting_to(configured):
             yield configured
         return
     from prefect.server.api.server import SubprocessASGIServer
 
     server = SubprocessASGIServer()
     server.start()
-    os.environ["PREFECT_API_URL"] = server.api_url  # inherited by Dask worker processes spawned below
     try:
-        with temporary_settings({PREFECT_API_URL: server.api_url}):
+        with _reporting_to(server.api_url, keep_url=False):
             yield server.api_url
     finally:
         _drain_prefect_services()
-        os.environ.pop("PREFECT_API_URL", None)
         server.stop()
+
+
+@contextlib.contextmanager
+def _reporting_to(url: str, keep_url: bool = True) -> Iterator[None]:
+    """Prefect's settings for a run against ``url``: in this thread, and in the environment, which local Dask
+    worker processes inherit. Also in this thread's settings: Prefect reads them from a context that a thread
+    started after import does not inherit, so a flow run from such a thread would otherwise start a temporary
+    server. A plain-http URL gets ``PLAIN_HTTP_CA``; the environment is restored afterwards (``PREFECT_API_URL``
+    stays when ``keep_url``)."""
+    from prefect.settings import PREFECT_API_SSL_CERT_FILE, PREFECT_API_URL, temporary_settings
+
+    settings: dict = {PREFECT_API_URL: url}
+    env = {"PREFECT_API_URL": url}
+    if urlsplit(url).scheme == "http":
+        settings[PREFECT_API_SSL_CERT_FILE] = env[_CERT_FILE] = str(PLAIN_HTTP_CA)
+    before = {name: os.environ.get(name) for name in env}
+    os.environ.update(env)
+    try:
+        with temporary_settings(settings):
+            yield
+    finally:
+        for name, value in before.items():
+            if keep_url and name == "PREFECT_API_URL":
+                continue
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def configured_api_url() -> str | None:

@@ -1,0 +1,125 @@
+"""What Prefect costs per task run, beside the task's own work: no-op tasks on a local Dask cluster, same run.
+
+    python bench/prefect_overhead.py [--tasks 60] [--repeats 3]
+
+Every unit of a job is one Prefect task run on a Dask worker (``flows.executor``); for photos a unit is one
+scene×camera group, which in the PIV3CAMS layout holds one file. So what Prefect spends on a task run is spent per
+file. Two ways, alternating, against one temporary Prefect server and a fresh 1-worker cluster each time:
+
+- Prefect's default: every API client's SSL context is built from the CA bundle (``SSL_CERT_FILE`` or certifi's);
+- ours (``flows._server.prefect_api``): for a plain-http API, from ``flows/plain-http-ca.pem``, one certificate.
+
+Each way runs a 2-task flow first (the cluster's first calls), then the measured flow of ``--tasks`` no-op tasks.
+CPU is user + system of the flow's process (flow runner, Dask scheduler, nanny), of the Prefect server and of the
+worker, divided by the number of tasks; it includes the flow run's own fixed cost, spread over the tasks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+
+from flows._env import configure_prefect_env  # noqa: E402
+
+configure_prefect_env()
+
+from prefect import flow, task  # noqa: E402
+from prefect.cache_policies import NO_CACHE  # noqa: E402
+from prefect.futures import as_completed  # noqa: E402
+
+
+@task(cache_policy=NO_CACHE)
+def noop(i: int) -> int:
+    return i
+
+
+@flow(name="bench-noop")
+def noop_flow(n: int) -> int:
+    return sum(f.result() for f in as_completed([noop.with_options(task_run_name=f"t{i}").submit(i) for i in range(n)]))
+
+
+def cpu_by_process(server_pid: int) -> dict[str, float]:
+    me = psutil.Process()
+    out = {"flow process": sum(me.cpu_times()[:2]), "server": 0.0, "worker": 0.0}
+    for child in me.children(recursive=True):
+        try:
+            times = child.cpu_times()
+            role = "server" if child.pid == server_pid or server_pid in [p.pid for p in child.parents()] else "worker"
+            if "resource_tracker" in " ".join(child.cmdline()):
+                continue
+            out[role] += times.user + times.system
+        except psutil.Error:
+            continue
+    return out
+
+
+def one_way(server, server_pid: int, cert_file: str, n: int) -> tuple[dict[str, float], float]:
+    """CPU ms per task by process, and wall seconds, for ``n`` no-op tasks with API clients built from
+    ``cert_file``."""
+    from prefect.settings import PREFECT_API_SSL_CERT_FILE, PREFECT_API_URL, temporary_settings
+
+    from flows.executor import local_cluster, task_runner
+
+    os.environ["PREFECT_API_URL"] = server.api_url
+    os.environ["PREFECT_API_SSL_CERT_FILE"] = cert_file  # inherited by the worker spawned below
+    with (
+        temporary_settings({PREFECT_API_URL: server.api_url, PREFECT_API_SSL_CERT_FILE: cert_file}),
+        local_cluster(1) as address,
+    ):
+        noop_flow.with_options(task_runner=task_runner(1, address))(n=2)
+        before, t = cpu_by_process(server_pid), time.perf_counter()
+        noop_flow.with_options(task_runner=task_runner(1, address))(n=n)
+        wall, after = time.perf_counter() - t, cpu_by_process(server_pid)
+    return {k: (after[k] - before[k]) / n * 1000 for k in after}, wall
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--tasks", type=int, default=60)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+
+    import certifi
+    from prefect.server.api.server import SubprocessASGIServer
+
+    from flows._server import PLAIN_HTTP_CA
+
+    bundle = os.environ.get("SSL_CERT_FILE") or certifi.where()
+    ways = {"Prefect's default (CA bundle)": bundle, "ours (one certificate)": str(PLAIN_HTTP_CA)}
+    server = SubprocessASGIServer()
+    server.start()
+    server_pid = server.server_process.pid
+    results: dict[str, list[tuple[dict[str, float], float]]] = {name: [] for name in ways}
+    try:
+        for _ in range(args.repeats):
+            for name, cert_file in ways.items():
+                results[name].append(one_way(server, server_pid, cert_file, args.tasks))
+    finally:
+        server.stop()
+
+    print(f"{args.tasks} no-op tasks per flow, 1 worker; CPU ms per task (flow process / server / worker), wall s:")
+    totals = {}
+    for name, runs in results.items():
+        cells = "; ".join(
+            f"{r['flow process']:.0f} / {r['server']:.0f} / {r['worker']:.0f}, {w:.2f} s" for r, w in runs
+        )
+        totals[name] = [sum(r.values()) for r, _ in runs]
+        print(f"  {name}: {cells}")
+    default, ours = (min(v) for v in totals.values())
+    print(
+        f"all processes, best of {args.repeats}: default {default:.0f} ms, ours {ours:.0f} ms per task "
+        f"({default / ours:.2f}× less CPU)"
+    )
+
+
+if __name__ == "__main__":
+    main()
