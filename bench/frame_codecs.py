@@ -18,7 +18,6 @@ speed (that one is end to end: ``bench/video_ingest.py --codecs``). Decode CPU i
 from __future__ import annotations
 
 import argparse
-import resource
 import shutil
 import subprocess
 import sys
@@ -31,6 +30,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from _measure import children_cpu  # noqa: E402
+
 CORPUS = REPO.parent / "shared" / "corpus" / "video"
 # Camera output of the corpus (MANIFEST.md): the re-encoded and synthetic clips are left out.
 REAL_CLIPS = (
@@ -41,11 +43,6 @@ REAL_CLIPS = (
     "with-gps.mov",  # iPhone 6, H.264 568×320
     "portrait_4k60.mp4",  # phone, H.264 3840×2160
 )
-
-
-def children_cpu() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
 
 
 def ffmpeg_cpu(args: list[str]) -> float:

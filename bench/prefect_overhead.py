@@ -1,6 +1,6 @@
 """What Prefect costs per task run, beside the task's own work: no-op tasks on a local Dask cluster, same run.
 
-    python bench/prefect_overhead.py [--tasks 60] [--repeats 3]
+    python bench/prefect_overhead.py [--tasks 60] [--repeats 3] [--small]
 
 Every unit of a job is one Prefect task run on a Dask worker (``flows.executor``); for photos a unit is one
 scene×camera group, which in the PIV3CAMS layout holds one file. So what Prefect spends on a task run is spent per
@@ -86,7 +86,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--tasks", type=int, default=60)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--small", action="store_true", help="6 tasks, once each way (quick smoke run, not the figure)")
     args = ap.parse_args()
+    if args.small:
+        args.tasks, args.repeats = 6, 1
 
     import certifi
     from prefect.server.api.server import SubprocessASGIServer

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import shutil
 import subprocess
 import sys
@@ -32,6 +31,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from _measure import children_cpu  # noqa: E402
+
 ENV = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}
 
 OURS = r"""
@@ -102,12 +104,6 @@ def make_clip(path: Path, seconds: float, camera: str) -> None:
     fps = float(Fraction(rate))
     frames = (rig.view(1.0 + j / fps, size) for j in range(int(seconds * fps)))
     encode_video(frames, path, size=size, fps=rate, codec=codec, extra=["-preset", "veryfast"])
-
-
-def children_cpu() -> float:
-    """User + system seconds of every finished child process (and theirs: ffmpeg under ours), so far."""
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
 
 
 def timed(args: list[str]) -> tuple[float, float]:

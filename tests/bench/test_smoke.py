@@ -14,7 +14,10 @@ BENCH = Path(__file__).resolve().parents[2] / "bench"
 EXTRA = {"raw_ingest.py": ["--files", "2"]}  # its --small makes the files small, not fewer
 
 
-@pytest.mark.parametrize("script", sorted(p.name for p in BENCH.glob("*.py")))
+SCRIPTS = sorted(p for p in BENCH.glob("*.py") if not p.name.startswith("_"))  # _measure.py: shared helpers
+
+
+@pytest.mark.parametrize("script", [p.name for p in SCRIPTS])
 def test_bench_script_runs_in_smoke_mode(script, tmp_path):
     done = subprocess.run(
         [sys.executable, str(BENCH / script), "--small", *EXTRA.get(script, [])],
@@ -28,8 +31,7 @@ def test_bench_script_runs_in_smoke_mode(script, tmp_path):
 
 
 def test_every_bench_script_has_a_smoke_mode():
-    scripts = sorted(BENCH.glob("*.py"))
-    assert len(scripts) >= 8
-    assert all('"--small"' in p.read_text() for p in scripts), [
-        p.name for p in scripts if '"--small"' not in p.read_text()
+    assert len(SCRIPTS) >= 8
+    assert all('"--small"' in p.read_text() for p in SCRIPTS), [
+        p.name for p in SCRIPTS if '"--small"' not in p.read_text()
     ]
