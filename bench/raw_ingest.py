@@ -17,15 +17,18 @@ every array, Zarr writes (the store's default codecs) and the manifest rows. Rat
 Peak RSS is sampled from every worker process during the run, and CPU (user + system) from every process: the
 figure this shared machine cannot blur is ours CPU per file ÷ bare CPU per file. Our runs share one process and
 one Prefect server: a first run on 1/10-size copies of the files takes what a process pays once (imports on first
-use, first calls), and is not counted; after the full runs, the same runs on the small copies, less those files'
-own steps, give what a run costs whatever its size, and ours per file without it. A stage table then times each
-of our per-file steps alone on one thread, with the library's own calls.
+use, first calls), and is not counted. After the full runs, the same runs on all of the small copies and on two
+of them, less those files' own steps, split what is left into what every run pays once (worker start-up, the flow
+run, plan, commit) and what each file's task pays (Prefect's task run, Dask's scheduling; a long run pays it for
+every file), for CPU and for flow time; the bench prints ours per file without the per-run part. A stage table
+then times each of our per-file steps alone on one thread, with the library's own calls.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import dataclasses
 import json
 import os
 import shutil
@@ -222,14 +225,35 @@ def stage_table(per: dict[str, float], through_zarr: float, ours_cpu_per_file: f
     )
 
 
-def per_run_cost(small_root: Path, workdir: Path) -> tuple[dict[int, float], float]:
-    """({workers: CPU s of the whole run}, CPU s of the files' own steps timed alone) for the same runs on the
-    1/10-size DNGs under ``small_root``: the difference is what a run costs whatever its files (worker start-up,
-    Prefect, Dask, plan and commit)."""
+@dataclasses.dataclass(frozen=True)
+class FixedCosts:
+    """What a run costs beyond its files' own steps, split by two sets of runs on 1/10-size DNGs, with all of
+    them and with ``few`` of them: a part every run pays once (worker start-up, the flow run, plan, commit) and a
+    part each file's task pays (Prefect's task run, Dask's scheduling), which a long run pays for every file.
+    CPU s of every process; wall s of the flow body (its steps counted as one thread's, shared by the workers)."""
+
+    per_run_cpu: float
+    per_task_cpu: float
+    per_run_flow_s: float
+    per_task_flow_s: float
+
+
+def fixed_costs(small_root: Path, workdir: Path, workers: int, few: int = 2) -> FixedCosts:
     small = sorted(small_root.rglob("*.dng"))
-    steps = sum(stages_per_file(small)[0].values()) * len(small)
-    print(f"\nthe same runs on {len(small)} 1/10-size DNGs (their own steps: {steps:.2f} s CPU):")
-    return {w: run_cpu(small_root, workdir / f"store-small{w}", w) for w in (1, 2)}, steps
+    subset = workdir / f"inputs-small-{few}"
+    shutil.rmtree(subset, ignore_errors=True)
+    for path in small[:few]:
+        (subset / path.relative_to(small_root)).parent.mkdir(parents=True, exist_ok=True)
+        os.link(path, subset / path.relative_to(small_root))
+    beyond = {}  # files -> (CPU, flow s) of the run beyond its files' own steps
+    for root, files in ((small_root, small), (subset, small[:few])):
+        steps = sum(stages_per_file(files)[0].values()) * len(files)
+        _, flow, _, cpu, _ = ours(root, workdir / f"store-small{workers}-{len(files)}", workers)
+        beyond[len(files)] = (sum(cpu.values()) - steps, flow - steps / workers)
+    (cpu_all, flow_all), (cpu_few, flow_few) = beyond[len(small)], beyond[few]
+    per_task_cpu = (cpu_all - cpu_few) / (len(small) - few)
+    per_task_flow = (flow_all - flow_few) / (len(small) - few)
+    return FixedCosts(cpu_few - few * per_task_cpu, per_task_cpu, flow_few - few * per_task_flow, per_task_flow)
 
 
 def run_cpu(files_root: Path, store: Path, workers: int) -> float:
@@ -398,7 +422,10 @@ def main() -> None:
         first = run_cpu(small_root, args.workdir / "store-small-first", 1)
         wall1, flow1, rss1, cpu1, tasks1 = ours(files_root, args.workdir / "store1", workers=1)
         wall2, flow2, rss2, cpu2, tasks2 = ours(files_root, args.workdir / "store2", workers=2)
-        small_runs, small_steps = ({}, 0.0) if args.small else per_run_cost(small_root, args.workdir)
+        if not args.small:
+            print(f"\nthe same runs on {n_files} and on 2 of the 1/10-size DNGs, for what a run and a task cost:")
+        fixed = {} if args.small else {w: fixed_costs(small_root, args.workdir, w) for w in (1, 2)}
+        again = 0.0 if args.small else run_cpu(small_root, args.workdir / "store-small-again", 1)
     bare1_again, bare1_cpu_again = bare_loop(files, threads=1)  # the machine is shared: bracket our runs with it
     base = (bare1 + bare1_again) / 2
     bare_cpu_file = (bare1_cpu + bare1_cpu_again) / 2 / n_files
@@ -437,19 +464,27 @@ def main() -> None:
         f"peak RSS per worker: 1 worker {', '.join(f'{v:.0f}' for v in rss1)} MiB; "
         f"2 workers {', '.join(f'{v:.0f}' for v in rss2)} MiB   goal ≤ 1536 MiB"
     )
-    if small_runs:
+    if fixed:
         print(
-            f"a fresh process's first run costs {first - small_runs[1]:.1f} s CPU more than the same run later "
+            f"a fresh process's first run costs {first - again:.1f} s CPU more than the same run later "
             "(paid once per process, not counted above)"
         )
+    flows = {1: flow1, 2: flow2}
     for workers, cpu in ((1, cpu1), (2, cpu2)):
-        if workers in small_runs:
-            fixed = small_runs[workers] - small_steps
-            per_file = (sum(cpu.values()) - fixed) / n_files
+        if workers in fixed:
+            f = fixed[workers]
+            per_file = (sum(cpu.values()) - f.per_run_cpu) / n_files
             print(
-                f"{workers} worker(s): per-run cost {fixed:.1f} s CPU; ours per file without it "
-                f"{per_file:.3f} s = {per_file / bare_cpu_file:.2f}× bare (what a long run approaches)"
+                f"{workers} worker(s): per run {f.per_run_cpu:.1f} s CPU and {f.per_run_flow_s:.1f} s of flow time; "
+                f"per file's task, beyond its steps, {f.per_task_cpu:.3f} s CPU and {f.per_task_flow_s:.3f} s; "
+                f"ours per file without the per-run cost {per_file:.3f} s = {per_file / bare_cpu_file:.2f}× bare"
             )
+    if fixed:
+        long1, long2 = (flows[w] - fixed[w].per_run_flow_s for w in (1, 2))
+        print(
+            f"without the per-run flow time (what a long run approaches): 1 worker {base / long1:.2f}× bare "
+            f"(goal ≥ 0.85×), scaling 2 vs 1 worker {long1 / long2:.2f}× (goal ≥ 1.70×)"
+        )
     stage_table(*stages_per_file(files), sum(cpu1.values()) / n_files, bare_cpu_file)
     if args.codecs:
         codecs_table(files[0])
