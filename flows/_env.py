@@ -47,11 +47,12 @@ WORKER_ENV = {
 #   page: 2.7 % of a core in a worker busy in C code next to 8 idle threads, as ours are (0.40 s of CPU over 15 s,
 #   in two runs each way on this machine). A batch pipeline has no use for it by default.
 # - Every scheduler, nanny and worker checks its event loop's health every 20 ms, and each nanny and worker checks
-#   its worker's memory every 100 ms. An idle local cluster with the profiler off, over 20 s on this machine
-#   (2026-12-21, CPU s of the flow's process / of each worker): 1 worker 1.13 / 0.58, 2 workers 1.28 / 0.58;
-#   with the health check every 500 ms (Dask's own test suite runs so) 0.38 / 0.25 and 0.65 / 0.23; with the
-#   memory check every 500 ms as well 0.28 / 0.12 and 0.37 / 0.13. A blocked loop is still reported after 3 s
-#   (``distributed.admin.tick.limit``), and a worker far past its memory limit is still stopped, 0.4 s later.
+#   its worker's memory every 100 ms. Every 500 ms instead (Dask's own test suite runs its health check so), a
+#   blocked loop is still reported after 3 s (``distributed.admin.tick.limit``), and a worker far past its memory
+#   limit is still stopped, 0.4 s later.
+# ``bench/orchestration_overhead.py`` (2026-12-21, three runs each way): an idle local cluster with Dask's defaults
+# took 3.9–5.0 % of a core in the flow's process and 3.5–4.2 % in its worker (2 workers: 3.8–6.9 %, 3.3–4.6 % each);
+# with these settings 1.0–1.3 % and 0.5 % (1.5–2.1 %, 0.5–0.7 % each).
 DASK_SETTINGS = {
     "distributed.worker.profile.enabled": False,
     "distributed.admin.tick.interval": "500ms",

@@ -15,12 +15,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlsplit
 
-# Every Prefect API client builds an SSL context from the whole CA bundle, whether its URL is http or https: 26 ms
-# of CPU here, and a worker builds two or three clients per task run. 40 no-op tasks on a 1-worker cluster, on this
-# machine (2026-12-21), CPU per task in the flow's process / the server / the worker: 52–58 / 58–84 / 117–151 ms
-# with the bundle, 38–40 / 35–36 / 42–45 ms with this file of one certificate. A plain-http API never checks a
-# certificate, so it is given that file; an https API keeps its settings. The file's key was discarded: nothing
-# can chain to it.
+# Every Prefect API client builds an SSL context from the whole CA bundle, whether its URL is http or https, and a
+# worker builds two or three clients per task run. ``bench/orchestration_overhead.py`` (2026-12-21, three runs):
+# one context 30 ms of CPU from the bundle, 0.55 ms from this file of one certificate; a worker's CPU per no-op
+# task 99–143 ms against 49–63 ms. A plain-http API never checks a certificate, so it is given that file; an https
+# API keeps its settings. The file's key was discarded: nothing can chain to it.
 PLAIN_HTTP_CA = Path(__file__).with_name("plain-http-ca.pem")
 _CERT_FILE = "PREFECT_API_SSL_CERT_FILE"
 

@@ -43,8 +43,10 @@ def test_each_worker_gets_its_share_of_the_cores(workers):
     assert all(s == expected for s in seen.values()), seen
 
 
-def test_dask_settings_the_user_made_win():
-    """One setting in the environment, one in a Dask config file: both stay; the third is ours."""
+def test_dask_settings_the_user_made_win(tmp_path):
+    """One setting in the environment, one in a Dask config file (even to Dask's default): both stay; the third is
+    ours."""
+    (tmp_path / "mine.yaml").write_text("distributed:\n  worker:\n    profile:\n      enabled: true\n")
     code = """
 import json, dask
 from flows._env import use_local_worker_env
@@ -53,17 +55,6 @@ print(json.dumps([dask.config.get(k) for k in (
     "distributed.admin.tick.interval", "distributed.worker.profile.enabled",
     "distributed.worker.memory.monitor-interval")]))
 """
-    env = {
-        **os.environ,
-        "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "50ms",
-        "DASK_INTERNAL_INHERIT_CONFIG": dask_config_with_the_profiler_on(),
-    }
+    env = {**os.environ, "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "50ms", "DASK_CONFIG": str(tmp_path)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert json.loads(out.stdout.splitlines()[-1]) == ["50ms", True, "500ms"]
-
-
-def dask_config_with_the_profiler_on() -> str:
-    """Dask's own way to hand a config to a child process (what a config file gives it)."""
-    from dask.config import serialize
-
-    return serialize({"distributed": {"worker": {"profile": {"enabled": True}}}})

@@ -1,10 +1,11 @@
-"""What Prefect costs per task run, beside the task's own work: no-op tasks on a local Dask cluster, same run.
+"""What orchestration costs beside the work, same run: Prefect per task run, and an idle Dask cluster per second.
 
-    python bench/prefect_overhead.py [--tasks 60] [--repeats 3] [--small]
+    python bench/orchestration_overhead.py [--tasks 60] [--repeats 3] [--idle-seconds 20] [--small]
 
-Every unit of a job is one Prefect task run on a Dask worker (``flows.executor``); for photos a unit is one
-scene×camera group, which in the PIV3CAMS layout holds one file. So what Prefect spends on a task run is spent per
-file. Two ways, alternating, against one temporary Prefect server and a fresh 1-worker cluster each time:
+**Per task run.** Every unit of a job is one Prefect task run on a Dask worker (``flows.executor``); for photos a
+unit is one scene×camera group, which in the PIV3CAMS layout holds one file. So what Prefect spends on a task run
+is spent per file. Two ways, alternating, against one temporary Prefect server and a fresh 1-worker cluster each
+time:
 
 - Prefect's default: every API client's SSL context is built from the CA bundle (``SSL_CERT_FILE`` or certifi's);
 - ours (``flows._server.prefect_api``): for a plain-http API, from ``flows/plain-http-ca.pem``, one certificate.
@@ -12,6 +13,11 @@ file. Two ways, alternating, against one temporary Prefect server and a fresh 1-
 Each way runs a 2-task flow first (the cluster's first calls), then the measured flow of ``--tasks`` no-op tasks.
 CPU is user + system of the flow's process (flow runner, Dask scheduler, nanny), of the Prefect server and of the
 worker, divided by the number of tasks; it includes the flow run's own fixed cost, spread over the tasks.
+
+**Per second, idle.** A local cluster of 1 and of 2 workers, started as ``flows.executor.local_cluster`` starts
+them, left idle for ``--idle-seconds``: with Dask's defaults, and with ``flows._env.DASK_SETTINGS`` (no profiler,
+event-loop health and memory checks every 500 ms), alternating. CPU of this process (scheduler and nannies) and of
+each worker, as a share of one core.
 """
 
 from __future__ import annotations
@@ -62,6 +68,16 @@ def cpu_by_process(server_pid: int) -> dict[str, float]:
     return out
 
 
+def ssl_context_ms(cert_file: str, n: int = 30) -> float:
+    """CPU ms of what Prefect does for every API client: an SSL context from ``cert_file``."""
+    import ssl
+
+    start = time.process_time()
+    for _ in range(n):
+        ssl.create_default_context(cafile=cert_file)
+    return (time.process_time() - start) / n * 1000
+
+
 def one_way(server, server_pid: int, cert_file: str, n: int) -> tuple[dict[str, float], float]:
     """CPU ms per task by process, and wall seconds, for ``n`` no-op tasks with API clients built from
     ``cert_file``."""
@@ -82,14 +98,57 @@ def one_way(server, server_pid: int, cert_file: str, n: int) -> tuple[dict[str, 
     return {k: (after[k] - before[k]) / n * 1000 for k in after}, wall
 
 
+def idle_cluster(settings: dict[str, object], workers: int, seconds: float) -> tuple[float, list[float]]:
+    """(this process, [each worker]) CPU as a share of one core, for an idle local cluster under ``settings``."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    with (
+        dask.config.set(settings),
+        LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
+        ) as cluster,
+        Client(cluster, set_as_default=False) as client,
+    ):
+        pids = list(client.run(os.getpid).values())
+        time.sleep(2)  # past the start-up
+        me, procs = psutil.Process(), [psutil.Process(pid) for pid in pids]
+        before = [sum(p.cpu_times()[:2]) for p in (me, *procs)]
+        time.sleep(seconds)
+        after = [sum(p.cpu_times()[:2]) for p in (me, *procs)]
+    shares = [(a - b) / seconds for a, b in zip(after, before, strict=True)]
+    return shares[0], shares[1:]
+
+
+def idle_table(repeats: int, seconds: float) -> None:
+    import dask
+    import distributed  # noqa: F401  (registers distributed's defaults in Dask's config, read next)
+
+    from flows._env import DASK_SETTINGS
+
+    defaults = {key: dask.config.get(key) for key in DASK_SETTINGS}  # before anything here changes them
+    ways = {"Dask's defaults": defaults, "ours (DASK_SETTINGS)": DASK_SETTINGS}
+    print(f"\nan idle local cluster, {seconds:.0f} s; CPU as % of a core, this process (scheduler, nannies) / workers:")
+    for workers in (1, 2):
+        seen: dict[str, list[str]] = {name: [] for name in ways}
+        for _ in range(repeats):
+            for name, settings in ways.items():
+                mine, theirs = idle_cluster(settings, workers, seconds)
+                seen[name].append(f"{mine:.1%} / " + ", ".join(f"{w:.1%}" for w in theirs))
+        for name, cells in seen.items():
+            print(f"  {workers} worker(s), {name}: " + "; ".join(cells))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--tasks", type=int, default=60)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--small", action="store_true", help="6 tasks, once each way (quick smoke run, not the figure)")
+    ap.add_argument("--idle-seconds", type=float, default=20.0)
+    ap.add_argument("--small", action="store_true", help="6 tasks, 2 s idle, once each way (smoke run, not the figure)")
     args = ap.parse_args()
     if args.small:
-        args.tasks, args.repeats = 6, 1
+        args.tasks, args.repeats, args.idle_seconds = 6, 1, 2.0
+    idle_table(args.repeats, args.idle_seconds)
 
     import certifi
     from prefect.server.api.server import SubprocessASGIServer
@@ -98,6 +157,7 @@ def main() -> None:
 
     bundle = os.environ.get("SSL_CERT_FILE") or certifi.where()
     ways = {"Prefect's default (CA bundle)": bundle, "ours (one certificate)": str(PLAIN_HTTP_CA)}
+    print("one API client's SSL context, CPU ms: " + ", ".join(f"{k} {ssl_context_ms(v):.2f}" for k, v in ways.items()))
     server = SubprocessASGIServer()
     server.start()
     server_pid = server.server_process.pid
