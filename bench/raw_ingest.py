@@ -228,7 +228,7 @@ def stage_table(per: dict[str, float], through_zarr: float, ours_cpu_per_file: f
 @dataclasses.dataclass(frozen=True)
 class FixedCosts:
     """What a run costs beyond its files' own steps, split by two sets of runs on 1/10-size DNGs, with all of
-    them and with ``few`` of them: a part every run pays once (worker start-up, the flow run, plan, commit) and a
+    them and with a few of them: a part every run pays once (worker start-up, the flow run, plan, commit) and a
     part each file's task pays (Prefect's task run, Dask's scheduling), which a long run pays for every file.
     CPU s of every process; wall s of the flow body (its steps counted as one thread's, shared by the workers)."""
 
@@ -238,22 +238,36 @@ class FixedCosts:
     per_task_flow_s: float
 
 
-def fixed_costs(small_root: Path, workdir: Path, workers: int, few: int = 2) -> FixedCosts:
+def fixed_costs(sets: dict[Path, tuple[list[Path], float]], workdir: Path, workers: int) -> tuple[FixedCosts, float]:
+    """``sets``: {input root: (its files, CPU s of their own steps timed alone)}, all the small files first, then a
+    few of them. Returns the split and the whole CPU of the run on all of them."""
+    runs = []  # (files, whole CPU, CPU beyond the files' own steps, flow s beyond them) of each run
+    for root, (files, steps) in sets.items():
+        _, flow, _, cpu, _ = ours(root, workdir / f"store-small{workers}-{len(files)}", workers)
+        runs.append((len(files), sum(cpu.values()), sum(cpu.values()) - steps, flow - steps / workers))
+    (n_all, whole, cpu_all, flow_all), (few, _, cpu_few, flow_few) = runs
+    per_task_cpu = (cpu_all - cpu_few) / (n_all - few)
+    per_task_flow = (flow_all - flow_few) / (n_all - few)
+    split = FixedCosts(cpu_few - few * per_task_cpu, per_task_cpu, flow_few - few * per_task_flow, per_task_flow)
+    return split, whole
+
+
+def small_sets(small_root: Path, workdir: Path) -> dict[Path, tuple[list[Path], float]]:
+    """All the 1/10-size DNGs and hard links to 2 of them (1 of 2), each with its files' own steps timed once;
+    nothing for a single file, which cannot be split."""
     small = sorted(small_root.rglob("*.dng"))
+    few = min(2, len(small) - 1)
+    if few < 1:
+        return {}
     subset = workdir / f"inputs-small-{few}"
     shutil.rmtree(subset, ignore_errors=True)
     for path in small[:few]:
         (subset / path.relative_to(small_root)).parent.mkdir(parents=True, exist_ok=True)
         os.link(path, subset / path.relative_to(small_root))
-    beyond = {}  # files -> (CPU, flow s) of the run beyond its files' own steps
-    for root, files in ((small_root, small), (subset, small[:few])):
-        steps = sum(stages_per_file(files)[0].values()) * len(files)
-        _, flow, _, cpu, _ = ours(root, workdir / f"store-small{workers}-{len(files)}", workers)
-        beyond[len(files)] = (sum(cpu.values()) - steps, flow - steps / workers)
-    (cpu_all, flow_all), (cpu_few, flow_few) = beyond[len(small)], beyond[few]
-    per_task_cpu = (cpu_all - cpu_few) / (len(small) - few)
-    per_task_flow = (flow_all - flow_few) / (len(small) - few)
-    return FixedCosts(cpu_few - few * per_task_cpu, per_task_cpu, flow_few - few * per_task_flow, per_task_flow)
+    return {
+        root: (files, sum(stages_per_file(files)[0].values()) * len(files))
+        for root, files in ((small_root, small), (subset, small[:few]))
+    }
 
 
 def run_cpu(files_root: Path, store: Path, workers: int) -> float:
@@ -422,10 +436,13 @@ def main() -> None:
         first = run_cpu(small_root, args.workdir / "store-small-first", 1)
         wall1, flow1, rss1, cpu1, tasks1 = ours(files_root, args.workdir / "store1", workers=1)
         wall2, flow2, rss2, cpu2, tasks2 = ours(files_root, args.workdir / "store2", workers=2)
-        if not args.small:
-            print(f"\nthe same runs on {n_files} and on 2 of the 1/10-size DNGs, for what a run and a task cost:")
-        fixed = {} if args.small else {w: fixed_costs(small_root, args.workdir, w) for w in (1, 2)}
-        again = 0.0 if args.small else run_cpu(small_root, args.workdir / "store-small-again", 1)
+        sets = {} if args.small else small_sets(small_root, args.workdir)
+        if sets:
+            counts = " and on ".join(str(len(files)) for files, _ in sets.values())
+            print(f"\nthe same runs on {counts} of the 1/10-size DNGs, for what a run and a task cost:")
+        split_and_whole = {w: fixed_costs(sets, args.workdir, w) for w in (1, 2)} if sets else {}
+        fixed = {w: split for w, (split, _) in split_and_whole.items()}
+        again = split_and_whole[1][1] if sets else 0.0  # the same 1-worker run on all the small files, later
     bare1_again, bare1_cpu_again = bare_loop(files, threads=1)  # the machine is shared: bracket our runs with it
     base = (bare1 + bare1_again) / 2
     bare_cpu_file = (bare1_cpu + bare1_cpu_again) / 2 / n_files
