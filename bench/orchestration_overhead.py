@@ -120,7 +120,7 @@ def idle_cluster(settings: dict[str, object], workers: int, seconds: float) -> t
     return shares[0], shares[1:]
 
 
-def idle_table(repeats: int, seconds: float) -> None:
+def idle_table(repeats: int, seconds: float, cluster_sizes: tuple[int, ...] = (1, 2)) -> None:
     import dask
     import distributed  # noqa: F401  (registers distributed's defaults in Dask's config, read next)
 
@@ -129,7 +129,7 @@ def idle_table(repeats: int, seconds: float) -> None:
     defaults = {key: dask.config.get(key) for key in DASK_SETTINGS}  # before anything here changes them
     ways = {"Dask's defaults": defaults, "ours (DASK_SETTINGS)": DASK_SETTINGS}
     print(f"\nan idle local cluster, {seconds:.0f} s; CPU as % of a core, this process (scheduler, nannies) / workers:")
-    for workers in (1, 2):
+    for workers in cluster_sizes:
         seen: dict[str, list[str]] = {name: [] for name in ways}
         for _ in range(repeats):
             for name, settings in ways.items():
@@ -144,11 +144,13 @@ def main() -> None:
     ap.add_argument("--tasks", type=int, default=60)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--idle-seconds", type=float, default=20.0)
-    ap.add_argument("--small", action="store_true", help="6 tasks, 2 s idle, once each way (smoke run, not the figure)")
+    ap.add_argument(
+        "--small", action="store_true", help="6 tasks, 1 s idle on 1 worker, once each way (smoke run, not the figure)"
+    )
     args = ap.parse_args()
     if args.small:
-        args.tasks, args.repeats, args.idle_seconds = 6, 1, 2.0
-    idle_table(args.repeats, args.idle_seconds)
+        args.tasks, args.repeats, args.idle_seconds = 6, 1, 1.0
+    idle_table(args.repeats, args.idle_seconds, (1,) if args.small else (1, 2))
 
     import certifi
     from prefect.server.api.server import SubprocessASGIServer

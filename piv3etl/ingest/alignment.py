@@ -295,17 +295,20 @@ def align_set(
 
 
 def _rows_for(
-    manifests: Manifests, run_id: str, table: str, keys: set[str]
+    manifests: Manifests, run_id: str, table: str, keys: set[str], among: list[str] | None
 ) -> tuple[list[dict[str, Any]], dict[str, str]]:
-    """Rows of ``table`` with ``cache_key`` in ``keys``: this run's pending rows, else committed ones.
-    Also returns cache_key → pending unit for the pending rows."""
-    pending = manifests.read_pending(run_id, table)
+    """Rows of ``table`` with ``cache_key`` in ``keys``: this run's pending rows (in the units ``among``, or in
+    any), else committed ones. Also returns cache_key → pending unit for the pending rows."""
+    pending = manifests.read_pending(run_id, table, among)
     pending = pending.filter(pc.is_in(pending.column("cache_key"), value_set=pa.array(sorted(keys), pa.string())))
     units = dict(zip(pending.column("cache_key").to_pylist(), pending.column("_unit").to_pylist()))
-    committed = manifests.read(table)
+    rows = pending.drop_columns(["_unit"]).to_pylist()
     missing = sorted(keys - set(units))
-    committed = committed.filter(pc.is_in(committed.column("cache_key"), value_set=pa.array(missing, pa.string())))
-    return pending.drop_columns(["_unit"]).to_pylist() + committed.to_pylist(), units
+    if missing:  # videos ingested by an earlier run (a set whose alignment is stale, or gained a video)
+        committed = manifests.read(table)
+        committed = committed.filter(pc.is_in(committed.column("cache_key"), value_set=pa.array(missing, pa.string())))
+        rows += committed.to_pylist()
+    return rows, units
 
 
 def align_scene(job: dict[str, Any], input_root: Any, store_root: Any, cfg: IngestConfig, run_id: str) -> UnitResult:
@@ -317,8 +320,9 @@ def align_scene(job: dict[str, Any], input_root: Any, store_root: Any, cfg: Inge
     started = time.perf_counter()
     manifests = Manifests(as_location(store_root) / "manifests")
     keys = set(job["video_keys"])
-    videos, _ = _rows_for(manifests, run_id, "videos", keys)
-    frames_rows, frame_units = _rows_for(manifests, run_id, "frames", keys)
+    among = job.get("units")  # see ingest.run: this run's units that can hold the set's rows
+    videos, _ = _rows_for(manifests, run_id, "videos", keys, among)
+    frames_rows, frame_units = _rows_for(manifests, run_id, "frames", keys, among)
     counts = {"scene": job["scene"], "videos": len(videos), "ok": 0, "not_ok": 0, "seconds": 0.0}
     if not videos:  # every video of the set failed to decode: the failures table says why
         return UnitResult(counts=counts)

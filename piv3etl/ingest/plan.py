@@ -54,7 +54,7 @@ class RunPlan:
     skipped_failed: int = 0
     started_at: datetime = field(default_factory=utcnow)
     discover_seconds: float = 0.0
-    # Video sets whose alignment is missing or stale: {"scene", "video_keys", "key"}.
+    # Video sets whose alignment is missing or stale: {"scene", "video_keys", "key"} (the job adds "units").
     align_jobs: list[dict[str, Any]] = field(default_factory=list)
     # Rows of calibration files seen for the first time.
     calibration_rows: list[dict[str, Any]] = field(default_factory=list)

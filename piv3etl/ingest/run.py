@@ -120,6 +120,18 @@ def _rebased(rows: dict[str, list[dict[str, Any]]], local: str, url: str) -> dic
     return {table: [{k: fix(v) for k, v in row.items()} for row in got] for table, got in rows.items()}
 
 
+def group_unit_name(group: Group) -> str:
+    return f"ingest-{group.name}"
+
+
+def _with_units(job: dict[str, Any], groups: list[Group]) -> dict[str, Any]:
+    """An alignment job with the units of this run that may stage its set's rows: the groups holding its
+    videos, and its own (a retried alignment finds what its first attempt staged)."""
+    keys = set(job["video_keys"])
+    units = [group_unit_name(g) for g in groups if any(u.key in keys for u in g.units)]
+    return {**job, "units": [*units, align_unit_name(job["scene"])]}
+
+
 @dataclass
 class IngestJob:
     """Ingest every capture file under ``input_root`` into the store (see module doc)."""
@@ -139,8 +151,8 @@ class IngestJob:
         plan = plan_run(self.input_root, store_root, self.config, run_id=self.run_id)
         return Planned(
             phases=[
-                (GROUPS, [WorkUnit(f"ingest-{g.name}", g) for g in plan.groups]),
-                (ALIGN, [WorkUnit(align_unit_name(j["scene"]), j) for j in plan.align_jobs]),
+                (GROUPS, [WorkUnit(group_unit_name(g), g) for g in plan.groups]),
+                (ALIGN, [WorkUnit(align_unit_name(j["scene"]), _with_units(j, plan.groups)) for j in plan.align_jobs]),
             ],
             state=plan,
         )

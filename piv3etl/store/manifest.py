@@ -21,7 +21,7 @@ import json
 import logging
 import os
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -272,10 +272,18 @@ class Manifests:
                 out.update((unit, t) for t in tables)
         return out
 
-    def read_pending(self, run_id: str, table: str) -> pa.Table:
-        """Rows of ``table`` staged so far by ``run_id`` (not yet visible to readers), with a ``_unit`` column."""
+    def read_pending(self, run_id: str, table: str, among: Iterable[str] | None = None) -> pa.Table:
+        """Rows of ``table`` staged so far by ``run_id`` (not yet visible to readers), with a ``_unit`` column.
+
+        ``among`` names the only units that can hold the rows wanted (what a unit reads of its run's earlier
+        units): their complete ones are read, and nothing is listed. A run's alignment reads a set's videos this
+        way, so it costs the set's units, not the whole run's (which made a run of many sets quadratic)."""
         pieces = []
-        units = self.pending_units(run_id)
+        if among is None:
+            units = self.pending_units(run_id)
+        else:
+            d = self.dir / PENDING / run_id
+            units = [d / u for u in sorted(set(among)) if (d / u / COMPLETE).exists()]
         replaced = self._superseded(units)
         for u in units:
             t = self._staged_rows(u, table) if (u.name, table) not in replaced else None

@@ -53,7 +53,9 @@ def test_served_deployment_has_schedule_and_runs_on_demand(prefect_api_url, samp
     capture, truth = sample_copy
     store = tmp_path / "store"
     nvs_run = _tiny_nvs_run(tmp_path)
-    env = {**os.environ, "PREFECT_API_URL": prefect_api_url}
+    # The runner looks for due runs every 10 s by default; every second here, so that the three triggered runs
+    # below do not each wait up to 10 s to be picked up.
+    env = {**os.environ, "PREFECT_API_URL": prefect_api_url, "PREFECT_RUNNER_POLL_FREQUENCY": "1"}
     log = open(tmp_path / "serve.log", "w")
     proc = subprocess.Popen(
         [

@@ -112,6 +112,20 @@ def test_a_superseding_unit_replaces_rows_of_another_at_commit(tmp_path):
     assert m.read("failures").column("path").to_pylist() == ["keep"], "only the named table is replaced"
 
 
+def test_pending_rows_among_named_units_read_only_those(tmp_path):
+    m = Manifests(tmp_path)
+    m.stage_unit("r1", "ingest-canon-set01", {"frames": [frame(0, "r1")]})
+    m.stage_unit("r1", "ingest-canon-set02", {"frames": [frame(5, "r1")]})
+    among = ["ingest-canon-set01", "align-set01", "ingest-p20-set01"]  # the last two staged nothing yet
+    got = m.read_pending("r1", "frames", among)
+    assert got.column("frame_index").to_pylist() == [0] and got.column("_unit").to_pylist() == [among[0]]
+    m.stage_unit("r1", "align-set01", {"frames": [frame(0, "r1", 0)]}, supersedes={among[0]: ["frames"]})
+    got = Manifests(tmp_path).read_pending("r1", "frames", among)  # a fresh reader: from the staged files
+    assert got.column("_unit").to_pylist() == ["align-set01"] and got.column("aligned_index").to_pylist() == [0]
+    assert sorted(m.read_pending("r1", "frames").column("frame_index").to_pylist()) == [0, 5]
+    assert m.read_pending("r1", "frames", []).num_rows == 0
+
+
 def test_rows_rewritten_by_a_later_run_replace_older_ones_on_read(tmp_path):
     from piv3etl.store.query import connect
     from piv3etl.store.zarr_store import ArrayStore
