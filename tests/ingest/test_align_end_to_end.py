@@ -27,7 +27,7 @@ def _fps(text: str) -> float:
     return float(num) / float(den or 1)
 
 
-def test_every_offset_recovered_within_one_frame_end_to_end(tmp_path):
+def test_every_offset_recovered_within_one_frame_end_to_end(tmp_path, monkeypatch):
     capture = tmp_path / "capture" / "VIDEO_DATA" / "RAW"
     truth = {}
     for n, k in enumerate(range(-15, 16), start=1):
@@ -61,7 +61,23 @@ def test_every_offset_recovered_within_one_frame_end_to_end(tmp_path):
 
     store = tmp_path / "store"
     cfg = IngestConfig.from_dict({"align": {"min_clip_s": None, "max_clip_s": None}})
+    read_among = []  # what each set's alignment reads of the run's staged units
+    read_pending = Manifests.read_pending
+
+    def recording(self, run_id, table, among=None):
+        got = read_pending(self, run_id, table, among)
+        read_among.append((among, set(got.column("_unit").to_pylist())))
+        return got
+
+    monkeypatch.setattr(Manifests, "read_pending", recording)
     summary = ingest_in_process(tmp_path / "capture", store, cfg)
+    monkeypatch.undo()
+    # A set's alignment reads only its own set's units (its cameras' groups and its own), never the whole run's:
+    # that made a run's alignment cost grow with the square of its sets.
+    assert len(read_among) == 2 * 32 and all(among is not None for among, _ in read_among)
+    for among, units_read in read_among:
+        assert len({name.rsplit("-", 1)[-1] for name in among}) == 1 and len(among) <= 4, among
+        assert units_read <= set(among), (units_read, among)
     assert summary["status"] == "completed_with_warnings" and summary["counts"]["sets_aligned"] == 32
     assert summary["counts"]["videos_not_aligned"] == 1
     rows = Manifests(store / "manifests").read("alignment").to_pylist()
