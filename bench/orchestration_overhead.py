@@ -14,9 +14,10 @@ Each way runs a 2-task flow first (the cluster's first calls), then the measured
 CPU is user + system of the flow's process (flow runner, Dask scheduler, nanny), of the Prefect server and of the
 worker, divided by the number of tasks; it includes the flow run's own fixed cost, spread over the tasks.
 
-**Per second, idle.** A local cluster of 1 and of 2 workers, started as ``flows.executor.local_cluster`` starts
-them, left idle for ``--idle-seconds``: with Dask's defaults, and with ``flows._env.DASK_SETTINGS`` (no profiler,
-event-loop health and memory checks every 500 ms), alternating. CPU of this process (scheduler and nannies) and of
+**Per second, idle.** A local cluster of 1 and of 2 workers, with the ``LocalCluster`` arguments of
+``flows.executor.local_cluster`` (which would impose our settings on both ways), left idle for
+``--idle-seconds``: with Dask's defaults, and with ``flows._env.DASK_SETTINGS`` (no profiler, event-loop health
+and memory checks every 500 ms), alternating. CPU of this process (scheduler and nannies) and of
 each worker, as a share of one core.
 """
 

@@ -295,10 +295,10 @@ def align_set(
 
 
 def _rows_for(
-    manifests: Manifests, run_id: str, table: str, keys: set[str], among: list[str] | None
+    manifests: Manifests, run_id: str, table: str, keys: set[str], among: list[str]
 ) -> tuple[list[dict[str, Any]], dict[str, str]]:
-    """Rows of ``table`` with ``cache_key`` in ``keys``: this run's pending rows (in the units ``among``, or in
-    any), else committed ones. Also returns cache_key → pending unit for the pending rows."""
+    """Rows of ``table`` with ``cache_key`` in ``keys``: this run's pending rows in the units ``among``, else
+    committed ones. Also returns cache_key → pending unit for the pending rows."""
     pending = manifests.read_pending(run_id, table, among)
     pending = pending.filter(pc.is_in(pending.column("cache_key"), value_set=pa.array(sorted(keys), pa.string())))
     units = dict(zip(pending.column("cache_key").to_pylist(), pending.column("_unit").to_pylist()))
@@ -312,7 +312,8 @@ def _rows_for(
 
 
 def align_scene(job: dict[str, Any], input_root: Any, store_root: Any, cfg: IngestConfig, run_id: str) -> UnitResult:
-    """Align the videos of one set (``plan.align_jobs`` entry): its alignment rows and rewritten frames rows.
+    """Align the videos of one set (a ``plan.align_jobs`` entry with its ``units``): its alignment rows and
+    rewritten frames rows.
 
     Runs after the set's videos were ingested and staged; their frames rows (staged in this run, or committed
     before) come back with ``aligned_index`` and replace the earlier ones (``supersedes`` the staged units).
@@ -320,7 +321,7 @@ def align_scene(job: dict[str, Any], input_root: Any, store_root: Any, cfg: Inge
     started = time.perf_counter()
     manifests = Manifests(as_location(store_root) / "manifests")
     keys = set(job["video_keys"])
-    among = job.get("units")  # see ingest.run: this run's units that can hold the set's rows
+    among = job["units"]  # this run's units that can hold the set's rows (ingest.run._align_work)
     videos, _ = _rows_for(manifests, run_id, "videos", keys, among)
     frames_rows, frame_units = _rows_for(manifests, run_id, "frames", keys, among)
     counts = {"scene": job["scene"], "videos": len(videos), "ok": 0, "not_ok": 0, "seconds": 0.0}

@@ -124,12 +124,16 @@ def group_unit_name(group: Group) -> str:
     return f"ingest-{group.name}"
 
 
-def _with_units(job: dict[str, Any], groups: list[Group]) -> dict[str, Any]:
-    """An alignment job with the units of this run that may stage its set's rows: the groups holding its
-    videos, and its own (a retried alignment finds what its first attempt staged)."""
-    keys = set(job["video_keys"])
-    units = [group_unit_name(g) for g in groups if any(u.key in keys for u in g.units)]
-    return {**job, "units": [*units, align_unit_name(job["scene"])]}
+def _align_work(plan: RunPlan) -> list[WorkUnit]:
+    """One unit per alignment job, each told the units of this run that may stage its set's rows: the groups
+    holding its videos, and its own (a retried alignment finds what its first attempt staged)."""
+    group_of = {u.key: group_unit_name(g) for g in plan.groups for u in g.units}
+    work = []
+    for job in plan.align_jobs:
+        name = align_unit_name(job["scene"])
+        groups = sorted({group_of[k] for k in job["video_keys"] if k in group_of})
+        work.append(WorkUnit(name, {**job, "units": [*groups, name]}))
+    return work
 
 
 @dataclass
@@ -152,7 +156,7 @@ class IngestJob:
         return Planned(
             phases=[
                 (GROUPS, [WorkUnit(group_unit_name(g), g) for g in plan.groups]),
-                (ALIGN, [WorkUnit(align_unit_name(j["scene"]), _with_units(j, plan.groups)) for j in plan.align_jobs]),
+                (ALIGN, _align_work(plan)),
             ],
             state=plan,
         )
