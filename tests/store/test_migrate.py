@@ -162,42 +162,51 @@ def _run_migrate(store: Path) -> subprocess.Popen:
     return subprocess.Popen([*CLI, "migrate", str(store)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def _journal_phases(proc: subprocess.Popen, journal: Path) -> tuple[float, float]:
-    """(seconds until the migration's journal appeared, seconds it existed) for a migration left to finish."""
-    started = time.monotonic()
-    appeared = gone = None
-    while proc.poll() is None and gone is None:
-        there = journal.exists()
-        if appeared is None and there:
-            appeared = time.monotonic()
-        elif appeared is not None and not there:
-            gone = time.monotonic()  # the process still has to exit: that is not inside the migration
+def _converted_tables(manifests: Path) -> int:
+    """How many tables the migration has committed so far: each is created at Delta version 0, then gets its
+    rows as version 1 (one commit per table, in ``COMMIT_ORDER``)."""
+    return len(list(manifests.glob(f"*/_delta_log/{1:020d}.json")))
+
+
+def _wait_for_progress(proc: subprocess.Popen, manifests: Path, tables: int) -> bool:
+    """Poll until the migration has written its journal and converted ``tables`` tables, or has ended; True when
+    that point was reached while it was still running."""
+    while proc.poll() is None:
+        if (manifests / JOURNAL).exists() and _converted_tables(manifests) >= tables:
+            return True
         time.sleep(0.002)
-    assert proc.wait(timeout=60) == 0 and appeared is not None, "the probe migration never wrote its journal"
-    return appeared - started, (gone or time.monotonic()) - appeared
+    return False
 
 
 def test_migrate_killed_at_any_point_finishes_on_rerun(layout1_store, tmp_path):
     """SIGKILL at points spread over a whole migration, then a rerun: every trial ends in a store that verifies
-    with the release's rows. The kills are placed by the migration's own progress, not by a clock measured
-    once: half before its journal is written (start-up, the lock), half while the journal exists (tables
-    converted one by one, old parts removed). A machine that is slower or faster than during the probe still
-    gets its kills inside the migration."""
+    with the release's rows. The kills are placed by the migration's own progress, not by a clock: half while it
+    starts (before its journal is written: start-up, the lock), half once it has committed a random number of
+    tables (the journal exists, some tables converted, the old parts still there; after the last table, the
+    layout file and the removal of old parts). A machine slower or faster than usual still gets its kills inside
+    the migration."""
     probe = tmp_path / "probe"
     shutil.copytree(layout1_store, probe)
-    before, inside = _journal_phases(_run_migrate(probe), probe / "manifests" / JOURNAL)
-    print(f"migration: journal written after {before:.2f} s, there for {inside:.2f} s")
+    started = time.monotonic()
+    proc = _run_migrate(probe)
+    assert _wait_for_progress(proc, probe / "manifests", 0), "the probe migration never wrote its journal"
+    before = time.monotonic() - started
+    assert proc.wait(timeout=120) == 0
+    tables = _converted_tables(probe / "manifests")
+    print(f"migration: journal written after {before:.2f} s; {tables} tables converted")
+    assert tables >= 8, "the fixture's store should convert most manifest tables"
     rng = random.Random(14)
     trials, interrupted = 12, 0
     for trial in range(trials):
         store = tmp_path / f"trial{trial}"
         shutil.copytree(layout1_store, store)
-        journal = store / "manifests" / JOURNAL
+        manifests = store / "manifests"
+        journal = manifests / JOURNAL
         proc = _run_migrate(store)
         if trial % 2:
-            while proc.poll() is None and not journal.exists():
-                time.sleep(0.002)
-            time.sleep(rng.uniform(0.0, 0.9) * inside)
+            after = rng.randrange(tables + 1)  # 0: only the journal; `tables`: every table converted
+            _wait_for_progress(proc, manifests, after)
+            time.sleep(rng.uniform(0.0, 0.02))
         else:
             time.sleep(rng.uniform(0.3, 1.0) * before)
         if proc.poll() is None:
@@ -214,4 +223,5 @@ def test_migrate_killed_at_any_point_finishes_on_rerun(layout1_store, tmp_path):
         m = Manifests(store / "manifests")
         for table in TABLES:
             assert release_digest(m, table) == EXPECTED[table], (trial, table)
-    assert interrupted >= 4, f"only {interrupted} of {trials // 2} kills aimed inside the migration landed there"
+    print(f"{interrupted} of {trials} kills left a journal behind")
+    assert interrupted >= 5, f"only {interrupted} of {trials // 2} kills aimed inside the migration landed there"
