@@ -21,8 +21,13 @@ from prefect.cache_policies import NO_CACHE
 from prefect.futures import as_completed
 from prefect_dask import DaskTaskRunner
 
+from flows._prefect_context import install as reuse_prefect_settings
 from flows._server import prefect_api
 from piv3etl.lifecycle import Job, UnitResult, WorkUnit
+
+# In the flow's process and in every worker (each imports this module to unpickle a unit task): Prefect's
+# per-task settings dump and rebuild, once per run's settings (flows._prefect_context says why and what it saves).
+reuse_prefect_settings()
 
 
 def retry_on_io(task, task_run, state) -> bool:
