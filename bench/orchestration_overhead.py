@@ -4,11 +4,14 @@
 
 **Per task run.** Every unit of a job is one Prefect task run on a Dask worker (``flows.executor``); for photos a
 unit is one scene×camera group, which in the PIV3CAMS layout holds one file. So what Prefect spends on a task run
-is spent per file. Two ways, alternating, against one temporary Prefect server and a fresh 1-worker cluster each
-time:
+is spent per file. Three ways, alternating, against one temporary Prefect server and a fresh 1-worker cluster each
+time, each submitting our unit task (``flows.executor.unit_task``) for a job whose units do nothing:
 
-- Prefect's default: every API client's SSL context is built from the CA bundle (``SSL_CERT_FILE`` or certifi's);
-- ours (``flows._server.prefect_api``): for a plain-http API, from ``flows/plain-http-ca.pem``, one certificate.
+- Prefect's default: every API client's SSL context is built from the CA bundle (``SSL_CERT_FILE`` or certifi's),
+  and every task run's settings are dumped in the flow's process and rebuilt in the worker;
+- one certificate (``flows._server.prefect_api``): for a plain-http API, the SSL contexts come from
+  ``flows/plain-http-ca.pem``;
+- ours: that, and the settings dumped and rebuilt once per run's settings (``flows._prefect_context``).
 
 Each way runs a 2-task flow first (the cluster's first calls), then the measured flow of ``--tasks`` no-op tasks.
 CPU is user + system of the flow's process (flow runner, Dask scheduler, nanny), of the Prefect server and of the
@@ -39,19 +42,25 @@ from flows._env import configure_prefect_env  # noqa: E402
 
 configure_prefect_env()
 
-from prefect import flow, task  # noqa: E402
-from prefect.cache_policies import NO_CACHE  # noqa: E402
-from prefect.futures import as_completed  # noqa: E402
+from prefect import flow  # noqa: E402
 
 
-@task(cache_policy=NO_CACHE)
-def noop(i: int) -> int:
-    return i
+class NoopJob:
+    """A job whose units do nothing: what is left of a unit's task run is Prefect's and Dask's."""
+
+    kind = "bench"
+
+    def run_unit(self, phase: str, unit) -> int:
+        return unit.payload
 
 
 @flow(name="bench-noop")
 def noop_flow(n: int) -> int:
-    return sum(f.result() for f in as_completed([noop.with_options(task_run_name=f"t{i}").submit(i) for i in range(n)]))
+    from flows.executor import PrefectDaskExecutor
+    from piv3etl.lifecycle import WorkUnit
+
+    units = [WorkUnit(f"t{i}", i) for i in range(n)]
+    return sum(result for _, result in PrefectDaskExecutor().map(NoopJob(), "noop", units))
 
 
 def cpu_by_process(server_pid: int) -> dict[str, float]:
@@ -79,15 +88,18 @@ def ssl_context_ms(cert_file: str, n: int = 30) -> float:
     return (time.process_time() - start) / n * 1000
 
 
-def one_way(server, server_pid: int, cert_file: str, n: int) -> tuple[dict[str, float], float]:
+def one_way(server, server_pid: int, cert_file: str, reuse: bool, n: int) -> tuple[dict[str, float], float]:
     """CPU ms per task by process, and wall seconds, for ``n`` no-op tasks with API clients built from
-    ``cert_file``."""
+    ``cert_file``, and the settings reused (``reuse``) or rebuilt for every task run as Prefect does."""
     from prefect.settings import PREFECT_API_SSL_CERT_FILE, PREFECT_API_URL, temporary_settings
 
+    import flows._prefect_context as settings_reuse
     from flows.executor import local_cluster, task_runner
 
     os.environ["PREFECT_API_URL"] = server.api_url
     os.environ["PREFECT_API_SSL_CERT_FILE"] = cert_file  # inherited by the worker spawned below
+    os.environ[settings_reuse.SWITCH] = "1" if reuse else "0"  # read by the worker when it imports flows.executor
+    settings_reuse.install() if reuse else settings_reuse.uninstall()
     with (
         temporary_settings({PREFECT_API_URL: server.api_url, PREFECT_API_SSL_CERT_FILE: cert_file}),
         local_cluster(1) as address,
@@ -159,16 +171,23 @@ def main() -> None:
     from flows._server import PLAIN_HTTP_CA
 
     bundle = os.environ.get("SSL_CERT_FILE") or certifi.where()
-    ways = {"Prefect's default (CA bundle)": bundle, "ours (one certificate)": str(PLAIN_HTTP_CA)}
-    print("one API client's SSL context, CPU ms: " + ", ".join(f"{k} {ssl_context_ms(v):.2f}" for k, v in ways.items()))
+    one = str(PLAIN_HTTP_CA)
+    ways = {
+        "Prefect's default": (bundle, False),
+        "one certificate": (one, False),
+        "ours (one certificate, settings reused)": (one, True),
+    }
+    contexts = {"CA bundle": bundle, "one certificate": one}
+    timed = ", ".join(f"{k} {ssl_context_ms(v):.2f}" for k, v in contexts.items())
+    print(f"one API client's SSL context, CPU ms: {timed}")
     server = SubprocessASGIServer()
     server.start()
     server_pid = server.server_process.pid
     results: dict[str, list[tuple[dict[str, float], float]]] = {name: [] for name in ways}
     try:
         for _ in range(args.repeats):
-            for name, cert_file in ways.items():
-                results[name].append(one_way(server, server_pid, cert_file, args.tasks))
+            for name, (cert_file, reuse) in ways.items():
+                results[name].append(one_way(server, server_pid, cert_file, reuse, args.tasks))
     finally:
         server.stop()
 
@@ -180,10 +199,11 @@ def main() -> None:
         )
         totals[name] = [sum(r.values()) for r, _ in runs]
         print(f"  {name}: {cells}")
-    default, ours = (min(v) for v in totals.values())
+    default, one_certificate, ours = (min(v) for v in totals.values())
     print(
-        f"all processes, best of {args.repeats}: default {default:.0f} ms, ours {ours:.0f} ms per task "
-        f"({default / ours:.2f}× less CPU)"
+        f"all processes, best of {args.repeats}: default {default:.0f} ms, one certificate {one_certificate:.0f} ms, "
+        f"ours {ours:.0f} ms per task ({default / ours:.2f}× less CPU than the default, "
+        f"{one_certificate / ours:.2f}× less than one certificate alone)"
     )
 
 

@@ -17,7 +17,9 @@ of a core for every task: a tenth of a second per raw photo. A run's settings do
 Both are method wrappers installed by ``install()``, which ``flows.executor`` calls on import (workers import it
 when they unpickle a unit task). They wrap Prefect's own methods rather than copy them, and install nothing unless
 the hooks are what they were measured on (Prefect 3's ``SettingsContext`` with its ``serialize``); the task runs'
-results are what they were (``tests/flows/test_prefect_context.py``)."""
+results are what they were (``tests/flows/test_prefect_context.py``). ``PIV3ETL_REUSE_PREFECT_SETTINGS=0`` in the
+environment of the flow's process and the workers leaves Prefect's own methods in place (for a Prefect release
+that changes them, and for ``bench/orchestration_overhead.py``'s comparison)."""
 
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ import threading
 from collections import OrderedDict
 from typing import Any
 
+SWITCH = "PIV3ETL_REUSE_PREFECT_SETTINGS"
 _KEPT = 8  # distinct settings kept per worker process
 _lock = threading.Lock()
 _rebuilt: OrderedDict[str, Any] = OrderedDict()
@@ -38,12 +41,15 @@ _installed: dict[str, Any] = {}
 
 def install() -> bool:
     """Reuse the settings' dump in the flow's process and the rebuilt settings in workers. Idempotent; returns
-    whether the wrappers are in place (False for a Prefect whose settings context is not the one measured)."""
+    whether the wrappers are in place (False for a Prefect whose settings context is not the one measured, or
+    with ``PIV3ETL_REUSE_PREFECT_SETTINGS=0``)."""
     import prefect
     from prefect.context import SettingsContext
 
     if _installed:
         return True
+    if os.environ.get(SWITCH, "1") == "0":
+        return False
     if not prefect.__version__.startswith("3.") or "settings" not in SettingsContext.model_fields:
         return False
     serialize, init = SettingsContext.serialize, SettingsContext.__init__

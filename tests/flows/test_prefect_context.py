@@ -4,6 +4,8 @@ give, never a stale value, in this process and on a real Dask worker."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import pytest
 from prefect import flow
@@ -71,6 +73,14 @@ def test_the_rebuild_is_prefects_and_follows_the_environment(prefect_own_and_our
     assert fresh is not first and fresh.tasks.default_retry_delay_seconds == 11
     reuse.uninstall()
     assert SettingsContext(**dump).settings.model_dump() == fresh.model_dump()
+
+
+@pytest.mark.parametrize(("switch", "installed"), [(None, "True"), ("0", "False"), ("1", "True")])
+def test_the_environment_can_leave_prefects_methods_in_place(switch, installed):
+    env = {k: v for k, v in os.environ.items() if k != reuse.SWITCH} | ({reuse.SWITCH: switch} if switch else {})
+    code = "import flows.executor, flows._prefect_context as r; print(bool(r._installed))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == [installed]
 
 
 class _SettingsOnTheWorker:
