@@ -80,7 +80,8 @@ def _dump_once(serialize):
             if context is self and settings is self.settings and secrets == include_secrets:
                 return copy.deepcopy(kept)  # a copy (0.2 ms): no caller can change what the next one gets
         fresh = serialize(self, include_secrets=include_secrets)
-        last[:] = [(self, self.settings, include_secrets, fresh)]  # the objects are held: their ids stay theirs
+        # Compared by identity above: held here, neither object can be freed and another take its place unseen.
+        last[:] = [(self, self.settings, include_secrets, fresh)]
         return copy.deepcopy(fresh)
 
     return dump
