@@ -99,7 +99,10 @@ def one_way(server, server_pid: int, cert_file: str, reuse: bool, n: int) -> tup
     os.environ["PREFECT_API_URL"] = server.api_url
     os.environ["PREFECT_API_SSL_CERT_FILE"] = cert_file  # inherited by the worker spawned below
     os.environ[settings_reuse.SWITCH] = "1" if reuse else "0"  # read by the worker when it imports flows.executor
-    settings_reuse.install() if reuse else settings_reuse.uninstall()
+    if reuse:
+        settings_reuse.install()
+    else:
+        settings_reuse.uninstall()
     with (
         temporary_settings({PREFECT_API_URL: server.api_url, PREFECT_API_SSL_CERT_FILE: cert_file}),
         local_cluster(1) as address,
