@@ -15,11 +15,12 @@ of a core for every task: a tenth of a second per raw photo. A run's settings do
   servers, on one long-lived cluster).
 
 Both are method wrappers installed by ``install()``, which ``flows.executor`` calls on import (workers import it
-when they unpickle a unit task). They wrap Prefect's own methods rather than copy them, and install nothing unless
-the hooks are what they were measured on (Prefect 3's ``SettingsContext`` with its ``serialize``); the task runs'
-results are what they were (``tests/flows/test_prefect_context.py``). ``PIV3ETL_REUSE_PREFECT_SETTINGS=0`` in the
-environment of the flow's process and the workers leaves Prefect's own methods in place (for a Prefect release
-that changes them, and for ``bench/orchestration_overhead.py``'s comparison)."""
+when they unpickle a unit task). They wrap Prefect's own methods rather than copy them, and install nothing on a
+Prefect other than 3.x or whose ``SettingsContext`` has no ``settings`` field (the tests pin the behaviour of the
+release this project was measured on: ``tests/flows/test_prefect_context.py``). With
+``PIV3ETL_REUSE_PREFECT_SETTINGS=0`` in the environment of the flow's process and the workers, Prefect's own
+methods stay in place (for a Prefect release that changes them, and for ``bench/orchestration_overhead.py``'s
+comparison)."""
 
 from __future__ import annotations
 
