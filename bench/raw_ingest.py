@@ -20,8 +20,10 @@ one Prefect server: a first run on 1/10-size copies of the files takes what a pr
 use, first calls), and is not counted. After the full runs, the same runs on all of the small copies and on two
 of them, less those files' own steps, split what is left into what every run pays once (worker start-up, the flow
 run, plan, commit) and what each file's task pays (Prefect's task run, Dask's scheduling; a long run pays it for
-every file), for CPU and for flow time; the bench prints ours per file without the per-run part. A stage table
-then times each of our per-file steps alone on one thread, with the library's own calls.
+every file), for CPU and for flow time; the bench prints ours per file without the per-run part. Then one
+``piv3etl ingest --workers 1`` of the files as a user runs it, with no Prefect API configured: the whole process,
+its own temporary Prefect server's start-up included. A stage table then times each of our per-file steps alone
+on one thread, with the library's own calls.
 """
 
 from __future__ import annotations
@@ -125,7 +127,7 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
     from piv3etl.sample.dng import write_dng
     from piv3etl.sample.render import mosaic_rggb_like, render_scene, view
 
-    marker = root / f".done-{n}-{small}"
+    marker = root.with_name(f".{root.name}-done-{n}-{small}")  # beside the inputs: not an input itself
     files = sorted(root.rglob("*.dng"))
     if marker.exists() and len(files) == n:
         return files
@@ -277,6 +279,8 @@ def run_cpu(files_root: Path, store: Path, workers: int) -> float:
 def _role(cmd: str) -> str:
     if "uvicorn" in cmd or "prefect" in cmd:
         return "prefect server"
+    if "piv3etl.cli" in cmd:
+        return "the CLI's process (flow runner, scheduler)"
     if "resource_tracker" in cmd or "python" not in cmd:
         return "other"
     return "worker"
@@ -303,6 +307,8 @@ class ProcessSampler:
             for child in self._me.children(recursive=True):
                 try:
                     role = _role(" ".join(child.cmdline()))
+                    if role == "other" and child.pid in self.cpu:  # an exiting process shows no command line
+                        role = self.cpu[child.pid][0]
                     t = child.cpu_times()
                     used = t.user + t.system - self._base.get(child.pid, 0.0)
                     self.cpu[child.pid] = (role, max(self.cpu.get(child.pid, (role, 0.0))[1], used))
@@ -365,6 +371,22 @@ def ours(files_root: Path, store: Path, workers: int) -> tuple[float, float, lis
         + f" (the bench's own sampler, not counted: {rss.sampler_cpu:.1f})"
     )
     return wall, run["duration_s"], rss.worker_peaks_mib()[:workers], cpu, counts["group_seconds"]
+
+
+def cli_invocation(files_root: Path, store: Path, workers: int) -> tuple[float, dict[str, float]]:
+    """One ``piv3etl ingest`` as a user runs it with no Prefect API configured: the whole process, its temporary
+    Prefect server's start-up and its cluster included (the runs above share one server started beforehand)."""
+    shutil.rmtree(store, ignore_errors=True)
+    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"} | {"PYTHONPATH": str(REPO)}
+    code = "import sys; from piv3etl.cli import app; sys.argv[0] = 'piv3etl'; app()"
+    cmd = [sys.executable, "-c", code, "ingest", "--workers", str(workers), str(store), str(files_root)]
+    with ProcessSampler() as sampler:
+        t = time.perf_counter()
+        subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        wall = time.perf_counter() - t
+    cpu = sampler.cpu_by_role()
+    cpu.pop("this process (flow runner, scheduler)")  # the bench's, waiting
+    return wall, cpu
 
 
 def codecs_table(path: Path) -> None:
@@ -501,6 +523,15 @@ def main() -> None:
         print(
             f"without the per-run flow time (what a long run approaches): 1 worker {base / long1:.2f}× bare "
             f"(goal ≥ 0.85×), scaling 2 vs 1 worker {long1 / long2:.2f}× (goal ≥ 1.70×)"
+        )
+    if not args.small:
+        cli_wall, cli_cpu = cli_invocation(files_root, args.workdir / "store-cli", 1)
+        total = sum(cli_cpu.values())
+        print(
+            f"one `piv3etl ingest --workers 1` of these files, the whole invocation (its own temporary Prefect "
+            f"server, imports, plan, cluster): {cli_wall:.1f} s wall = {base / cli_wall:.2f}× the bare loop; CPU "
+            f"{total / n_files:.3f} s per file = {total / n_files / bare_cpu_file:.2f}× bare; "
+            + ", ".join(f"{k} {v:.1f} s ({v / total:.0%})" for k, v in cli_cpu.items())
         )
     stage_table(*stages_per_file(files), sum(cpu1.values()) / n_files, bare_cpu_file)
     if args.codecs:

@@ -33,6 +33,9 @@ WORKER_ENV = {
     # worker (the single worker keeping both cores); the pool only helps a worker that has a spare core, so
     # ``local_cluster`` gives each worker its share of the host's cores (both cores to a single worker).
     "ZARR_THREADING__MAX_WORKERS": "1",
+    # OpenCV (the quality scores) runs its own pthreads pool of one thread per core, whatever OMP_NUM_THREADS says:
+    # the same share as zarr's pool.
+    "OPENCV_FOR_THREADS_NUM": "1",
     # Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536, which also switches off glibc's dynamic mmap threshold:
     # every buffer above 128 KiB (zarr chunks, LibRaw rows) is then mmapped and page-faulted afresh. Measured here:
     # +33 % time per raw. Serve buffers below 32 MiB from the heap and trim it above 64 MiB free instead.
@@ -59,7 +62,8 @@ DASK_SETTINGS = {
     "distributed.worker.memory.monitor-interval": "500ms",
 }
 
-_ZARR_POOL = "ZARR_THREADING__MAX_WORKERS"
+# Thread pools sized by a worker's share of its host's cores (the variables above that say one thread).
+_SHARED_POOLS = ("ZARR_THREADING__MAX_WORKERS", "OPENCV_FOR_THREADS_NUM")
 # What the user set, seen before any nanny of this process wrote its environment into ours.
 _SET_BY_THE_USER = frozenset(k for k in WORKER_ENV if k in os.environ)
 
@@ -112,8 +116,9 @@ def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
 
     current = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
     env = {**current, **WORKER_ENV}
-    if workers_on_this_host and _ZARR_POOL not in _SET_BY_THE_USER:
-        env[_ZARR_POOL] = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
+    if workers_on_this_host:
+        share = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
+        env |= {pool: share for pool in _SHARED_POOLS if pool not in _SET_BY_THE_USER}
     ours = {k: v for k, v in DASK_SETTINGS.items() if k not in _dask_settings_set_by_the_user()}
     config = _nested(ours)
     config.setdefault("distributed", {}).setdefault("nanny", {})["pre-spawn-environ"] = env
@@ -127,6 +132,7 @@ def use_local_worker_env(workers: int) -> None:
     config = dask_worker_config(workers)
     dask.config.update(dask.config.config, config, priority="new")
     # A nanny prefers the process environment to its config, and writes its environment into this process's at
-    # every spawn: the zarr share an earlier cluster of this process left there would otherwise win.
-    if _ZARR_POOL not in _SET_BY_THE_USER:
-        os.environ[_ZARR_POOL] = config["distributed"]["nanny"]["pre-spawn-environ"][_ZARR_POOL]
+    # every spawn: the share an earlier cluster of this process left there would otherwise win.
+    for pool in _SHARED_POOLS:
+        if pool not in _SET_BY_THE_USER:
+            os.environ[pool] = config["distributed"]["nanny"]["pre-spawn-environ"][pool]

@@ -11,6 +11,12 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -32,16 +38,100 @@ def prefect_api() -> Iterator[str | None]:
         with _reporting_to(configured):
             yield configured
         return
-    from prefect.server.api.server import SubprocessASGIServer
+    with temporary_server() as url:
+        try:
+            with _reporting_to(url, keep_url=False):
+                yield url
+        finally:
+            _drain_prefect_services()
 
-    server = SubprocessASGIServer()
-    server.start()
+
+# Prefect starts its own temporary server with ``prefect.server.api.server.SubprocessASGIServer``, a class whose
+# module imports Prefect's whole server (FastAPI, SQLAlchemy, its models): 3.3 s of CPU in this process here, for
+# a server that runs in a child process, which imports all of it again. ``temporary_server`` starts the same
+# child (Prefect's app factory under uvicorn, in Prefect's ephemeral mode: no UI, only the services a temporary
+# server runs) without that import.
+_EPHEMERAL_ENV = {"PREFECT_UI_ENABLED": "0", "PREFECT__SERVER_EPHEMERAL": "1", "PREFECT__SERVER_FINAL": "1"}
+_START_ATTEMPTS = 3  # another process can take the free port between our probe and the server's bind
+
+
+@contextlib.contextmanager
+def temporary_server() -> Iterator[str]:
+    """A Prefect API server for this run on a free 127.0.0.1 port; yields its API URL once ``/api/health``
+    answers, and stops it on exit. Raises ``RuntimeError`` if it does not come up within Prefect's ephemeral
+    start-up timeout (``PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS``)."""
+    import prefect
+    from prefect.settings import get_current_settings
+
+    settings = get_current_settings()
+    env = {**os.environ, **settings.to_environment_variables(exclude_unset=True), **_EPHEMERAL_ENV}
+    deadline = time.monotonic() + settings.server.ephemeral.startup_timeout_seconds
+    for _ in range(_START_ATTEMPTS):
+        port = _free_loopback_port()
+        url = f"http://127.0.0.1:{port}/api"
+        proc = subprocess.Popen(_server_command(Path(prefect.__file__).parent.parent, port), env=env)
+        if _wait_until_healthy(proc, url, deadline):
+            break
+        _stop(proc)
+        if time.monotonic() >= deadline:
+            raise RuntimeError(f"the temporary Prefect server did not answer at {url} in time")
+    else:
+        raise RuntimeError(f"the temporary Prefect server exited at start-up {_START_ATTEMPTS} times")
     try:
-        with _reporting_to(server.api_url, keep_url=False):
-            yield server.api_url
+        yield url
     finally:
-        _drain_prefect_services()
-        server.stop()
+        _stop(proc)
+
+
+def _server_command(site_packages: Path, port: int) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "uvicorn",
+        "--app-dir",
+        str(site_packages),
+        "--factory",
+        "prefect.server.api.server:create_app",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--log-level",
+        "error",
+        "--lifespan",
+        "on",
+    ]
+
+
+def _free_loopback_port() -> int:
+    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _wait_until_healthy(proc: subprocess.Popen[bytes], url: str, deadline: float) -> bool:
+    """True once the server answers; False if it exited (a port taken meanwhile) or the deadline passed."""
+    direct = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # loopback: never through a proxy
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            return False
+        try:
+            with direct.open(f"{url}/health", timeout=2) as response:
+                if response.status == 200:
+                    return True
+        except (urllib.error.URLError, ConnectionError, TimeoutError):
+            pass
+        time.sleep(0.1)
+    return False
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 @contextlib.contextmanager

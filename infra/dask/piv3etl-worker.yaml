@@ -11,6 +11,7 @@ distributed:
       MALLOC_TRIM_THRESHOLD_: '67108864'
       MKL_NUM_THREADS: '1'
       OMP_NUM_THREADS: '1'
+      OPENCV_FOR_THREADS_NUM: '1'
       OPENBLAS_NUM_THREADS: '1'
       ZARR_THREADING__MAX_WORKERS: '1'
   worker:

@@ -75,6 +75,10 @@ def _ingest_raw(
         scores = score_image(
             image, cfg.quality, mosaic=mosaic if mosaic.ndim == 2 else None, white_level=meta.white_level
         )
+        # The mosaic is a view of LibRaw's buffers: once it is stored they can go, freed here while the writer still
+        # encodes the image rather than after it (~0.035 s for 30 MP, and ~300 MB held no longer than needed).
+        writes["mosaic"].result()
+        reader.close()
         arrays = {name: future.result() for name, future in writes.items()}
         staged.commit()
         develop = reader.params

@@ -1,6 +1,6 @@
 """The local cluster's worker processes start with the environment that keeps each worker on its share of the
-cores: one OpenMP/Blosc thread, and a zarr pool of this host's cores divided among the workers; and with Dask's
-settings for a batch run (no statistical profiler, slower health and memory checks) unless the user set them."""
+cores: one OpenMP/Blosc thread, and zarr and OpenCV pools of this host's cores divided among the workers; and with
+Dask's settings for a batch run (no statistical profiler, slower health and memory checks) unless the user set them."""
 
 import json
 import os
@@ -13,6 +13,7 @@ pytestmark = pytest.mark.slow  # starts real Dask clusters
 
 
 def _threads_seen_by_the_worker() -> dict:
+    import cv2
     import dask
     import zarr
 
@@ -20,6 +21,7 @@ def _threads_seen_by_the_worker() -> dict:
         "omp": os.environ.get("OMP_NUM_THREADS"),
         "blosc": os.environ.get("BLOSC_NTHREADS"),
         "zarr_pool": zarr.config.get("threading.max_workers"),
+        "opencv_pool": cv2.getNumThreads(),
         "profiler": dask.config.get("distributed.worker.profile.enabled"),
         "tick": dask.config.get("distributed.admin.tick.interval"),
         "memory_check": dask.config.get("distributed.worker.memory.monitor-interval"),
@@ -38,7 +40,7 @@ def test_each_worker_gets_its_share_of_the_cores(workers):
     assert len(seen) == workers
     share = max(1, cores // workers)
     # (parametrised in this order, the 2-worker cluster also shows that the 1-worker one's share does not linger)
-    expected = {"omp": "1", "blosc": "1", "zarr_pool": share}
+    expected = {"omp": "1", "blosc": "1", "zarr_pool": share, "opencv_pool": int(share)}
     expected |= {"profiler": False, "tick": "500ms", "memory_check": "500ms"}
     assert all(s == expected for s in seen.values()), seen
 

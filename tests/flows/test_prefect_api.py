@@ -56,3 +56,49 @@ def test_a_plain_http_api_gets_the_one_certificate_file_and_the_environment_is_r
             assert os.environ["PREFECT_API_SSL_CERT_FILE"] == "/users/own/bundle.pem"
     assert os.environ["PREFECT_API_SSL_CERT_FILE"] == "/users/own/bundle.pem"
     assert os.environ["PREFECT_API_URL"] == url
+
+
+TEMPORARY_SERVER_CHILD = """
+import json, os, sys, urllib.request
+import psutil
+from flows._env import configure_prefect_env
+configure_prefect_env()
+from prefect import flow
+from flows._server import prefect_api
+
+@flow
+def answer():
+    return 42
+
+with prefect_api() as url:
+    server = psutil.Process().children()
+    direct = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    with direct.open(url + "/health", timeout=10) as response:
+        health = response.status
+    seen = {"url": url, "health": health, "answer": answer(), "env_url": os.environ.get("PREFECT_API_URL"),
+            "server_imported": "prefect.server.api.server" in sys.modules}
+seen["server_left"] = [p.pid for p in server if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+seen["env_url_after"] = os.environ.get("PREFECT_API_URL")
+print(json.dumps(seen))
+"""
+
+
+@pytest.mark.slow
+def test_with_nothing_configured_a_temporary_server_is_started_and_stopped_without_its_code_in_this_process(tmp_path):
+    """The temporary server runs in a child process; this process never imports Prefect's server package (3.3 s of
+    CPU here), a flow reports to the child, and the child is gone afterwards, the environment as it was."""
+    import json
+
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    env = {**clean, "PREFECT_HOME": str(tmp_path / "home"), "PREFECT_LOGGING_LEVEL": "WARNING"}
+    proc = subprocess.run(
+        [sys.executable, "-c", TEMPORARY_SERVER_CHILD], capture_output=True, text=True, env=env, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    seen = json.loads(proc.stdout.splitlines()[-1])
+    assert seen["url"].startswith("http://127.0.0.1:") and seen["url"].endswith("/api")
+    assert seen["env_url"] == seen["url"], "local Dask workers inherit the URL from the environment"
+    assert (seen["health"], seen["answer"]) == (200, 42)
+    assert seen["server_imported"] is False
+    assert seen["server_left"] == [] and seen["env_url_after"] is None
+    assert (tmp_path / "home" / "prefect.db").exists(), "the server kept its database in the run's Prefect home"
