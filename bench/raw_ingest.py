@@ -20,12 +20,10 @@ one Prefect server: a first run on 1/10-size copies of the files takes what a pr
 use, first calls), and is not counted. After the full runs, the same runs on all of the small copies and on two
 of them, less those files' own steps, split what is left into what every run pays once (worker start-up, the flow
 run, plan, commit) and what each file's task pays (Prefect's task run, Dask's scheduling; a long run pays it for
-every file), for CPU and for flow time; the bench prints ours per file without the per-run part. The files lie
-loose, each its own group (one task per file); the same files are also ingested as one scene with a folder per
-camera (a group of 4 photos per camera, as a capture is laid out), where a photo's last write overlaps the next
-photo's development. Then one ``piv3etl ingest --workers 1`` of the files as a user runs it, with no Prefect API
-configured: the whole process, its own temporary Prefect server's start-up included. A stage table then times
-each of our per-file steps alone on one thread, with the library's own calls.
+every file), for CPU and for flow time; the bench prints ours per file without the per-run part. Then one
+``piv3etl ingest --workers 1`` of the files as a user runs it, with no Prefect API configured: the whole process,
+its own temporary Prefect server's start-up included. A stage table then times each of our per-file steps alone
+on one thread, with the library's own calls.
 """
 
 from __future__ import annotations
@@ -162,18 +160,6 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
         out.append(path)
     marker.touch()
     return sorted(out)
-
-
-def scene_layout(files: list[Path], root: Path) -> Path:
-    """The same files (hard links) in a capture's layout: one scene folder (``set01``) with a folder per camera, so
-    that each camera's photos form one scene×camera group, one task, as in PIV3CAMS; loose files are one group
-    each. Within a group, a photo's last write overlaps the next photo's development."""
-    shutil.rmtree(root, ignore_errors=True)
-    for f in files:
-        target = root / "set01" / f.parent.name / f.name
-        target.parent.mkdir(parents=True, exist_ok=True)
-        os.link(f, target)
-    return root
 
 
 def _subprocess(code: str, files: list[Path], threads: int | None) -> str:
@@ -472,9 +458,6 @@ def main() -> None:
         first = run_cpu(small_root, args.workdir / "store-small-first", 1)
         wall1, flow1, rss1, cpu1, tasks1 = ours(files_root, args.workdir / "store1", workers=1)
         wall2, flow2, rss2, cpu2, tasks2 = ours(files_root, args.workdir / "store2", workers=2)
-        print("\nthe same files in one scene, a group (one task) per camera:")
-        scene_root = scene_layout(files, args.workdir / "inputs-scene")
-        scene = {w: ours(scene_root, args.workdir / f"store-scene{w}", workers=w) for w in (1, 2)}
         sets = {} if args.small else small_sets(small_root, args.workdir)
         if sets:
             counts = " and on ".join(str(len(files)) for files, _ in sets.values())
@@ -508,12 +491,6 @@ def main() -> None:
             + " of the run's CPU (goal ≤ 5 % each)"
         )
     print(f"\nratio 1 worker  (bare/1 thread ÷ ours, flow): {base / flow1:.2f}×   goal ≥ 0.85×")
-    print(
-        f"  the files in one scene (one group per camera): 1 worker {base / scene[1][1]:.2f}×, 2 workers "
-        f"{base / scene[2][1]:.2f}× (scaling {scene[1][1] / scene[2][1]:.2f}×, the two groups unequal: "
-        f"{n_files // 2} Canon 30 MP against {n_files - n_files // 2} P20 20 MP); CPU per file, 1 worker "
-        f"{sum(scene[1][3].values()) / n_files / bare_cpu_file:.2f}× bare"
-    )
     print(f"scaling 2 vs 1 worker (flow):                 {flow1 / flow2:.2f}×   goal ≥ 1.70×")
     print(f"sum of the group tasks' times, 2 vs 1 worker: {tasks2 / tasks1 - 1:+.0%}   goal within ±10 %")
     print(

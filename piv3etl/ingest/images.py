@@ -3,7 +3,6 @@ own; and the dispatch of every unit kind to its module (video, ZED recording, ZE
 
 from __future__ import annotations
 
-import contextlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -19,37 +18,25 @@ from piv3etl.derive.quality import flags_for, score_image
 from piv3etl.errors import InputError, UnsupportedFormatError
 from piv3etl.ingest.rows import image_row
 from piv3etl.ingest.stereo import ingest_stereo
-from piv3etl.ingest.units import (
-    IMAGE_DIMS,
-    Group,
-    PendingUnit,
-    Unit,
-    array_rows,
-    group_attrs,
-    group_path,
-    unit_key,
-)
+from piv3etl.ingest.units import IMAGE_DIMS, Group, Unit, array_rows, group_attrs, group_path, unit_key
 from piv3etl.ingest.video import ingest_video
 from piv3etl.ingest.zed import ingest_zed_video
 from piv3etl.records import failure_row
 from piv3etl.store.zarr_store import ArrayStore
 
 
-def _begin_raw(
+def _ingest_raw(
     unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig, run_id: str
-) -> PendingUnit:
-    """Raw (+ companion), up to its last write. Array writes run on a writer thread, overlapping LibRaw's
-    development (which releases the GIL) and the scoring; the developed image's write, the last, is left running
-    for the caller to finish (``PendingUnit``) while it decodes the next unit. Raises ``InputError`` if the raw is
-    unusable."""
+) -> dict[str, list[dict[str, Any]]]:
+    """Raw (+ companion). Array writes run on a writer thread, overlapping LibRaw's development (which releases
+    the GIL) and the scoring, so storage costs little wall time. Raises ``InputError`` if the raw is unusable."""
     p, c = unit.primary, unit.companion
     failures: list[dict[str, Any]] = []
-    with contextlib.ExitStack() as stack:
-        reader = stack.enter_context(RawReader(input_root / p.path, cfg.raw))
-        staged = stack.enter_context(
-            store.stage(group_path("images", unit, group), group_attrs(unit, group, run_id), cfg.store)
-        )
-        writer = stack.enter_context(ThreadPoolExecutor(max_workers=1, thread_name_prefix="piv3etl-writer"))
+    with (
+        RawReader(input_root / p.path, cfg.raw) as reader,
+        store.stage(group_path("images", unit, group), group_attrs(unit, group, run_id), cfg.store) as staged,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="piv3etl-writer") as writer,
+    ):
         mosaic, meta = reader.mosaic, reader.meta
         assert mosaic is not None and meta is not None  # set on entering the reader
         writes = {
@@ -88,33 +75,28 @@ def _begin_raw(
         scores = score_image(
             image, cfg.quality, mosaic=mosaic if mosaic.ndim == 2 else None, white_level=meta.white_level
         )
-        # The mosaic is a view of LibRaw's buffers: once it is stored they can go, and the input file with them
-        # (a local copy of an object on S3 is deleted when the unit returns).
+        # The mosaic is a view of LibRaw's buffers: once it is stored they can go, freed here while the writer still
+        # encodes the image rather than after it (~0.035 s for 30 MP, and ~300 MB held no longer than needed).
         writes["mosaic"].result()
         reader.close()
-        develop = reader.params
-        owned = stack.pop_all()
-
-    def finish() -> dict[str, list[dict[str, Any]]]:
         arrays = {name: future.result() for name, future in writes.items()}
         staged.commit()
-        row = image_row(
-            unit,
-            group,
-            height=image.shape[0],
-            width=image.shape[1],
-            scores=scores,
-            flags=flags_for(scores, cfg.quality),
-            arrays=arrays,
-            meta=meta,
-            develop=develop,
-            run_id=run_id,
-            tolerance_s=cfg.time_tolerance_s,
-            companion_ok=companion_ok,
-        )
-        return {"images": [row], "arrays": array_rows(arrays.values(), unit, run_id), "failures": failures}
-
-    return PendingUnit(owned, finish)
+        develop = reader.params
+    row = image_row(
+        unit,
+        group,
+        height=image.shape[0],
+        width=image.shape[1],
+        scores=scores,
+        flags=flags_for(scores, cfg.quality),
+        arrays=arrays,
+        meta=meta,
+        develop=develop,
+        run_id=run_id,
+        tolerance_s=cfg.time_tolerance_s,
+        companion_ok=companion_ok,
+    )
+    return {"images": [row], "arrays": array_rows(arrays.values(), unit, run_id), "failures": failures}
 
 
 def _ingest_still(
@@ -162,15 +144,6 @@ def ingest_unit(
     unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig, run_id: str
 ) -> dict[str, list[dict[str, Any]]]:
     """Decode, score and store one unit. Input problems become failure rows; store IO errors propagate."""
-    begun = begin_unit(unit, group, input_root, store, cfg, run_id)
-    return begun.finish() if isinstance(begun, PendingUnit) else begun
-
-
-def begin_unit(
-    unit: Unit, group: Group, input_root: Path, store: ArrayStore, cfg: IngestConfig, run_id: str
-) -> dict[str, list[dict[str, Any]]] | PendingUnit:
-    """``ingest_unit``, except that a raw returns as soon as its input is decoded and no longer needed, its last
-    array still being written (``PendingUnit``); every other kind of unit is done when this returns."""
     p, c = unit.primary, unit.companion
     if p.role == "zed_video" or (p.role == "video" and unit.stereo and _side_by_side(input_root / p.path)):
         return ingest_zed_video(unit, group, input_root, store, cfg, run_id)
@@ -188,7 +161,7 @@ def begin_unit(
                 "failures": [failure_row(p.path, p.sha256, "decode_image", exc, unit.key, run_id)],
             }
     try:
-        return _begin_raw(unit, group, input_root, store, cfg, run_id)
+        return _ingest_raw(unit, group, input_root, store, cfg, run_id)
     except InputError as exc:
         failed = failure_row(p.path, p.sha256, "decode_raw", exc, unit.key, run_id)
     if c is None:

@@ -6,23 +6,21 @@ another; ``flows.ingest.ingest_on_dask`` runs the same job as Prefect tasks on a
 
 from __future__ import annotations
 
-import functools
 import logging
 import socket
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 from piv3etl.config import IngestConfig
 from piv3etl.errors import InputReadError, StoreError, parser_boundary
 from piv3etl.ingest.alignment import align_scene, align_unit_name
-from piv3etl.ingest.images import begin_unit
+from piv3etl.ingest.images import ingest_unit
 from piv3etl.ingest.inputs import LocalInputs, unit_files
 from piv3etl.ingest.plan import RunPlan, plan_run
-from piv3etl.ingest.units import Group, PendingUnit, Unit
-from piv3etl.lifecycle import Commit, Planned, Rows, SerialExecutor, UnitResult, WorkUnit, execute
+from piv3etl.ingest.units import Group
+from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
 from piv3etl.records import failure_row, new_run_id
 from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests
@@ -31,7 +29,6 @@ from piv3etl.store.zarr_store import ArrayStore
 
 log = logging.getLogger(__name__)
 GROUPS, ALIGN = "ingest", "align"
-T = TypeVar("T")
 
 
 def _decode_stage(unit: Any) -> str:
@@ -61,11 +58,10 @@ def ingest_group(
     group: Group, input_root: str | Path | Location, store_root: str | Path | Location, cfg: IngestConfig, run_id: str
 ) -> UnitResult:
     """Ingest every unit of a group: its arrays are written, its rows returned (to be staged). Inputs on object
-    storage are streamed to this worker one unit at a time (``ingest.inputs``). A raw's last write runs while the
-    next unit is decoded (``PendingUnit``); its rows keep their place in the group's order."""
+    storage are streamed to this worker one unit at a time (``ingest.inputs``)."""
     input_root = as_location(input_root)
     store = ArrayStore(store_root)
-    rows: Rows = {
+    rows: dict[str, list[dict[str, Any]]] = {
         "images": [],
         "videos": [],
         "frames": [],
@@ -75,29 +71,28 @@ def ingest_group(
         "failures": [],
     }
     started = time.perf_counter()
-    done: list[Rows] = []
-    pending: tuple[int, Unit, PendingUnit] | None = None
-    try:
-        for unit in group.units:
-            begun = _outcome(unit, run_id, functools.partial(_begin, unit, group, input_root, store, cfg, run_id))
-            if pending is not None:
-                at, waited_for, unfinished = pending
-                pending = None
-                done[at] = _outcome(waited_for, run_id, unfinished.finish)
-            if isinstance(begun, PendingUnit):
-                pending = (len(done), unit, begun)
-                done.append({})
-            else:
-                done.append(begun)
-        if pending is not None:
-            at, waited_for, unfinished = pending
-            pending = None
-            done[at] = _outcome(waited_for, run_id, unfinished.finish)
-    except BaseException as exc:
-        if pending is not None:  # the task fails and is retried: nothing of it is kept
-            pending[2].abort(exc)
-        raise
-    for got_rows in done:
+    for unit in group.units:
+        try:
+            with LocalInputs(input_root, unit_files(unit)) as local_root:
+                got_rows = ingest_unit(unit, group, local_root, store, cfg, run_id)
+                if not input_root.is_local:
+                    got_rows = _rebased(got_rows, str(local_root), input_root.url)
+        except InputReadError as exc:  # the object vanished, was truncated or replaced since planning
+            got_rows = {
+                "failures": [failure_row(unit.primary.path, unit.primary.sha256, "discover", exc, unit.key, run_id)]
+            }
+        except (OSError, MemoryError, StoreError):
+            raise  # the store, the disk or the machine: the task fails and is retried
+        except Exception as exc:  # noqa: BLE001 - this input's bytes broke a decoder: the file is bad, not the task
+            # A failures row with the unit's key: not retried until the file changes (or --retry-failed), and the
+            # group's other units are still committed.
+            log.warning("%s: %s: %s", unit.primary.path, type(exc).__name__, exc)
+            error = parser_boundary(unit.primary.path, "decoder", exc)
+            got_rows = {
+                "failures": [
+                    failure_row(unit.primary.path, unit.primary.sha256, _decode_stage(unit), error, unit.key, run_id)
+                ]
+            }
         for table, got in got_rows.items():
             rows[table].extend(got)
     return UnitResult(
@@ -113,35 +108,6 @@ def ingest_group(
             "seconds": time.perf_counter() - started,
         },
     )
-
-
-def _begin(
-    unit: Unit, group: Group, input_root: Location, store: ArrayStore, cfg: IngestConfig, run_id: str
-) -> Rows | PendingUnit:
-    with LocalInputs(input_root, unit_files(unit)) as local_root:
-        begun = begin_unit(unit, group, local_root, store, cfg, run_id)
-    if input_root.is_local:
-        return begun
-    rebase = functools.partial(_rebased, local=str(local_root), url=input_root.url)
-    return begun.then(rebase) if isinstance(begun, PendingUnit) else rebase(begun)
-
-
-def _outcome(unit: Unit, run_id: str, step: Callable[[], T]) -> T | Rows:
-    """``step()`` for one unit, or the failure rows of its input. A store, disk or machine error propagates: the
-    task fails and is retried."""
-    try:
-        return step()
-    except InputReadError as exc:  # the object vanished, was truncated or replaced since planning
-        return {"failures": [failure_row(unit.primary.path, unit.primary.sha256, "discover", exc, unit.key, run_id)]}
-    except (OSError, MemoryError, StoreError):
-        raise
-    except Exception as exc:  # noqa: BLE001 - this input's bytes broke a decoder: the file is bad, not the task
-        # A failures row with the unit's key: not retried until the file changes (or --retry-failed), and the
-        # group's other units are still committed.
-        log.warning("%s: %s: %s", unit.primary.path, type(exc).__name__, exc)
-        error = parser_boundary(unit.primary.path, "decoder", exc)
-        stage = _decode_stage(unit)
-        return {"failures": [failure_row(unit.primary.path, unit.primary.sha256, stage, error, unit.key, run_id)]}
 
 
 def _rebased(rows: dict[str, list[dict[str, Any]]], local: str, url: str) -> dict[str, list[dict[str, Any]]]:

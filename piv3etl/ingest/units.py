@@ -3,8 +3,7 @@ keys and where their arrays live in ``data.zarr``."""
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import PurePosixPath
@@ -14,7 +13,6 @@ from piv3etl import __version__
 from piv3etl.config import IngestConfig
 from piv3etl.hashing import cache_key
 from piv3etl.ingest.discovery import InputFile
-from piv3etl.lifecycle import Rows
 from piv3etl.records import safe_name
 
 IMAGE_DIMS = ("y", "x", "c")  # dimension names of an (H, W, 3) image array
@@ -70,28 +68,6 @@ class Group:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Group:
         return cls(scene=d["scene"], camera=d["camera"], units=tuple(Unit.from_dict(u) for u in d["units"]))
-
-
-class PendingUnit:
-    """A unit whose input is decoded but whose arrays are still being written, so that its group can decode the
-    next unit meanwhile: ``finish()`` waits for the writes, commits the unit's array group and returns its rows;
-    ``abort(exc)`` waits for them and removes the group. ``owned`` holds what the unit still uses (its writer
-    thread, its staged group), closed by either; exactly one of the two must be called."""
-
-    def __init__(self, owned: contextlib.ExitStack, finish: Callable[[], Rows]):
-        self._owned, self._finish = owned, finish
-
-    def finish(self) -> Rows:
-        with self._owned:
-            return self._finish()
-
-    def abort(self, exc: BaseException) -> None:
-        self._owned.__exit__(type(exc), exc, exc.__traceback__)
-
-    def then(self, fn: Callable[[Rows], Rows]) -> PendingUnit:
-        """The same unit, its rows passed through ``fn`` when it finishes."""
-        finish = self._finish
-        return PendingUnit(self._owned, lambda: fn(finish()))
 
 
 def unit_key(

@@ -36,12 +36,9 @@ from zarr.core.dtype import UInt64
 from zarr.core.indexing import morton_order_iter
 from zarr.core.sync import sync
 
-from piv3etl.hashing import sha256_array
-
 _EMPTY = np.uint64(2**64 - 1)  # an index entry for a chunk the shard does not hold
 _pools: dict[int, ThreadPoolExecutor] = {}
 _pools_lock = threading.Lock()  # frame streams write shards from several threads
-_hasher = ThreadPoolExecutor(1, thread_name_prefix="piv3etl-hash")  # threads start on first use
 
 
 def _encode_chain(codecs: tuple[Any, ...], data: Any, spec: ArraySpec) -> Buffer:
@@ -174,15 +171,3 @@ def write_shard(array: Any, start: tuple[int, ...], block: np.ndarray) -> None:
         return
     key = encoder.key(shard_coords_of(start, encoder.shard_shape))
     sync(array.store.set(key, default_buffer_prototype().buffer.from_bytes(encoder.encode(block))))
-
-
-def write_shard_hashed(array: Any, start: tuple[int, ...], block: np.ndarray) -> str:
-    """``write_shard``, returning the sha256 of ``block``'s values (``hashing.sha256_array``). With a spare core
-    the hash runs beside the encoding (hashlib releases the GIL): a developed 30 MP photo's hash took ~0.05 s after
-    its ~0.25 s encode, on the path between LibRaw's development and the end of the photo's task."""
-    if _encoder_threads() < 2:
-        write_shard(array, start, block)
-        return sha256_array(block)
-    digest = _hasher.submit(sha256_array, block)
-    write_shard(array, start, block)
-    return digest.result()

@@ -40,10 +40,11 @@ from zarr.storage import WrapperStore
 from piv3etl import __version__
 from piv3etl.config import StoreConfig
 from piv3etl.errors import StoreError, StoreLayoutError
+from piv3etl.hashing import sha256_array
 from piv3etl.store.checksums import digest_lines
 from piv3etl.store.chunking import array_codecs, chunk_layout, frame_layout
 from piv3etl.store.location import Location, as_location
-from piv3etl.store.shards import write_shard, write_shard_hashed
+from piv3etl.store.shards import write_shard
 
 log = logging.getLogger(__name__)
 
@@ -220,12 +221,9 @@ class StagedGroup:
             attributes={"kind": kind, **(attributes or {})},
             config=ARRAY_CONFIG,
         )
-        values_sha256: str | None = None  # a lossy array is checksummed by its stored files, hashed as written
-        if codecs.lossy:
-            write_shard(arr, (0,) * data.ndim, data)
-        else:
+        if not codecs.lossy:
             self._zarr.sized_only.add(self._array_path(name) + "/")
-            values_sha256 = write_shard_hashed(arr, (0,) * data.ndim, data)
+        write_shard(arr, (0,) * data.ndim, data)
         objects = self._zarr.under(self._array_path(name))
         info = ArrayInfo(
             path=self._array_path(name),
@@ -235,7 +233,7 @@ class StagedGroup:
             chunks=list(chunks),
             shards=list(shards) if shards else None,
             codec=codecs.describe(),
-            sha256=values_sha256 or digest_lines({k: d for k, (_, d) in objects.items()}),
+            sha256=digest_lines({k: d for k, (_, d) in objects.items()}) if codecs.lossy else sha256_array(data),
             nbytes=int(data.nbytes),
             stored_bytes=sum(n for n, _ in objects.values()),
             lossy=codecs.lossy,
