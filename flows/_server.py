@@ -70,7 +70,12 @@ def temporary_server() -> Iterator[str]:
         port = _free_loopback_port()
         url = f"http://127.0.0.1:{port}/api"
         proc = subprocess.Popen(_server_command(Path(prefect.__file__).parent.parent, port), env=env)
-        if _wait_until_healthy(proc, url, deadline):
+        try:
+            healthy = _wait_until_healthy(proc, url, deadline)
+        except BaseException:  # interrupted while waiting: the child must not outlive us
+            _stop(proc)
+            raise
+        if healthy:
             break
         _stop(proc)
         if time.monotonic() >= deadline:

@@ -102,3 +102,20 @@ def test_with_nothing_configured_a_temporary_server_is_started_and_stopped_witho
     assert seen["server_imported"] is False
     assert seen["server_left"] == [] and seen["env_url_after"] is None
     assert (tmp_path / "home" / "prefect.db").exists(), "the server kept its database in the run's Prefect home"
+
+
+def test_a_temporary_server_that_cannot_start_is_retried_then_reported(monkeypatch):
+    """A server that exits at start-up (a port taken between our probe and its bind exits uvicorn with 3) is started
+    again on another port, up to three times, then the run stops with an error that says so."""
+    from flows import _server
+
+    ports: list[int] = []
+
+    def exits_at_once(site_packages, port):
+        ports.append(port)
+        return [sys.executable, "-c", "raise SystemExit(3)"]
+
+    monkeypatch.setattr(_server, "_server_command", exits_at_once)
+    with pytest.raises(RuntimeError, match="exited at start-up 3 times"), _server.temporary_server():
+        pass
+    assert len(ports) == 3
