@@ -1,6 +1,6 @@
 """Raw-photo ingest throughput: our whole ingest (Prefect flow on Dask) vs a bare rawpy loop, same files, same run.
 
-    python bench/raw_ingest.py [--files 8] [--small] [--codecs]
+    python bench/raw_ingest.py [--files 8] [--small]
 
 Inputs are full-resolution synthetic DNGs (half Canon 6720×4480 RGGB 14-bit, half P20 5120×3840 GRBG 10-bit).
 Baselines run in subprocesses so that LibRaw's OpenMP thread count can be fixed per process:
@@ -162,7 +162,7 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
     return sorted(out)
 
 
-def _subprocess(code: str, files: list[Path], threads: int | None) -> str:
+def _subprocess(code: str, files: list[Path], threads: int | None, *more_args: str) -> str:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     env.pop("OMP_NUM_THREADS", None)
     if threads:
@@ -170,7 +170,7 @@ def _subprocess(code: str, files: list[Path], threads: int | None) -> str:
         env["BLOSC_NTHREADS"] = str(threads)
         env["ZARR_THREADING__MAX_WORKERS"] = str(threads)
     res = subprocess.run(
-        [sys.executable, "-c", code, json.dumps([str(f) for f in files])],
+        [sys.executable, "-c", code, json.dumps([str(f) for f in files]), *more_args],
         env=env,
         capture_output=True,
         text=True,
@@ -389,47 +389,10 @@ def cli_invocation(files_root: Path, store: Path, workers: int) -> tuple[float, 
     return wall, cpu
 
 
-def codecs_table(path: Path) -> None:
-    import zarr
-    from zarr.codecs import BloscCodec
-
-    from piv3etl.config import RawConfig
-    from piv3etl.decode.raw import decode_raw
-
-    decoded = decode_raw(path, RawConfig())
-    print(f"\ncodec table on {path.name} (single thread; write time of a sharded array, compression ratio)")
-    for name, arr in (("image", decoded.image), ("mosaic", decoded.mosaic)):
-        for cname, level, shuffle in (
-            ("zstd", 1, "bitshuffle"),
-            ("zstd", 1, "shuffle"),
-            ("zstd", 3, "shuffle"),
-            ("lz4", 5, "shuffle"),
-        ):
-            d = Path(tempfile.mkdtemp())
-            chunks = (512, 512, *arr.shape[2:])
-            shards = (-(-arr.shape[0] // 512) * 512, -(-arr.shape[1] // 512) * 512, *arr.shape[2:])
-            z = zarr.create_array(
-                store=d,
-                shape=arr.shape,
-                dtype=arr.dtype,
-                chunks=chunks,
-                shards=shards,
-                compressors=BloscCodec(cname=cname, clevel=level, shuffle=shuffle, typesize=arr.dtype.itemsize),
-                fill_value=0,
-            )
-            t = time.perf_counter()
-            z[...] = arr
-            dt = time.perf_counter() - t
-            size = sum(p.stat().st_size for p in d.rglob("*") if p.is_file())
-            print(f"  {name:6s} {cname}-{level} {shuffle:10s} {dt:5.2f} s  {arr.nbytes / size:4.2f}:1")
-            shutil.rmtree(d)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--files", type=int, default=8)
     ap.add_argument("--small", action="store_true", help="1/10 size inputs (quick smoke run, not the figure)")
-    ap.add_argument("--codecs", action="store_true", help="also print the codec comparison table")
     ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "piv3etl-bench-raw")
     args = ap.parse_args()
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
@@ -534,8 +497,6 @@ def main() -> None:
             + ", ".join(f"{k} {v:.1f} s ({v / total:.0%})" for k, v in cli_cpu.items())
         )
     stage_table(*stages_per_file(files), sum(cpu1.values()) / n_files, bare_cpu_file)
-    if args.codecs:
-        codecs_table(files[0])
 
 
 if __name__ == "__main__":

@@ -73,8 +73,10 @@ class StoreConfig:
     # fsync arrays before they become visible, so a power loss cannot leave a committed array with unflushed data.
     fsync: bool = True
     codec: str = "zstd"
-    # Level 1 costs about half the time of level 3 at ~80 % of its ratio on 30 MP raws; bit-shuffle helps 10–14-bit
-    # data in uint16 and hurts 8-bit RGB ("auto" picks per dtype). `python bench/raw_ingest.py --codecs` measures it.
+    # Level 1 takes 0.54–0.77× level 3's CPU at 98 % of its ratio on raw mosaics; bit-shuffle helps 10–14-bit
+    # data in uint16 and hurts 8-bit RGB ("auto" picks per dtype). "lz4" takes under half of the mosaic's CPU for
+    # 3–9 % more bytes: the bytes are paid for as long as they are kept, the CPU once, so zstd stays the default
+    # (`python bench/raw_codecs.py`).
     clevel: int = 1
     shuffle: str = "auto"
     # 8-bit RGB images and video frames: "jpegxl" (per-chunk JPEG-XL, read back by plain zarr through our registered
