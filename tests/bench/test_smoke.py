@@ -3,6 +3,7 @@ figures in bench/README.md come from full runs, never from these."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -19,12 +20,15 @@ SCRIPTS = sorted(p for p in BENCH.glob("*.py") if not p.name.startswith("_"))  #
 
 @pytest.mark.parametrize("script", [p.name for p in SCRIPTS])
 def test_bench_script_runs_in_smoke_mode(script, tmp_path):
+    # The scripts keep their inputs under the temporary directory between runs (bench/raw_ingest.py's 8 full-size
+    # DNGs take a minute to make): a smoke run gets its own, so that it never replaces a real run's inputs.
     done = subprocess.run(
         [sys.executable, str(BENCH / script), "--small", *EXTRA.get(script, [])],
         capture_output=True,
         text=True,
         timeout=900,
         cwd=tmp_path,
+        env={**os.environ, "TMPDIR": str(tmp_path)},
     )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]
     assert "×" in done.stdout, f"{script} printed no ratio:\n{done.stdout[-2000:]}"
