@@ -22,7 +22,6 @@ import argparse
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -32,6 +31,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+from piv3etl.loopback import free_loopback_port  # noqa: E402
+
 BIN = Path(sys.executable).parent
 CHILD = """
 import json, sys, time
@@ -48,14 +49,8 @@ print(json.dumps({"seconds": time.perf_counter() - t, "arrays": summary["counts"
 KEY, SECRET = "AKIABENCHKEY00000001", "bench-secret"
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start_moto(home: Path) -> tuple[subprocess.Popen, str]:
-    port = free_port()
+    port = free_loopback_port()
     proc = subprocess.Popen(
         [str(BIN / "moto_server"), "-H", "127.0.0.1", "-p", str(port)],
         env={**os.environ, "MOTO_ENABLE_RECORDING": "True"},

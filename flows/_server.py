@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,8 @@ import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlsplit
+
+from piv3etl.loopback import free_loopback_port
 
 # Every Prefect API client builds an SSL context from the whole CA bundle, whether its URL is http or https, and a
 # worker builds two or three clients per task run. ``bench/orchestration_overhead.py`` (2026-12-21, three runs):
@@ -67,7 +68,7 @@ def temporary_server() -> Iterator[str]:
     env = {**os.environ, **settings.to_environment_variables(exclude_unset=True), **_EPHEMERAL_ENV}
     deadline = time.monotonic() + settings.server.ephemeral.startup_timeout_seconds
     for _ in range(_START_ATTEMPTS):
-        port = _free_loopback_port()
+        port = free_loopback_port()
         url = f"http://127.0.0.1:{port}/api"
         proc = subprocess.Popen(_server_command(Path(prefect.__file__).parent.parent, port), env=env)
         try:
@@ -106,12 +107,6 @@ def _server_command(site_packages: Path, port: int) -> list[str]:
         "--lifespan",
         "on",
     ]
-
-
-def _free_loopback_port() -> int:
-    with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def _wait_until_healthy(proc: subprocess.Popen[bytes], url: str, deadline: float) -> bool:

@@ -6,13 +6,13 @@ from __future__ import annotations
 import socket
 import threading
 
-from tests.services import free_port
+from piv3etl.loopback import free_loopback_port
 
 
 class TcpProxy:
     def __init__(self, target_port: int):
         self.target = ("127.0.0.1", target_port)
-        self.port = free_port()
+        self.port = free_loopback_port()
         self._conns: list[socket.socket] = []
         self._lock = threading.Lock()
         self._listener: socket.socket | None = None

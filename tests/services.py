@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -13,14 +12,10 @@ import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
+from piv3etl.loopback import free_loopback_port
+
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 20) -> None:
@@ -63,7 +58,7 @@ def _service(
 @contextlib.contextmanager
 def prefect_server(home: Path, timeout: float = 120) -> Iterator[str]:
     """``prefect server start`` on a free loopback port; yields the API URL once /api/health answers."""
-    port = free_port()
+    port = free_loopback_port()
     env = {
         **os.environ,
         "PREFECT_HOME": str(home),
@@ -88,7 +83,7 @@ def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iter
     """``dask scheduler`` + ``n_workers`` × ``dask worker`` (1 thread each) on loopback; yields the address.
     Each worker runs in its own folder ``workdir/w<i>`` with its own ``TMPDIR`` (``workdir/w<i>/tmp``), as on
     hosts of their own."""
-    port = free_port()
+    port = free_loopback_port()
     address = f"tcp://127.0.0.1:{port}"
     # Workers are started as docs/operations.md tells users to: with the repository's Dask worker config.
     env = {**os.environ, "DASK_CONFIG": str(REPO / "infra" / "dask")}
@@ -151,7 +146,7 @@ def dask_cluster(workdir: Path, n_workers: int = 2, timeout: float = 60) -> Iter
 def moto_server(home: Path, timeout: float = 60) -> Iterator[str]:
     """moto's S3 server (a real HTTP S3 API, conditional writes enforced) on a free loopback port; yields its
     endpoint URL once it answers. Requests can be recorded (``/moto-api/recorder``) to count what a run sends."""
-    port = free_port()
+    port = free_loopback_port()
     url = f"http://127.0.0.1:{port}"
     with _service(
         "moto_server",

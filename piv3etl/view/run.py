@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -18,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from piv3etl.errors import NothingToViewError, ViewerError, ViewerNotInstalledError
+from piv3etl.loopback import free_loopback_port
 from piv3etl.store.manifest import require_store
 from piv3etl.view.recording import ArrayReader, ViewOptions, log_photo_pairs, log_video_set
 from piv3etl.view.selection import photo_pairs, video_sets
@@ -120,12 +120,6 @@ def _die_with_parent() -> None:
         pass  # not Linux: stop() still ends it on every normal exit
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @dataclass
 class Served:
     process: subprocess.Popen[bytes]
@@ -147,8 +141,8 @@ class Served:
 
 def serve(recording: str | os.PathLike[str], *, web_port: int = 0, timeout: float = 60) -> Served:
     """The web viewer and its data server on 127.0.0.1 only, showing ``recording``; returns once it answers."""
-    web_port = web_port or _free_port()
-    grpc_port = _free_port()
+    web_port = web_port or free_loopback_port()
+    grpc_port = free_loopback_port()
     cmd = [
         rerun_executable(),
         "--serve-web",
