@@ -40,32 +40,14 @@ CANDIDATES = [
 
 ENCODE = r"""
 import dataclasses, json, sys, time
-import numpy as np, rawpy, zarr
+import numpy as np, rawpy
+from _stored_bytes import encode_as_stored
 from piv3etl.config import IngestConfig
 from piv3etl.decode.raw import develop_params, postprocess_kwargs
-from piv3etl.store.chunking import array_codecs, chunk_layout
-from piv3etl.store.shards import ShardEncoder
-from piv3etl.store.zarr_store import ARRAY_CONFIG
 cfg = IngestConfig()
 kw = postprocess_kwargs(develop_params(cfg.raw))
 files = json.loads(sys.argv[1])
 CANDIDATES, REPEAT = json.loads(sys.argv[2])
-def in_memory(arr, store_cfg, stored):
-    chunks, shard = chunk_layout(arr.shape, store_cfg)
-    return zarr.create_array(store=zarr.storage.MemoryStore(stored), shape=arr.shape, dtype=arr.dtype, chunks=chunks,
-                             shards=shard, fill_value=0, config=ARRAY_CONFIG,
-                             **array_codecs(arr.dtype, arr.shape, store_cfg).kwargs)
-def encode(arr, store_cfg):  # stored bytes, as the store writes them (zarr's own write for an unsharded array)
-    stored = {}
-    z = in_memory(arr, store_cfg, stored)
-    encoder = ShardEncoder.for_array(z)
-    if encoder is None:
-        z[...] = arr
-        return sum(len(v) for v in stored.values())  # data and metadata: ~1 KB of the latter
-    steps = encoder.shard_shape
-    blocks = (arr[tuple(slice(i * s, (i + 1) * s) for i, s in zip(idx, steps))]
-              for idx in np.ndindex(*(-(-n // s) for n, s in zip(arr.shape, steps))))
-    return sum(len(encoder.encode(b)) for b in blocks)
 out = []
 for f in files:
     with rawpy.imread(f) as raw:
@@ -76,7 +58,7 @@ for f in files:
         best = float("inf")
         for _ in range(REPEAT):
             c = time.process_time()
-            stored = encode(arr, store_cfg)
+            stored = encode_as_stored(arr, store_cfg)
             best = min(best, time.process_time() - c)
         out.append({"file": f, "array": name, "label": label, "cpu": best, "stored": stored, "raw": arr.nbytes})
 print(json.dumps(out))

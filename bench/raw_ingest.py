@@ -67,15 +67,14 @@ print(time.perf_counter() - t, time.process_time() - c)
 # same codecs is timed beside it, for comparison only.
 STAGES = r"""
 import json, sys, time, tempfile
-import numpy as np, rawpy, zarr
+import numpy as np, rawpy
+from _stored_bytes import encode_as_stored, encode_through_zarr
 from piv3etl.config import IngestConfig
 from piv3etl.decode.raw import develop_params, postprocess_kwargs, _meta
 from piv3etl.decode.sniff import sniff
 from piv3etl.derive.quality import score_image
 from piv3etl.hashing import sha256_array, sha256_file
-from piv3etl.store.chunking import array_codecs, chunk_layout
-from piv3etl.store.shards import ShardEncoder
-from piv3etl.store.zarr_store import ArrayStore, ARRAY_CONFIG
+from piv3etl.store.zarr_store import ArrayStore
 cfg = IngestConfig()
 kw = postprocess_kwargs(develop_params(cfg.raw))
 totals = {}
@@ -85,20 +84,6 @@ def timed(stage, fn, *a, **k):
     out = fn(*a, **k)
     totals[stage] = totals.get(stage, 0.0) + time.process_time() - c
     return out
-def in_memory(arr):
-    chunks, shards = chunk_layout(arr.shape, cfg.store)
-    return zarr.create_array(store=zarr.storage.MemoryStore(), shape=arr.shape, dtype=arr.dtype, chunks=chunks,
-                             shards=shards, fill_value=0, config=ARRAY_CONFIG,
-                             **array_codecs(arr.dtype, arr.shape, cfg.store).kwargs)
-def encode_only(arr):  # what the store does: its shard encoder (zarr's own write for an unsharded array)
-    z = in_memory(arr)
-    encoder = ShardEncoder.for_array(z)
-    if encoder is None:
-        z[...] = arr
-    else:
-        encoder.encode(arr)
-def encode_through_zarr(arr):  # zarr's general write path, the same codecs: for comparison only
-    in_memory(arr)[...] = arr
 store = ArrayStore.open(tempfile.mkdtemp())
 files = json.loads(sys.argv[1])
 for i, f in enumerate(files):
@@ -110,8 +95,9 @@ for i, f in enumerate(files):
     image = timed("develop (postprocess)", raw.postprocess, **kw)
     timed("quality scores", score_image, image, cfg.quality, mosaic=mosaic, white_level=meta.white_level)
     timed("array sha256 (values)", lambda: (sha256_array(image), sha256_array(mosaic)))
-    timed("compression alone (in memory)", lambda: (encode_only(image), encode_only(mosaic)))
-    timed(ZARR_PATH, lambda: (encode_through_zarr(image), encode_through_zarr(mosaic)))
+    both = lambda encode: (encode(image, cfg.store), encode(mosaic, cfg.store))
+    timed("compression alone (in memory)", both, encode_as_stored)
+    timed(ZARR_PATH, both, encode_through_zarr)
     def write():
         staged = store.stage(f"images/bench/{i}/x-0123456789", {}, cfg.store)
         staged.write("mosaic", mosaic, kind="mosaic", dims=("y", "x"))
@@ -163,7 +149,7 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
 
 
 def _subprocess(code: str, files: list[Path], threads: int | None, *more_args: str) -> str:
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "bench")])}  # piv3etl, _stored_bytes
     env.pop("OMP_NUM_THREADS", None)
     if threads:
         env["OMP_NUM_THREADS"] = str(threads)
