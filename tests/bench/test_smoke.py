@@ -15,7 +15,8 @@ BENCH = Path(__file__).resolve().parents[2] / "bench"
 EXTRA = {"raw_ingest.py": ["--files", "2"]}  # its --small makes the files small, not fewer
 
 
-SCRIPTS = sorted(p for p in BENCH.glob("*.py") if not p.name.startswith("_"))  # _measure.py, _stored_bytes.py: shared helpers
+# _measure.py, _stored_bytes.py: helpers the scripts share, not scripts
+SCRIPTS = sorted(p for p in BENCH.glob("*.py") if not p.name.startswith("_"))
 
 
 @pytest.mark.parametrize("script", [p.name for p in SCRIPTS])
