@@ -10,24 +10,14 @@ import numpy as np
 import zarr
 
 from piv3etl.config import StoreConfig
-from piv3etl.store.chunking import array_codecs, chunk_layout
+from piv3etl.store.chunking import array_layout
 from piv3etl.store.shards import ShardEncoder
-from piv3etl.store.zarr_store import ARRAY_CONFIG
 
 
 def in_memory_array(arr: np.ndarray, store_cfg: StoreConfig, stored: dict[str, Any] | None = None) -> zarr.Array:
     """An empty array laid out as the store lays out ``arr``, in a memory store (``stored`` if given)."""
-    chunks, shards = chunk_layout(arr.shape, store_cfg)
-    return zarr.create_array(
-        store=zarr.storage.MemoryStore({} if stored is None else stored),
-        shape=arr.shape,
-        dtype=arr.dtype,
-        chunks=chunks,
-        shards=shards,
-        fill_value=0,
-        config=ARRAY_CONFIG,
-        **array_codecs(arr.dtype, arr.shape, store_cfg).kwargs,
-    )
+    store = zarr.storage.MemoryStore({} if stored is None else stored)
+    return zarr.create_array(store=store, **array_layout(arr.shape, arr.dtype, store_cfg))
 
 
 def encode_as_stored(arr: np.ndarray, store_cfg: StoreConfig) -> int:

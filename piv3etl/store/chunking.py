@@ -16,6 +16,11 @@ from zarr.codecs import BloscCodec, ZstdCodec
 
 from piv3etl.config import StoreConfig
 
+# zarr would otherwise compare every chunk with the fill value before writing it — as much CPU as compressing it
+# (measured: a 30 MP RGB image writes in 0.15 s instead of 0.27 s). An all-fill chunk (an invalid depth tile)
+# is then stored, compressed to a few bytes.
+ARRAY_CONFIG: Any = {"write_empty_chunks": True}  # zarr.core.array_spec.ArrayConfigParams
+
 
 def tile_size(n: int, target: int) -> int:
     """The largest (even, for even ``n``) divisor of ``n`` in [target/2, target]: tiles then cover the image
@@ -91,3 +96,19 @@ def array_codecs(dtype: np.dtype, shape: tuple[int, ...], cfg: StoreConfig) -> C
     # StoreConfig validates both names against Blosc's (config.py); zarr's stubs want the literals.
     blosc = BloscCodec(cname=cfg.codec, clevel=cfg.clevel, shuffle=shuffle, typesize=dtype.itemsize)  # type: ignore[arg-type]
     return Codecs("auto", blosc, lossy=False)
+
+
+def array_layout(shape: tuple[int, ...], dtype: Any, cfg: StoreConfig) -> dict[str, Any]:
+    """``zarr.create_array``'s arguments for one whole array as the store lays it out (an image, a mosaic): shape,
+    dtype, ``chunk_layout``'s chunks and shards, ``array_codecs``' chain, fill value 0 and ``ARRAY_CONFIG``. The
+    store, the benchmarks and the tests that compare its bytes with zarr's all create such arrays with it."""
+    chunks, shards = chunk_layout(tuple(shape), cfg)
+    return {
+        "shape": tuple(shape),
+        "dtype": np.dtype(dtype),
+        "chunks": chunks,
+        "shards": shards,
+        "fill_value": 0,
+        "config": ARRAY_CONFIG,
+        **array_codecs(np.dtype(dtype), tuple(shape), cfg).kwargs,
+    }

@@ -42,7 +42,7 @@ from piv3etl.config import StoreConfig
 from piv3etl.errors import StoreError, StoreLayoutError
 from piv3etl.hashing import sha256_array
 from piv3etl.store.checksums import digest_lines
-from piv3etl.store.chunking import array_codecs, chunk_layout, frame_layout
+from piv3etl.store.chunking import ARRAY_CONFIG, array_codecs, array_layout, frame_layout
 from piv3etl.store.location import Location, as_location
 from piv3etl.store.shards import write_shard
 
@@ -52,10 +52,6 @@ LAYOUT_VERSION = 1
 DATA_DIR = "data.zarr"
 STAGING_DIR = ".staging"  # written by releases before 0.3 (rename commits); removed when found
 MANIFEST_DIR = "manifests"
-# zarr would otherwise compare every chunk with the fill value before writing it — as much CPU as compressing it
-# (measured: a 30 MP RGB image writes in 0.15 s instead of 0.27 s). An all-fill chunk (an invalid depth tile)
-# is then stored, compressed to a few bytes.
-ARRAY_CONFIG: Any = {"write_empty_chunks": True}  # zarr.core.array_spec.ArrayConfigParams
 
 
 @dataclass(frozen=True)
@@ -205,21 +201,16 @@ class StagedGroup:
         """Write one whole array (shard-aligned by construction: the whole image in one call)."""
         if len(dims) != data.ndim:
             raise ValueError(f"{name}: {len(dims)} dimension names for a {data.ndim}-d array")
-        chunks, shards = chunk_layout(data.shape, self._cfg)
+        layout = array_layout(data.shape, data.dtype, self._cfg)
+        chunks, shards = layout["chunks"], layout["shards"]
         codecs = array_codecs(data.dtype, data.shape, self._cfg)
         arr = zarr.create_array(
             store=self._zarr,
             name=self._array_path(name),
-            shape=data.shape,
-            dtype=data.dtype,
-            chunks=chunks,
-            shards=shards,
-            **codecs.kwargs,
-            fill_value=0,
+            **layout,
             dimension_names=dims,
             overwrite=True,
             attributes={"kind": kind, **(attributes or {})},
-            config=ARRAY_CONFIG,
         )
         if not codecs.lossy:
             self._zarr.sized_only.add(self._array_path(name) + "/")

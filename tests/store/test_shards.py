@@ -10,9 +10,9 @@ from zarr.codecs import BloscCodec, BytesCodec, ShardingCodec
 
 from piv3etl.config import StoreConfig
 from piv3etl.sample.rig import Rig
-from piv3etl.store.chunking import array_codecs, chunk_layout
+from piv3etl.store.chunking import ARRAY_CONFIG, array_codecs, array_layout
 from piv3etl.store.shards import ShardEncoder, shard_coords_of
-from piv3etl.store.zarr_store import ARRAY_CONFIG, ArrayStore
+from piv3etl.store.zarr_store import ArrayStore
 
 GROUP = "images/canon/000001/x-0123456789"
 
@@ -51,18 +51,8 @@ def _files(root: Path) -> dict[str, bytes]:
 
 
 def _zarrs_own(tmp_path: Path, data: np.ndarray, cfg: StoreConfig) -> dict[str, bytes]:
-    chunks, shards = chunk_layout(data.shape, cfg)
     root = tmp_path / "by-zarr"
-    ref = zarr.create_array(
-        store=str(root),
-        shape=data.shape,
-        dtype=data.dtype,
-        chunks=chunks,
-        shards=shards,
-        fill_value=0,
-        config=ARRAY_CONFIG,
-        **array_codecs(data.dtype, data.shape, cfg).kwargs,
-    )
+    ref = zarr.create_array(store=str(root), **array_layout(data.shape, data.dtype, cfg))
     ref[...] = data
     return _files(root)
 
