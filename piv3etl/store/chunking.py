@@ -98,17 +98,21 @@ def array_codecs(dtype: np.dtype, shape: tuple[int, ...], cfg: StoreConfig) -> C
     return Codecs("auto", blosc, lossy=False)
 
 
-def array_layout(shape: tuple[int, ...], dtype: Any, cfg: StoreConfig) -> dict[str, Any]:
+def array_layout(shape: tuple[int, ...], dtype: Any, cfg: StoreConfig, codecs: Codecs | None = None) -> dict[str, Any]:
     """``zarr.create_array``'s arguments for one whole array as the store lays it out (an image, a mosaic): shape,
-    dtype, ``chunk_layout``'s chunks and shards, ``array_codecs``' chain, fill value 0 and ``ARRAY_CONFIG``. The
-    store, the benchmarks and the tests that compare its bytes with zarr's all create such arrays with it."""
-    chunks, shards = chunk_layout(tuple(shape), cfg)
+    dtype, ``chunk_layout``'s chunks and shards, the codec chain (``codecs``, or ``array_codecs``' for it), fill
+    value 0 and ``ARRAY_CONFIG``. The store, the benchmarks and the tests that compare its bytes with zarr's all
+    create such arrays with it."""
+    shape, dtype = tuple(shape), np.dtype(dtype)
+    chunks, shards = chunk_layout(shape, cfg)
+    if codecs is None:
+        codecs = array_codecs(dtype, shape, cfg)
     return {
-        "shape": tuple(shape),
-        "dtype": np.dtype(dtype),
+        "shape": shape,
+        "dtype": dtype,
         "chunks": chunks,
         "shards": shards,
         "fill_value": 0,
         "config": ARRAY_CONFIG,
-        **array_codecs(np.dtype(dtype), tuple(shape), cfg).kwargs,
+        **codecs.kwargs,
     }

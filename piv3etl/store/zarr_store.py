@@ -201,9 +201,8 @@ class StagedGroup:
         """Write one whole array (shard-aligned by construction: the whole image in one call)."""
         if len(dims) != data.ndim:
             raise ValueError(f"{name}: {len(dims)} dimension names for a {data.ndim}-d array")
-        layout = array_layout(data.shape, data.dtype, self._cfg)
-        chunks, shards = layout["chunks"], layout["shards"]
-        codecs = array_codecs(data.dtype, data.shape, self._cfg)
+        codecs = array_codecs(data.dtype, data.shape, self._cfg)  # the manifest describes it, below
+        layout = array_layout(data.shape, data.dtype, self._cfg, codecs)
         arr = zarr.create_array(
             store=self._zarr,
             name=self._array_path(name),
@@ -221,8 +220,8 @@ class StagedGroup:
             kind=kind,
             dtype=str(data.dtype),
             shape=list(data.shape),
-            chunks=list(chunks),
-            shards=list(shards) if shards else None,
+            chunks=list(layout["chunks"]),
+            shards=list(layout["shards"]) if layout["shards"] else None,
             codec=codecs.describe(),
             sha256=digest_lines({k: d for k, (_, d) in objects.items()}) if codecs.lossy else sha256_array(data),
             nbytes=int(data.nbytes),
