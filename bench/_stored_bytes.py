@@ -11,7 +11,7 @@ import zarr
 
 from piv3etl.config import StoreConfig
 from piv3etl.store.chunking import array_layout
-from piv3etl.store.shards import ShardEncoder
+from piv3etl.store.shards import write_shard
 
 
 def in_memory_array(arr: np.ndarray, store_cfg: StoreConfig, stored: dict[str, Any] | None = None) -> zarr.Array:
@@ -21,21 +21,12 @@ def in_memory_array(arr: np.ndarray, store_cfg: StoreConfig, stored: dict[str, A
 
 
 def encode_as_stored(arr: np.ndarray, store_cfg: StoreConfig) -> int:
-    """Encode ``arr`` as the store does (its shard encoder, shard by shard; zarr's own write for an array the
-    encoder cannot drive) and return the stored bytes (for zarr's write, with its ~1 KB of metadata)."""
+    """Encode ``arr`` as the store's writer does (``write_shard`` of the whole array: the shard encoder, or zarr's
+    own write for an array the encoder cannot drive) and return the bytes of its chunks and shards, metadata not
+    counted."""
     stored: dict[str, Any] = {}
-    z = in_memory_array(arr, store_cfg, stored)
-    encoder = ShardEncoder.for_array(z)
-    if encoder is None:
-        z[...] = arr
-        return sum(len(v) for v in stored.values())
-    steps = encoder.shard_shape
-    grid = tuple(-(-n // s) for n, s in zip(arr.shape, steps, strict=True))
-    stored_bytes = 0
-    for idx in np.ndindex(*grid):
-        block = arr[tuple(slice(i * s, (i + 1) * s) for i, s in zip(idx, steps, strict=True))]
-        stored_bytes += len(encoder.encode(block))
-    return stored_bytes
+    write_shard(in_memory_array(arr, store_cfg, stored), (0,) * arr.ndim, arr)
+    return sum(len(v) for k, v in stored.items() if not k.endswith("zarr.json"))
 
 
 def encode_through_zarr(arr: np.ndarray, store_cfg: StoreConfig) -> None:
