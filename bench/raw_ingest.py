@@ -7,6 +7,8 @@ Baselines run in subprocesses so that LibRaw's OpenMP thread count can be fixed 
 
 - bare/1 thread: ``rawpy.imread(f).postprocess(same params)`` per file, OMP_NUM_THREADS=1 — the fair baseline for
   our workers, which are single-threaded Dask processes (OMP_NUM_THREADS=1, BLOSC_NTHREADS=1);
+- bare/1 thread under our workers' allocator settings (``MALLOC_*`` of ``flows._env.WORKER_ENV``: freed memory
+  kept for the next file): the same loop, like for like; CPU ratios are printed against both;
 - bare/default threads: the same loop with LibRaw's OpenMP free to use every core (for information);
 - bare/two loops at once: two one-thread loops, each on every other file — what the machine itself gives two
   processes, the ceiling for two workers' scaling and CPU per file.
@@ -148,9 +150,25 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
     return sorted(out)
 
 
-def _subprocess(code: str, files: list[Path], threads: int | None, *more_args: str) -> str:
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "bench")])}  # piv3etl, _stored_bytes
-    env.pop("OMP_NUM_THREADS", None)
+def _workers_allocator() -> dict[str, str]:
+    """The glibc allocator settings our workers start with (``flows._env.WORKER_ENV``)."""
+    from flows._env import WORKER_ENV
+
+    return {k: v for k, v in WORKER_ENV.items() if k.startswith("MALLOC_")}
+
+
+def _environment_without_workers_settings() -> dict[str, str]:
+    """This process's environment less what Dask's nannies wrote into it when they spawned our workers (the
+    workers' ``WORKER_ENV``): a baseline or a user's command must not start with the workers' allocator or threads."""
+    from flows._env import WORKER_ENV
+
+    return {k: v for k, v in os.environ.items() if k not in WORKER_ENV}
+
+
+def _subprocess(code: str, files: list[Path], threads: int | None, *more_args: str, allocator: bool = False) -> str:
+    env = _environment_without_workers_settings() | {"PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "bench")])}
+    if allocator:
+        env |= _workers_allocator()
     if threads:
         env["OMP_NUM_THREADS"] = str(threads)
         env["BLOSC_NTHREADS"] = str(threads)
@@ -165,9 +183,10 @@ def _subprocess(code: str, files: list[Path], threads: int | None, *more_args: s
     return res.stdout.strip().splitlines()[-1]
 
 
-def bare_loop(files: list[Path], threads: int | None) -> tuple[float, float]:
-    """(wall s, CPU s of the process) of the bare rawpy loop."""
-    wall, cpu = map(float, _subprocess(BARE, files, threads).split())
+def bare_loop(files: list[Path], threads: int | None, allocator: bool = False) -> tuple[float, float]:
+    """(wall s, CPU s of the process) of the bare rawpy loop; with ``allocator``, under our workers' glibc
+    allocator settings instead of glibc's defaults."""
+    wall, cpu = map(float, _subprocess(BARE, files, threads, allocator=allocator).split())
     return wall, cpu
 
 
@@ -180,9 +199,9 @@ def bare_pair(files: list[Path]) -> tuple[float, float]:
 
 
 def stages_per_file(files: list[Path]) -> tuple[dict[str, float], float]:
-    """CPU s per file of each of our per-file steps, each alone on one thread; and, for comparison, the
-    compression of the same arrays through zarr's own write path."""
-    totals = json.loads(_subprocess(STAGES, files, threads=1))
+    """CPU s per file of each of our per-file steps, each alone on one thread under our workers' allocator
+    settings; and, for comparison, the compression of the same arrays through zarr's own write path."""
+    totals = json.loads(_subprocess(STAGES, files, threads=1, allocator=True))
     per = {k: v / len(files) for k, v in totals.items()}
     zarr_all = per.pop("zarr writes (all of it)")
     through_zarr = per.pop("compression through zarr's own write path")
@@ -192,9 +211,11 @@ def stages_per_file(files: list[Path]) -> tuple[dict[str, float], float]:
     return per, through_zarr
 
 
-def stage_table(per: dict[str, float], through_zarr: float, ours_cpu_per_file: float, bare_cpu_per_file: float) -> None:
+def stage_table(
+    per: dict[str, float], through_zarr: float, ours_cpu_per_file: float, bare_cpu_per_file: float, alloc_cpu: float
+) -> None:
     staged = sum(per.values())
-    print("\nCPU per file by stage (each alone, one thread, mean of the files):")
+    print("\nCPU per file by stage (each alone, one thread, our workers' allocator settings, mean of the files):")
     print(f"{'stage':52s} {'CPU s':>7s} {'share of ours':>14s}")
     for name, sec in per.items():
         print(f"{name:52s} {sec:7.3f} {sec / ours_cpu_per_file:13.1%}")
@@ -203,8 +224,9 @@ def stage_table(per: dict[str, float], through_zarr: float, ours_cpu_per_file: f
     print(f"{label:52s} {rest:7.3f} {rest / ours_cpu_per_file:13.1%}")
     print(
         f"sum of the stages {staged:.3f} s = {staged / bare_cpu_per_file:.2f}× the bare loop's CPU per file "
-        f"({bare_cpu_per_file:.3f} s); LibRaw's own part (unpack + develop) "
-        f"{(per['LibRaw open + unpack'] + per['develop (postprocess)']) / bare_cpu_per_file:.2f}×"
+        f"({bare_cpu_per_file:.3f} s), {staged / alloc_cpu:.2f}× under the same allocator settings "
+        f"({alloc_cpu:.3f} s); LibRaw's own part (unpack + develop) "
+        f"{(per['LibRaw open + unpack'] + per['develop (postprocess)']) / alloc_cpu:.2f}× the latter"
     )
     ours_codec = per["compression alone (in memory)"]
     print(
@@ -363,7 +385,8 @@ def cli_invocation(files_root: Path, store: Path, workers: int) -> tuple[float, 
     """One ``piv3etl ingest`` as a user runs it with no Prefect API configured: the whole process, its temporary
     Prefect server's start-up and its cluster included (the runs above share one server started beforehand)."""
     shutil.rmtree(store, ignore_errors=True)
-    env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"} | {"PYTHONPATH": str(REPO)}
+    env = {k: v for k, v in _environment_without_workers_settings().items() if k != "PREFECT_API_URL"}
+    env["PYTHONPATH"] = str(REPO)
     code = "import sys; from piv3etl.cli import app; sys.argv[0] = 'piv3etl'; app()"
     cmd = [sys.executable, "-c", code, "ingest", "--workers", str(workers), str(store), str(files_root)]
     with ProcessSampler() as sampler:
@@ -396,6 +419,7 @@ def main() -> None:
     from flows._server import prefect_api
 
     bare1, bare1_cpu = bare_loop(files, threads=1)
+    _, alloc_cpu = bare_loop(files, threads=1, allocator=True)
     bare_mt, _ = bare_loop(files, threads=None)
     pair_wall, pair_cpu = bare_pair(files)
     small_root = args.workdir / "inputs-small"
@@ -415,6 +439,9 @@ def main() -> None:
         fixed = {w: split for w, (split, _) in split_and_whole.items()}
         again = split_and_whole[1][1] if sets else 0.0  # the same 1-worker run on all the small files, later
     bare1_again, bare1_cpu_again = bare_loop(files, threads=1)  # the machine is shared: bracket our runs with it
+    _, alloc_cpu_again = bare_loop(files, threads=1, allocator=True)
+    # Like for like: the same loop with the allocator settings our workers get (memory kept for the next file).
+    alloc_cpu_file = (alloc_cpu + alloc_cpu_again) / 2 / n_files
     base = (bare1 + bare1_again) / 2
     bare_cpu_file = (bare1_cpu + bare1_cpu_again) / 2 / n_files
 
@@ -430,11 +457,15 @@ def main() -> None:
     for name, sec in rows:
         print(f"{name:38s} {sec:8.2f} {n_files / sec:8.2f} {base / sec:16.2f}×")
     # CPU is the noise-robust figure: another tenant slows the wall clock, not the work done.
-    print(f"\nCPU per file (user + system of every process, s): bare/1 thread {bare_cpu_file:.3f}")
+    print(
+        f"\nCPU per file (user + system of every process, s): bare/1 thread {bare_cpu_file:.3f}; the same loop under "
+        f"our workers' allocator settings {alloc_cpu_file:.3f} ({alloc_cpu_file / bare_cpu_file:.2f}×)"
+    )
     for label, cpu in (("1 worker", cpu1), ("2 workers", cpu2)):
         total = sum(cpu.values())
         print(
-            f"  ours, {label}: {total / n_files:.3f} = {total / n_files / bare_cpu_file:.2f}× bare (goal ≤ 1.15×); "
+            f"  ours, {label}: {total / n_files:.3f} = {total / n_files / bare_cpu_file:.2f}× bare (goal ≤ 1.15×), "
+            f"{total / n_files / alloc_cpu_file:.2f}× bare under the same allocator settings; "
             f"workers alone {cpu.get('worker', 0.0) / n_files / bare_cpu_file:.2f}×; outside the workers "
             + ", ".join(f"{k} {v / total:.1%}" for k, v in cpu.items() if k != "worker")
             + " of the run's CPU (goal ≤ 5 % each)"
@@ -465,7 +496,8 @@ def main() -> None:
             print(
                 f"{workers} worker(s): per run {f.per_run_cpu:.1f} s CPU and {f.per_run_flow_s:.1f} s of flow time; "
                 f"per file's task, beyond its steps, {f.per_task_cpu:.3f} s CPU and {f.per_task_flow_s:.3f} s; "
-                f"ours per file without the per-run cost {per_file:.3f} s = {per_file / bare_cpu_file:.2f}× bare"
+                f"ours per file without the per-run cost {per_file:.3f} s = {per_file / bare_cpu_file:.2f}× bare, "
+                f"{per_file / alloc_cpu_file:.2f}× bare under the same allocator settings"
             )
     if fixed:
         long1, long2 = (flows[w] - fixed[w].per_run_flow_s for w in (1, 2))
@@ -482,7 +514,7 @@ def main() -> None:
             f"{total / n_files:.3f} s per file = {total / n_files / bare_cpu_file:.2f}× bare; "
             + ", ".join(f"{k} {v:.1f} s ({v / total:.0%})" for k, v in cli_cpu.items())
         )
-    stage_table(*stages_per_file(files), sum(cpu1.values()) / n_files, bare_cpu_file)
+    stage_table(*stages_per_file(files), sum(cpu1.values()) / n_files, bare_cpu_file, alloc_cpu_file)
 
 
 if __name__ == "__main__":

@@ -7,8 +7,9 @@ distributed:
   nanny:
     pre-spawn-environ:
       BLOSC_NTHREADS: '1'
-      MALLOC_MMAP_THRESHOLD_: '33554432'
-      MALLOC_TRIM_THRESHOLD_: '67108864'
+      MALLOC_ARENA_MAX: '1'
+      MALLOC_MMAP_MAX_: '0'
+      MALLOC_TRIM_THRESHOLD_: '1073741824'
       MKL_NUM_THREADS: '1'
       OMP_NUM_THREADS: '1'
       OPENCV_FOR_THREADS_NUM: '1'
