@@ -42,8 +42,8 @@ WORKER_ENV = {
     # buffer: so every unit page-faulted those buffers afresh (and Dask's own MALLOC_TRIM_THRESHOLD_=65536 made
     # it every buffer above 128 KiB: +33 % time per raw). One arena, no mmaps and a trim threshold above a unit's
     # needs keep the freed memory in the heap for the next unit instead: a worker's RSS stays near its peak
-    # (~650 MiB for raws) between units. Measured here: the bare rawpy loop on a thread 1.35 -> 1.23 s of CPU per
-    # raw; a 1-worker ingest of the 8 bench DNGs 17.2-19.5 -> 16.3-18.3 s of worker CPU (alternating runs).
+    # (600–700 MiB for raws) between units. Measured here: the bare rawpy loop on a thread 1.35 -> 1.23 s of CPU per
+    # raw; a 1-worker ingest of the 8 bench DNGs 17.5 and 19.5 -> 16.3 and 18.3 s of worker CPU (two alternating pairs).
     "MALLOC_ARENA_MAX": "1",
     "MALLOC_MMAP_MAX_": "0",
     "MALLOC_TRIM_THRESHOLD_": str(1 << 30),
