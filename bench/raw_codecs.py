@@ -77,7 +77,7 @@ def main() -> None:
         args.files, args.repeat = 2, 1
     root = args.workdir / ("inputs-codecs-small" if args.small else "inputs")  # not raw_ingest.py's small set
     files = args.dngs or make_inputs(root, args.files, small=args.small)
-    _, bare_cpu = bare_loop(files, threads=1)
+    _, bare_cpu, _ = bare_loop(files, threads=1)
     bare_per_file = bare_cpu / len(files)
     rows = json.loads(_subprocess(ENCODE, files, 1, json.dumps([CANDIDATES, args.repeat])))
 

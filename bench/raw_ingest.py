@@ -25,7 +25,12 @@ run, plan, commit) and what each file's task pays (Prefect's task run, Dask's sc
 every file), for CPU and for flow time; the bench prints ours per file without the per-run part. Then one
 ``piv3etl ingest --workers 1`` of the files as a user runs it, with no Prefect API configured: the whole process,
 its own temporary Prefect server's start-up included. A stage table then times each of our per-file steps alone
-on one thread, with the library's own calls.
+on one thread, with the library's own calls, and sets their sum against the bare loop camera by camera: the floor
+of ours before any orchestration.
+
+    python bench/raw_ingest.py --floor RAW [RAW ...]
+
+prints only that last table, file by file, for the raws given (the shared corpus's real DNGs, say).
 """
 
 from __future__ import annotations
@@ -55,11 +60,13 @@ from piv3etl.config import RawConfig
 from piv3etl.decode.raw import develop_params, postprocess_kwargs
 kw = postprocess_kwargs(develop_params(RawConfig()))
 files = json.loads(sys.argv[1])
-t, c = time.perf_counter(), time.process_time()
+t, c, each = time.perf_counter(), time.process_time(), []
 for f in files:
+    start = time.process_time()
     with rawpy.imread(f) as raw:
         raw.postprocess(**kw)
-print(time.perf_counter() - t, time.process_time() - c)
+    each.append(time.process_time() - start)
+print(json.dumps([time.perf_counter() - t, time.process_time() - c, each]))
 """
 
 # The stages of one raw as our ingest runs them, each timed alone on one thread (process CPU, OMP_NUM_THREADS=1 as
@@ -79,16 +86,17 @@ from piv3etl.hashing import sha256_array, sha256_file
 from piv3etl.store.zarr_store import ArrayStore
 cfg = IngestConfig()
 kw = postprocess_kwargs(develop_params(cfg.raw))
-totals = {}
+each = []  # per file: {stage: CPU s}
 ZARR_PATH = "compression through zarr's own write path"
 def timed(stage, fn, *a, **k):
     c = time.process_time()
     out = fn(*a, **k)
-    totals[stage] = totals.get(stage, 0.0) + time.process_time() - c
+    each[-1][stage] = each[-1].get(stage, 0.0) + time.process_time() - c
     return out
 store = ArrayStore.open(tempfile.mkdtemp())
 files = json.loads(sys.argv[1])
 for i, f in enumerate(files):
+    each.append({})
     timed("input sha256", sha256_file, f)
     timed("header sniff", sniff, f)
     raw = timed("LibRaw open + unpack", rawpy.imread, f)
@@ -107,7 +115,7 @@ for i, f in enumerate(files):
         staged.commit()
     timed("zarr writes (all of it)", write)
     raw.close()
-print(json.dumps(totals))
+print(json.dumps(each))
 """
 
 
@@ -183,11 +191,11 @@ def _subprocess(code: str, files: list[Path], threads: int | None, *more_args: s
     return res.stdout.strip().splitlines()[-1]
 
 
-def bare_loop(files: list[Path], threads: int | None, allocator: bool = False) -> tuple[float, float]:
-    """(wall s, CPU s of the process) of the bare rawpy loop; with ``allocator``, under our workers' glibc
-    allocator settings instead of glibc's defaults."""
-    wall, cpu = map(float, _subprocess(BARE, files, threads, allocator=allocator).split())
-    return wall, cpu
+def bare_loop(files: list[Path], threads: int | None, allocator: bool = False) -> tuple[float, float, list[float]]:
+    """(wall s, CPU s of the process, CPU s of each file) of the bare rawpy loop; with ``allocator``, under our
+    workers' glibc allocator settings instead of glibc's defaults."""
+    wall, cpu, each = json.loads(_subprocess(BARE, files, threads, allocator=allocator))
+    return wall, cpu, each
 
 
 def bare_pair(files: list[Path]) -> tuple[float, float]:
@@ -195,20 +203,60 @@ def bare_pair(files: list[Path]) -> tuple[float, float]:
     itself gives two processes, the ceiling for our two workers' scaling and for their CPU per file."""
     with concurrent.futures.ThreadPoolExecutor(2) as pool:  # each loop times itself, after its imports
         halves = list(pool.map(lambda part: bare_loop(part, threads=1), (files[0::2], files[1::2])))
-    return max(wall for wall, _ in halves), sum(cpu for _, cpu in halves)
+    return max(wall for wall, _, _ in halves), sum(cpu for _, cpu, _ in halves)
 
 
-def stages_per_file(files: list[Path]) -> tuple[dict[str, float], float]:
-    """CPU s per file of each of our per-file steps, each alone on one thread under our workers' allocator
-    settings; and, for comparison, the compression of the same arrays through zarr's own write path."""
-    totals = json.loads(_subprocess(STAGES, files, threads=1, allocator=True))
-    per = {k: v / len(files) for k, v in totals.items()}
+def _our_steps(timed: dict[str, float]) -> tuple[dict[str, float], float]:
+    """The steps of ours from what STAGES timed (the files' part of the writes derived from the whole writes), and
+    apart from them the compression through zarr's own write path."""
+    per = dict(timed)
     zarr_all = per.pop("zarr writes (all of it)")
     through_zarr = per.pop("compression through zarr's own write path")
     per["files + stored-object sha256 (writes - compression - value sha256)"] = max(
         0.0, zarr_all - per["compression alone (in memory)"] - per["array sha256 (values)"]
     )
     return per, through_zarr
+
+
+def stages_per_file(files: list[Path]) -> tuple[dict[str, float], float, list[float]]:
+    """CPU s per file of each of our per-file steps, each alone on one thread under our workers' allocator
+    settings; for comparison, the compression of the same arrays through zarr's own write path; and the sum of
+    the steps for each file."""
+    each = json.loads(_subprocess(STAGES, files, threads=1, allocator=True))
+    mean = {stage: sum(f[stage] for f in each) / len(each) for stage in each[0]}
+    per, through_zarr = _our_steps(mean)
+    return per, through_zarr, [sum(_our_steps(f)[0].values()) for f in each]
+
+
+def _mean_of_two(one: list[float], two: list[float]) -> list[float]:
+    return [(x + y) / 2 for x, y in zip(one, two, strict=True)]
+
+
+def floor_by_camera(
+    files: list[Path], steps: list[float], bare: list[float], alloc: list[float], by_name: bool = False
+) -> None:
+    """Our steps alone against the bare loop, file by file, grouped by camera (the inputs' folder; or by file):
+    the floor of ours before any orchestration, for each kind of raw."""
+    groups: dict[str, list[int]] = {}
+    for i, f in enumerate(files):
+        groups.setdefault(f.name if by_name else f.parent.name, []).append(i)
+    width = max(10, *(len(g) for g in groups))
+    print("\nour steps alone against the bare loop (CPU s per file, one thread; ratio to the bare loop with glibc's")
+    print("defaults / with our workers' allocator settings):")
+    print(f"{'raw':{width}s} {'files':>5s} {'bare':>7s} {'bare, our alloc.':>16s} {'our steps':>9s} {'ratio':>13s}")
+    for camera, idx in groups.items():
+        b, a, o = (sum(v[i] for i in idx) / len(idx) for v in (bare, alloc, steps))
+        print(f"{camera:{width}s} {len(idx):5d} {b:7.3f} {a:16.3f} {o:9.3f} {o / b:5.2f}× / {o / a:4.2f}×")
+
+
+def floor_only(raws: list[Path]) -> None:
+    """``--floor``: the table of ``floor_by_camera`` on the raws given (the shared corpus's, say), without a flow:
+    the bare loop both ways before and after our steps."""
+    first = [bare_loop(raws, threads=1, allocator=a)[2] for a in (False, True)]
+    steps = stages_per_file(raws)[2]
+    again = [bare_loop(raws, threads=1, allocator=a)[2] for a in (False, True)]
+    bare, alloc = (_mean_of_two(one, two) for one, two in zip(first, again, strict=True))
+    floor_by_camera(raws, steps, bare, alloc, by_name=True)
 
 
 def stage_table(
@@ -403,7 +451,13 @@ def main() -> None:
     ap.add_argument("--files", type=int, default=8)
     ap.add_argument("--small", action="store_true", help="1/10 size inputs (quick smoke run, not the figure)")
     ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "piv3etl-bench-raw")
+    ap.add_argument(
+        "--floor", type=Path, nargs="+", metavar="RAW", help="only our steps alone against the bare loop, on these raws"
+    )
     args = ap.parse_args()
+    if args.floor:
+        floor_only(args.floor)
+        return
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
 
@@ -418,9 +472,9 @@ def main() -> None:
 
     from flows._server import prefect_api
 
-    bare1, bare1_cpu = bare_loop(files, threads=1)
-    _, alloc_cpu = bare_loop(files, threads=1, allocator=True)
-    bare_mt, _ = bare_loop(files, threads=None)
+    bare1, bare1_cpu, bare_each = bare_loop(files, threads=1)
+    _, alloc_cpu, alloc_each = bare_loop(files, threads=1, allocator=True)
+    bare_mt, _, _ = bare_loop(files, threads=None)
     pair_wall, pair_cpu = bare_pair(files)
     small_root = args.workdir / "inputs-small"
     make_inputs(small_root, n_files, small=True)
@@ -438,8 +492,8 @@ def main() -> None:
         split_and_whole = {w: fixed_costs(sets, args.workdir, w) for w in (1, 2)} if sets else {}
         fixed = {w: split for w, (split, _) in split_and_whole.items()}
         again = split_and_whole[1][1] if sets else 0.0  # the same 1-worker run on all the small files, later
-    bare1_again, bare1_cpu_again = bare_loop(files, threads=1)  # the machine is shared: bracket our runs with it
-    _, alloc_cpu_again = bare_loop(files, threads=1, allocator=True)
+    bare1_again, bare1_cpu_again, bare_each_again = bare_loop(files, threads=1)  # the machine is shared: bracket
+    _, alloc_cpu_again, alloc_each_again = bare_loop(files, threads=1, allocator=True)  # our runs with them
     # Like for like: the same loop with the allocator settings our workers get (memory kept for the next file).
     alloc_cpu_file = (alloc_cpu + alloc_cpu_again) / 2 / n_files
     base = (bare1 + bare1_again) / 2
@@ -514,7 +568,11 @@ def main() -> None:
             f"{total / n_files:.3f} s per file = {total / n_files / bare_cpu_file:.2f}× bare; "
             + ", ".join(f"{k} {v:.1f} s ({v / total:.0%})" for k, v in cli_cpu.items())
         )
-    stage_table(*stages_per_file(files), sum(cpu1.values()) / n_files, bare_cpu_file, alloc_cpu_file)
+    per, through_zarr, steps_each = stages_per_file(files)
+    stage_table(per, through_zarr, sum(cpu1.values()) / n_files, bare_cpu_file, alloc_cpu_file)
+    floor_by_camera(
+        files, steps_each, _mean_of_two(bare_each, bare_each_again), _mean_of_two(alloc_each, alloc_each_again)
+    )
 
 
 if __name__ == "__main__":
