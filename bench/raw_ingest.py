@@ -166,8 +166,9 @@ def _workers_allocator() -> dict[str, str]:
 
 
 def _environment_without_workers_settings() -> dict[str, str]:
-    """This process's environment less what Dask's nannies wrote into it when they spawned our workers (the
-    workers' ``WORKER_ENV``): a baseline or a user's command must not start with the workers' allocator or threads."""
+    """This process's environment less the variables of ``WORKER_ENV``, whoever set them (the shell; before
+    ``flows.executor.local_cluster`` restored them, Dask's nannies): a baseline, or a user's command, starts with
+    glibc's allocator and the libraries' own threads."""
     from flows._env import WORKER_ENV
 
     return {k: v for k, v in os.environ.items() if k not in WORKER_ENV}

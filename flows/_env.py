@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 
@@ -118,10 +120,7 @@ def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
     folder and start them with ``DASK_CONFIG=<folder> dask worker ...`` (see docs/operations.md): one pool thread
     per worker, for one worker per core.
     """
-    import dask
-
-    current = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
-    env = {**current, **WORKER_ENV}
+    env = _pre_spawn_environ()
     if workers_on_this_host:
         share = str(max(1, len(os.sched_getaffinity(0)) // workers_on_this_host))
         env |= {pool: share for pool in _SHARED_POOLS if pool not in _SET_BY_THE_USER}
@@ -129,6 +128,32 @@ def dask_worker_config(workers_on_this_host: int | None = None) -> dict:
     config = _nested(ours)
     config.setdefault("distributed", {}).setdefault("nanny", {})["pre-spawn-environ"] = env
     return config
+
+
+def _pre_spawn_environ() -> dict[str, str]:
+    """Dask's own pre-spawn variables overlaid with ``WORKER_ENV``: what a nanny sets before it spawns a worker."""
+    import dask
+
+    current = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
+    return {**current, **WORKER_ENV}
+
+
+@contextlib.contextmanager
+def local_worker_env(workers: int) -> Iterator[None]:
+    """``use_local_worker_env(workers)`` for the block; after it, this process's environment holds its own values
+    of those variables again. A nanny writes the workers' variables into the environment of the process that
+    starts it, at every spawn: without this, every process this one started later (a Prefect server, ffmpeg, a
+    user's own) would get one OpenMP thread and the workers' allocator."""
+    before = {name: os.environ.get(name) for name in _pre_spawn_environ()}
+    use_local_worker_env(workers)
+    try:
+        yield
+    finally:
+        for name, value in before.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def use_local_worker_env(workers: int) -> None:

@@ -11,7 +11,7 @@ import contextlib
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from flows._env import configure_prefect_env, use_local_worker_env
+from flows._env import configure_prefect_env, local_worker_env
 
 configure_prefect_env()  # before the first `import prefect`
 
@@ -91,10 +91,12 @@ def local_cluster(workers: int, on_dashboard: Callable[[str], None] | None = Non
     ``on_dashboard`` receives the dashboard's address. Yields the scheduler address."""
     from distributed import LocalCluster
 
-    use_local_worker_env(workers)  # read by the nannies at spawn
-    with LocalCluster(
-        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
-    ) as cluster:
+    with (
+        local_worker_env(workers),  # read by the nannies at spawn
+        LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
+        ) as cluster,
+    ):
         if on_dashboard and cluster.dashboard_link:
             on_dashboard(cluster.dashboard_link)
         try:

@@ -111,3 +111,16 @@ def test_without_our_allocator_settings_a_second_large_buffer_faults_again():
     res = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True, check=True)
     first, second = map(int, res.stdout.split())
     assert first >= _FRESH_FAULTS and second >= _FRESH_FAULTS, (first, second)
+
+
+def test_the_workers_variables_do_not_stay_in_this_process(monkeypatch):
+    """A nanny writes the workers' variables into the environment of the process that starts it; once the cluster
+    is closed, this process has its own back: one it had, and none it had not."""
+    from flows.executor import local_cluster
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    monkeypatch.delenv("MALLOC_ARENA_MAX", raising=False)
+    with local_cluster(1):
+        assert os.environ.get("MALLOC_ARENA_MAX") == "1"  # the nanny's, while the cluster runs
+    assert os.environ.get("OMP_NUM_THREADS") == "3"
+    assert "MALLOC_ARENA_MAX" not in os.environ
