@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 
@@ -144,8 +144,16 @@ def local_worker_env(workers: int) -> Iterator[None]:
     of those variables again. A nanny writes the workers' variables into the environment of the process that
     starts it, at every spawn: without this, every process this one started later (a Prefect server, ffmpeg, a
     user's own) would get one OpenMP thread and the workers' allocator."""
-    before = {name: os.environ.get(name) for name in _pre_spawn_environ()}
-    use_local_worker_env(workers)
+    with environment_restored(_pre_spawn_environ()):
+        use_local_worker_env(workers)
+        yield
+
+
+@contextlib.contextmanager
+def environment_restored(names: Iterable[str]) -> Iterator[None]:
+    """On leaving the block, each of ``names`` in this process's environment is as it was on entering it: set back
+    to its value, or removed if it was not set."""
+    before = {name: os.environ.get(name) for name in names}
     try:
         yield
     finally:

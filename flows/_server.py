@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlsplit
 
+from flows._env import environment_restored
 from piv3etl.loopback import free_loopback_port
 
 # Every Prefect API client builds an SSL context from the whole CA bundle, whether its URL is http or https, and a
@@ -147,19 +148,10 @@ def _reporting_to(url: str, keep_url: bool = True) -> Iterator[None]:
     env = {"PREFECT_API_URL": url}
     if urlsplit(url).scheme == "http":
         settings[PREFECT_API_SSL_CERT_FILE] = env[_CERT_FILE] = str(PLAIN_HTTP_CA)
-    before = {name: os.environ.get(name) for name in env}
-    os.environ.update(env)
-    try:
+    with environment_restored(name for name in env if not (keep_url and name == "PREFECT_API_URL")):
+        os.environ.update(env)
         with temporary_settings(settings):
             yield
-    finally:
-        for name, value in before.items():
-            if keep_url and name == "PREFECT_API_URL":
-                continue
-            if value is None:
-                os.environ.pop(name, None)
-            else:
-                os.environ[name] = value
 
 
 def configured_api_url() -> str | None:

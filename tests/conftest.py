@@ -180,19 +180,13 @@ def small_store(small_capture, tmp_path_factory) -> Path:
 def s3(tmp_path_factory):
     """A moto S3 server for the session, with the standard AWS variables pointing at it (so piv3etl, subprocesses
     and Dask workers find it as they would find AWS or MinIO)."""
+    from flows._env import environment_restored
     from tests.s3 import S3Server
     from tests.services import moto_server
 
     with moto_server(tmp_path_factory.mktemp("moto")) as endpoint:
         server = S3Server(endpoint)
-        saved = {k: os.environ.get(k) for k in (*server.env, "AWS_PROFILE")}
-        os.environ.pop("AWS_PROFILE", None)
-        os.environ.update(server.env)
-        try:
+        with environment_restored((*server.env, "AWS_PROFILE")):
+            os.environ.pop("AWS_PROFILE", None)
+            os.environ.update(server.env)
             yield server
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
