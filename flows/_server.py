@@ -11,17 +11,17 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 import subprocess
 import sys
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from urllib.parse import urlsplit
 
 from flows._env import environment_restored
-from piv3etl.loopback import free_loopback_port
 
 # Every Prefect API client builds an SSL context from the whole CA bundle, whether its URL is http or https, and a
 # worker builds two or three clients per task run. ``bench/orchestration_overhead.py`` (2026-12-21, three runs):
@@ -35,17 +35,28 @@ _CERT_FILE = "PREFECT_API_SSL_CERT_FILE"
 @contextlib.contextmanager
 def prefect_api() -> Iterator[str | None]:
     """Yield the API URL the run reports to, starting a local temporary server (127.0.0.1) if none is set."""
+    with prefect_api_starting() as ready:
+        yield ready()
+
+
+@contextlib.contextmanager
+def prefect_api_starting() -> Iterator[Callable[[], str]]:
+    """``prefect_api`` that does not wait for a temporary server to answer: it yields ``ready()``, which blocks
+    until the API answers and returns its URL (at once for an API the user configured). The run's settings and
+    environment already name the URL inside the block, so a local Dask cluster can start, and its workers import
+    their modules, while the server starts: 1–3 s of a run that used to wait for one, then the other."""
     configured = configured_api_url()
     if configured:
         with _reporting_to(configured):
-            yield configured
+            yield lambda: configured
         return
-    with temporary_server() as url:
+    with _started_server() as server:
         try:
-            with _reporting_to(url, keep_url=False):
-                yield url
+            with _reporting_to(server.url, keep_url=False):
+                yield server.ready
         finally:
-            _drain_prefect_services()
+            if server.answered:
+                _drain_prefect_services()
 
 
 # Prefect starts its own temporary server with ``prefect.server.api.server.SubprocessASGIServer``, a class whose
@@ -54,76 +65,83 @@ def prefect_api() -> Iterator[str | None]:
 # child (Prefect's app factory under uvicorn, in Prefect's ephemeral mode: no UI, only the services a temporary
 # server runs) without that import.
 _EPHEMERAL_ENV = {"PREFECT_UI_ENABLED": "0", "PREFECT__SERVER_EPHEMERAL": "1", "PREFECT__SERVER_FINAL": "1"}
-_START_ATTEMPTS = 3  # another process can take the free port between our probe and the server's bind
+
+# The child serves on a socket this process binds and listens on before it starts the child: the URL is known,
+# and the port ours, from the start (a free port probed, then bound by the child, could be taken in between), and
+# a client that connects while the server is still importing waits in the socket's backlog instead of failing.
+# ``uvicorn.Server.run(sockets=...)`` takes such a socket; uvicorn's ``--fd`` option would treat it as a Unix socket.
+_SERVE_ON_INHERITED_SOCKET = """
+import socket, sys
+sys.path.insert(0, sys.argv[2])  # Prefect's own package, before the working directory
+import uvicorn
+config = uvicorn.Config("prefect.server.api.server:create_app", factory=True, log_level="error", lifespan="on")
+uvicorn.Server(config).run(sockets=[socket.socket(fileno=int(sys.argv[1]))])
+"""
+
+
+class _StartingServer:
+    """A temporary server's child process and the URL it serves; ``ready()`` waits for its first answer."""
+
+    def __init__(self, proc: subprocess.Popen[bytes], url: str, deadline: float):
+        self.proc, self.url, self.deadline = proc, url, deadline
+        self.answered = False
+
+    def ready(self) -> str:
+        """The API URL once ``/api/health`` answers. Raises ``RuntimeError`` if the server exits first or does
+        not answer by Prefect's ephemeral start-up timeout (``PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS``)."""
+        if not self.answered:
+            _wait_until_healthy(self.proc, self.url, self.deadline)
+            self.answered = True
+        return self.url
 
 
 @contextlib.contextmanager
 def temporary_server() -> Iterator[str]:
     """A Prefect API server for this run on a free 127.0.0.1 port; yields its API URL once ``/api/health``
-    answers, and stops it on exit. Raises ``RuntimeError`` if it does not come up within Prefect's ephemeral
-    start-up timeout (``PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS``)."""
+    answers, and stops it on exit (see ``_StartingServer.ready`` for the errors)."""
+    with _started_server() as server:
+        yield server.ready()
+
+
+@contextlib.contextmanager
+def _started_server() -> Iterator[_StartingServer]:
     import prefect
     from prefect.settings import get_current_settings
 
     settings = get_current_settings()
     env = {**os.environ, **settings.to_environment_variables(exclude_unset=True), **_EPHEMERAL_ENV}
     deadline = time.monotonic() + settings.server.ephemeral.startup_timeout_seconds
-    for _ in range(_START_ATTEMPTS):
-        port = free_loopback_port()
-        url = f"http://127.0.0.1:{port}/api"
-        proc = subprocess.Popen(_server_command(Path(prefect.__file__).parent.parent, port), env=env)
-        try:
-            healthy = _wait_until_healthy(proc, url, deadline)
-        except BaseException:  # interrupted while waiting: the child must not outlive us
-            _stop(proc)
-            raise
-        if healthy:
-            break
-        _stop(proc)
-        if time.monotonic() >= deadline:
-            raise RuntimeError(f"the temporary Prefect server did not answer at {url} in time")
-    else:
-        raise RuntimeError(f"the temporary Prefect server exited at start-up {_START_ATTEMPTS} times")
+    with socket.create_server(("127.0.0.1", 0), backlog=128) as listening:
+        url = f"http://127.0.0.1:{listening.getsockname()[1]}/api"
+        fd = listening.fileno()
+        command = _server_command(Path(prefect.__file__).parent.parent, fd)
+        proc = subprocess.Popen(command, env=env, pass_fds=(fd,))
+    # The child holds the socket now; this process's copy is closed, so a server that dies frees the port.
     try:
-        yield url
+        yield _StartingServer(proc, url, deadline)
     finally:
         _stop(proc)
 
 
-def _server_command(site_packages: Path, port: int) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "uvicorn",
-        "--app-dir",
-        str(site_packages),
-        "--factory",
-        "prefect.server.api.server:create_app",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--log-level",
-        "error",
-        "--lifespan",
-        "on",
-    ]
+def _server_command(site_packages: Path, fd: int) -> list[str]:
+    return [sys.executable, "-c", _SERVE_ON_INHERITED_SOCKET, str(fd), str(site_packages)]
 
 
-def _wait_until_healthy(proc: subprocess.Popen[bytes], url: str, deadline: float) -> bool:
-    """True once the server answers; False if it exited (a port taken meanwhile) or the deadline passed."""
+def _wait_until_healthy(proc: subprocess.Popen[bytes], url: str, deadline: float) -> None:
     direct = urllib.request.build_opener(urllib.request.ProxyHandler({}))  # loopback: never through a proxy
-    while time.monotonic() < deadline:
+    while True:
         if proc.poll() is not None:
-            return False
+            raise RuntimeError(f"the temporary Prefect server exited at start-up (exit code {proc.returncode})")
+        if time.monotonic() >= deadline:
+            raise RuntimeError(f"the temporary Prefect server did not answer at {url} in time")
         try:
-            with direct.open(f"{url}/health", timeout=2) as response:
+            # The connection waits in the backlog until the server accepts it: the answer comes when it is up.
+            with direct.open(f"{url}/health", timeout=max(0.1, min(5.0, deadline - time.monotonic()))) as response:
                 if response.status == 200:
-                    return True
+                    return
         except (urllib.error.URLError, ConnectionError, TimeoutError):
             pass
-        time.sleep(0.1)
-    return False
+        time.sleep(0.05)
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:

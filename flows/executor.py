@@ -22,7 +22,7 @@ from prefect.futures import as_completed
 from prefect_dask import DaskTaskRunner
 
 from flows._prefect_context import install as reuse_prefect_settings
-from flows._server import prefect_api
+from flows._server import prefect_api_starting
 from piv3etl.lifecycle import Job, UnitResult, WorkUnit
 
 # In the flow's process and in every worker (each imports this module to unpickle a unit task): Prefect's
@@ -86,15 +86,23 @@ def task_runner(workers: int = 2, dask_address: str | None = None) -> DaskTaskRu
 
 
 @contextlib.contextmanager
-def local_cluster(workers: int, on_dashboard: Callable[[str], None] | None = None) -> Iterator[str]:
+def local_cluster(
+    workers: int, on_dashboard: Callable[[str], None] | None = None, preload: tuple[str, ...] = ()
+) -> Iterator[str]:
     """A LocalCluster of ``workers`` single-threaded processes with its dashboard on (a free loopback port);
-    ``on_dashboard`` receives the dashboard's address. Yields the scheduler address."""
+    ``on_dashboard`` receives the dashboard's address. Each worker imports the modules in ``preload`` as it starts,
+    before it joins the cluster. Yields the scheduler address."""
     from distributed import LocalCluster
 
     with (
         local_worker_env(workers),  # read by the nannies at spawn
         LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0"
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address="127.0.0.1:0",
+            preload=list(preload),
         ) as cluster,
     ):
         if on_dashboard and cluster.dashboard_link:
@@ -103,6 +111,15 @@ def local_cluster(workers: int, on_dashboard: Callable[[str], None] | None = Non
             yield cluster.scheduler_address
         finally:
             _retire_workers(cluster)
+
+
+def modules_a_worker_needs(flow_fn) -> tuple[str, ...]:
+    """What a worker imports to run the flow's units: this module (it unpickles ``unit_task``) and the flow's own
+    module, which imports its job's. Imported as the worker starts, they cost the first unit nothing (~0.9 s of
+    imports for the ingest here) and load while the rest of the run starts."""
+    module = getattr(getattr(flow_fn, "fn", flow_fn), "__module__", None)
+    importable = module and module != "__main__" and not module.startswith("__mp_")
+    return (__name__, module) if importable and module != __name__ else (__name__,)
 
 
 def _retire_workers(cluster) -> None:
@@ -116,10 +133,14 @@ def _retire_workers(cluster) -> None:
 
 def run_on_dask(flow_fn, workers: int, dask_address: str | None, /, on_dashboard=None, **params: Any) -> Any:
     """Call a flow with a Dask task runner against the configured Prefect API. Blocking. Without
-    ``dask_address`` a local cluster of ``workers`` is started here, dashboard on (``on_dashboard(url)``).
+    ``dask_address`` a local cluster of ``workers`` is started here, dashboard on (``on_dashboard(url)``), while a
+    temporary Prefect server (when no API is configured) starts: the flow begins once both are up.
     (Positional-only: a flow may take ``workers``/``dask_address`` parameters of its own.)"""
-    with (
-        prefect_api(),
-        contextlib.nullcontext(dask_address) if dask_address else local_cluster(workers, on_dashboard) as address,
-    ):
+    cluster = (
+        contextlib.nullcontext(dask_address)
+        if dask_address
+        else local_cluster(workers, on_dashboard, preload=modules_a_worker_needs(flow_fn))
+    )
+    with prefect_api_starting() as api_ready, cluster as address:
+        api_ready()
         return flow_fn.with_options(task_runner=task_runner(workers, address))(**params)

@@ -124,3 +124,34 @@ def test_the_workers_variables_do_not_stay_in_this_process(monkeypatch):
         assert os.environ.get("MALLOC_ARENA_MAX") == "1"  # the nanny's, while the cluster runs
     assert os.environ.get("OMP_NUM_THREADS") == "3"
     assert "MALLOC_ARENA_MAX" not in os.environ
+
+
+def _flow_modules_in_the_worker() -> list[str]:
+    return [m for m in ("flows.executor", "flows.ingest", "piv3etl.ingest.run", "rawpy") if m in sys.modules]
+
+
+def test_workers_import_what_the_flows_units_need_before_they_join():
+    """A run's workers import the executor and the flow's module (and so its job's) as they start, while the rest
+    of the run starts, instead of on their first unit; a worker started without them has none of them yet."""
+    from distributed import Client
+
+    from flows.executor import local_cluster, modules_a_worker_needs
+    from flows.ingest import ingest_flow
+
+    needed = modules_a_worker_needs(ingest_flow)
+    assert needed == ("flows.executor", "flows.ingest")
+    with local_cluster(1, preload=needed) as address, Client(address, set_as_default=False) as client:
+        (preloaded,) = client.run(_flow_modules_in_the_worker).values()
+    with local_cluster(1) as address, Client(address, set_as_default=False) as client:
+        (bare,) = client.run(_flow_modules_in_the_worker).values()
+    assert preloaded == ["flows.executor", "flows.ingest", "piv3etl.ingest.run", "rawpy"]
+    assert bare == []
+
+
+def test_a_flow_defined_in_a_script_preloads_only_the_executor():
+    from flows.executor import modules_a_worker_needs
+
+    def script_flow() -> None: ...
+
+    script_flow.__module__ = "__main__"
+    assert modules_a_worker_needs(script_flow) == ("flows.executor",)

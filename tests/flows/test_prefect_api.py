@@ -104,18 +104,60 @@ def test_with_nothing_configured_a_temporary_server_is_started_and_stopped_witho
     assert (tmp_path / "home" / "prefect.db").exists(), "the server kept its database in the run's Prefect home"
 
 
-def test_a_temporary_server_that_cannot_start_is_retried_then_reported(monkeypatch):
-    """A server that exits at start-up (a port taken between our probe and its bind exits uvicorn with 3) is started
-    again on another port, up to three times, then the run stops with an error that says so."""
+# Stands in for the server: it serves /api/health on the socket it inherited, once the file argv[3] exists.
+_SERVES_WHEN_TOLD = """
+import http.server, os, socket, sys, time
+while not os.path.exists(sys.argv[3]):
+    time.sleep(0.02)
+class Health(http.server.BaseHTTPRequestHandler):
+    def do_GET(self):
+        self.send_response(200 if self.path == "/api/health" else 404)
+        self.end_headers()
+    def log_message(self, *args):
+        pass
+server = http.server.HTTPServer(("127.0.0.1", 0), Health, bind_and_activate=False)
+server.socket = socket.socket(fileno=int(sys.argv[1]))
+server.serve_forever()
+"""
+
+
+@pytest.fixture
+def no_api_configured(monkeypatch):
+    from prefect.settings import PREFECT_API_URL, temporary_settings
+
+    monkeypatch.delenv("PREFECT_API_URL", raising=False)
+    monkeypatch.setenv("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "60")
+    with temporary_settings(restore_defaults={PREFECT_API_URL}):
+        yield
+
+
+def test_the_run_goes_on_while_the_temporary_server_starts_on_a_port_held_from_the_start(
+    monkeypatch, tmp_path, no_api_configured
+):
+    """``prefect_api_starting`` yields before the server answers (here it cannot answer before the block tells it
+    to), with the URL already in the environment for the workers, and the port already held: no other process can
+    take it in between. ``ready()`` then returns once the server answers."""
+    import socket
+
     from flows import _server
 
-    ports: list[int] = []
+    go = tmp_path / "go"
+    monkeypatch.setattr(
+        _server, "_server_command", lambda site, fd: [sys.executable, "-c", _SERVES_WHEN_TOLD, str(fd), site, str(go)]
+    )
+    with _server.prefect_api_starting() as ready:
+        url = os.environ["PREFECT_API_URL"]
+        port = int(url.split(":")[2].split("/")[0])
+        with socket.socket() as other, pytest.raises(OSError):
+            other.bind(("127.0.0.1", port))
+        go.touch()
+        assert ready() == url == "http://127.0.0.1:%d/api" % port
+    assert "PREFECT_API_URL" not in os.environ
 
-    def exits_at_once(site_packages, port):
-        ports.append(port)
-        return [sys.executable, "-c", "raise SystemExit(3)"]
 
-    monkeypatch.setattr(_server, "_server_command", exits_at_once)
-    with pytest.raises(RuntimeError, match="exited at start-up 3 times"), _server.temporary_server():
+def test_a_temporary_server_that_exits_at_start_up_is_reported_with_its_exit_code(monkeypatch, no_api_configured):
+    from flows import _server
+
+    monkeypatch.setattr(_server, "_server_command", lambda site, fd: [sys.executable, "-c", "raise SystemExit(3)"])
+    with pytest.raises(RuntimeError, match=r"exited at start-up \(exit code 3\)"), _server.temporary_server():
         pass
-    assert len(ports) == 3
