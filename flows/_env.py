@@ -8,6 +8,8 @@ import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+from piv3etl.allocator import SETTINGS as ALLOCATOR_SETTINGS
+
 
 def configure_prefect_env() -> None:
     """Offline-safe defaults; a value the user already set always wins."""
@@ -38,17 +40,12 @@ WORKER_ENV = {
     # OpenCV (the quality scores) runs its own pthreads pool of one thread per core, whatever OMP_NUM_THREADS says:
     # the same share as zarr's pool.
     "OPENCV_FOR_THREADS_NUM": "1",
-    # A worker allocates and frees the same few large buffers for every unit (LibRaw's 16-bit working image,
-    # ~240 MB for a Canon raw; the developed image; the encoded shards). glibc mmaps every buffer above 32 MiB and
-    # unmaps it on free, and each thread other than the main one gets an arena of its own that cannot hold such a
-    # buffer: so every unit page-faulted those buffers afresh (and Dask's own MALLOC_TRIM_THRESHOLD_=65536 made
-    # it every buffer above 128 KiB: +33 % time per raw). One arena, no mmaps and a trim threshold above a unit's
-    # needs keep the freed memory in the heap for the next unit instead: a worker's RSS stays near its peak
-    # (600–700 MiB for raws) between units. Measured here: the bare rawpy loop on a thread 1.35 -> 1.23 s of CPU per
-    # raw; a 1-worker ingest of the 8 bench DNGs 17.5 and 19.5 -> 16.3 and 18.3 s of worker CPU (two alternating pairs).
-    "MALLOC_ARENA_MAX": "1",
-    "MALLOC_MMAP_MAX_": "0",
-    "MALLOC_TRIM_THRESHOLD_": str(1 << 30),
+    # A worker allocates and frees the same few large buffers for every unit: with glibc's defaults (and Dask's own
+    # MALLOC_TRIM_THRESHOLD_=65536, +33 % time per raw) it faulted them in afresh for each (piv3etl.allocator says
+    # why). Measured here: the bare rawpy loop on a thread 1.35 -> 1.23 s of CPU per raw; a 1-worker ingest of the
+    # 8 bench DNGs 17.5 and 19.5 -> 16.3 and 18.3 s of worker CPU (two alternating pairs). A worker's RSS stays near
+    # its peak (600–700 MiB for raws) between units.
+    **ALLOCATOR_SETTINGS,
 }
 
 

@@ -210,6 +210,12 @@ def ingest(
     """Ingest every capture file under INPUT into STORE (Zarr v3 arrays + Delta Lake manifests). A rerun does
     only what is new or changed."""
     _quiet_orchestration(verbose)
+    if serial:
+        from piv3etl.allocator import keep_freed_memory
+
+        # This process does the workers' job: their allocator settings, before any of its threads allocates (a
+        # thread that did keeps an arena of its own). ~7 % less CPU on raws (docs/operations.md).
+        keep_freed_memory()
     store_name, input_name = store_then_input(store, input_root, legacy_store, "ingest")
     source, target = locate(input_name, storage_option), locate(store_name, storage_option)
     if source.is_local and not source.path.is_dir():

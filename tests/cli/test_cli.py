@@ -81,3 +81,24 @@ def test_nvs_usage_errors_are_one_line_and_exit_2(tmp_path):
         app, ["nvs", "train", str(tmp_path / "store"), "--out", str(tmp_path / "run"), "--config", str(cfg)]
     )
     assert bad.exit_code == 2 and "bad configuration" in bad.output and "Traceback" not in bad.output
+
+
+@pytest.mark.parametrize("serial", [True, False])
+def test_a_serial_ingest_gives_this_process_the_workers_allocator_before_it_starts_a_thread(
+    tmp_path, monkeypatch, serial
+):
+    """``--serial`` makes this process the worker, so it gets their allocator settings, before it starts any thread
+    of its own (a thread that allocated keeps an arena of its own); a run on a cluster leaves this process as it is.
+    (Recorded, not applied: mallopt would change this test process for good.)"""
+    import threading
+
+    from piv3etl import allocator
+
+    calls: list[int] = []
+    monkeypatch.setattr(allocator, "keep_freed_memory", lambda: calls.append(threading.active_count()) or [])
+    (tmp_path / "capture").mkdir()
+    threads = threading.active_count()
+    args = ["ingest", str(tmp_path / "store"), str(tmp_path / "capture")] + (["--serial"] if serial else [])
+    res = runner.invoke(app, args)
+    assert res.exit_code == 0, res.output
+    assert calls == ([threads] if serial else [])

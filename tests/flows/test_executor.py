@@ -5,12 +5,13 @@ and with an allocator that keeps a unit's large buffers for the next unit."""
 
 import json
 import os
-import resource
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from tests.page_faults import FRESH_FAULTS, IN_A_THREAD, REUSED_FAULTS, faults_of_a_second_large_buffer
 
 pytestmark = pytest.mark.slow  # starts real Dask clusters
 REPO = Path(__file__).resolve().parents[2]
@@ -66,27 +67,6 @@ print(json.dumps([dask.config.get(k) for k in (
     assert json.loads(out.stdout.splitlines()[-1]) == ["50ms", True, "500ms"]
 
 
-_BUFFER = 200 << 20  # the size of LibRaw's working image for a 30 MP raw, roughly
-# The fewest faults filling a fresh buffer costs: one per 2 MiB when the kernel backs it with transparent huge
-# pages (one per 4 KiB page otherwise), less a margin.
-_FRESH_FAULTS = int(_BUFFER / (2 << 20) * 0.9)
-
-
-def _page_faults_of_a_second_large_buffer() -> tuple[int, int]:
-    """(first, second): this thread's minor page faults while it fills a 200 MiB buffer, frees it, and fills a
-    second one of the same size, as a worker does for each raw."""
-    import numpy as np
-
-    def filled() -> int:
-        before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
-        buffer = np.ones(_BUFFER, np.uint8)
-        faults = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before
-        del buffer
-        return faults
-
-    return filled(), filled()
-
-
 def test_a_worker_reuses_the_memory_of_its_last_unit():
     """On a worker's task thread (where units run), a second large buffer reuses the pages of the first. With
     glibc's defaults, or Dask's, every such buffer is mmapped afresh and each of its pages is faulted in, zeroed
@@ -96,21 +76,18 @@ def test_a_worker_reuses_the_memory_of_its_last_unit():
     from flows.executor import local_cluster
 
     with local_cluster(1) as address, Client(address, set_as_default=False) as client:
-        first, second = client.submit(_page_faults_of_a_second_large_buffer, pure=False).result()
-    assert first >= _FRESH_FAULTS, first  # the measurement sees a fresh buffer's faults
-    assert second <= _FRESH_FAULTS // 20, (first, second)
+        first, second = client.submit(faults_of_a_second_large_buffer, pure=False).result()
+    assert first >= FRESH_FAULTS, first  # the measurement sees a fresh buffer's faults
+    assert second <= REUSED_FAULTS, (first, second)
 
 
 def test_without_our_allocator_settings_a_second_large_buffer_faults_again():
     """The same measurement in a plain thread of a process with glibc's defaults: the control for the test above."""
-    code = (
-        "import threading; from tests.flows.test_executor import _page_faults_of_a_second_large_buffer as f; "
-        "out = []; t = threading.Thread(target=lambda: out.append(f())); t.start(); t.join(); print(*out[0])"
-    )
+    code = IN_A_THREAD.format(setup="pass")
     env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
     res = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True, check=True)
     first, second = map(int, res.stdout.split())
-    assert first >= _FRESH_FAULTS and second >= _FRESH_FAULTS, (first, second)
+    assert first >= FRESH_FAULTS and second >= FRESH_FAULTS, (first, second)
 
 
 def test_the_workers_variables_do_not_stay_in_this_process(monkeypatch):

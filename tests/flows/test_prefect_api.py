@@ -151,7 +151,7 @@ def test_the_run_goes_on_while_the_temporary_server_starts_on_a_port_held_from_t
         with socket.socket() as other, pytest.raises(OSError):
             other.bind(("127.0.0.1", port))
         go.touch()
-        assert ready() == url == "http://127.0.0.1:%d/api" % port
+        assert ready() == url == f"http://127.0.0.1:{port}/api"
     assert "PREFECT_API_URL" not in os.environ
 
 
