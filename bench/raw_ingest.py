@@ -24,9 +24,9 @@ of them, less those files' own steps, split what is left into what every run pay
 run, plan, commit) and what each file's task pays (Prefect's task run, Dask's scheduling; a long run pays it for
 every file), for CPU and for flow time; the bench prints ours per file without the per-run part. Then one
 ``piv3etl ingest --workers 1`` of the files as a user runs it, with no Prefect API configured: the whole process,
-its own temporary Prefect server's start-up included. A stage table then times each of our per-file steps alone
-on one thread, with the library's own calls, and sets their sum against the bare loop camera by camera: the floor
-of ours before any orchestration.
+its own temporary Prefect server's start-up included; and one ``piv3etl ingest --serial``, against the bare loop
+on default threads. A stage table then times each of our per-file steps alone on one thread, with the library's
+own calls, and sets their sum against the bare loop camera by camera: the floor of ours before any orchestration.
 
     python bench/raw_ingest.py --floor RAW [RAW ...]
 
@@ -430,14 +430,15 @@ def ours(files_root: Path, store: Path, workers: int) -> tuple[float, float, lis
     return wall, run["duration_s"], rss.worker_peaks_mib()[:workers], cpu, counts["group_seconds"]
 
 
-def cli_invocation(files_root: Path, store: Path, workers: int) -> tuple[float, dict[str, float]]:
-    """One ``piv3etl ingest`` as a user runs it with no Prefect API configured: the whole process, its temporary
-    Prefect server's start-up and its cluster included (the runs above share one server started beforehand)."""
+def cli_invocation(files_root: Path, store: Path, *options: str) -> tuple[float, dict[str, float]]:
+    """One ``piv3etl ingest [options]`` as a user runs it with no Prefect API configured: the whole process, its
+    temporary Prefect server's start-up and its cluster included (the runs above share one server started
+    beforehand)."""
     shutil.rmtree(store, ignore_errors=True)
     env = {k: v for k, v in _environment_without_workers_settings().items() if k != "PREFECT_API_URL"}
     env["PYTHONPATH"] = str(REPO)
     code = "import sys; from piv3etl.cli import app; sys.argv[0] = 'piv3etl'; app()"
-    cmd = [sys.executable, "-c", code, "ingest", "--workers", str(workers), str(store), str(files_root)]
+    cmd = [sys.executable, "-c", code, "ingest", *options, str(store), str(files_root)]
     with ProcessSampler() as sampler:
         t = time.perf_counter()
         subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -475,7 +476,7 @@ def main() -> None:
 
     bare1, bare1_cpu, bare_each = bare_loop(files, threads=1)
     _, alloc_cpu, alloc_each = bare_loop(files, threads=1, allocator=True)
-    bare_mt, _, _ = bare_loop(files, threads=None)
+    bare_mt, bare_mt_cpu, _ = bare_loop(files, threads=None)
     pair_wall, pair_cpu = bare_pair(files)
     small_root = args.workdir / "inputs-small"
     make_inputs(small_root, n_files, small=True)
@@ -561,13 +562,21 @@ def main() -> None:
             f"(goal ≥ 0.85×), scaling 2 vs 1 worker {long1 / long2:.2f}× (goal ≥ 1.70×)"
         )
     if not args.small:
-        cli_wall, cli_cpu = cli_invocation(files_root, args.workdir / "store-cli", 1)
+        cli_wall, cli_cpu = cli_invocation(files_root, args.workdir / "store-cli", "--workers", "1")
         total = sum(cli_cpu.values())
         print(
             f"one `piv3etl ingest --workers 1` of these files, the whole invocation (its own temporary Prefect "
             f"server, imports, plan, cluster): {cli_wall:.1f} s wall = {base / cli_wall:.2f}× the bare loop; CPU "
             f"{total / n_files:.3f} s per file = {total / n_files / bare_cpu_file:.2f}× bare; "
             + ", ".join(f"{k} {v:.1f} s ({v / total:.0%})" for k, v in cli_cpu.items())
+        )
+        # In one process, threads as LibRaw and the codecs choose: against the bare loop on default threads.
+        serial_wall, serial_cpu = cli_invocation(files_root, args.workdir / "store-cli", "--serial")
+        total = sum(serial_cpu.values())
+        print(
+            f"one `piv3etl ingest --serial` (no server, no cluster; LibRaw's OpenMP on every core): "
+            f"{serial_wall:.1f} s wall = {bare_mt / serial_wall:.2f}× the bare loop on default threads; "
+            f"CPU {total / n_files:.3f} s per file = {total / bare_mt_cpu:.2f}× that loop's"
         )
     per, through_zarr, steps_each = stages_per_file(files)
     stage_table(per, through_zarr, sum(cpu1.values()) / n_files, bare_cpu_file, alloc_cpu_file)
