@@ -93,7 +93,8 @@ def timed(stage, fn, *a, **k):
     out = fn(*a, **k)
     each[-1][stage] = each[-1].get(stage, 0.0) + time.process_time() - c
     return out
-store = ArrayStore.open(tempfile.mkdtemp())
+scratch = tempfile.TemporaryDirectory(prefix="piv3etl-bench-stages-")  # ~80 MB per file: gone at the end
+store = ArrayStore.open(scratch.name)
 files = json.loads(sys.argv[1])
 for i, f in enumerate(files):
     each.append({})
@@ -115,6 +116,7 @@ for i, f in enumerate(files):
         staged.commit()
     timed("zarr writes (all of it)", write)
     raw.close()
+scratch.cleanup()
 print(json.dumps(each))
 """
 

@@ -33,7 +33,7 @@ _CERT_FILE = "PREFECT_API_SSL_CERT_FILE"
 
 
 @contextlib.contextmanager
-def prefect_api() -> Iterator[str | None]:
+def prefect_api() -> Iterator[str]:
     """Yield the API URL the run reports to, starting a local temporary server (127.0.0.1) if none is set."""
     with prefect_api_starting() as ready:
         yield ready()
