@@ -38,4 +38,3 @@ def test_a_setting_in_the_environment_is_left_as_the_user_set_it():
     applied, first, second = _in_a_fresh_process({"MALLOC_MMAP_MAX_": "65536"})
     assert applied == ["MALLOC_ARENA_MAX", "MALLOC_TRIM_THRESHOLD_"]
     assert first >= FRESH_FAULTS and second >= FRESH_FAULTS, (first, second)
-
