@@ -94,11 +94,12 @@ def test_a_serial_ingest_gives_this_process_the_workers_allocator_before_it_star
 
     from piv3etl import allocator
 
-    calls: list[int] = []
-    monkeypatch.setattr(allocator, "keep_freed_memory", lambda: calls.append(threading.active_count()) or [])
+    calls: list[set[threading.Thread]] = []
+    monkeypatch.setattr(allocator, "keep_freed_memory", lambda: calls.append(set(threading.enumerate())) or [])
     (tmp_path / "capture").mkdir()
-    threads = threading.active_count()
+    before = set(threading.enumerate())
     args = ["ingest", str(tmp_path / "store"), str(tmp_path / "capture")] + (["--serial"] if serial else [])
     res = runner.invoke(app, args)
     assert res.exit_code == 0, res.output
-    assert calls == ([threads] if serial else [])
+    assert len(calls) == (1 if serial else 0)
+    assert all(alive <= before for alive in calls), "a thread of the run was already running"
