@@ -61,7 +61,7 @@ def prefect_api_starting() -> Iterator[Callable[[], str]]:
 
 # Prefect starts its own temporary server with ``prefect.server.api.server.SubprocessASGIServer``, a class whose
 # module imports Prefect's whole server (FastAPI, SQLAlchemy, its models): 3.3 s of CPU in this process here, for
-# a server that runs in a child process, which imports all of it again. ``temporary_server`` starts the same
+# a server that runs in a child process, which imports all of it again. ``_started_server`` starts the same
 # child (Prefect's app factory under uvicorn, in Prefect's ephemeral mode: no UI, only the services a temporary
 # server runs) without that import.
 _EPHEMERAL_ENV = {"PREFECT_UI_ENABLED": "0", "PREFECT__SERVER_EPHEMERAL": "1", "PREFECT__SERVER_FINAL": "1"}
@@ -96,15 +96,9 @@ class _StartingServer:
 
 
 @contextlib.contextmanager
-def temporary_server() -> Iterator[str]:
-    """A Prefect API server for this run on a free 127.0.0.1 port; yields its API URL once ``/api/health``
-    answers, and stops it on exit (see ``_StartingServer.ready`` for the errors)."""
-    with _started_server() as server:
-        yield server.ready()
-
-
-@contextlib.contextmanager
 def _started_server() -> Iterator[_StartingServer]:
+    """A Prefect API server for this run on a free 127.0.0.1 port, started; stopped on exit. ``ready()`` on what
+    it yields waits for its first answer."""
     import prefect
     from prefect.settings import get_current_settings
 

@@ -159,5 +159,5 @@ def test_a_temporary_server_that_exits_at_start_up_is_reported_with_its_exit_cod
     from flows import _server
 
     monkeypatch.setattr(_server, "_server_command", lambda site, fd: [sys.executable, "-c", "raise SystemExit(3)"])
-    with pytest.raises(RuntimeError, match=r"exited at start-up \(exit code 3\)"), _server.temporary_server():
+    with pytest.raises(RuntimeError, match=r"exited at start-up \(exit code 3\)"), _server.prefect_api():
         pass
