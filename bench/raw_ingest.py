@@ -54,6 +54,8 @@ import psutil
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from piv3etl.allocator import SETTINGS as ALLOCATOR_SETTINGS  # noqa: E402  (after the path above)
+
 BARE = r"""
 import json, sys, time, rawpy
 from piv3etl.config import RawConfig
@@ -160,13 +162,6 @@ def make_inputs(root: Path, n: int, small: bool) -> list[Path]:
     return sorted(out)
 
 
-def _workers_allocator() -> dict[str, str]:
-    """The glibc allocator settings our workers start with (``flows._env.WORKER_ENV``)."""
-    from flows._env import WORKER_ENV
-
-    return {k: v for k, v in WORKER_ENV.items() if k.startswith("MALLOC_")}
-
-
 def _environment_without_workers_settings() -> dict[str, str]:
     """This process's environment less the variables of ``WORKER_ENV``, whoever set them (the shell; before
     ``flows.executor.local_cluster`` restored them, Dask's nannies): a baseline, or a user's command, starts with
@@ -179,7 +174,7 @@ def _environment_without_workers_settings() -> dict[str, str]:
 def _subprocess(code: str, files: list[Path], threads: int | None, *more_args: str, allocator: bool = False) -> str:
     env = _environment_without_workers_settings() | {"PYTHONPATH": os.pathsep.join([str(REPO), str(REPO / "bench")])}
     if allocator:
-        env |= _workers_allocator()
+        env |= ALLOCATOR_SETTINGS  # what our workers start with (flows._env.WORKER_ENV)
     if threads:
         env["OMP_NUM_THREADS"] = str(threads)
         env["BLOSC_NTHREADS"] = str(threads)

@@ -3,6 +3,7 @@ the first one's pages back to the kernel (which must fault them in, zeroed, agai
 
 from __future__ import annotations
 
+import os
 import resource
 
 BUFFER = 200 << 20  # the size of LibRaw's working image for a 30 MP raw, roughly
@@ -33,3 +34,8 @@ IN_A_THREAD = (
     "import threading; from tests.page_faults import faults_of_a_second_large_buffer as f; {setup}; "
     "out = []; t = threading.Thread(target=lambda: out.append(f())); t.start(); t.join(); print(*out[0])"
 )
+
+
+def glibc_defaults_env(**extra: str) -> dict[str, str]:
+    """This process's environment without any ``MALLOC_*`` variable (glibc's defaults), plus ``extra``."""
+    return {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")} | extra

@@ -1,7 +1,6 @@
 """``keep_freed_memory`` gives a running process the workers' allocator settings: a thread's second large buffer
 reuses the first one's pages. A setting in the environment stays the environment's."""
 
-import os
 import platform
 import subprocess
 import sys
@@ -9,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.page_faults import FRESH_FAULTS, IN_A_THREAD, REUSED_FAULTS
+from tests.page_faults import FRESH_FAULTS, IN_A_THREAD, REUSED_FAULTS, glibc_defaults_env
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
@@ -18,7 +17,7 @@ APPLY = "from piv3etl.allocator import keep_freed_memory; print(*keep_freed_memo
 
 
 def _in_a_fresh_process(env_extra: dict[str, str]) -> tuple[list[str], int, int]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")} | env_extra
+    env = glibc_defaults_env(**env_extra)
     code = IN_A_THREAD.format(setup=APPLY)
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True, check=True)
     applied, faults = out.stdout.splitlines()

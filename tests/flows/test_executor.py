@@ -11,7 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from tests.page_faults import FRESH_FAULTS, IN_A_THREAD, REUSED_FAULTS, faults_of_a_second_large_buffer
+from tests.page_faults import (
+    FRESH_FAULTS,
+    IN_A_THREAD,
+    REUSED_FAULTS,
+    faults_of_a_second_large_buffer,
+    glibc_defaults_env,
+)
 
 pytestmark = pytest.mark.slow  # starts real Dask clusters
 REPO = Path(__file__).resolve().parents[2]
@@ -84,7 +90,7 @@ def test_a_worker_reuses_the_memory_of_its_last_unit():
 def test_without_our_allocator_settings_a_second_large_buffer_faults_again():
     """The same measurement in a plain thread of a process with glibc's defaults: the control for the test above."""
     code = IN_A_THREAD.format(setup="pass")
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    env = glibc_defaults_env()
     res = subprocess.run([sys.executable, "-c", code], env=env, cwd=REPO, capture_output=True, text=True, check=True)
     first, second = map(int, res.stdout.split())
     assert first >= FRESH_FAULTS and second >= FRESH_FAULTS, (first, second)
