@@ -83,6 +83,10 @@ def tiles(frame: np.ndarray, chunks: tuple[int, ...]) -> list[np.ndarray]:
 
 Codec = tuple[Callable[[np.ndarray], bytes], Callable[[bytes, np.ndarray], np.ndarray], bool]
 
+# The encoder our codec used before 2026-12-24: its speed is worth comparing, but it is not lossless on all content
+# (piv3etl.store.codecs), so its wrong chunks are counted instead of failing the run.
+IMAGECODECS_EFFORT_1 = "JPEG-XL effort 1, imagecodecs 0.11"
+
 
 def candidates() -> dict[str, Codec]:
     """name → (encode one chunk, decode it back, whole frames as chunks). One thread each, as our workers run them."""
@@ -102,17 +106,22 @@ def candidates() -> dict[str, Codec]:
     def from_bytes(b: bytes, like: np.ndarray) -> np.ndarray:
         return np.frombuffer(zstd1.decode(b), np.uint8).reshape(like.shape)
 
+    from piv3etl.store.codecs import encode_lossless
+
     def jxl(effort: int) -> tuple[Callable[[np.ndarray], bytes], Callable[[bytes, np.ndarray], np.ndarray]]:
-        return (
-            lambda t: ic.jpegxl_encode(t, lossless=True, effort=effort, numthreads=1),
-            lambda b, t: ic.jpegxl_decode(b, numthreads=1),
-        )
+        """Our codec's lossless path: libjxl 0.12 encodes (pillow-jxl-plugin), imagecodecs decodes."""
+        return (lambda t: encode_lossless(t, effort), lambda b, t: ic.jpegxl_decode(b, numthreads=1))
 
     return {
-        "Zstandard 1 (today's default)": (lambda t: zstd1.encode(t), from_bytes, False),
+        "Zstandard 1 (rgb_codec = blosc)": (lambda t: zstd1.encode(t), from_bytes, False),
         "left delta + Zstandard 1": (lambda t: zstd1.encode(delta(t)), lambda b, t: undelta(from_bytes(b, t)), False),
-        "JPEG-XL lossless, effort 1": (*jxl(1), False),
+        "JPEG-XL lossless, effort 1 (ours)": (*jxl(1), False),
         "JPEG-XL lossless, effort 1, frames": (*jxl(1), True),
+        IMAGECODECS_EFFORT_1: (
+            lambda t: ic.jpegxl_encode(t, lossless=True, effort=1, numthreads=1),
+            lambda b, t: ic.jpegxl_decode(b, numthreads=1),
+            False,
+        ),
         "JPEG-XL lossless, effort 2": (*jxl(2), False),
         "JPEG-LS (CharLS), lossless": (lambda t: ic.jpegls_encode(t, level=0), lambda b, t: ic.jpegls_decode(b), False),
         "QOI": (lambda t: ic.qoi_encode(t), lambda b, t: ic.qoi_decode(b), False),
@@ -129,6 +138,7 @@ def measure(frames: np.ndarray, chunks: tuple[int, ...]) -> dict[str, tuple[int,
     """codec → (bytes, encode CPU s, decode CPU s) over all frames; chunks as our store cuts frames, or whole
     frames where the codec asks for them (the lossy JPEG-XL frames are stored so)."""
     out = {}
+    wrong: dict[str, int] = {}
     cut = [tiles(f, chunks) for f in frames]
     for name, (encode, decode, whole) in candidates().items():
         nbytes, enc, dec = 0, 0.0, 0.0
@@ -138,12 +148,21 @@ def measure(frames: np.ndarray, chunks: tuple[int, ...]) -> dict[str, tuple[int,
                 data = encode(tile)
                 enc += time.process_time() - t
                 t = time.process_time()
-                back = decode(bytes(data), tile)
+                try:
+                    back = np.asarray(decode(bytes(data), tile)).reshape(tile.shape)
+                except Exception:  # the old encoder's bug also writes streams that do not decode
+                    if name != IMAGECODECS_EFFORT_1:
+                        raise
+                    back = None
                 dec += time.process_time() - t
-                if not np.array_equal(np.asarray(back).reshape(tile.shape), tile):
-                    raise SystemExit(f"{name} is not lossless on these frames")
+                if back is None or not np.array_equal(back, tile):
+                    if name != IMAGECODECS_EFFORT_1:
+                        raise SystemExit(f"{name} is not lossless on these frames")
+                    wrong[name] = wrong.get(name, 0) + 1
                 nbytes += len(data)
         out[name] = (nbytes, enc, dec)
+    for name, count in wrong.items():
+        print(f"  {name}: {count} of {sum(map(len, cut))} chunks came back different")
     return out
 
 

@@ -7,6 +7,14 @@ Registered with zarr through the ``zarr.codecs`` entry point in ``pyproject.toml
 0 is mathematically lossless (JPEG-XL's modular mode, the store's default at effort 1: 0.69× the bytes of a PNG per
 frame on real footage where Zstandard 1 takes 1.73×, but ~7× slower to decode; bench/frame_codecs.py). Chunks are
 single images: shape (1, …, 1, H, W, C), C in 1, 3, 4.
+
+Two builds of libjxl do the work. Lossless chunks are encoded by the libjxl 0.12 that pillow-jxl-plugin bundles;
+everything else, and every decode, goes through imagecodecs. imagecodecs' libjxl (0.11.2 in the wheel this
+project installs) writes wrong bits now and then at effort 1: its fast-lossless bit writer mishandles a full
+64-bit word (upstream libjxl issue 4026, fixed by PR 4027 in 0.12.0, never backported to 0.11). On x86 CPUs that
+take its AVX2 path, a few chunks in a hundred of some content decode to other values, or not at all
+(tests/store/test_codecs.py makes such chunks). The bitstream is the same otherwise: both builds write identical
+bytes for every chunk the bug leaves alone, so stores written before this change read as they did.
 """
 
 from __future__ import annotations
@@ -24,6 +32,10 @@ from zarr.core.common import parse_named_configuration
 CODEC_NAME = "piv3etl.jpegxl"
 
 
+# Pillow's image modes for the channel counts this codec stores.
+_MODES = {1: "L", 3: "RGB", 4: "RGBA"}
+
+
 def _imagecodecs() -> Any:
     try:
         import imagecodecs
@@ -32,6 +44,33 @@ def _imagecodecs() -> Any:
             "the piv3etl.jpegxl codec needs imagecodecs, a dependency of piv3etl: reinstall piv3etl in this environment"
         ) from exc
     return imagecodecs
+
+
+def _pillow_jxl() -> Any:
+    try:
+        import pillow_jxl
+    except ImportError as exc:
+        raise ImportError(
+            "the piv3etl.jpegxl codec encodes lossless chunks with pillow-jxl-plugin, a dependency of piv3etl: "
+            "reinstall piv3etl in this environment"
+        ) from exc
+    return pillow_jxl
+
+
+def encode_lossless(image: np.ndarray, effort: int) -> bytes:
+    """Mathematically lossless JPEG-XL of one (H, W, C) uint8 image, C in 1, 3, 4, on the calling thread only.
+
+    Through libjxl 0.12 (see the module docstring for why not imagecodecs'). ``num_threads=0`` keeps libjxl off
+    its own thread pool: a chunk is one thread's work, and zarr encodes the chunks of a shard in parallel.
+    """
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] not in _MODES:
+        raise ValueError(
+            f"{CODEC_NAME}: a lossless encode takes (H, W, C) uint8 with C in 1, 3, 4; got {image.shape} {image.dtype}"
+        )
+    h, w, c = image.shape
+    encoder = _pillow_jxl().Encoder(mode=_MODES[c], lossless=True, quality=100, effort=effort, num_threads=0)
+    data: bytes = encoder(image.tobytes(), w, h, jpeg_encode=False)  # tobytes: C order, whatever the strides
+    return data
 
 
 @dataclass(frozen=True)
@@ -82,7 +121,7 @@ class JpegXLCodec(ArrayBytesCodec):
         h, w, c = self._image_shape(chunk_spec)
         image = np.ascontiguousarray(chunk_array.as_numpy_array().reshape(h, w, c))
         if self.lossless:
-            data = _imagecodecs().jpegxl_encode(image, lossless=True, effort=self.effort, numthreads=1)
+            data = encode_lossless(image, self.effort)
         else:
             data = _imagecodecs().jpegxl_encode(image, distance=self.distance, effort=self.effort, numthreads=1)
         return chunk_spec.prototype.buffer.from_bytes(data)

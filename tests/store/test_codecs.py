@@ -4,7 +4,9 @@ process (the codec is found through its entry point), chosen in config, recorded
 import json
 import subprocess
 import sys
+from pathlib import Path
 
+import imagecodecs
 import numpy as np
 import pytest
 import zarr
@@ -15,7 +17,7 @@ from piv3etl.errors import ConfigError
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.sample.rig import Rig
 from piv3etl.store.chunking import array_codecs
-from piv3etl.store.codecs import JpegXLCodec
+from piv3etl.store.codecs import JpegXLCodec, encode_lossless
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
 
@@ -53,6 +55,57 @@ def test_lossless_and_visually_lossless_round_trips(tmp_path):
     assert _psnr(near[:], frames) > 40.0
     size = sum(f.stat().st_size for f in (tmp_path / "visually").rglob("c/*") if f.is_file())
     assert size < frames.nbytes / 10, "visually lossless is at least 10× smaller than raw frames"
+
+
+def _bursts_on_flat_grey(seed, size=256, bursts=400, length=16):
+    """A flat, slightly noisy grey image crossed by short horizontal bursts of random colour. Found by search:
+    libjxl 0.11.2's effort-1 encoder (imagecodecs') loses bits on a few such images in a hundred (seeds 35, 69,
+    71, 76 and 115 of the first 120 here), where its bit writer meets a full 64-bit word (upstream issue 4026)."""
+    rng = np.random.default_rng(seed)
+    image = (128 + rng.integers(0, 4, (size, size, 3))).astype(np.uint8)
+    rows, columns = rng.integers(0, size, bursts), rng.integers(0, size - length, bursts)
+    colours = rng.integers(0, 256, (bursts, length, 3), dtype=np.uint8)
+    for y, x, colour in zip(rows, columns, colours, strict=True):
+        image[y, x : x + length] = colour
+    return image
+
+
+def _bare_imagecodecs_loses(image):
+    try:
+        encoded = imagecodecs.jpegxl_encode(image, lossless=True, effort=1, numthreads=1)
+        back = np.asarray(imagecodecs.jpegxl_decode(encoded)).reshape(image.shape)
+    except imagecodecs.JpegxlError:  # the same bug also writes streams that do not decode at all
+        return True
+    return not np.array_equal(back, image)
+
+
+def _takes_the_avx2_path():
+    cpuinfo = Path("/proc/cpuinfo")
+    return cpuinfo.exists() and "avx2" in cpuinfo.read_text().split()
+
+
+def test_lossless_is_exact_on_the_content_that_breaks_libjxl_0_11_effort_1(tmp_path):
+    images = np.stack([_bursts_on_flat_grey(seed) for seed in range(120)])
+    stored = _write(tmp_path / "bursts", images, JpegXLCodec(distance=0.0, effort=1))
+    back = stored[:]
+    assert [i for i in range(len(images)) if not np.array_equal(back[i], images[i])] == []
+    broken_bare = [i for i in range(len(images)) if _bare_imagecodecs_loses(images[i])]
+    if imagecodecs.jpegxl_version().startswith("0.11") and _takes_the_avx2_path():
+        # Without this the test above would prove nothing: the images must be ones the old path gets wrong.
+        assert broken_bare, "these images no longer break imagecodecs' libjxl 0.11 at effort 1: find new ones"
+    else:
+        print(f"imagecodecs' libjxl {imagecodecs.jpegxl_version()} broke {len(broken_bare)} of these images")
+
+
+@pytest.mark.parametrize("channels", [1, 3, 4])
+def test_encode_lossless_takes_every_channel_count_and_any_strides(channels):
+    rng = np.random.default_rng(channels)
+    image = rng.integers(0, 256, (61, 97, channels), dtype=np.uint8)
+    for view in (image, np.asfortranarray(image), image[::-1, ::2]):
+        back = np.asarray(imagecodecs.jpegxl_decode(encode_lossless(view, effort=1))).reshape(view.shape)
+        assert np.array_equal(back, view)
+    with pytest.raises(ValueError, match="uint8 with C in 1, 3, 4"):
+        encode_lossless(image.astype(np.uint16), effort=1)
 
 
 def test_plain_zarr_reads_it_in_a_fresh_process(tmp_path):
