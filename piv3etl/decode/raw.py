@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import rawpy
 
+from piv3etl.allocator import zero_filled_allocations
 from piv3etl.config import RawConfig
 from piv3etl.decode.native_stderr import LIBRAW_CORRUPT, watch_stderr
 from piv3etl.errors import CorruptInputError, InputError, NoRawDataError, UnsupportedFormatError, parser_boundary
@@ -133,7 +134,9 @@ class RawReader:
 
     def __enter__(self) -> RawReader:
         try:
-            with watch_stderr(self.path, LIBRAW_CORRUPT):  # LibRaw reports damaged data only on stderr
+            # LibRaw reports damaged data only on stderr. rawpy unpacks on the first access to the raw image: that
+            # allocates the raw buffer, which a damaged file may not fill (zero_filled_allocations says why).
+            with watch_stderr(self.path, LIBRAW_CORRUPT), zero_filled_allocations():
                 self._raw = rawpy.imread(self.path)
                 self.meta = _meta(self._raw)
                 mosaic = self._raw.raw_image_visible
