@@ -80,6 +80,7 @@ STAGES = r"""
 import json, sys, time, tempfile
 import numpy as np, rawpy
 from _stored_bytes import encode_as_stored, encode_through_zarr
+from piv3etl.allocator import zero_filled_allocations
 from piv3etl.config import IngestConfig
 from piv3etl.decode.raw import develop_params, postprocess_kwargs, _meta
 from piv3etl.decode.sniff import sniff
@@ -102,9 +103,10 @@ for i, f in enumerate(files):
     each.append({})
     timed("input sha256", sha256_file, f)
     timed("header sniff", sniff, f)
-    raw = timed("LibRaw open + unpack", rawpy.imread, f)
-    meta = timed("LibRaw open + unpack", _meta, raw)
-    mosaic = timed("mosaic (a view of LibRaw's buffer)", lambda: raw.raw_image_visible)
+    with zero_filled_allocations():  # as piv3etl.decode.raw.RawReader opens a raw
+        raw = timed("LibRaw open + unpack", rawpy.imread, f)
+        meta = timed("LibRaw open + unpack", _meta, raw)
+        mosaic = timed("mosaic (a view of LibRaw's buffer)", lambda: raw.raw_image_visible)
     image = timed("develop (postprocess)", raw.postprocess, **kw)
     timed("quality scores", score_image, image, cfg.quality, mosaic=mosaic, white_level=meta.white_level)
     timed("array sha256 (values)", lambda: (sha256_array(image), sha256_array(mosaic)))

@@ -72,8 +72,9 @@ def zero_filled_allocations() -> Iterator[None]:
     freed by an earlier unit, so the stored mosaic and developed image would carry bytes of another file, and differ
     from run to run. glibc's M_PERTURB fills each new allocation with the complement of a byte (0xFF: zeroes) and
     each freed one with that byte. It is process-wide, so other threads' allocations in the block are zeroed too:
-    harmless, and cheap for the one short window of opening a raw (bench/raw_ingest.py's unpack stage). Blocks may
-    nest and overlap across threads; the last to leave restores the user's ``MALLOC_PERTURB_`` (or none)."""
+    harmless, and cheap for the short window of opening a raw (in bench/raw_ingest.py's "LibRaw open + unpack"
+    stage). Blocks may nest and overlap across threads; the last to leave restores the user's ``MALLOC_PERTURB_``
+    (or none)."""
     global _zero_fill_depth
     mallopt = _mallopt()
     if mallopt is None:
@@ -89,4 +90,14 @@ def zero_filled_allocations() -> Iterator[None]:
         with _zero_fill_lock:
             _zero_fill_depth -= 1
             if _zero_fill_depth == 0:
-                mallopt(_M_PERTURB, int(os.environ.get("MALLOC_PERTURB_", "0") or 0))
+                mallopt(_M_PERTURB, _users_perturb_byte())
+
+
+def _users_perturb_byte() -> int:
+    """glibc reads ``MALLOC_PERTURB_`` as a number in C's notation (42, 0x2a, 052); anything else means none."""
+    value = os.environ.get("MALLOC_PERTURB_", "0").strip()
+    octal = len(value) > 1 and value[0] == "0" and value[1] not in "xX"
+    try:
+        return int(value, 8 if octal else 0) & 0xFF
+    except ValueError:
+        return 0
