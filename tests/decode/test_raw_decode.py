@@ -1,3 +1,4 @@
+import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -90,6 +91,7 @@ for pattern in (0xAB, 0x37):
 """
 
 
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the workers' allocator settings are glibc's")
 def test_a_damaged_raw_decodes_the_same_whatever_an_earlier_unit_left_in_memory(tmp_path, corpus):
     """Under the workers' allocator settings (no mmaps: freed memory is reused as it is), twice in one process."""
     damaged = bytearray((corpus / "dng" / "Blackmagic.dng").read_bytes())
