@@ -32,7 +32,7 @@ from zarr.core.common import parse_named_configuration
 CODEC_NAME = "piv3etl.jpegxl"
 
 
-# Pillow's image modes for the channel counts this codec stores.
+# The channel counts this codec stores, with Pillow's image mode for each.
 _MODES = {1: "L", 3: "RGB", 4: "RGBA"}
 
 
@@ -107,7 +107,7 @@ class JpegXLCodec(ArrayBytesCodec):
     def validate(self, *, shape: tuple[int, ...], dtype: Any, chunk_grid: Any) -> None:
         if dtype.to_native_dtype() != np.uint8:
             raise ValueError(f"{CODEC_NAME} stores 8-bit images; this array is {dtype}")
-        if len(shape) < 3 or shape[-1] not in (1, 3, 4):
+        if len(shape) < 3 or shape[-1] not in _MODES:
             raise ValueError(f"{CODEC_NAME} needs (…, H, W, C) arrays with C in 1, 3, 4; got shape {shape}")
 
     def _image_shape(self, spec: ArraySpec) -> tuple[int, int, int]:
