@@ -36,6 +36,8 @@ from zarr.core.dtype import UInt64
 from zarr.core.indexing import morton_order_iter
 from zarr.core.sync import sync
 
+from piv3etl.store.direct_io import aligned_join
+
 _EMPTY = np.uint64(2**64 - 1)  # an index entry for a chunk the shard does not hold
 _pools: dict[int, ThreadPoolExecutor] = {}
 _pools_lock = threading.Lock()  # frame streams write shards from several threads
@@ -115,9 +117,10 @@ class ShardEncoder:
                 part = padded
             yield coords, part
 
-    def _encode_chunk(self, data: np.ndarray) -> bytes:
+    def _encode_chunk(self, data: np.ndarray) -> np.ndarray:
+        """The chunk's encoded bytes as a uint8 view of the codec's output (``aligned_join`` copies them once)."""
         encoded = _encode_chain(self.sharding.codecs, NDBuffer.from_numpy_array(data), self.chunk_spec)
-        return encoded.to_bytes()
+        return encoded.as_numpy_array()
 
     def _encode_index(self, index: np.ndarray) -> bytes:
         spec = ArraySpec(
@@ -129,9 +132,10 @@ class ShardEncoder:
         )
         return _encode_chain(self.sharding.index_codecs, NDBuffer.from_numpy_array(index), spec).to_bytes()
 
-    def encode(self, block: np.ndarray) -> bytes:
+    def encode(self, block: np.ndarray) -> memoryview:
         """The stored bytes of a shard whose data is ``block``: the whole shard, or its leading part at the end of
-        the array (an image smaller than whole chunks, the last frames of a stream)."""
+        the array (an image smaller than whole chunks, the last frames of a stream). In memory aligned for
+        ``O_DIRECT``, which a local store writes it with (``piv3etl.store.direct_io``)."""
         if block.ndim != len(self.shard_shape) or any(
             b > s for b, s in zip(block.shape, self.shard_shape, strict=True)
         ):
@@ -150,8 +154,8 @@ class ShardEncoder:
         if self.sharding.index_location == ShardingCodecIndexLocation.start:
             shift = len(self._encode_index(index))  # the index's size does not depend on its values
             index[index[..., 0] != _EMPTY, 0] += np.uint64(shift)
-            return b"".join([self._encode_index(index), *encoded])
-        return b"".join([*encoded, self._encode_index(index)])
+            return aligned_join([self._encode_index(index), *encoded])
+        return aligned_join([*encoded, self._encode_index(index)])
 
 
 def shard_coords_of(start: tuple[int, ...], shard_shape: tuple[int, ...]) -> tuple[int, ...]:

@@ -1,0 +1,152 @@
+"""Large objects written to a local disk with ``O_DIRECT``: from our buffer to the device, not through the page cache.
+
+A buffered ``write()`` copies every byte into the page cache, and that copy is charged to the writing thread as
+system time. On this machine it cost 0.03-0.27 s of CPU per 70 MB (the shards of one 30 MP photo), more the fuller
+the page cache; written with ``O_DIRECT`` the same 70 MB took 0.006-0.008 s (my own loop of write + fsync, four
+rounds). In the write stage of one Canon photo (``StagedGroup.write`` of its mosaic and image, three rounds of four
+photos alternating with the buffered path) that was 0.52-0.58 s of CPU per photo against 0.73-0.75 s. Nothing
+else changes: the same bytes under the same names, written to a temporary name and renamed, as zarr's
+``LocalStore`` does, and still fsynced before a group is committed. What the page cache would have kept is read
+from the disk instead when read soon after, which an ingest of terabytes does not rely on.
+
+``O_DIRECT`` wants the memory, the file offset and the length aligned to the device's logical block. ``ALIGN``
+(4 KiB) covers 512-byte and 4 KiB devices; ``aligned_join`` assembles a shard in such memory (the copy
+``b"".join`` made anyway), and anything else is copied into it first. The tail past the last whole block is
+written after switching the descriptor back to buffered IO. A file system that refuses ``O_DIRECT`` (tmpfs on
+older kernels, some FUSE mounts) or a device with larger blocks gets the buffered write, and the store does not try
+again. Objects under ``MIN_DIRECT_BYTES`` (metadata, small chunks) are always buffered.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import fcntl
+import os
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from zarr.core.buffer import Buffer
+from zarr.storage import LocalStore
+
+ALIGN = 4096
+MIN_DIRECT_BYTES = 1 << 20
+_WRITE_STEP = 16 << 20  # bytes per write() call: a multiple of ALIGN
+_O_DIRECT = getattr(os, "O_DIRECT", 0)  # Linux; elsewhere 0, and every write is buffered
+HAS_O_DIRECT = bool(_O_DIRECT)
+
+
+def aligned_empty(nbytes: int) -> np.ndarray:
+    """An uninitialised uint8 array of ``nbytes`` whose first byte is ``ALIGN``-aligned."""
+    backing = np.empty(nbytes + ALIGN, dtype=np.uint8)
+    start = -backing.ctypes.data % ALIGN
+    return backing[start : start + nbytes]
+
+
+def aligned_join(parts: Sequence[Any]) -> memoryview:
+    """``b"".join(parts)`` into ``ALIGN``-aligned memory, so that ``DirectLocalStore`` writes it without a copy."""
+    views = [memoryview(p).cast("B") for p in parts]
+    out = aligned_empty(sum(v.nbytes for v in views))
+    offset = 0
+    for view in views:
+        out[offset : offset + view.nbytes] = np.frombuffer(view, dtype=np.uint8)
+        offset += view.nbytes
+    return out.data
+
+
+def _is_aligned(view: memoryview) -> bool:
+    return np.frombuffer(view, dtype=np.uint8).ctypes.data % ALIGN == 0
+
+
+def _write_buffered(fd: int, view: memoryview, start: int) -> None:
+    while start < view.nbytes:
+        start += os.write(fd, view[start:])
+
+
+def _write_direct(fd: int, view: memoryview) -> None:
+    """Whole blocks with ``O_DIRECT``, then the rest through the page cache: ``O_DIRECT`` cannot write a partial
+    block, nor go on after a short write that ended inside one."""
+    body = view.nbytes - view.nbytes % ALIGN
+    done = 0
+    while done < body:
+        n = os.write(fd, view[done : min(body, done + _WRITE_STEP)])
+        done += n
+        if n % ALIGN:
+            break
+    fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~_O_DIRECT)
+    _write_buffered(fd, view, done)
+
+
+def write_file(path: Path, data: Any, *, direct: bool) -> bool:
+    """Write ``data`` (bytes-like) to ``path`` atomically: to a temporary name beside it, then renamed. With
+    ``direct``, through ``O_DIRECT`` where the file system takes it. Returns whether it did; ``False`` means the
+    bytes went through the page cache (asked to, or the file system refused ``O_DIRECT``)."""
+    view = memoryview(data).cast("B")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{uuid.uuid4().hex}.partial")  # the name zarr's LocalStore gives its own
+    used_direct = bool(direct and _O_DIRECT)
+    if used_direct and not _is_aligned(view):
+        aligned = aligned_empty(view.nbytes)
+        aligned[:] = np.frombuffer(view, dtype=np.uint8)
+        view = aligned.data
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
+    try:
+        try:
+            fd = os.open(tmp, flags | (_O_DIRECT if used_direct else 0), 0o666)
+        except OSError as exc:
+            if not used_direct or exc.errno != errno.EINVAL:
+                raise
+            used_direct = False  # the file system does not do O_DIRECT
+            fd = os.open(tmp, flags, 0o666)
+        try:
+            if used_direct:
+                try:
+                    _write_direct(fd, view)
+                except OSError as exc:
+                    if exc.errno != errno.EINVAL:
+                        raise
+                    used_direct = False  # blocks larger than ALIGN: start again, buffered
+                    os.close(fd)
+                    fd = os.open(tmp, flags, 0o666)
+                    _write_buffered(fd, view, 0)
+            else:
+                _write_buffered(fd, view, 0)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return used_direct
+
+
+class DirectLocalStore(LocalStore):
+    """zarr's ``LocalStore``, writing objects of ``min_direct_bytes`` or more with ``O_DIRECT`` (module doc)."""
+
+    min_direct_bytes = MIN_DIRECT_BYTES
+    _direct_refused = False  # set on the instance once the file system has refused O_DIRECT
+
+    def _writes_direct(self, value: object) -> bool:
+        return isinstance(value, Buffer) and len(value) >= self.min_direct_bytes and not self._direct_refused
+
+    def _put_direct(self, key: str, value: Buffer) -> None:
+        if not write_file(self.root / key, value.as_buffer_like(), direct=True):
+            self._direct_refused = True
+
+    async def set(self, key: str, value: Buffer) -> None:
+        if not self._writes_direct(value):
+            return await super().set(key, value)
+        if not self._is_open:
+            await self._open()
+        self._check_writable()
+        await asyncio.to_thread(self._put_direct, key, value)
+
+    def set_sync(self, key: str, value: Buffer) -> None:
+        if not self._writes_direct(value):
+            return super().set_sync(key, value)
+        self._ensure_open_sync()
+        self._check_writable()
+        self._put_direct(key, value)
