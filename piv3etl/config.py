@@ -72,6 +72,10 @@ class StoreConfig:
     shard_images: bool = True
     # fsync arrays before they become visible, so a power loss cannot leave a committed array with unflushed data.
     fsync: bool = True
+    # On a local disk, write objects of 1 MiB or more with O_DIRECT: the page cache's copy of them cost 0.15-0.19 s
+    # of CPU per photo here, O_DIRECT 0.005-0.007 s (`python bench/store_writes.py`). Off: what was just written
+    # stays in the page cache for a reader on the same machine. Either way the same bytes (piv3etl.store.direct_io).
+    direct_writes: bool = True
     codec: str = "zstd"
     # Level 1 takes 0.54–0.77× level 3's CPU at 98 % of its ratio on raw mosaics; bit-shuffle helps 10–14-bit
     # data in uint16 and hurts 8-bit RGB ("auto" picks per dtype). "lz4" takes under half of the mosaic's CPU for
@@ -116,7 +120,8 @@ class StoreConfig:
         codec changes (as the default did, from Zstandard to lossless JPEG-XL), a rerun re-encodes nothing, and
         each array's own codec is in the ``arrays`` table. A lossy RGB codec changes values: it enters as set.
         """
-        settings = {k: v for k, v in dataclasses.asdict(self).items() if k != "fsync"}  # durability, not content
+        # How the bytes reach the disk is not what they are.
+        settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("fsync", "direct_writes")}
         settings.update(codec="zstd", clevel=1, shuffle="auto")
         if self.rgb_lossless:
             settings.update(rgb_codec="blosc", jpegxl_distance=1.0, jpegxl_effort=3)

@@ -1,13 +1,13 @@
 """Large objects written to a local disk with ``O_DIRECT``: from our buffer to the device, not through the page cache.
 
 A buffered ``write()`` copies every byte into the page cache, and that copy is charged to the writing thread as
-system time. On this machine it cost 0.03-0.27 s of CPU per 70 MB (the shards of one 30 MP photo), more the fuller
-the page cache; written with ``O_DIRECT`` the same 70 MB took 0.006-0.008 s (my own loop of write + fsync, four
-rounds). In the write stage of one Canon photo (``StagedGroup.write`` of its mosaic and image, three rounds of four
-photos alternating with the buffered path) that was 0.52-0.58 s of CPU per photo against 0.73-0.75 s. Nothing
-else changes: the same bytes under the same names, written to a temporary name and renamed, as zarr's
-``LocalStore`` does, and still fsynced before a group is committed. What the page cache would have kept is read
-from the disk instead when read soon after, which an ingest of terabytes does not rely on.
+system time. ``python bench/store_writes.py`` writes the shards of the bench's 8 photos (53.7 MB per photo) both
+ways in alternating rounds: 0.151-0.189 s of CPU per photo through zarr's ``LocalStore``, 0.005-0.007 s through
+this store (2026-12-24). In ``bench/raw_ingest.py``'s stage table, the files and stored-object hashes of a photo
+went from 0.129-0.180 s to 0.005 s. Nothing else changes: the same bytes under the same names, written to a
+temporary name and renamed, as zarr's ``LocalStore`` does, and still fsynced before a group is committed. What the
+page cache would have kept is read from the disk when read soon after; ``StoreConfig.direct_writes = False`` keeps
+it there instead.
 
 ``O_DIRECT`` wants the memory, the file offset and the length aligned to the device's logical block. ``ALIGN``
 (4 KiB) covers 512-byte and 4 KiB devices; ``aligned_join`` assembles a shard in such memory (the copy

@@ -178,14 +178,16 @@ class Location:
                 )
         return client
 
-    def zarr_store(self, *, read_only: bool = False) -> Any:
-        """A zarr v3 store rooted here: zarr's ``LocalStore`` writing large objects with ``O_DIRECT``
-        (``piv3etl.store.direct_io``), or s3fs's / obstore's store for S3 (``array_client``; always s3fs in a forked
-        child)."""
+    def zarr_store(self, *, read_only: bool = False, direct: bool = True) -> Any:
+        """A zarr v3 store rooted here: zarr's ``LocalStore`` (with ``direct``, writing large objects with
+        ``O_DIRECT``: ``piv3etl.store.direct_io``), or s3fs's / obstore's store for S3 (``array_client``; always
+        s3fs in a forked child)."""
         if self.is_local:
+            from zarr.storage import LocalStore
+
             from piv3etl.store.direct_io import DirectLocalStore
 
-            return DirectLocalStore(self.path, read_only=read_only)
+            return (DirectLocalStore if direct else LocalStore)(self.path, read_only=read_only)
         settings = self.settings
         if settings.array_client == "s3fs" or _FORKED:
             from zarr.storage import FsspecStore

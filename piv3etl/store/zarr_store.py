@@ -189,7 +189,7 @@ class StagedGroup:
         if "zarr.json" in existing:
             (group / "zarr.json").unlink()
             existing.remove("zarr.json")
-        self._zarr = RecordingStore(store.zarr_store(), self.final_path, existing)
+        self._zarr = RecordingStore(store.zarr_store(direct=cfg.direct_writes), self.final_path, existing)
         self._written: list[tuple[str, ArrayInfo]] = []
 
     def _array_path(self, name: str) -> str:
@@ -466,7 +466,7 @@ class ArrayStore:
     def __init__(self, root: str | os.PathLike[str] | Location):
         self.root = as_location(root)
         self.data = self.root / DATA_DIR
-        self._stores: dict[tuple[int, bool], Any] = {}
+        self._stores: dict[tuple[int, bool, bool], Any] = {}  # (pid, read_only, direct)
         self._parents_seen: set[str] = set()
 
     def __getstate__(self) -> dict[str, Any]:
@@ -475,12 +475,13 @@ class ArrayStore:
     def __setstate__(self, state: dict[str, Any]) -> None:
         ArrayStore.__init__(self, state["root"])
 
-    def zarr_store(self, *, read_only: bool = False) -> Any:
-        """The zarr store of data.zarr, one per process (clients do not survive a fork)."""
-        ident = (os.getpid(), read_only)
+    def zarr_store(self, *, read_only: bool = False, direct: bool = True) -> Any:
+        """The zarr store of data.zarr, one per process (clients do not survive a fork); ``direct``: large objects
+        on a local disk written with O_DIRECT (``StoreConfig.direct_writes``)."""
+        ident = (os.getpid(), read_only, direct)
         store = self._stores.get(ident)
         if store is None:
-            store = self._stores[ident] = self.data.zarr_store(read_only=read_only)
+            store = self._stores[ident] = self.data.zarr_store(read_only=read_only, direct=direct)
         return store
 
     @classmethod

@@ -45,6 +45,7 @@ def test_cache_key_changes_with_output_params_only():
     assert unit_key(f, None, IngestConfig.from_dict({"raw": {"linear16": True}})) != base
     assert unit_key(f, None, IngestConfig(retry_failed=True)) == base
     assert unit_key(f, None, IngestConfig.from_dict({"store": {"fsync": False}})) == base
+    assert unit_key(f, None, IngestConfig.from_dict({"store": {"direct_writes": False}})) == base
     assert unit_key(f, None, IngestConfig.from_dict({"store": {"chunk_px": 256}})) != base, "the layout is keyed"
     lossy = {"rgb_codec": "jpegxl", "jpegxl_distance": 1.0}
     assert unit_key(f, None, IngestConfig.from_dict({"store": lossy})) != base, "lossy values are other values"

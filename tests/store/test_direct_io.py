@@ -15,8 +15,10 @@ from zarr.core.sync import sync
 from zarr.storage import LocalStore
 from zarr.testing.store import StoreTests
 
+from piv3etl.config import StoreConfig
 from piv3etl.store import direct_io
 from piv3etl.store.direct_io import ALIGN, DirectLocalStore, aligned_join, write_file
+from piv3etl.store.zarr_store import ArrayStore
 
 pytestmark = pytest.mark.anyio  # zarr's store contract tests are coroutines
 O_DIRECT = getattr(os, "O_DIRECT", 0)
@@ -93,6 +95,24 @@ def test_a_large_object_bypasses_the_page_cache(tmp_path):
     # The direct one leaves at most the page of its tail, written buffered.
     assert _pages_in_page_cache(tmp_path / "direct" / "c" / "0") <= 1
     assert (tmp_path / "direct" / "c" / "0").read_bytes() == data
+
+
+@pytest.mark.parametrize("direct_writes", [True, False])
+def test_a_staged_array_bypasses_the_page_cache_unless_configured_not_to(tmp_path, direct_writes):
+    if not _takes_o_direct(tmp_path):
+        pytest.skip(f"{tmp_path}'s file system refuses O_DIRECT")
+    data = np.random.default_rng(5).integers(0, 2**16, (2048, 2048), dtype=np.uint16)  # ~8 MB, incompressible
+    cfg = StoreConfig(direct_writes=direct_writes)
+    store = ArrayStore.open(tmp_path / "store")
+    with store.stage("images/canon/000001/x-0123456789", {}, cfg) as staged:
+        info = staged.write("mosaic", data, kind="mosaic", dims=("y", "x"))
+        staged.commit()
+    shard = next(p for p in (store.data.path / info.path).rglob("*") if p.is_file() and p.name != "zarr.json")
+    pages = -(-shard.stat().st_size // mmap.PAGESIZE)
+    assert pages > 1000
+    cached = _pages_in_page_cache(shard)
+    assert cached <= 1 if direct_writes else cached == pages
+    np.testing.assert_array_equal(store.open_array(info.path)[...], data)
 
 
 def test_small_objects_are_written_buffered(tmp_path, monkeypatch):
