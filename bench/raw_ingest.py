@@ -276,6 +276,13 @@ def stage_table(
         f"({alloc_cpu:.3f} s); LibRaw's own part (unpack + develop) "
         f"{(per['LibRaw open + unpack'] + per['develop (postprocess)']) / alloc_cpu:.2f}× the latter"
     )
+    # Timed in one process, file by file, beside the develop itself: the floor that the machine's drift between
+    # the bare loop's subprocess and this one cannot blur.
+    libraw = per["LibRaw open + unpack"] + per["develop (postprocess)"]
+    print(
+        f"our steps beyond LibRaw's own part, in the same process: {staged - libraw:.3f} s per file, the stages "
+        f"summed {staged / libraw:.2f}× LibRaw's part alone"
+    )
     ours_codec = per["compression alone (in memory)"]
     print(
         f"compression: ours (the store's shard encoder) {ours_codec:.3f} s per file, zarr's own write path with the "
