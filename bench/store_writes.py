@@ -1,14 +1,15 @@
 """Writing a photo's stored objects to a local disk: through the page cache (zarr's ``LocalStore``) vs ``O_DIRECT``
 (``piv3etl.store.direct_io.DirectLocalStore``, the store's local backend), same bytes, same run.
 
-    python bench/store_writes.py [--files 8] [--rounds 3] [--dir DIR]
+    python bench/store_writes.py [--files 8] [--rounds 3] [--dir DIR] [--small]
 
 Each raw of ``bench/raw_ingest.py``'s inputs is developed once and its mosaic and image encoded once, in memory,
 into the shards the store writes (the store's own shard encoder and codecs). Then only the writes are timed: every
 file's shards written to a fresh group through one store, then fsynced as a commit fsyncs them, alternating the
 two stores for ``--rounds`` rounds. CPU is user + system of this process (the kernel's copy into the page cache
 is system time of the writing thread); wall time includes the fsync, which waits for the device either way.
-``--dir`` picks the file system (default: the system's temporary directory).
+``--dir`` picks the file system (default: the system's temporary directory). ``--small`` is a smoke run (two
+1/10-size raws, one round), not a figure.
 """
 
 from __future__ import annotations
@@ -87,14 +88,18 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--workdir", type=Path, default=Path(tempfile.gettempdir()) / "piv3etl-bench-raw")
     ap.add_argument("--dir", type=Path, default=Path(tempfile.gettempdir()), help="where the objects are written")
+    ap.add_argument("--small", action="store_true", help="smoke mode: two 1/10-size raws, one round")
     args = ap.parse_args()
+    if args.small:
+        args.files, args.rounds = 2, 1
 
     from raw_ingest import make_inputs
     from zarr.storage import LocalStore
 
     from piv3etl.store.direct_io import HAS_O_DIRECT, DirectLocalStore
 
-    files = make_inputs(args.workdir / "inputs", args.files, small=False)
+    inputs = args.workdir / ("inputs-store-writes-small" if args.small else "inputs")  # the latter raw_ingest.py's
+    files = make_inputs(inputs, args.files, small=args.small)
     photos = encoded_shards(files)
     mb = sum(len(v) for p in photos for v in p.values()) / len(photos) / 1e6
     print(f"{len(files)} raws, {mb:.1f} MB of shards per photo, written under {args.dir}")
