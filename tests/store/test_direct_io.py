@@ -68,7 +68,7 @@ def _buffer(data: bytes) -> cpu.Buffer:
 @pytest.mark.parametrize("direct", [True, False])
 def test_every_length_and_alignment_round_trips(tmp_path, n, aligned, direct):
     data = _payload(n, seed=n)
-    # Unaligned: one byte into a bytes object, as no allocator hands out; aligned: what the shard encoder gives.
+    # Unaligned: from one byte into a bytes object, an odd address; aligned: what the shard encoder hands over.
     source = aligned_join([data]) if aligned else memoryview(b"\0" + data)[1:]
     used = write_file(tmp_path / "c" / "0" / "0", source, direct=direct)
     assert (tmp_path / "c" / "0" / "0").read_bytes() == data
