@@ -37,6 +37,7 @@ MIN_DIRECT_BYTES = 1 << 20
 _WRITE_STEP = 16 << 20  # bytes per write() call: a multiple of ALIGN
 _O_DIRECT = getattr(os, "O_DIRECT", 0)  # Linux; elsewhere 0, and every write is buffered
 HAS_O_DIRECT = bool(_O_DIRECT)
+_CREATE = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
 
 
 def aligned_empty(nbytes: int) -> np.ndarray:
@@ -80,6 +81,27 @@ def _write_direct(fd: int, view: memoryview) -> None:
     _write_buffered(fd, view, done)
 
 
+def _written_direct(tmp: Path, view: memoryview) -> bool:
+    """Write ``view`` to ``tmp`` with ``O_DIRECT``. ``False`` if the file system refuses it: at ``open``, or with
+    ``EINVAL`` at the first write (blocks larger than ``ALIGN``); the caller then writes it buffered, from the
+    start."""
+    try:
+        fd = os.open(tmp, _CREATE | _O_DIRECT, 0o666)
+    except OSError as exc:
+        if exc.errno == errno.EINVAL:
+            return False
+        raise
+    try:
+        _write_direct(fd, view)
+    except OSError as exc:
+        if exc.errno == errno.EINVAL:
+            return False
+        raise
+    finally:
+        os.close(fd)
+    return True
+
+
 def write_file(path: Path, data: Any, *, direct: bool) -> bool:
     """Write ``data`` (bytes-like) to ``path`` atomically: to a temporary name beside it, then renamed. With
     ``direct``, through ``O_DIRECT`` where the file system takes it. Returns whether it did; ``False`` means the
@@ -92,30 +114,14 @@ def write_file(path: Path, data: Any, *, direct: bool) -> bool:
         aligned = aligned_empty(view.nbytes)
         aligned[:] = np.frombuffer(view, dtype=np.uint8)
         view = aligned.data
-    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
     try:
-        try:
-            fd = os.open(tmp, flags | (_O_DIRECT if used_direct else 0), 0o666)
-        except OSError as exc:
-            if not used_direct or exc.errno != errno.EINVAL:
-                raise
-            used_direct = False  # the file system does not do O_DIRECT
-            fd = os.open(tmp, flags, 0o666)
-        try:
-            if used_direct:
-                try:
-                    _write_direct(fd, view)
-                except OSError as exc:
-                    if exc.errno != errno.EINVAL:
-                        raise
-                    used_direct = False  # blocks larger than ALIGN: start again, buffered
-                    os.close(fd)
-                    fd = os.open(tmp, flags, 0o666)
-                    _write_buffered(fd, view, 0)
-            else:
+        used_direct = used_direct and _written_direct(tmp, view)
+        if not used_direct:
+            fd = os.open(tmp, _CREATE, 0o666)  # O_TRUNC: a refused direct write may have left a part
+            try:
                 _write_buffered(fd, view, 0)
-        finally:
-            os.close(fd)
+            finally:
+                os.close(fd)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
