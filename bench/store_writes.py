@@ -5,8 +5,9 @@
 
 Each raw of ``bench/raw_ingest.py``'s inputs is developed once and its mosaic and image encoded once, in memory,
 into the shards the store writes (the store's own shard encoder and codecs). Then only the writes are timed: every
-file's shards written to a fresh group through one store, then fsynced as a commit fsyncs them, alternating the
-two stores for ``--rounds`` rounds. CPU is user + system of this process (the kernel's copy into the page cache
+file's shards written to a fresh group through one store, then each shard fsynced as a commit fsyncs it (a commit
+also fsyncs the group's directories, which this leaves out for both stores), alternating the two stores for
+``--rounds`` rounds. CPU is user + system of this process (the kernel's copy into the page cache
 is system time of the writing thread); wall time includes the fsync, which waits for the device either way.
 ``--dir`` picks the file system (default: the system's temporary directory). ``--small`` is a smoke run (two
 1/10-size raws, one round), not a figure.
