@@ -13,8 +13,9 @@ it there instead.
 (4 KiB) covers 512-byte and 4 KiB devices; ``aligned_join`` assembles a shard in such memory (the copy
 ``b"".join`` made anyway), and anything else is copied into it first. The tail past the last whole block is
 written after switching the descriptor back to buffered IO. A file system that refuses ``O_DIRECT`` (tmpfs on
-older kernels, some FUSE mounts) or a device with larger blocks gets the buffered write, and the store does not try
-again. Objects under ``MIN_DIRECT_BYTES`` (metadata, small chunks) are always buffered.
+older kernels, some FUSE mounts) or a device with larger blocks gets the buffered write, the store does not try
+again, and the process logs it once per file system. Objects under ``MIN_DIRECT_BYTES`` (metadata, small chunks)
+are always buffered.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import errno
 import fcntl
+import logging
 import os
 import uuid
 from collections.abc import Sequence
@@ -38,6 +40,11 @@ _WRITE_STEP = 16 << 20  # bytes per write() call: a multiple of ALIGN
 _O_DIRECT = getattr(os, "O_DIRECT", 0)  # Linux; elsewhere 0, and every write is buffered
 HAS_O_DIRECT = bool(_O_DIRECT)
 _CREATE = os.O_WRONLY | os.O_CREAT | os.O_TRUNC
+
+log = logging.getLogger(__name__)
+# File systems (by st_dev) whose refusal this process has reported: an operator wants to know once why a store's
+# writes cost page-cache copies again, not once per group (each ArrayStore opens its own zarr store).
+_REPORTED_DEVICES: set[int] = set()
 
 
 def aligned_empty(nbytes: int) -> np.ndarray:
@@ -141,6 +148,20 @@ class DirectLocalStore(LocalStore):
     def _put_direct(self, key: str, value: Buffer) -> None:
         if not write_file(self.root / key, value.as_buffer_like(), direct=True):
             self._direct_refused = True
+            self._report_refusal()
+
+    def _report_refusal(self) -> None:
+        device = os.stat(self.root).st_dev
+        if device in _REPORTED_DEVICES:
+            return
+        _REPORTED_DEVICES.add(device)
+        why = "the file system refused it" if HAS_O_DIRECT else "this platform has no O_DIRECT"
+        log.info(
+            "%s: large objects are written through the page cache, not with O_DIRECT (%s); each write then costs "
+            "a copy of its bytes in system time. Nothing stored differs.",
+            self.root,
+            why,
+        )
 
     async def set(self, key: str, value: Buffer) -> None:
         if not self._writes_direct(value):

@@ -161,6 +161,18 @@ def test_a_file_system_refusing_o_direct_gets_buffered_writes_and_is_not_asked_a
     assert (tmp_path / "c" / "1").read_bytes() == second
 
 
+@pytest.mark.skipif(not O_DIRECT, reason="no O_DIRECT on this platform: every write is buffered")
+def test_a_refusal_is_logged_once_per_file_system_not_once_per_store(tmp_path, monkeypatch, caplog):
+    _refusing_open(monkeypatch, [])
+    monkeypatch.setattr(direct_io, "_REPORTED_DEVICES", set())
+    caplog.set_level("INFO", logger=direct_io.__name__)
+    for name in ("a", "b"):  # two stores on one file system, as two ArrayStores of one worker open
+        sync(DirectLocalStore(tmp_path / name).set("c/0", _buffer(_payload(2 << 20))))
+    refusals = [r for r in caplog.records if "not with O_DIRECT" in r.getMessage()]
+    assert len(refusals) == 1
+    assert str(tmp_path / "a") in refusals[0].getMessage() and "refused" in refusals[0].getMessage()
+
+
 def _has_o_direct(fd: int) -> bool:
     return bool(fcntl.fcntl(fd, fcntl.F_GETFL) & O_DIRECT)
 
