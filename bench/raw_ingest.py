@@ -198,12 +198,13 @@ def bare_loop(files: list[Path], threads: int | None, allocator: bool = False) -
     return wall, cpu, each
 
 
-def bare_pair(files: list[Path]) -> tuple[float, float]:
-    """(wall s, CPU s of both) of two one-thread bare loops at once, each on every other file: what this machine
-    itself gives two processes, the ceiling for our two workers' scaling and for their CPU per file."""
+def bare_pair(files: list[Path]) -> tuple[float, float, float]:
+    """(wall s, the two loops' wall s summed, CPU s of both) of two one-thread bare loops at once, each on every
+    other file: what this machine itself gives two processes, the ceiling for our two workers' scaling, for their
+    CPU per file and for the sum of their task times (the summed walls against one loop's)."""
     with concurrent.futures.ThreadPoolExecutor(2) as pool:  # each loop times itself, after its imports
         halves = list(pool.map(lambda part: bare_loop(part, threads=1), (files[0::2], files[1::2])))
-    return max(wall for wall, _, _ in halves), sum(cpu for _, cpu, _ in halves)
+    return max(wall for wall, _, _ in halves), sum(wall for wall, _, _ in halves), sum(cpu for _, cpu, _ in halves)
 
 
 def _our_steps(timed: dict[str, float]) -> tuple[dict[str, float], float]:
@@ -483,7 +484,7 @@ def main() -> None:
     bare1, bare1_cpu, bare_each = bare_loop(files, threads=1)
     _, alloc_cpu, alloc_each = bare_loop(files, threads=1, allocator=True)
     bare_mt, bare_mt_cpu, _ = bare_loop(files, threads=None)
-    pair_wall, pair_cpu = bare_pair(files)
+    pair_wall, pair_walls, pair_cpu = bare_pair(files)
     small_root = args.workdir / "inputs-small"
     make_inputs(small_root, n_files, small=True)
     with prefect_api():
@@ -534,7 +535,12 @@ def main() -> None:
         )
     print(f"\nratio 1 worker  (bare/1 thread ÷ ours, flow): {base / flow1:.2f}×   goal ≥ 0.85×")
     print(f"scaling 2 vs 1 worker (flow):                 {flow1 / flow2:.2f}×   goal ≥ 1.70×")
-    print(f"sum of the group tasks' times, 2 vs 1 worker: {tasks2 / tasks1 - 1:+.0%}   goal within ±10 %")
+    # The bare loops' own figure, in the same run: how much longer each file takes with two processes at once on
+    # this machine when neither does anything but LibRaw's work.
+    print(
+        f"sum of the group tasks' times, 2 vs 1 worker: {tasks2 / tasks1 - 1:+.0%}   goal within ±10 %; "
+        f"the two bare loops' times summed against one loop's: {pair_walls / base - 1:+.0%}"
+    )
     print(
         f"the machine's own ceiling, two bare one-thread loops at once on every other file: {pair_wall:.2f} s, "
         f"scaling {base / pair_wall:.2f}× the one loop, CPU per file {pair_cpu / n_files:.3f} s "
