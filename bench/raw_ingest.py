@@ -11,7 +11,8 @@ Baselines run in subprocesses so that LibRaw's OpenMP thread count can be fixed 
   kept for the next file): the same loop, like for like; CPU ratios are printed against both;
 - bare/default threads: the same loop with LibRaw's OpenMP free to use every core (for information);
 - bare/two loops at once: two one-thread loops, each on every other file — what the machine itself gives two
-  processes, the ceiling for two workers' scaling and CPU per file.
+  processes, the ceiling for two workers' scaling and CPU per file; their wall times summed, against one loop's,
+  are the bare loops' own figure for the 2-worker task sum.
 
 Ours does strictly more per file: sha256 of the input, header sniffing, development, quality scores, sha256 of
 every array, Zarr writes (the store's default codecs) and the manifest rows. Ratios are throughput ratios
