@@ -122,13 +122,35 @@ class StoreLease:
                 self._start_renewing()
                 return
             if time.monotonic() >= deadline:
-                info = self.holder() or {}
-                raise StoreLockedError(
-                    f"{self.root}: store is in use by run {info.get('run_id', '?')} (pid {info.get('pid', '?')} on "
-                    f"{info.get('host', '?')}, lease until {_when(info.get('expires'))}); wait for it to finish or "
-                    "pass --wait SECONDS"
-                )
+                raise self._locked(self.holder())
             time.sleep(self.poll_s)
+
+    def wait_until_free(self) -> None:
+        """Return once no live run holds the lease (waiting up to ``wait_s``), without taking it.
+
+        A command calls this before it starts a cluster, so a store in use is refused in a second rather than
+        after the cluster and the flow engine have started; the run still takes the lease itself (a run that
+        starts in between is refused then, as before)."""
+        deadline = time.monotonic() + self.wait_s
+        self._check_old_lock()
+        while True:
+            meta = self.obj.head()
+            if meta is None:
+                return
+            info = self.holder()
+            if self._stale(info, meta):
+                return
+            if time.monotonic() >= deadline:
+                raise self._locked(info)
+            time.sleep(self.poll_s)
+
+    def _locked(self, info: dict[str, Any] | None) -> StoreLockedError:
+        info = info or {}
+        return StoreLockedError(
+            f"{self.root}: store is in use by run {info.get('run_id', '?')} (pid {info.get('pid', '?')} on "
+            f"{info.get('host', '?')}, lease until {_when(info.get('expires'))}); wait for it to finish or "
+            "pass --wait SECONDS"
+        )
 
     def _check_old_lock(self) -> None:
         """A store written by an older release may hold its ``.lock`` file: honoured while its pid lives."""

@@ -16,6 +16,7 @@ Readers see a table's current Delta version: every row there points at arrays th
 
 from __future__ import annotations
 
+import difflib
 import io
 import json
 import logging
@@ -355,11 +356,39 @@ def check_manifest_layout(root: str | os.PathLike[str] | Location) -> None:
         Manifests(root / "manifests")
 
 
+CAPTURE_FOLDERS = ("IMAGE_DATA", "VIDEO_DATA")  # what a capture has at its root and a store never has
+
+
+def not_a_store_reason(root: Location) -> str | None:
+    """Why ``root`` is not a piv3etl store, worded for the three ways users get there (a typo'd path, the capture
+    folder given in the store's place, some other folder), or ``None`` when it is one."""
+    if (root / "data.zarr" / "zarr.json").exists():
+        return None
+    create = "`piv3etl ingest STORE INPUT` creates a store"
+    if root.is_local and not root.path.exists():
+        parent = root.path.parent
+        siblings = [p.name for p in parent.iterdir()] if parent.is_dir() else []
+        near = difflib.get_close_matches(root.path.name, siblings, n=1)
+        hint = f"did you mean {parent / near[0]}? " if near else ""
+        return f"{root}: no such folder; {hint}{create}"
+    if root.is_local and any((root.path / d).is_dir() for d in CAPTURE_FOLDERS):
+        return (
+            f"{root} is a capture folder (it holds IMAGE_DATA/VIDEO_DATA), not a store: give the store that "
+            f"`piv3etl ingest STORE {root}` wrote"
+        )
+    if root.is_local and root.path.is_dir():
+        inside = sorted(str(c) for c in root.path.iterdir() if (c / "data.zarr" / "zarr.json").is_file())
+        if inside:
+            return f"{root}: not a piv3etl store, but it holds {', '.join(inside[:3])}: give that path"
+    return f"{root}: not a piv3etl store (no data.zarr/zarr.json); {create}"
+
+
 def require_store(root: str | os.PathLike[str] | Location) -> Location:
     """The store root, checked: a piv3etl store whose manifests this piv3etl reads (else a ``StoreError`` that
     says what to do)."""
     root = as_location(root)
-    if not (root / "data.zarr" / "zarr.json").exists():
-        raise StoreError(f"{root}: not a piv3etl store (no data.zarr/zarr.json); create one with `piv3etl ingest`")
+    reason = not_a_store_reason(root)
+    if reason is not None:
+        raise StoreError(reason)
     Manifests(root / "manifests")
     return root

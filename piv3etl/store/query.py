@@ -96,3 +96,19 @@ def connect(
 def _empty_view(con: duckdb.DuckDBPyConnection, table: str) -> None:
     con.register(f"_{table}_empty", empty_table(table))
     con.execute(f"CREATE VIEW {table} AS SELECT * FROM _{table}_empty")
+
+
+_WORD = re.compile(r"\"[^\"]*\"|'[^']*'|\b([A-Za-z_][A-Za-z0-9_]*)\b")
+
+
+def reserved_columns_in(con: duckdb.DuckDBPyConnection, query: str) -> list[str]:
+    """Column names of the store's views that ``query`` writes unquoted although SQL reserves them as column names (``left``,
+    ``right``, ``array``, ...): DuckDB reports only a bare syntax error for those."""
+    words = {m.group(1).lower() for m in _WORD.finditer(query) if m.group(1)}
+    if not words:
+        return []
+    rows = con.execute(
+        "SELECT DISTINCT lower(c.column_name) FROM duckdb_columns() c JOIN duckdb_keywords() k "
+        "ON lower(c.column_name) = k.keyword_name WHERE k.keyword_category IN ('reserved', 'type_function') ORDER BY 1"
+    ).fetchall()
+    return [name for (name,) in rows if name in words]

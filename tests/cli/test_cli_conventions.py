@@ -9,7 +9,7 @@ from typer.main import get_command
 from typer.testing import CliRunner
 
 from piv3etl.cli import app
-from piv3etl.cli_common import spread_values
+from piv3etl.cli.common import spread_values
 
 # Wide enough that no message is wrapped inside its box (temporary paths are long, longer still under xdist).
 runner = CliRunner(env={"COLUMNS": "400"})

@@ -9,17 +9,19 @@ import typer
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from piv3etl.cli_common import (
+from piv3etl.cli.common import (
+    CommandGroup,
     _fail,
     _quiet_orchestration,
     _reported,
-    command,
+    choice_option,
     console,
-    counts_table,
     dask_address_option,
-    locate,
+    format_option,
+    locate_store,
     out,
     print_dashboard,
+    refuse_if_in_use,
     serial_option,
     storage_options_param,
     store_argument,
@@ -27,6 +29,7 @@ from piv3etl.cli_common import (
     wait_option,
     workers_option,
 )
+from piv3etl.cli.output import print_counts
 from piv3etl.errors import Piv3Error
 
 EXAMPLES = {
@@ -40,12 +43,10 @@ EXAMPLES = {
 }
 
 
-def register_analysis_commands(app: typer.Typer) -> None:
-    for function in (stats, report, register, pairs_command):
-        name = "pairs" if function is pairs_command else function.__name__
-        command(app, name, examples=EXAMPLES[name])(function)
+commands = CommandGroup()
 
 
+@commands.command(examples=EXAMPLES["stats"])
 def stats(
     store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
@@ -65,12 +66,13 @@ def stats(
     no_detect: bool = typer.Option(False, "--no-detect", help="Skip object detection."),
     serial: bool = serial_option(),
     wait: float = wait_option(),
+    fmt: str = format_option(),
     verbose: bool = verbose_option(),
 ) -> None:
     """Compute dataset statistics of STORE (colour, capture time, depth density, flags, objects) into
     STORE/stats/*.parquet and STORE/stats/plots/*.png. Reruns only compute what is new."""
     _quiet_orchestration(verbose)
-    root = locate(store, storage_option, exists=True)
+    root = locate_store(store, storage_option)
     from piv3etl.config import StatsConfig
 
     try:
@@ -88,6 +90,7 @@ def stats(
         from piv3etl.store.manifest import require_store
 
         require_store(root)  # before a cluster starts
+        refuse_if_in_use(root, wait)
         if serial:
             from piv3etl.stats.run import stats_in_process
 
@@ -103,12 +106,13 @@ def stats(
                 wait_for_lock_s=wait,
                 on_dashboard=print_dashboard,
             )
-    out.print(counts_table(f"statistics {summary['run_id']}", summary["counts"]))
+    print_counts(f"statistics {summary['run_id']}", summary["counts"], fmt)
     if summary["objects_skipped"]:
         console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
     out.print(f"tables in {root / 'stats'}, plots in {root / 'stats' / 'plots'}")
 
 
+@commands.command(examples=EXAMPLES["report"])
 def report(
     store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
     out_path: Path | None = typer.Option(None, "--out", dir_okay=False, help="HTML file (default STORE/report.html)."),
@@ -117,7 +121,7 @@ def report(
     """Write one self-contained HTML page: run summary, failures, flagged shots, alignment and statistics."""
     from piv3etl.report import write_report
 
-    root = locate(store, storage_option, exists=True)
+    root = locate_store(store, storage_option)
     try:
         path = write_report(root, out_path)
     except Piv3Error as exc:
@@ -125,6 +129,7 @@ def report(
     out.print(f"wrote {path}")
 
 
+@commands.command(examples=EXAMPLES["register"])
 def register(
     store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
@@ -141,12 +146,13 @@ def register(
     dask_address: str | None = dask_address_option(),
     serial: bool = serial_option(),
     wait: float = wait_option(),
+    fmt: str = format_option(),
     verbose: bool = verbose_option(),
 ) -> None:
     """Register photo pairs and sampled aligned video frames across cameras into the `registration` table
     (a Prefect flow, one task per scene × camera pair on Dask). Reruns only register what is new."""
     _quiet_orchestration(verbose)
-    root = locate(store, storage_option, exists=True)
+    root = locate_store(store, storage_option)
     from piv3etl.config import RegisterConfig
 
     try:
@@ -162,6 +168,7 @@ def register(
         from piv3etl.store.manifest import require_store
 
         require_store(root)  # before a cluster starts
+        refuse_if_in_use(root, wait)
         if serial:
             from piv3etl.register.run import register_in_process
 
@@ -187,9 +194,10 @@ def register(
                 on_dashboard=print_dashboard,
             )
     counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
-    out.print(counts_table(f"registration {summary['run_id']}", counts))
+    print_counts(f"registration {summary['run_id']}", counts, fmt)
 
 
+@commands.command("pairs", examples=EXAMPLES["pairs"])
 def pairs_command(
     store: str = store_argument("Store with a registration table (path or s3:// URL)."),
     storage_option: list[str] = storage_options_param(),
@@ -204,8 +212,12 @@ def pairs_command(
     out_dir: Path = typer.Option(..., "--out", file_okay=False, help="Folder for low/, high/ and pairs.csv."),
     patch: int = typer.Option(256, "--patch", min=16, help="Patch side in pixels of the high camera."),
     stride: int | None = typer.Option(None, "--stride", min=1, help="Default: the patch size."),
-    mode: str = typer.Option("enhance", "--mode", help="enhance (same size) or sr (low = patch / scale)."),
-    min_status: str = typer.Option("ok", "--min-status", help="ok, or weak to include weaker registrations."),
+    mode: str = choice_option(
+        "enhance", "--mode", ("enhance", "sr"), "enhance (same size) or sr (low = patch / scale)."
+    ),
+    min_status: str = choice_option(
+        "ok", "--min-status", ("ok", "weak"), "ok, or weak to include weaker registrations."
+    ),
     keep_parallax: bool = typer.Option(False, "--keep-parallax", help="Also cut patches where parallax remains."),
     colour_normalise: bool = typer.Option(
         False, "--colour-normalise", help="Map the low patches' colours to the high camera's (recorded)."
@@ -218,10 +230,7 @@ def pairs_command(
         camera_from, _, camera_to = pair.partition(":")
     if not camera_from or not camera_to:
         _fail("--pair takes FROM:TO, e.g. --pair p20:canon", 2)
-
-    if min_status not in ("ok", "weak"):
-        _fail("--min-status is ok or weak", 2)
-    root = locate(store, storage_option, exists=True)
+    root = locate_store(store, storage_option)
     try:
         dataset = PatchPairs(
             root,

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from piv3etl.cli_common import _fail, command, console, locate, out, storage_options_param, store_argument
+from piv3etl.cli.common import CommandGroup, _fail, console, locate_store, out, storage_options_param, store_argument
 from piv3etl.errors import NothingToViewError, Piv3Error, ViewSelectionError
 
 EXAMPLES = (
@@ -15,10 +15,10 @@ EXAMPLES = (
 )
 
 
-def register_view_command(app: typer.Typer) -> None:
-    command(app, examples=EXAMPLES)(view)
+commands = CommandGroup()
 
 
+@commands.command(examples=EXAMPLES)
 def view(
     store: str = store_argument("Store written by `piv3etl ingest` (path or s3:// URL)."),
     sets: list[str] = typer.Option(
@@ -54,7 +54,7 @@ def view(
     part of what was asked for cannot be shown (the rest is written) or the `view` extra is missing."""
     from piv3etl.view.recording import ViewOptions
 
-    root = locate(store, storage_option, exists=True)
+    root = locate_store(store, storage_option)
     try:
         from piv3etl.view.run import serve as serve_recording
         from piv3etl.view.run import write_recording

@@ -9,19 +9,23 @@ from typing import Any
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from piv3etl.cli_common import (
+from piv3etl.cli.common import (
+    CommandsGroup,
     _fail,
+    choice_option,
     command,
     console,
     legacy_store_option,
-    locate,
+    locate_store,
     out,
     storage_options_param,
     store_argument,
 )
+from piv3etl.config import NVS_VARIANTS
 from piv3etl.errors import Piv3Error
 
 nvs_app = typer.Typer(
+    cls=CommandsGroup,
     add_completion=False,
     no_args_is_help=True,
     rich_markup_mode="rich",
@@ -35,7 +39,7 @@ def _source(
     if bool(store) == bool(rgbd):
         _fail("give either a STORE or --rgbd (one or more folders)", 2)
     if store:
-        return {"store": locate(store, storage_option).url}  # a URL: options are never recorded
+        return {"store": locate_store(store, storage_option).url}  # a URL: options are never recorded
     return {"rgbd": [str(p.resolve()) for p in rgbd], "depth_scale": depth_scale}
 
 
@@ -58,7 +62,7 @@ def train_command(
         [], "--rgbd", exists=True, file_okay=False, help="RGB-D folder (color/, depth/, trajectory); repeatable."
     ),
     depth_scale: float = typer.Option(1000.0, "--depth-scale", help="Depth PNG units per metre (TUM: 5000)."),
-    variant: str = typer.Option("baseline", "--variant", help="baseline, nd-tgt, nd-src, ndnm-tgt, ndvm-*."),
+    variant: str = choice_option("baseline", "--variant", tuple(NVS_VARIANTS), "The model variant (docs/nvs.md)."),
     steps: int = typer.Option(1000, "--steps", min=1, help="Train until this many steps in total."),
     config_file: Path | None = typer.Option(
         None, "--config", exists=True, dir_okay=False, help="JSON with NVSConfig fields."

@@ -2,25 +2,23 @@
 
 from __future__ import annotations
 
-import json
-import sys
-from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import typer
-from rich.table import Table
 
-from piv3etl.cli_common import (
+from piv3etl.cli.common import (
+    CommandGroup,
     _fail,
     _reported,
-    command,
     console,
     format_option,
     locate,
+    locate_store,
     out,
     storage_options_param,
     store_argument,
 )
+from piv3etl.cli.output import print_document, print_rows
 from piv3etl.errors import Piv3Error
 
 EXAMPLES = {
@@ -35,11 +33,10 @@ EXAMPLES = {
 }
 
 
-def register_store_commands(app: typer.Typer) -> None:
-    for function in (verify, status, sql, migrate, maintain):
-        command(app, examples=EXAMPLES[function.__name__])(function)
+commands = CommandGroup()
 
 
+@commands.command(examples=EXAMPLES["verify"])
 def verify(
     store: str = store_argument("Store to check (path or s3:// URL)."),
     quick: bool = typer.Option(False, "--quick", help="Skip content checksums (shape/dtype/schema only)."),
@@ -49,7 +46,7 @@ def verify(
     points to (exists, shape, dtype, checksum)."""
     from piv3etl.store.verify import verify_store
 
-    root = locate(store, storage_option)
+    root = locate_store(store, storage_option)
     with console.status("verifying"), _reported("verify", False):
         report = verify_store(root, checksums=not quick)
     for warning in report.warnings:
@@ -57,13 +54,15 @@ def verify(
     for problem in report.problems:
         console.print(f"[red]problem:[/] {problem}")
     checked = ", ".join(f"{v} {k}" for k, v in sorted(report.checked.items()))
+    checked = f" ({checked})" if checked else " (nothing could be checked)"
     if report.ok:
-        out.print(f"store OK ({checked})")
+        out.print(f"store OK{checked}")
     else:
-        out.print(f"store has {len(report.problems)} problem(s) ({checked})")
+        out.print(f"store has {len(report.problems)} problem(s){checked}")
         raise typer.Exit(1)
 
 
+@commands.command(examples=EXAMPLES["status"])
 def status(
     store: str = store_argument("Store to describe (path or s3:// URL)."),
     input_root: str | None = typer.Argument(
@@ -77,7 +76,7 @@ def status(
     from piv3etl.ingest.run import store_status
     from piv3etl.store.manifest import require_store
 
-    root = locate(store, storage_option)
+    root = locate_store(store, storage_option)
     source = locate(input_root, storage_option) if input_root is not None else None
     try:
         require_store(root)
@@ -85,34 +84,17 @@ def status(
     except Piv3Error as exc:
         _fail(str(exc))
     if as_json or fmt == "json":
-        out.print_json(json.dumps(info, default=str))
+        print_document(info)
         return
-    rows = [(f"{name} rows", str(n)) for name, n in info["rows"].items()]
-    rows += [
-        (key, str(info[key])) for key in ("files", "new_files", "done", "pending", "failed", "ignored") if key in info
-    ]
+    rows = [(f"{name} rows", n) for name, n in info["rows"].items()]
+    rows += [(key, info[key]) for key in ("files", "new_files", "done", "pending", "failed", "ignored") if key in info]
     rows.append(("Delta versions", ", ".join(f"{t} {v}" for t, v in info["table_versions"].items())))
     if info["interrupted_runs"]:
         rows.append(("interrupted runs (committed by the next ingest)", ", ".join(info["interrupted_runs"])))
-    if fmt == "csv":
-        _write_csv(["what", "value"], rows)
-        return
-    table = Table(title=f"store {info['store']}")
-    table.add_column("what")
-    table.add_column("value", justify="right")
-    for row in rows:
-        table.add_row(*row)
-    out.print(table)
+    print_rows(["what", "value"], rows, fmt, title=f"store {info['store']}", right_align=("value",))
 
 
-def _write_csv(columns: list[str], rows: Iterable[Sequence[object]]) -> None:
-    import csv
-
-    writer = csv.writer(sys.stdout)
-    writer.writerow(columns)
-    writer.writerows(rows)
-
-
+@commands.command(examples=EXAMPLES["sql"])
 def sql(
     store: str = store_argument("Store whose manifests to query (path or s3:// URL)."),
     query: str = typer.Argument(
@@ -134,33 +116,31 @@ def sql(
     """Run DuckDB SQL over the store's Delta manifest tables (each a view over delta_scan)."""
     import duckdb
 
-    from piv3etl.store.query import connect, tables_in
+    from piv3etl.store.query import connect, reserved_columns_in, tables_in
 
-    root = locate(store, storage_option)
+    root = locate_store(store, storage_option)
     try:
         con = connect(root, as_of=as_of, only=tables_in(query))
         result = con.execute(query)
     except Piv3Error as exc:
         _fail(str(exc))
+    except duckdb.ParserException as exc:
+        reserved = reserved_columns_in(con, query)
+        hint = "".join(
+            f'\nhint: {name} is a reserved word in SQL; as a column name write it quoted: "{name}"' for name in reserved
+        )
+        _fail(f"query failed: {exc}{hint}")
     except duckdb.Error as exc:
         _fail(f"query failed: {exc}")
     columns = [d[0] for d in result.description]
     rows = result.fetchall()
-    if fmt == "json":
-        out.print_json(json.dumps([dict(zip(columns, r)) for r in rows], default=str))
-    elif fmt == "csv":
-        _write_csv(columns, rows)
-    else:
-        table = Table(show_lines=False)
-        for c in columns:
-            table.add_column(c, overflow="fold")
-        for r in rows[:max_rows]:
-            table.add_row(*("" if v is None else str(v) for v in r))
-        out.print(table)
-        if len(rows) > max_rows:
-            console.print(f"({len(rows) - max_rows} more rows; use --max-rows or --format csv)")
+    shown = rows if fmt != "table" else rows[:max_rows]
+    print_rows(columns, shown, fmt)
+    if len(rows) > len(shown):
+        console.print(f"({len(rows) - max_rows} more rows; use --max-rows or --format csv)")
 
 
+@commands.command(examples=EXAMPLES["migrate"])
 def migrate(store: Path = store_argument("Store written by an older piv3etl (Parquet part files).")) -> None:
     """Convert the store's manifests into Delta tables in place (idempotent; rerun it after any interruption)."""
     from piv3etl.store.migrate import migrate_store
@@ -177,6 +157,7 @@ def migrate(store: Path = store_argument("Store written by an older piv3etl (Par
     )
 
 
+@commands.command(examples=EXAMPLES["maintain"])
 def maintain(
     store: str = store_argument("Store to maintain (path or s3:// URL)."),
     vacuum_hours: float = typer.Option(
@@ -194,7 +175,7 @@ def maintain(
     """Checkpoint, compact and vacuum every manifest table; remove orphaned array groups."""
     from piv3etl.store.maintain import maintain_store
 
-    root = locate(store, storage_option)
+    root = locate_store(store, storage_option)
     with console.status("maintaining"), _reported("maintain", False):
         report = maintain_store(root, vacuum_hours=vacuum_hours, grace_hours=grace_hours, wait_s=wait)
     out.print(

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import contextvars
+import functools
 import inspect
 import os
 from collections.abc import Callable, Iterator
@@ -12,16 +14,26 @@ from typing import TYPE_CHECKING, Any, NoReturn
 import typer
 from rich.console import Console
 from rich.markup import escape
-from rich.table import Table
-from typer.core import TyperArgument, TyperCommand, TyperOption
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from piv3etl.errors import Piv3Error
 
 if TYPE_CHECKING:  # the CLI starts without importing the store layer
     from piv3etl.store.location import Location
 
-console = Console(stderr=True)
-out = Console()
+
+class _Console(Console):
+    """A rich console that wraps only on a terminal: into a file or a pipe a message stays one line (a log
+    reader or ``grep`` gets whole sentences, a pid is not cut from its sentence)."""
+
+    def print(self, *objects: Any, **options: Any) -> None:
+        if not self.is_terminal:
+            options.setdefault("soft_wrap", True)
+        super().print(*objects, **options)
+
+
+console = _Console(stderr=True)  # messages, progress, errors
+out = _Console()  # results: rows, JSON, paths written
 
 EXIT_FAILED_INPUTS = 3
 EXIT_LOCKED = 4
@@ -45,15 +57,20 @@ def _quiet_orchestration(verbose: bool) -> None:
         os.environ.setdefault("PREFECT_LOGGING_HANDLERS_CONSOLE_LEVEL", "CRITICAL")
 
 
+# ``--verbose`` of the running command, for the commands that have no use for it beyond tracebacks.
+_verbose = contextvars.ContextVar("piv3etl_verbose", default=False)
+
+
 @contextlib.contextmanager
-def _reported(what: str, verbose: bool) -> Iterator[None]:
+def _reported(what: str, verbose: bool = False) -> Iterator[None]:
     """Known failures become one line and their exit code; anything else too, without a traceback unless
     ``--verbose``."""
     from piv3etl.store.lock import StoreLockedError
 
+    verbose = verbose or _verbose.get()
     try:
         yield
-    except typer.Exit:
+    except (typer.Exit, typer.Abort, typer.TyperException):  # usage errors keep their own message and code
         raise
     except StoreLockedError as exc:
         _fail(str(exc), EXIT_LOCKED)
@@ -95,7 +112,35 @@ def locate(text: str | os.PathLike[str], storage_options: list[str] | None = Non
     return location
 
 
+def locate_store(text: str | os.PathLike[str], storage_options: list[str] | None = None) -> Location:
+    """The ``Location`` of a store a command reads: a local path that does not exist, or a capture folder given
+    in its place, is a usage error (exit 2) that says which of the two it is and what to give instead."""
+    location = locate(text, storage_options)
+    if location.is_local:
+        from piv3etl.store.manifest import not_a_store_reason
+
+        reason = not_a_store_reason(location)
+        if reason is not None and not (location.path / "manifests").is_dir():
+            _fail(reason, 2)
+    return location
+
+
+def refuse_if_in_use(root: Location, wait_s: float) -> None:
+    """Exit 4 at once (after ``--wait``) when another run holds the store: before a cluster starts."""
+    from piv3etl.store.lock import StoreLease
+
+    StoreLease(root, "preflight", wait_s=wait_s).wait_until_free()
+
+
 # ---- one spelling per concept: every command is declared through `command` --------------------------------------
+
+
+def _without_flag_types(params: list[Any]) -> list[Any]:
+    """A flag takes no value, so its help shows no type (typer would show ``<bool>``)."""
+    for p in params:
+        if getattr(p, "is_flag", False) and p.metavar is None:
+            p.metavar = ""
+    return params
 
 
 class MultiValueCommand(TyperCommand):
@@ -106,6 +151,16 @@ class MultiValueCommand(TyperCommand):
 
     def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
         return super().parse_args(ctx, spread_values(self, list(args)))
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        return _without_flag_types(super().get_params(ctx))
+
+
+class CommandsGroup(TyperGroup):
+    """The app and its sub-apps (``nvs``): flags without a type in their help too."""
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        return _without_flag_types(super().get_params(ctx))
 
 
 def spread_values(command: TyperCommand, args: list[str]) -> list[str]:
@@ -161,9 +216,53 @@ def command(
     epilog = "Examples:\n\n" + "\n\n".join(f"  $ {line}" for line in examples)
 
     def declare(function: Callable[..., Any]) -> Any:
-        return app.command(name, cls=MultiValueCommand, epilog=epilog, help=reflowed(function.__doc__ or ""))(function)
+        help_text = reflowed(function.__doc__ or "")
+        return app.command(name, cls=MultiValueCommand, epilog=epilog, help=help_text)(_with_verbose(function))
 
     return declare
+
+
+def _with_verbose(function: Callable[..., Any]) -> Callable[..., Any]:
+    """``function`` with a ``--verbose/-v`` option if it has none (the top-level help promises it everywhere),
+    run inside ``_reported``: an unexpected error of any command is one line unless ``--verbose``."""
+    signature = inspect.signature(function)
+    own = "verbose" in signature.parameters
+    what = function.__name__.removesuffix("_command")
+
+    @functools.wraps(function)
+    def run(*args: Any, **kwargs: Any) -> Any:
+        verbose = kwargs["verbose"] if own else kwargs.pop("verbose")
+        token = _verbose.set(bool(verbose))
+        try:
+            with _reported(what, verbose):
+                return function(*args, **kwargs)
+        finally:
+            _verbose.reset(token)
+
+    if not own:
+        extra = inspect.Parameter("verbose", inspect.Parameter.KEYWORD_ONLY, default=verbose_option(), annotation=bool)
+        run.__signature__ = signature.replace(parameters=[*signature.parameters.values(), extra])  # type: ignore[attr-defined]
+        run.__annotations__ = {**function.__annotations__, "verbose": "bool"}
+    return run
+
+
+class CommandGroup:
+    """The commands one module declares; ``piv3etl.cli`` adds every group to the app, so no command module
+    imports the app (and the package's layout is its list of command groups)."""
+
+    def __init__(self) -> None:
+        self._declared: list[tuple[Callable[..., Any], str | None, tuple[str, ...]]] = []
+
+    def command(self, name: str | None = None, *, examples: tuple[str, ...]) -> Callable[[Callable[..., Any]], Any]:
+        def declare(function: Callable[..., Any]) -> Any:
+            self._declared.append((function, name, examples))
+            return function
+
+        return declare
+
+    def register(self, app: typer.Typer) -> None:
+        for function, name, examples in self._declared:
+            command(app, name, examples=examples)(function)
 
 
 def reflowed(text: str) -> str:
@@ -181,17 +280,28 @@ def legacy_store_option() -> Any:
     return typer.Option(None, "--store", hidden=True, help="Old spelling of STORE (kept for scripts).")
 
 
-FORMATS = ("table", "csv", "json")
+FORMATS = ("table", "csv", "json", "jsonl")
+
+
+def choice_option(default: str, flag: str, choices: tuple[str, ...], help: str) -> Any:
+    """An option with a fixed set of values: the help lists them (``a|b``) and any other value is a usage error
+    (exit 2) that names them."""
+
+    def check(value: str) -> str:
+        if value not in choices:
+            raise typer.BadParameter(f"{value!r}: use {' or '.join(choices)}")
+        return value
+
+    return typer.Option(default, flag, metavar="|".join(choices), callback=check, help=help)
 
 
 def format_option(default: str = "table", formats: tuple[str, ...] = FORMATS) -> Any:
-    def check(value: str) -> str:
-        if value not in formats:
-            raise typer.BadParameter(f"{value!r}: use {', '.join(formats)}")
-        return value
-
-    return typer.Option(
-        default, "--format", metavar="|".join(formats), callback=check, help=f"Output: {', '.join(formats)}."
+    return choice_option(
+        default,
+        "--format",
+        formats,
+        "Output: table (piped: aligned columns, never wrapped), csv, json (one document) or jsonl (one object "
+        "per line); ISO 8601 times, full precision.",
     )
 
 
@@ -224,15 +334,6 @@ def store_then_input(first: str, second: str | None, legacy_store: str | None, n
 
 def print_dashboard(url: str) -> None:
     console.print(f"Dask dashboard: {url}")
-
-
-def counts_table(title: str, counts: dict[str, Any]) -> Table:
-    table = Table(title=title)
-    table.add_column("count")
-    table.add_column("value", justify="right")
-    for key, value in counts.items():
-        table.add_row(key, str(value))
-    return table
 
 
 # Options shared by the commands that run a job on Dask (ingest, stats, register): one spelling, one help text.

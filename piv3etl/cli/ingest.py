@@ -1,10 +1,5 @@
-"""The ``piv3etl`` command line: one typer app, its commands declared through ``cli_common.command``.
-
-Conventions every command keeps (tests/cli/test_cli_conventions.py checks them): the store is the first positional
-argument (``--store`` still works where it existed, hidden); camera pairs are ``--pair FROM:TO``; machine-readable
-output is ``--format table|csv|json``; a repeatable option also takes several values; every argument and option
-has help and every command's help ends with examples. Exit codes are listed in ``HELP``.
-"""
+"""``piv3etl sample | ingest | serve | calib``: commands that make a capture, turn it into a store or read its
+calibration."""
 
 from __future__ import annotations
 
@@ -17,24 +12,21 @@ from typing import TYPE_CHECKING
 import typer
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
-from piv3etl import __version__
-from piv3etl.cli_analysis import register_analysis_commands
-from piv3etl.cli_common import (
+from piv3etl.cli.common import (
     EXIT_FAILED_INPUTS,
+    CommandGroup,
     _fail,
     _quiet_orchestration,
     _reported,
-    command,
     console,
-    counts_table,
     dask_address_option,
+    format_option,
     legacy_store_option,
     locate,
     out,
     print_dashboard,
-    reflowed,
+    refuse_if_in_use,
     serial_option,
     storage_options_param,
     store_argument,
@@ -43,9 +35,7 @@ from piv3etl.cli_common import (
     wait_option,
     workers_option,
 )
-from piv3etl.cli_nvs import nvs_app
-from piv3etl.cli_store import register_store_commands
-from piv3etl.cli_view import register_view_command
+from piv3etl.cli.output import print_counts, print_document
 from piv3etl.errors import Piv3Error
 
 if TYPE_CHECKING:
@@ -53,40 +43,10 @@ if TYPE_CHECKING:
 
     from piv3etl.store.location import Location
 
-HELP = reflowed("""piv3etl: raw multi-camera captures (Canon, Huawei P20, ZED) → Zarr v3 arrays + Delta Lake manifest
-tables.
-
-Every command takes the store, a folder or s3://bucket/prefix, as its first argument. A repeatable option also
-takes several values: --pair p20:canon zed:canon. `piv3etl COMMAND --help` shows a command's options and examples.
-
-Exit codes: 0 success · 1 a store, configuration or internal error (one line, no traceback; --verbose shows it) ·
-2 a usage error · 3 ingest finished but some inputs failed (see the failures table) · 4 the store is locked by
-another run.
-
-Start with: piv3etl sample demo/capture, then piv3etl ingest demo/store demo/capture --no-clip-limits.
-""")
-
-app = typer.Typer(add_completion=False, no_args_is_help=True, help=HELP, rich_markup_mode="rich")
-app.add_typer(nvs_app, name="nvs")
+commands = CommandGroup()
 
 
-def _version(value: bool) -> None:
-    if value:
-        out.print(f"piv3etl {__version__}")
-        raise typer.Exit()
-
-
-@app.callback()
-def main(
-    version: bool = typer.Option(
-        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
-    ),
-) -> None:
-    pass
-
-
-@command(
-    app,
+@commands.command(
     examples=(
         "piv3etl sample demo/capture --scenes 6 --seed 0",
         "piv3etl sample big/capture --full-res --video-sets 2",
@@ -156,8 +116,7 @@ def _watch_progress(store: Location, run_id: str, stop: threading.Event, failed:
             )
 
 
-@command(
-    app,
+@commands.command(
     examples=(
         "piv3etl ingest demo/store demo/capture --workers 2 --no-clip-limits",
         "piv3etl ingest s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786",
@@ -205,6 +164,7 @@ def ingest(
     ),
     wait: float = wait_option(),
     serial: bool = serial_option(),
+    fmt: str = format_option(),
     verbose: bool = verbose_option(),
 ) -> None:
     """Ingest every capture file under INPUT into STORE (Zarr v3 arrays + Delta Lake manifests). A rerun does
@@ -246,8 +206,9 @@ def ingest(
         from piv3etl.store.manifest import check_manifest_layout
         from piv3etl.store.preflight import check_writable
 
-        check_writable(target)  # reachable, a store or empty, readable manifests: before a cluster starts
+        check_writable(target)  # reachable, a store or empty, readable manifests, free: before a cluster starts
         check_manifest_layout(target)
+        refuse_if_in_use(target, wait)
     stop, failed = threading.Event(), threading.Event()
     watcher = threading.Thread(target=_watch_progress, args=(target, run_id, stop, failed), daemon=True)
     watcher.start()
@@ -276,7 +237,7 @@ def ingest(
     finally:
         stop.set()
         watcher.join()
-    out.print(counts_table(f"run {summary['run_id']} — {summary['status']}", summary["counts"]))
+    print_counts(f"run {summary['run_id']} — {summary['status']}", summary["counts"], fmt)
     from piv3etl.store.query import connect
 
     con = connect(target, only=["alignment", "failures"])  # one Delta-extension load, only the views read here
@@ -329,8 +290,7 @@ def _print_alignment_warnings(con: duckdb.DuckDBPyConnection, run_id: str) -> No
         )
 
 
-@command(
-    app,
+@commands.command(
     examples=(
         "piv3etl serve demo/store demo/capture --cron '0 2 * * *'",
         "piv3etl serve s3://bucket/store s3://bucket/capture --dask-address tcp://10.0.0.5:8786",
@@ -389,7 +349,7 @@ def serve(
     )
 
 
-@command(app, examples=("piv3etl calib SN1234.conf", "piv3etl calib SN1234.conf --width 2208"))
+@commands.command(examples=("piv3etl calib SN1234.conf", "piv3etl calib SN1234.conf --width 2208"))
 def calib(
     path: Path = typer.Argument(..., exists=True, dir_okay=False, help="SN<serial>.conf or calib.txt."),
     width: int | None = typer.Option(None, "--width", help="Only the resolution of images this wide per eye."),
@@ -421,70 +381,4 @@ def calib(
                 "cy": float(rect.P1[1, 2]),
             },
         }
-    out.print_json(json.dumps(doc))
-
-
-@command(
-    app,
-    examples=(
-        "piv3etl export demo/store demo/piv3cams --layout piv3cams",
-        "piv3etl export demo/store out/ --set set01 set02 --images camera-jpeg",
-    ),
-)
-def export(
-    store: str = store_argument("Store to export (path or s3:// URL)."),
-    out_dir: Path = typer.Argument(..., help="Local folder to write the layout into (created if missing)."),
-    storage_option: list[str] = storage_options_param(),
-    layout: str = typer.Option("piv3cams", "--layout", help="Target layout (piv3cams: the original dataset's)."),
-    sets: list[str] = typer.Option([], "--set", help="Only this video set (repeatable)."),
-    images: str = typer.Option(
-        "srgb",
-        "--images",
-        help="IMAGE_DATA JPEGs from our sRGB development (srgb) or the camera's own JPEG (camera-jpeg).",
-    ),
-    jpeg_quality: int = typer.Option(95, "--jpeg-quality", min=1, max=100, help="Quality of the photo JPEGs."),
-    png_compression: int = typer.Option(
-        1, "--png-compression", min=0, max=9, help="zlib level of the frame PNGs (lossless at every level)."
-    ),
-) -> None:
-    """Write the store in the PIV3CAMS layout: aligned, trimmed video frames as PNG and the photos as JPEG."""
-    from piv3etl.export.piv3cams import IMAGE_SOURCES, export_piv3cams
-
-    if layout != "piv3cams":
-        _fail(f"--layout {layout!r}: only piv3cams is supported", 2)
-    root = locate(store, storage_option)
-    if images not in IMAGE_SOURCES:
-        _fail(f"--images {images!r}: choose {' or '.join(IMAGE_SOURCES)}", 2)
-    try:
-        with console.status("exporting"):
-            report = export_piv3cams(
-                root,
-                out_dir,
-                sets=sets or None,
-                images=images,
-                jpeg_quality=jpeg_quality,
-                png_compression=png_compression,
-            )
-    except Piv3Error as exc:
-        _fail(str(exc))
-    for where, why in report.skipped_sets.items():
-        console.print(f"[yellow]not exported[/] {escape(where)}: {escape(why)}")
-    for why in report.skipped_images:
-        console.print(f"[yellow]not exported[/] {escape(why)}")
-    table = Table(title=f"export to {report.out}")
-    table.add_column("folder")
-    table.add_column("files", justify="right")
-    for folder, files in sorted(report.written.items()):
-        table.add_row(folder, str(files))
-    out.print(table)
-    if report.skipped_existing:
-        out.print(f"{len(report.skipped_existing)} folder(s)/file(s) already exported, kept")
-
-
-register_analysis_commands(app)
-register_store_commands(app)
-register_view_command(app)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    app()
+    print_document(doc)
