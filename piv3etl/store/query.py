@@ -102,8 +102,8 @@ _WORD = re.compile(r"\"[^\"]*\"|'[^']*'|\b([A-Za-z_][A-Za-z0-9_]*)\b")
 
 
 def reserved_columns_in(con: duckdb.DuckDBPyConnection, query: str) -> list[str]:
-    """Column names of the store's views that ``query`` writes unquoted although SQL reserves them as column names (``left``,
-    ``right``, ``array``, ...): DuckDB reports only a bare syntax error for those."""
+    """Column names of the store's views that ``query`` writes unquoted although SQL reserves them as column
+    names (``left``, ``right``, ``array``, ...): DuckDB reports only a bare syntax error for those."""
     words = {m.group(1).lower() for m in _WORD.finditer(query) if m.group(1)}
     if not words:
         return []
