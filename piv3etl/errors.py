@@ -136,6 +136,11 @@ class NothingToViewError(ViewSelectionError):
     """What ``piv3etl view`` was asked for exists, but none of it can be shown (e.g. a set with no aligned frame)."""
 
 
+class NoPatchPairsError(Piv3Error, LookupError):
+    """A patch-pair selection (``PatchPairs``, ``piv3etl pairs``) holds no pair; the message says why and what
+    to change (register the pair first, a smaller patch, ``min_status="weak"``)."""
+
+
 def parser_boundary(where: str, parser: str, exc: BaseException) -> Piv3Error:
     """The error to raise when ``parser`` failed on ``where`` with an internal exception: ours pass unchanged."""
     if isinstance(exc, Piv3Error):

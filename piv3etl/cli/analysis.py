@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from piv3etl.cli.common import (
     CommandGroup,
@@ -30,7 +30,11 @@ from piv3etl.cli.common import (
     workers_option,
 )
 from piv3etl.cli.output import print_counts
+from piv3etl.cli.progress import progress_bar, watch_run
 from piv3etl.errors import Piv3Error
+
+if TYPE_CHECKING:
+    from piv3etl.store.location import Location
 
 EXAMPLES = {
     "stats": ("piv3etl stats demo/store --workers 2", "piv3etl stats demo/store --serial --no-detect --every 30"),
@@ -86,15 +90,12 @@ def stats(
         config = StatsConfig.from_dict(overrides)
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    with _reported("statistics", verbose):
-        from piv3etl.store.manifest import require_store
-
-        require_store(root)  # before a cluster starts
-        refuse_if_in_use(root, wait)
+    run_id = _ready_to_run(root, wait, verbose)
+    with watch_run(root, run_id, "statistics"), _reported("statistics", verbose):
         if serial:
             from piv3etl.stats.run import stats_in_process
 
-            summary = stats_in_process(root, config, wait_for_lock_s=wait)
+            summary = stats_in_process(root, config, run_id=run_id, wait_for_lock_s=wait)
         else:
             from piv3etl.orchestration import stats_on_dask
 
@@ -103,6 +104,7 @@ def stats(
                 config=config,
                 workers=workers,
                 dask_address=dask_address,
+                run_id=run_id,
                 wait_for_lock_s=wait,
                 on_dashboard=print_dashboard,
             )
@@ -110,6 +112,17 @@ def stats(
     if summary["objects_skipped"]:
         console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
     out.print(f"tables in {root / 'stats'}, plots in {root / 'stats' / 'plots'}")
+
+
+def _ready_to_run(root: Location, wait: float, verbose: bool) -> str:
+    """A new run id, once the store is known to be a store and free: before a cluster starts."""
+    from piv3etl.records import new_run_id
+    from piv3etl.store.manifest import require_store
+
+    with _reported("preflight", verbose):
+        require_store(root)
+        refuse_if_in_use(root, wait)
+    return new_run_id()
 
 
 @commands.command(examples=EXAMPLES["report"])
@@ -164,24 +177,12 @@ def register(
         cfg = RegisterConfig.from_dict(overrides)
     except (ValueError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    with _reported("registration", verbose):
-        from piv3etl.store.manifest import require_store
-
-        require_store(root)  # before a cluster starts
-        refuse_if_in_use(root, wait)
+    run_id = _ready_to_run(root, wait, verbose)
+    with watch_run(root, run_id, "registering"), _reported("registration", verbose):
         if serial:
             from piv3etl.register.run import register_in_process
 
-            with Progress(
-                TextColumn("registering"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console
-            ) as bar:
-                task = bar.add_task("", total=None)
-                summary = register_in_process(
-                    root,
-                    cfg,
-                    wait_for_lock_s=wait,
-                    progress=lambda n, total: bar.update(task, completed=n, total=total),
-                )
+            summary = register_in_process(root, cfg, run_id=run_id, wait_for_lock_s=wait)
         else:
             from piv3etl.orchestration import register_on_dask
 
@@ -190,6 +191,7 @@ def register(
                 config=cfg,
                 workers=workers,
                 dask_address=dask_address,
+                run_id=run_id,
                 wait_for_lock_s=wait,
                 on_dashboard=print_dashboard,
             )
@@ -243,7 +245,8 @@ def pairs_command(
             exclude_parallax=not keep_parallax,
             colour_normalise=colour_normalise,
         )
-        n = export_pairs(dataset, out_dir)
+        with progress_bar("writing pairs") as update:
+            n = export_pairs(dataset, out_dir, progress=update)
     except Piv3Error as exc:
         _fail(str(exc))
     out.print(f"wrote {n} pairs from {len(dataset.pairs)} registered views to {out_dir}")

@@ -289,7 +289,8 @@ def choice_option(default: str, flag: str, choices: tuple[str, ...], help: str) 
 
     def check(value: str) -> str:
         if value not in choices:
-            raise typer.BadParameter(f"{value!r}: use {' or '.join(choices)}")
+            listed = " or ".join(choices) if len(choices) < 3 else f"{', '.join(choices[:-1])} or {choices[-1]}"
+            raise typer.BadParameter(f"{value!r}: use {listed}")
         return value
 
     return typer.Option(default, flag, metavar="|".join(choices), callback=check, help=help)

@@ -19,6 +19,7 @@ from piv3etl.cli.common import (
     store_argument,
 )
 from piv3etl.cli.output import print_rows
+from piv3etl.cli.progress import progress_bar
 from piv3etl.errors import Piv3Error
 
 # The command's choices without importing the exporter (and numpy, zarr) for --help; a test keeps them equal.
@@ -57,7 +58,7 @@ def export(
 
     root = locate_store(store, storage_option)
     try:
-        with console.status("exporting"):
+        with progress_bar("exporting files") as update:
             report = export_piv3cams(
                 root,
                 out_dir,
@@ -65,6 +66,7 @@ def export(
                 images=images,
                 jpeg_quality=jpeg_quality,
                 png_compression=png_compression,
+                on_files=lambda files: update(files, None),
             )
     except Piv3Error as exc:
         _fail(str(exc))

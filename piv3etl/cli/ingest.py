@@ -5,13 +5,11 @@ from __future__ import annotations
 
 import json
 import os
-import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
 from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
 from piv3etl.cli.common import (
     EXIT_FAILED_INPUTS,
@@ -36,12 +34,12 @@ from piv3etl.cli.common import (
     workers_option,
 )
 from piv3etl.cli.output import print_counts, print_document
+from piv3etl.cli.progress import watch_run
 from piv3etl.errors import Piv3Error
 
 if TYPE_CHECKING:
     import duckdb
 
-    from piv3etl.store.location import Location
 
 commands = CommandGroup()
 
@@ -75,45 +73,6 @@ def sample(
         f"{truth['counts']['videos']} videos, "
         f"{truth['counts']['failures']} deliberately broken files and ground truth to {out_dir}"
     )
-
-
-def _watch_progress(store: Location, run_id: str, stop: threading.Event, failed: threading.Event) -> None:
-    from piv3etl.store.manifest import PENDING
-    from piv3etl.store.session import PLAN_FILE
-
-    pending = store / "manifests" / PENDING / run_id
-    with Progress(
-        SpinnerColumn(),
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=False,
-    ) as progress:
-        bar = progress.add_task("discovering inputs", total=None)
-        total = None
-        while not stop.is_set():
-            try:
-                if total is None:
-                    info = json.loads((pending / PLAN_FILE).read_bytes())
-                    total = info["units"]
-                    progress.update(bar, total=total, description=f"ingesting ({total} units)")
-                else:
-                    done = sum(1 for d in pending.list_dir()[0] if not d.startswith("."))
-                    progress.update(bar, completed=done)
-            except (OSError, ValueError, KeyError):
-                pass  # not written yet, or the store is briefly unreachable: the run itself reports errors
-            stop.wait(0.3 if store.is_local else 1.0)
-        if failed.is_set():
-            progress.update(bar, description="stopped")
-        else:
-            progress.update(
-                bar,
-                total=total or 1,
-                completed=total or 1,
-                description="committed" if total else "nothing new to ingest",
-            )
 
 
 @commands.command(
@@ -209,34 +168,24 @@ def ingest(
         check_writable(target)  # reachable, a store or empty, readable manifests, free: before a cluster starts
         check_manifest_layout(target)
         refuse_if_in_use(target, wait)
-    stop, failed = threading.Event(), threading.Event()
-    watcher = threading.Thread(target=_watch_progress, args=(target, run_id, stop, failed), daemon=True)
-    watcher.start()
-    try:
-        with _reported("ingest", verbose):
-            if serial:
-                from piv3etl.ingest.run import ingest_in_process
+    with watch_run(target, run_id, "ingesting"), _reported("ingest", verbose):
+        if serial:
+            from piv3etl.ingest.run import ingest_in_process
 
-                summary = ingest_in_process(source, target, config, run_id=run_id, wait_for_lock_s=wait)
-            else:
-                from piv3etl.orchestration import ingest_on_dask
+            summary = ingest_in_process(source, target, config, run_id=run_id, wait_for_lock_s=wait)
+        else:
+            from piv3etl.orchestration import ingest_on_dask
 
-                summary = ingest_on_dask(
-                    source,
-                    target,
-                    config=config,
-                    workers=workers,
-                    dask_address=dask_address,
-                    run_id=run_id,
-                    wait_for_lock_s=wait,
-                    on_dashboard=print_dashboard,
-                )
-    except BaseException:
-        failed.set()
-        raise
-    finally:
-        stop.set()
-        watcher.join()
+            summary = ingest_on_dask(
+                source,
+                target,
+                config=config,
+                workers=workers,
+                dask_address=dask_address,
+                run_id=run_id,
+                wait_for_lock_s=wait,
+                on_dashboard=print_dashboard,
+            )
     print_counts(f"run {summary['run_id']} — {summary['status']}", summary["counts"], fmt)
     from piv3etl.store.query import connect
 

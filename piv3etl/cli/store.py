@@ -19,6 +19,7 @@ from piv3etl.cli.common import (
     store_argument,
 )
 from piv3etl.cli.output import print_document, print_rows
+from piv3etl.cli.progress import progress_bar
 from piv3etl.errors import Piv3Error
 
 EXAMPLES = {
@@ -47,8 +48,8 @@ def verify(
     from piv3etl.store.verify import verify_store
 
     root = locate_store(store, storage_option)
-    with console.status("verifying"), _reported("verify", False):
-        report = verify_store(root, checksums=not quick)
+    with progress_bar("verifying arrays") as update, _reported("verify"):
+        report = verify_store(root, checksums=not quick, progress=update)
     for warning in report.warnings:
         console.print(f"[yellow]warning:[/] {warning}")
     for problem in report.problems:

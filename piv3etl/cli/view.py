@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from piv3etl.cli.common import CommandGroup, _fail, console, locate_store, out, storage_options_param, store_argument
+from piv3etl.cli.progress import progress_bar
 from piv3etl.errors import NothingToViewError, Piv3Error, ViewSelectionError
 
 EXAMPLES = (
@@ -59,13 +60,15 @@ def view(
         from piv3etl.view.run import serve as serve_recording
         from piv3etl.view.run import write_recording
 
-        summary = write_recording(
-            root,
-            out_path,
-            sets=sets,
-            scenes=scenes,
-            options=ViewOptions(every=every, max_side=max_side, jpeg_quality=jpeg_quality),
-        )
+        with progress_bar("logging") as update:
+            summary = write_recording(
+                root,
+                out_path,
+                sets=sets,
+                scenes=scenes,
+                options=ViewOptions(every=every, max_side=max_side, jpeg_quality=jpeg_quality),
+                progress=update,
+            )
     except ViewSelectionError as exc:  # a name the store does not hold is a usage error
         _fail(str(exc), 1 if isinstance(exc, NothingToViewError) else 2)
     except Piv3Error as exc:  # the view extra missing, a store error

@@ -53,9 +53,16 @@ class ExportReport:
     skipped_existing: list[str] = field(default_factory=list)
     skipped_sets: dict[str, str] = field(default_factory=dict)  # set → why
     skipped_images: list[str] = field(default_factory=list)
+    files: int = 0  # written so far, for progress displays
+    on_files: Callable[[int], None] | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        return dict(vars(self))
+        return {k: v for k, v in vars(self).items() if k != "on_files"}
+
+    def file_written(self, n: int = 1) -> None:
+        self.files += n
+        if self.on_files is not None:
+            self.on_files(self.files)
 
 
 def _commit_folder(
@@ -174,6 +181,7 @@ def _write_text_atomic(path: Path, text: str, report: ExportReport, rel: str) ->
     tmp.write_text(text)
     tmp.rename(path)
     report.written[rel] = 1
+    report.file_written()
 
 
 def _write_poses(
@@ -220,9 +228,11 @@ def _write_frames(
             if len(pending) > 64:  # bound memory: wait for the oldest writes
                 for f in pending[:32]:
                     f.result()
+                    report.file_written()
                 pending = pending[32:]
         for f in pending:
             f.result()
+            report.file_written()
         return {
             "files": int(len(chosen)),
             "source_path": alignment["source_path"],
@@ -280,6 +290,7 @@ def _export_images(
     for (rel, _), _done in zip(jobs, pool.map(lambda job: one(*job), jobs)):
         folder = rel.rsplit("/", 1)[0]
         report.written[folder] = report.written.get(folder, 0) + 1
+        report.file_written()
 
 
 ZED_FILES = {  # array name in the pair's group → (folder under ZED/, file stem prefix)
@@ -336,6 +347,7 @@ def _export_zed(
     ):
         folder = rel.rsplit("/", 1)[0]
         report.written[folder] = report.written.get(folder, 0) + 1
+        report.file_written()
     if calibrations:
         calib = StereoCalibration.from_dict(json.loads(sorted(calibrations)[0]))
         path, text = out / "IMAGE_DATA" / "RAW" / "calib.txt", write_calib_txt(calib)
@@ -347,6 +359,7 @@ def _export_zed(
             tmp.write_text(text)
             tmp.rename(path)
             report.written["IMAGE_DATA/RAW"] = 1
+            report.file_written()
 
 
 def export_piv3cams(
@@ -358,8 +371,10 @@ def export_piv3cams(
     jpeg_quality: int = 95,
     png_compression: int = 1,
     threads: int = 2,
+    on_files: Callable[[int], None] | None = None,
 ) -> ExportReport:
-    """Write the PIV3CAMS layout of ``store_root`` under ``out`` (see module doc). Returns what was written."""
+    """Write the PIV3CAMS layout of ``store_root`` under ``out`` (see module doc). Returns what was written;
+    ``on_files(n)`` is called as the n-th file is written (progress)."""
     if images not in IMAGE_SOURCES:
         raise ValueError(f"images={images!r}: choose {' or '.join(IMAGE_SOURCES)}")
     root = require_store(store_root)
@@ -367,7 +382,7 @@ def export_piv3cams(
     store = ArrayStore(root)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    report = ExportReport(out=str(out.resolve()))
+    report = ExportReport(out=str(out.resolve()), on_files=on_files)
     alignment = manifests.read("alignment").to_pylist()
     frames = manifests.read("frames").to_pylist()
     by_video: dict[str, list[dict[str, Any]]] = {}

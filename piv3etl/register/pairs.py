@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ import torch
 from torch.utils.data import Dataset
 
 from piv3etl.config import RegisterConfig
-from piv3etl.errors import ConfigError
+from piv3etl.errors import ConfigError, NoPatchPairsError
 from piv3etl.register.homography import residual_flow_px
 from piv3etl.store.location import as_location
 from piv3etl.store.manifest import Manifests, require_store
@@ -89,6 +90,13 @@ def warp_patch(arr: Any, frame: int | None, M: np.ndarray, size: int, shape: tup
     )
 
 
+def _largest_square(valid: np.ndarray) -> int:
+    """The side of the largest axis-aligned square wholly inside ``valid`` (up to one pixel: a centred square)."""
+    padded = np.pad(valid.astype(np.uint8), 1)  # outside the frame is invalid
+    half = cv2.distanceTransform(padded, cv2.DIST_C, 3).max()  # chessboard distance to the nearest invalid pixel
+    return max(0, int(2 * half - 1))
+
+
 def _valid_origins(valid: np.ndarray, size: int, stride: int) -> list[tuple[int, int]]:
     """Top-left corners (stride grid) of size × size windows lying wholly inside ``valid``."""
     integral = cv2.integral(valid.astype(np.uint8))
@@ -133,13 +141,50 @@ class PatchPairs(Dataset[Any]):
         # Lineage: the manifest state these pairs come from (every table's Delta version when the set was made).
         self.manifest_versions = Manifests(require_store(store_root) / "manifests").versions()
         self.pairs: list[PairGeometry] = []
-        for row in registrations(
+        # For the empty-set error: the largest patch side any view's valid overlap holds, and the largest stride
+        # whose grid of origins puts a patch of this size inside one.
+        self._largest_fit, self._stride_fit = 0, 0
+        rows = registrations(
             store_root, camera_from, camera_to, min_status, version=self.manifest_versions.get("registration")
-        ):
+        )
+        for row in rows:
             geometry = self._geometry(row, exclude_parallax)
             if geometry is not None:
                 self.pairs.append(geometry)
         self.index = [(p, k) for p, g in enumerate(self.pairs) for k in range(len(g.origins))]
+        if not self.index:
+            raise NoPatchPairsError(self._why_empty(camera_from, camera_to, min_status, len(rows)))
+
+    def _why_empty(self, camera_from: str, camera_to: str, min_status: str, registered: int) -> str:
+        pair = f"{camera_from} → {camera_to}"
+        if not registered:
+            weaker = "" if min_status == "weak" else ', or include weaker ones (min_status="weak", --min-status weak)'
+            return (
+                f"{pair}: no registration at status {min_status} or better in {self.root}; register the pair "
+                f"first (piv3etl register STORE --pair {camera_from}:{camera_to}){weaker}"
+            )
+        where = f"{pair}: {registered} registered view(s) at status {min_status} or better, but"
+        if self._stride_fit:
+            return (
+                f"{where} no {self.patch}-px patch on the grid of stride {self.stride} lies wholly inside their "
+                f"valid overlaps; a stride of {self._stride_fit} px finds some (stride={self._stride_fit}, "
+                f"--stride {self._stride_fit})"
+            )
+        fits = self._largest_fit // 16 * 16  # a round size the views hold
+        advice = f"a patch of {fits} px or smaller (patch={fits}, --patch {fits})" if fits >= 16 else "other views"
+        return (
+            f"{where} no {self.patch}-px patch fits inside any of their valid overlaps (the largest that fits: "
+            f"{self._largest_fit} px); choose {advice}"
+        )
+
+    def _note_misfit(self, valid: np.ndarray) -> None:
+        self._largest_fit = max(self._largest_fit, _largest_square(valid))
+        stride = self.stride // 2
+        while stride >= 8 and self._largest_fit >= self.patch and stride > self._stride_fit:
+            if _valid_origins(valid, self.patch, stride):
+                self._stride_fit = stride
+                break
+            stride //= 2
 
     @property
     def store(self) -> ArrayStore:
@@ -175,6 +220,7 @@ class PatchPairs(Dataset[Any]):
             valid &= ~self._parallax(*images, S @ H, (h, w))
         origins = _valid_origins(valid, self.patch, self.stride)
         if not origins:
+            self._note_misfit(valid)
             return None
         colour = self._colour(*images, S @ H, (h, w), valid) if self.colour_normalise and images is not None else None
         return PairGeometry(row, H, frame_scale, low, tuple(origins), colour)
@@ -254,9 +300,11 @@ class PatchPairs(Dataset[Any]):
         return tensor(low), tensor(high), meta
 
 
-def export_pairs(dataset: PatchPairs, out: str | os.PathLike[str]) -> int:
+def export_pairs(
+    dataset: PatchPairs, out: str | os.PathLike[str], *, progress: Callable[[int, int], None] | None = None
+) -> int:
     """Write every pair as ``low/NNNNNN.png`` + ``high/NNNNNN.png`` and ``pairs.csv``; existing files are kept
-    (a rerun writes only what is missing). Returns the number of pairs."""
+    (a rerun writes only what is missing). Returns the number of pairs; ``progress(done, total)`` after each."""
     import csv
 
     out = Path(out)
@@ -285,6 +333,8 @@ def export_pairs(dataset: PatchPairs, out: str | os.PathLike[str]) -> int:
                 "colour_gain_offset": json.dumps(g.colour) if g.colour else "",
             }
         )
+        if progress is not None:
+            progress(i, len(dataset))
         if low_path.exists() and high_path.exists():
             continue
         low, high, _ = dataset[i]

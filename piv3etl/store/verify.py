@@ -59,9 +59,14 @@ def _decode_blocks(arr: Any) -> Iterator[np.ndarray]:
 
 
 def verify_store(
-    root: str | os.PathLike[str], *, checksums: bool = True, on_array: Callable[[str], None] | None = None
+    root: str | os.PathLike[str],
+    *,
+    checksums: bool = True,
+    on_array: Callable[[str], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> VerifyReport:
-    """Check layout version, schemas, row↔array consistency and (with ``checksums``) every array's sha256."""
+    """Check layout version, schemas, row↔array consistency and (with ``checksums``) every array's sha256.
+    ``on_array(path)`` before each array is checked, ``progress(arrays_checked, arrays)`` after."""
     report = VerifyReport()
     root = as_location(root)
     try:
@@ -98,7 +103,9 @@ def verify_store(
         if n > 1:
             report.problems.append(f"arrays: {path} listed {n} times")
     consolidated = _consolidated_paths(store)
-    for row in arrays:
+    for n, row in enumerate(arrays):
+        if progress:
+            progress(n, len(arrays))
         path = row["path"]
         report.checked["arrays"] += 1
         if on_array:

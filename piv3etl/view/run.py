@@ -12,6 +12,7 @@ import time
 import urllib.parse
 import urllib.request
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,9 +51,11 @@ def write_recording(
     sets: list[str] | None = None,
     scenes: list[str] | None = None,
     options: ViewOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ViewSummary:
     """Log the video sets ``sets`` and the photo scenes ``scenes`` of ``store`` into the recording file ``out``.
-    Neither given: everything; one given: only that kind. The file appears complete or not at all."""
+    Neither given: everything; one given: only that kind. The file appears complete or not at all.
+    ``progress(done, total)`` after each video set and after the photo pairs."""
     rr = require_rerun()
     from piv3etl.view.layout import blueprint
 
@@ -78,12 +81,17 @@ def write_recording(
     try:
         rec.save(str(partial), default_blueprint=blueprint(shown_sets, chosen_pairs))
         reader = ArrayReader(root)
-        for vs in shown_sets:
+        steps = len(shown_sets) + bool(chosen_pairs)
+        for done, vs in enumerate(shown_sets):
             summary.logged.update(log_video_set(rec, vs, reader, options))
             summary.sets.append(vs.scene)
+            if progress:
+                progress(done + 1, steps)
         if chosen_pairs:
             summary.logged.update(log_photo_pairs(rec, chosen_pairs, reader, options))
             summary.pairs = [p.pair_index for p in chosen_pairs]
+            if progress:
+                progress(steps, steps)
         rec.flush()
         rec.disconnect()
         os.replace(partial, out)

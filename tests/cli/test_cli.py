@@ -34,7 +34,7 @@ def test_sql_and_verify(sample_capture, tmp_path):
     res = runner.invoke(app, ["verify", str(store)])
     assert res.exit_code == 0 and "store OK" in res.output
     res = runner.invoke(app, ["verify", str(tmp_path / "missing")])
-    assert res.exit_code == 1
+    assert res.exit_code == 2 and "no such folder" in res.output  # a typo is a usage error, not "1 problem ()"
 
 
 def test_offset_option_is_checked_and_recorded(tmp_path):
@@ -56,7 +56,7 @@ def test_export_command(sample_capture, tmp_path):
     assert "VIDEO_DATA/Frames/set01/canon_frames" in res.output and "IMAGE_DATA/Compressed/Canon" in res.output
     assert len(list((tmp_path / "out/VIDEO_DATA/Frames/set01/p20_frames").glob("*.png"))) > 200
     res = runner.invoke(app, ["export", str(store), str(tmp_path / "out"), "--layout", "kitti"])
-    assert res.exit_code == 2 and "only piv3cams" in res.output
+    assert res.exit_code == 2 and "'kitti': use piv3cams" in res.output
 
 
 def test_calib_command(tmp_path):
@@ -77,6 +77,8 @@ def test_nvs_usage_errors_are_one_line_and_exit_2(tmp_path):
     assert neither.exit_code == 2 and "give either a STORE or --rgbd" in neither.output
     cfg = tmp_path / "nvs.json"
     cfg.write_text(json.dumps({"no_such_field": 1}))
+    (tmp_path / "store" / "data.zarr").mkdir(parents=True)  # looks like a store: the configuration is checked next
+    (tmp_path / "store" / "data.zarr" / "zarr.json").write_text("{}")
     bad = runner.invoke(
         app, ["nvs", "train", str(tmp_path / "store"), "--out", str(tmp_path / "run"), "--config", str(cfg)]
     )

@@ -129,6 +129,68 @@ def test_format_is_one_option_with_one_set_of_values():
     for name in ("sql", "status"):
         cmd = COMMANDS[("piv3etl", name)]
         (fmt,) = [p for p in cmd.params if "--format" in getattr(p, "opts", [])]
-        assert fmt.metavar == "table|csv|json", name
+        assert fmt.metavar == "table|csv|json|jsonl", name
     bad = runner.invoke(app, ["status", "store", "--format", "yaml"])
-    assert bad.exit_code == 2 and "table, csv, json" in bad.output
+    assert bad.exit_code == 2 and "table, csv, json or jsonl" in bad.output
+
+
+def test_every_command_takes_verbose_and_its_help_shows_no_bool_type_on_a_flag():
+    """The top-level help promises --verbose everywhere; a flag takes no value, so no ``<bool>`` (issue 41)."""
+    for path, cmd in COMMANDS.items():
+        names = {o for p in cmd.params for o in getattr(p, "opts", [])}
+        assert {"--verbose", "-v"} <= names, " ".join(path)
+        shown = runner.invoke(app, [*path[1:], "--help"]).output
+        assert "<bool>" not in shown, " ".join(path)
+    assert "<bool>" not in runner.invoke(app, ["--help"]).output
+    res = runner.invoke(app, ["sql", "-v", "/nonexistent/store", "SELECT 1"])
+    assert res.exit_code == 2 and "No such option" not in res.output and "no such folder" in res.output
+
+
+CHOICES = {
+    ("pairs", "--mode"): ("enhance", "sr"),
+    ("pairs", "--min-status"): ("ok", "weak"),
+    ("export", "--images"): ("srgb", "camera-jpeg"),
+    ("export", "--layout"): ("piv3cams",),
+    ("nvs train", "--variant"): ("baseline", "nd-tgt"),
+}
+
+
+@pytest.mark.parametrize(("command", "flag"), list(CHOICES))
+def test_a_choice_option_lists_its_choices_in_help_and_any_other_value_is_a_usage_error(command, flag):
+    path = ("piv3etl", *command.split())
+    (option,) = [p for p in COMMANDS[path].params if flag in getattr(p, "opts", [])]
+    assert set(CHOICES[command, flag]) <= set(option.metavar.split("|"))
+    shown = " ".join(runner.invoke(app, [*path[1:], "--help"]).output.split())
+    assert option.metavar in shown
+    where = ["/nonexistent/store", "/tmp/never"] if command == "export" else ["/nonexistent/store", "--out", "/tmp/x"]
+    bad = runner.invoke(app, [*path[1:], *where, flag, "superres"])
+    assert bad.exit_code == 2 and "'superres': use" in bad.output, bad.output
+
+
+def test_the_cli_choices_are_the_libraries_own():
+    """The CLI lists choices without importing the exporter (fast --help); they must stay the exporter's."""
+    from piv3etl.cli import export
+    from piv3etl.config import NVS_VARIANTS
+    from piv3etl.export.piv3cams import IMAGE_SOURCES
+
+    assert export.IMAGE_SOURCES == IMAGE_SOURCES
+    (variant,) = [p for p in COMMANDS["piv3etl", "nvs", "train"].params if p.name == "variant"]
+    assert variant.metavar.split("|") == list(NVS_VARIANTS)
+
+
+def test_each_command_lives_in_the_module_of_its_group():
+    """The package's layout is the list of commands (issue 41): piv3etl/cli/<group>.py declares its group."""
+    groups = {
+        "ingest": {"sample", "ingest", "serve", "calib"},
+        "export": {"export"},
+        "analysis": {"stats", "report", "register", "pairs"},
+        "store": {"verify", "status", "sql", "migrate", "maintain"},
+        "view": {"view"},
+        "nvs": {"train", "eval"},
+    }
+    found: dict[str, set[str]] = {}
+    for path, cmd in COMMANDS.items():
+        module = getattr(cmd.callback, "__wrapped__", cmd.callback).__module__
+        assert module.startswith("piv3etl.cli."), (path, module)
+        found.setdefault(module.removeprefix("piv3etl.cli."), set()).add(path[-1])
+    assert found == groups

@@ -16,7 +16,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from piv3etl.config import RegisterConfig
-from piv3etl.errors import ConfigError
+from piv3etl.errors import ConfigError, NoPatchPairsError
 from piv3etl.register import homography
 from piv3etl.register.homography import corners_error, register_pair
 from piv3etl.register.pairs import PatchPairs, export_pairs
@@ -155,3 +155,14 @@ def test_store_run_pairs_and_export(tmp_path):
         text=True,
     )
     assert cli.returncode == 0 and f"wrote {n} pairs" in cli.stdout, cli.stderr
+
+    # An empty selection is an error that says why and what to change, never a silent "0 pairs" (issue 41).
+    with pytest.raises(NoPatchPairsError, match=r"largest that fits: \d+ px\); choose a patch of \d+ px"):
+        PatchPairs(root, "zed", "canon", patch=1024, exclude_parallax=False)
+    with pytest.raises(NoPatchPairsError, match=r"a stride of \d+ px finds some"):
+        PatchPairs(root, "zed", "canon", patch=64, stride=4096, exclude_parallax=False)
+    with pytest.raises(NoPatchPairsError, match=r"register the pair first \(piv3etl register STORE --pair canon:zed\)"):
+        PatchPairs(root, "canon", "zed")
+    too_big = [PIV3ETL, "pairs", str(root), "--pair", "zed:canon", "--out", str(tmp_path / "big"), "--patch", "1024"]
+    big = subprocess.run(too_big, capture_output=True, text=True)
+    assert big.returncode == 1 and "--patch" in big.stderr and "wrote" not in big.stdout, (big.stdout, big.stderr)
