@@ -87,12 +87,32 @@ def status(
     if as_json or fmt == "json":
         print_document(info)
         return
-    rows = [(f"{name} rows", n) for name, n in info["rows"].items()]
-    rows += [(key, info[key]) for key in ("files", "new_files", "done", "pending", "failed", "ignored") if key in info]
-    rows.append(("Delta versions", ", ".join(f"{t} {v}" for t, v in info["table_versions"].items())))
+    versions = info["table_versions"]
+    rows: list[tuple[str, object, str]] = [
+        (f"table {name}", n, f"rows; Delta version {versions.get(name, '-')}") for name, n in info["rows"].items()
+    ]
+    if "files" in info:
+        kinds = info["files_by_kind"]
+        rows += [
+            (
+                "files",
+                info["files"],
+                ", ".join(f"{n} {kind}" for kind, n in kinds.items()) + f"; {info['new_files']} new",
+            ),
+            ("units done", info["done"], "in the store with this content and these parameters"),
+            ("units pending", info["pending"], "a run would ingest these now"),
+            ("failed", info["failed"], "files and units that failed before; retried with ingest --retry-failed"),
+            ("ignored", info["ignored"], "not capture files (text, unknown formats, exported depth maps)"),
+        ]
     if info["interrupted_runs"]:
-        rows.append(("interrupted runs (committed by the next ingest)", ", ".join(info["interrupted_runs"])))
-    print_rows(["what", "value"], rows, fmt, title=f"store {info['store']}", right_align=("value",))
+        rows.append(
+            (
+                "interrupted runs",
+                len(info["interrupted_runs"]),
+                "committed by the next ingest: " + ", ".join(info["interrupted_runs"]),
+            )
+        )
+    print_rows(["what", "count", "detail"], rows, fmt, title=f"store {info['store']}", right_align=("count",))
 
 
 @commands.command(examples=EXAMPLES["sql"])

@@ -40,6 +40,9 @@ TimeTable = dict[tuple[str | None, str], datetime]  # one time.txt: (camera or N
 _LAST_LOCAL_PLAN: dict[Path, dict[str, tuple[int, int, str]]] = {}
 
 
+UNIT_ROLES = ("raw", "jpeg", "png", "video", "zed_video")  # files that are (part of) a unit; others are sidecars
+
+
 @dataclass
 class RunPlan:
     run_id: str
@@ -336,7 +339,7 @@ def _plan_units(
 
     by_group: dict[tuple[str, str], list[InputFile]] = {}
     for f in inputs:
-        if f.status == "ok" and f.role in ("raw", "jpeg", "png", "video", "zed_video"):
+        if f.status == "ok" and f.role in UNIT_ROLES:
             by_group.setdefault((f.scene, f.camera), []).append(f)
     videos_by_scene: dict[str, list[str]] = {}
     calibrations = [f for f in inputs if f.role == "calibration" and f.status == "ok"]

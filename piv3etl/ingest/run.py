@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import socket
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,12 +19,13 @@ from piv3etl.errors import InputReadError, StoreError, parser_boundary
 from piv3etl.ingest.alignment import align_scene, align_unit_name
 from piv3etl.ingest.images import ingest_unit
 from piv3etl.ingest.inputs import LocalInputs, unit_files
-from piv3etl.ingest.plan import RunPlan, plan_run
+from piv3etl.ingest.plan import UNIT_ROLES, RunPlan, plan_run
 from piv3etl.ingest.units import Group
 from piv3etl.lifecycle import Commit, Planned, SerialExecutor, UnitResult, WorkUnit, execute
 from piv3etl.records import failure_row, new_run_id
 from piv3etl.store.location import Location, as_location
 from piv3etl.store.manifest import Manifests
+from piv3etl.store.schema import TABLES
 from piv3etl.store.session import StoreSession
 from piv3etl.store.zarr_store import ArrayStore
 
@@ -283,13 +285,15 @@ def store_status(
     manifests = Manifests(root / "manifests")
     status: dict[str, Any] = {
         "store": root.url,
-        "rows": {t: manifests.read(t).num_rows for t in ("inputs", "images", "arrays", "failures", "runs")},
+        "rows": {t: manifests.read(t).num_rows for t in TABLES},
         "interrupted_runs": [r for r in manifests.pending_runs()],
         "table_versions": manifests.versions(),
     }
     if input_root is not None:
         plan = plan_run(input_root, root, cfg or IngestConfig(), run_id="status-dry-run")
         pending = [u.primary.path for g in plan.groups for u in g.units]
+        by_status = Counter(f.status for f in plan.inputs)
+        in_units = sum(1 for f in plan.inputs if f.status == "ok" and f.role in UNIT_ROLES)
         status.update(
             {
                 "input_root": plan.input_root,
@@ -297,8 +301,16 @@ def store_status(
                 "new_files": len(plan.new_input_rows),
                 "pending": len(pending),
                 "done": plan.skipped_done,
-                "failed": plan.skipped_failed + sum(1 for f in plan.inputs if f.status == "failed"),
-                "ignored": sum(1 for f in plan.inputs if f.status == "ignored"),
+                "failed": plan.skipped_failed + by_status["failed"],
+                "ignored": by_status["ignored"],
+                # How the files add up: a unit is one or more files (a raw and its JPEG, a ZED pair), and
+                # calibration and timestamp files belong to units without being one.
+                "files_by_kind": {
+                    "in units": in_units,
+                    "sidecars": by_status["ok"] - in_units,
+                    "failed": by_status["failed"],
+                    "ignored": by_status["ignored"],
+                },
                 "pending_paths": pending[:50],
             }
         )

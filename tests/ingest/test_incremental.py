@@ -51,8 +51,10 @@ def test_status_cli_reports_pending_after_new_files(tmp_path):
     info = json.loads(result.output)
     assert info["pending"] == 1 and info["pending_paths"] == ["IMAGE_DATA/Compressed/P20/P20_000010.jpg"]
     assert info["new_files"] == 1
+    kinds = info["files_by_kind"]  # how the files add up, so no file goes unexplained (issue 41)
+    assert sum(kinds.values()) == info["files"] and kinds["ignored"] == info["ignored"] and kinds["in units"] > 0
     missing = CliRunner().invoke(app, ["status", str(tmp_path / "nope")])
-    assert missing.exit_code == 1
+    assert missing.exit_code == 2 and "no such folder" in missing.output
 
 
 def test_a_run_with_work_due_reads_each_new_input_once_though_it_plans_twice(tmp_path, monkeypatch):
