@@ -39,8 +39,9 @@ PLOTS = (
 CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
-table{border-collapse:collapse;margin:.5em 0}td,th{border:1px solid #ddd;padding:3px 8px;text-align:left;
-vertical-align:top;overflow-wrap:break-word;hyphens:manual}th{background:#f4f4f4;white-space:nowrap}
+table{border-collapse:collapse;margin:.5em 0;max-width:100%}td,th{border:1px solid #ddd;padding:3px 8px;
+text-align:left;vertical-align:top;overflow-wrap:anywhere;hyphens:manual}th{background:#f4f4f4;white-space:nowrap}
+.wide{overflow-x:auto;max-width:100%}
 td.hash{white-space:nowrap;font-family:ui-monospace,monospace}
 td.num{text-align:right;font-variant-numeric:tabular-nums}
 .bad{color:#b00020}.warn{color:#a15c00}.ok{color:#1b7a1b}.note{color:#666}
@@ -73,7 +74,10 @@ def table_html(rows: list[dict[str, Any]], columns: list[str], *, empty: str = "
         if len(rows) > MAX_ROWS
         else ""
     )
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>{more}"
+    # overflow-wrap:anywhere lets long paths and messages wrap inside the page (a table sizes its columns by
+    # their unbreakable content otherwise, and a failures table ran off the page); the wrapper scrolls whatever
+    # still cannot fit (a very narrow window) instead of cutting it off.
+    return f'<div class="wide"><table><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table></div>{more}'
 
 
 HASH_SHOWN = 12  # hex digits of a sha256 shown in a table; the full value is the cell's tooltip
@@ -102,28 +106,47 @@ def thumbnail_uri(image: np.ndarray, side: int = THUMB_SIDE) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(data.tobytes()).decode()
 
 
+def _kind(run: dict[str, Any]) -> str:
+    return run.get("kind") or "ingest"  # runs.v1 rows (before jobs had kinds) were all ingests
+
+
 def _run_section(manifests: Manifests) -> str:
     runs = sorted(manifests.read("runs").to_pylist(), key=lambda r: r["run_id"])
-    if not runs:
+    ingests = [r for r in runs if _kind(r) == "ingest"]
+    if not ingests:
         return '<p class="note">no ingest run has finished on this store yet</p>'
-    last = runs[-1]
+    last = ingests[-1]  # the summary heads with the last *ingest*; statistics and registration runs are listed below
     counts = json.loads(last["counts"])
     css = {"completed": "ok", "completed_with_warnings": "warn"}.get(last["status"], "bad")
     facts = [
-        {"field": "last run", "value": last["run_id"]},
+        {"field": "last ingest", "value": last["run_id"]},
         {"field": "status", "value": last["status"]},
         {"field": "input root", "value": last.get("input_root")},
         {"field": "started (UTC)", "value": last["started_at"]},
         {"field": "duration (s)", "value": round(last["duration_s"], 1)},
         {"field": "code / pipeline version", "value": f"{last['code_version']} / {last['pipeline_version']}"},
-        {"field": "runs so far", "value": len(runs)},
+        {"field": "ingest runs so far", "value": len(ingests)},
+    ]
+    latest: dict[str, dict[str, Any]] = {}
+    for r in runs:
+        latest[r.get("kind") or "ingest"] = r
+    kinds = [
+        {
+            "kind": kind,
+            "last run": r["run_id"],
+            "status": r["status"],
+            "runs": sum(1 for x in runs if x["kind"] == kind),
+        }
+        for kind, r in sorted(latest.items())
     ]
     count_rows = [{"count": k, "value": v} for k, v in counts.items()]
     return (
         f'<p>Last ingest: <b class="{css}">{_e(last["status"])}</b></p>'
         + table_html(facts, ["field", "value"])
-        + "<h3>Counts of the last run</h3>"
+        + "<h3>Counts of the last ingest</h3>"
         + table_html(count_rows, ["count", "value"])
+        + "<h3>Last run of each kind</h3>"
+        + table_html(kinds, ["kind", "last run", "status", "runs"])
     )
 
 

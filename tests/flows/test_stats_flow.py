@@ -4,8 +4,10 @@ capture; then the HTML report, checked by a strict parser and rendered in headle
 from __future__ import annotations
 
 import base64
+import html
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -185,6 +187,19 @@ def test_report_is_valid_self_contained_html_with_every_section(store, tmp_path)
     assert hashed and all(f'title="{h}">{h[:12]}…<' in text for h in hashed)
 
 
+# Measures, in the browser, where each table's right edge lies against the page body's (appended to a copy).
+LAYOUT_PROBE = """<script>
+const body = document.body.getBoundingClientRect().right;
+const tables = [...document.querySelectorAll("table")].map(t => ({
+  section: t.closest("section") ? t.closest("section").id : "", right: t.getBoundingClientRect().right}));
+const cells = document.querySelectorAll("#failures td").length;
+const probe = document.createElement("pre");
+probe.id = "probe";
+probe.textContent = JSON.stringify({body_right: body, tables: tables, failures_cells: cells});
+document.body.appendChild(probe);
+</script>"""
+
+
 def _chromium() -> str | None:
     for name in ("chromium", "chromium-browser", "google-chrome"):
         found = shutil.which(name)
@@ -219,6 +234,26 @@ def test_report_renders_in_headless_chromium(store, tmp_path):
     assert image.shape[:2] == (5000, 1280)
     # Something was drawn: not a blank page (text, tables, plots give many distinct grey levels and colours).
     assert image.std() > 20 and len(np.unique(image.reshape(-1, 3)[::97], axis=0)) > 50
+    # Issue 41: the run summary heads with the last ingest although a statistics run came after it, and every
+    # table (the failures table with its long paths and messages too) fits inside the page at 1280 px.
+    runs = sorted(Manifests(root / "manifests").read("runs").to_pylist(), key=lambda r: r["run_id"])
+    assert runs[-1]["kind"] != "ingest"
+    ingest = [r for r in runs if r["kind"] == "ingest"][-1]
+    probe = tmp_path / "probe.html"
+    probe.write_text(page.read_text().replace("</body>", LAYOUT_PROBE + "</body>"))
+    dom = subprocess.run(
+        [browser, *flags, "--window-size=1280,3000", "--dump-dom", probe.as_uri()],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    layout = json.loads(html.unescape(re.search(r'<pre id="probe">(.*?)</pre>', dom.stdout, re.S).group(1)))
+    assert layout["failures_cells"] > 0
+    overflowing = [t for t in layout["tables"] if t["right"] > layout["body_right"] + 1]
+    assert not overflowing, (layout["body_right"], overflowing)
+    run_section = dom.stdout.split('<section id="run">')[1].split("</section>")[0]
+    assert "Last ingest:" in run_section and ingest["run_id"] in run_section
+    assert html.escape(ingest["input_root"]) in run_section and "Last run of each kind" in run_section
     keep = os.environ.get("PIV3ETL_KEEP_SCREENSHOT")
     if keep:
         shutil.copy(shot, keep)
