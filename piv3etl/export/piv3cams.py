@@ -10,7 +10,9 @@
 
 ``pose.txt``: one line per exported frame, ``NNNNNN r11 r12 r13 tx r21 r22 r23 ty r31 r32 r33 tz`` — the left
 camera's camera-to-world pose (right-handed, y down, z forward, mm) with the world frame re-based to the first
-exported frame, i.e. the start of the trimmed clip.
+exported frame, i.e. the start of the trimmed clip (the ``poses`` table's world is the first *recorded* frame;
+docs/export.md says how to go from one to the other). ``calib.txt``: the calibration the recording was rectified
+with (the format of ``IMAGE_DATA/RAW/calib.txt``).
 
 Video frames: for every aligned set (``alignment.status = ok``), grid point ``i`` of the common overlap becomes
 ``{i + 1:06d}.png`` in every camera's folder, so all cameras of a set have the same number of files and file ``n``
@@ -136,6 +138,7 @@ def _export_video(
     pool: ThreadPoolExecutor,
     report: ExportReport,
     poses: dict[int, dict[str, Any]] | None = None,
+    calibration: str | None = None,
 ) -> None:
     folder = VIDEO_FOLDERS.get(alignment["camera"])
     if folder is None:
@@ -168,8 +171,16 @@ def _export_video(
             pool,
             report,
         )
+    zed_folder = out / "VIDEO_DATA" / "Frames" / alignment["scene"] / "zed_frames"
     if poses and alignment["camera"] == "zed":
-        _write_poses(out / "VIDEO_DATA" / "Frames" / alignment["scene"] / "zed_frames", frames, chosen, poses, report)
+        _write_poses(zed_folder, frames, chosen, poses, report)
+    if calibration and alignment["camera"] == "zed":
+        from piv3etl.decode.zed_calib import StereoCalibration, write_calib_txt
+
+        text = write_calib_txt(StereoCalibration.from_dict(json.loads(calibration)))
+        _write_text_atomic(
+            zed_folder / "calib.txt", text, report, f"{zed_folder.relative_to(out).as_posix()}/calib.txt"
+        )
 
 
 def _write_text_atomic(path: Path, text: str, report: ExportReport, rel: str) -> None:
@@ -391,6 +402,11 @@ def export_piv3cams(
     poses_by_video: dict[str, dict[int, dict[str, Any]]] = {}
     for row in manifests.read("poses").to_pylist():
         poses_by_video.setdefault(row["cache_key"], {})[row["frame_index"]] = row
+    depth_rows = manifests.read("depth").to_pylist()
+    # A ZED recording's depth rows (index null) carry the calibration it was rectified with.
+    video_calibrations = {
+        r["cache_key"]: r["calibration"] for r in depth_rows if r["index"] is None and r["calibration"]
+    }
     scenes = sorted({a["scene"] for a in alignment})
     unknown = sorted(set(sets or ()) - set(scenes))
     if unknown:
@@ -414,8 +430,9 @@ def export_piv3cams(
                         pool,
                         report,
                         poses=poses_by_video.get(a["cache_key"]),
+                        calibration=video_calibrations.get(a["cache_key"]),
                     )
         image_rows = manifests.read("images").to_pylist()
         _export_images(out, store, image_rows, images, jpeg_quality, pool, report)
-        _export_zed(out, store, image_rows, manifests.read("depth").to_pylist(), pool, report)
+        _export_zed(out, store, image_rows, depth_rows, pool, report)
     return report

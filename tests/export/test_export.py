@@ -2,6 +2,8 @@
 override: only the set is redone, frames rows are replaced (not duplicated), the export follows."""
 
 import json
+import re
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -9,6 +11,7 @@ import pytest
 import zarr
 
 from piv3etl.config import IngestConfig
+from piv3etl.decode.zed_calib import read_calibration
 from piv3etl.errors import StoreError
 from piv3etl.export.piv3cams import export_piv3cams, grid_choice
 from piv3etl.ingest.run import ingest_in_process
@@ -124,3 +127,46 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
         for folder in ("canon_frames", "p20_frames", "zed_frames/left", "zed_frames/depth", "zed_frames/pose.txt")
     }
     assert verify_store(store).ok
+
+
+def _documented_layout() -> set[str]:
+    text = (Path(__file__).resolve().parents[2] / "docs" / "export.md").read_text()
+    block = text.split("<!-- export-layout -->", 1)[1].split("```text\n", 1)[1].split("```", 1)[0]
+    return {line.strip() for line in block.splitlines() if line.strip()}
+
+
+def test_the_layout_docs_export_md_lists_is_exactly_what_the_exporter_writes(aligned_store, tmp_path):
+    root, _ = aligned_store
+    out = tmp_path / "out"
+    export_piv3cams(root / "store", out)
+    written = {
+        re.sub(r"set\d+", "setNN", re.sub(r"\d{6}", "NNNNNN", p.relative_to(out).as_posix()))
+        for p in out.rglob("*")
+        if p.is_file()
+    }
+    assert written == _documented_layout()
+
+
+def test_pose_txt_is_the_poses_table_rebased_to_the_first_exported_frame(aligned_store, tmp_path):
+    """docs/export.md: pose_table(n) = pose_table(first) @ pose_txt(n), first = export.json's frame_index[0]."""
+    root, truth = aligned_store
+    out = tmp_path / "out"
+    export_piv3cams(root / "store", out)
+    m = Manifests(root / "store" / "manifests")
+    scene = truth["videos"][0]["set"]
+    (key,) = [a["cache_key"] for a in m.read("alignment").to_pylist() if (a["scene"], a["camera"]) == (scene, "zed")]
+    # frame_index counts per recording: the poses of this set's ZED recording only
+    poses = {
+        r["frame_index"]: np.reshape(r["pose"], (4, 4)) for r in m.read("poses").to_pylist() if r["cache_key"] == key
+    }
+    zed = out / "VIDEO_DATA" / "Frames" / scene / "zed_frames"
+    frame_index = json.loads((zed / "left" / "export.json").read_text())["frame_index"]
+    lines = (zed / "pose.txt").read_text().splitlines()
+    assert len(lines) == len(frame_index) and read_calibration(zed / "calib.txt")  # `piv3etl calib` reads it
+    assert frame_index[0] > 0  # the clip is trimmed: the two worlds differ, so the relation is tested
+    first = poses[frame_index[0]]
+    for n in (0, len(lines) // 2, len(lines) - 1):
+        number, *values = lines[n].split()
+        pose_txt = np.vstack([np.reshape([float(v) for v in values], (3, 4)), [0, 0, 0, 1]])
+        assert number == f"{n + 1:06d}"
+        np.testing.assert_allclose(first @ pose_txt, poses[frame_index[n]], atol=1e-3)
