@@ -46,3 +46,29 @@ def test_readme_stays_short_and_links_only_to_docs_that_exist():
     assert len(links) >= 10 and all((REPO / link).is_file() for link in links), links
     docs = {p.relative_to(REPO).as_posix() for p in (REPO / "docs").glob("*.md")}
     assert docs <= set(links), f"docs pages the README does not link: {docs - set(links)}"
+
+
+def test_the_documented_array_kinds_are_the_kinds_a_store_holds_and_verify_allows(small_store):
+    """Issue 41: arrays.kind documented 4 values while the store had 8. ``small_store`` holds every kind but
+    linear16, which only ``raw.linear16`` writes; verify rejects any kind the layout schema does not allow."""
+    import re
+
+    from piv3etl.store.manifest import Manifests
+
+    allowed = set(layout_schema()["properties"]["kind"]["enum"])
+    described = json_schema("arrays")["properties"]["kind"]["description"]
+    documented = set(re.findall(r"(?:^|, |or |: )([a-z0-9]+) \(", described))
+    held = set(Manifests(small_store / "manifests").read("arrays").column("kind").to_pylist())
+    assert documented == allowed and held <= allowed and allowed - held == {"linear16"}, (held, allowed, documented)
+    assert described in REFERENCE.read_text()
+
+
+def test_no_doc_tells_readers_to_de_duplicate_replaced_rows():
+    """The commit is a Delta MERGE on each table's replace key (docs/alignment.md): a doc that told readers to
+    keep the newest row per key contradicted it (issue 41)."""
+    texts = {p.name: p.read_text() for p in (REPO / "docs").glob("*.md")}
+    for table in TABLES:
+        doc = json_schema(table)
+        if doc.get("x-replace-key"):
+            assert "newest run's row" not in doc["description"], table
+    assert not [name for name, text in texts.items() if "keep the newest run" in text]

@@ -126,6 +126,30 @@ def test_plain_zarr_reads_it_in_a_fresh_process(tmp_path):
     assert '"piv3etl.jpegxl"' in (tmp_path / "a" / "zarr.json").read_text()
 
 
+def test_without_piv3etls_entry_point_zarr_refuses_a_jpegxl_array_and_names_the_codec(tmp_path):
+    """docs/operations.md: a reader outside our code needs the piv3etl package installed for JPEG-XL arrays (its
+    entry point registers the codec) and nothing for Zstandard ones. The child hides our entry point from zarr, as
+    an environment without piv3etl would."""
+    frames = _frames(1)
+    _write(tmp_path / "jxl", frames, JpegXLCodec())
+    zstd = zarr.create_array(store=str(tmp_path / "zstd"), shape=frames.shape, dtype=np.uint8, compressors=ZstdCodec())
+    zstd[:] = frames
+    script = (
+        "import importlib.metadata as md, sys\n"
+        "everything = md.EntryPoints(e for d in md.distributions() for e in d.entry_points)\n"
+        "md.entry_points = lambda **kw: md.EntryPoints("
+        "e for e in everything.select(**kw) if 'piv3etl' not in e.value)\n"
+        "import zarr\n"
+        "print(int(zarr.open_array(sys.argv[2], mode='r')[:].sum()))\n"
+        "zarr.open_array(sys.argv[1], mode='r')[:]\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "jxl"), str(tmp_path / "zstd")], capture_output=True, text=True
+    )
+    assert out.stdout.strip() == str(int(frames.astype(np.int64).sum()))  # Zstandard: plain zarr reads it
+    assert out.returncode != 0 and "piv3etl.jpegxl" in out.stderr  # JPEG-XL: refused, naming the codec
+
+
 def test_codec_choice_applies_to_8_bit_rgb_only():
     cfg = StoreConfig(rgb_codec="jpegxl", jpegxl_distance=1.0)
     assert array_codecs(np.uint8, (10, 1080, 1920, 3), cfg).lossy
