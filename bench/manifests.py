@@ -19,7 +19,7 @@
 from __future__ import annotations
 
 import argparse
-import resource
+import os
 import shutil
 import statistics
 import subprocess
@@ -36,6 +36,8 @@ import pyarrow.parquet as pq
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from _measure import run_child  # noqa: E402  (bench/ is on the path: python bench/<script>.py)
 
 from piv3etl.store.manifest import Manifests  # noqa: E402
 from piv3etl.store.query import connect, tables_in  # noqa: E402
@@ -320,18 +322,9 @@ print(json.dumps(run(sys.argv[1], sys.argv[2], cfg)["counts"]))
 
 def ingest_once(tree: Path, capture: Path, store: Path) -> tuple[float, float]:
     shutil.rmtree(store, ignore_errors=True)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    subprocess.run(
-        [sys.executable, "-c", INGEST, str(capture), str(store)],
-        check=True,
-        cwd=tree,
-        env={**__import__("os").environ, "PYTHONPATH": str(tree)},
-        stdout=subprocess.DEVNULL,
-    )
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return time.perf_counter() - start, cpu
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    run = run_child([sys.executable, "-c", INGEST, str(capture), str(store)], env=env, cwd=tree)
+    return run.wall_s, run.cpu_s
 
 
 def ingest_compare(repeat: int) -> dict[str, tuple[float, float]] | None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -28,6 +27,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from _measure import run_child  # noqa: E402  (bench/ is on the path: python bench/<script>.py)
 
 from piv3etl.config import IngestConfig  # noqa: E402
 from piv3etl.ingest.run import ingest_in_process  # noqa: E402
@@ -50,16 +51,8 @@ print(len(stats), rows.num_rows, flush=True)
 
 def run_timed(command: list[str]) -> tuple[float, float, str]:
     """(wall s, CPU s of the process and all its children, stdout) of one fresh process."""
-    start = time.perf_counter()
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - start
-    out, err = proc.stdout.read(), proc.stderr.read()  # small outputs: the pipes never filled
-    code = os.waitstatus_to_exitcode(status)
-    proc.returncode = code
-    if code not in (0, 3):  # 3: the sample's deliberately broken files are failures rows
-        raise SystemExit(f"{' '.join(command)} exited {code}:\n{err[-2000:]}")
-    return wall, usage.ru_utime + usage.ru_stime, out
+    run = run_child(command, ok=(0, 3))  # 3: the sample's deliberately broken files are failures rows
+    return run.wall_s, run.cpu_s, run.stdout
 
 
 def snapshot(root: Path) -> dict[str, tuple[int, int]]:

@@ -31,6 +31,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+from _measure import run_child  # noqa: E402  (bench/ is on the path: python bench/<script>.py)
+
 from piv3etl.loopback import free_loopback_port  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -74,22 +76,10 @@ def recorder(endpoint: str, action: str) -> bytes:
     return urllib.request.urlopen(req).read()
 
 
-def run_child(capture: Path, store: str, env: dict, options: list[str]) -> dict:
+def ingest_child(capture: Path, store: str, env: dict, options: list[str]) -> dict:
     """One ingest in a fresh process: its wall time, CPU seconds and peak RSS (from ``wait4`` of that child)."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(
-        [sys.executable, "-c", CHILD, str(capture), store, *options],
-        stdout=subprocess.PIPE,
-        env={**os.environ, **env},
-        text=True,
-    )
-    out = proc.stdout.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    if status != 0:
-        raise RuntimeError(f"ingest into {store} failed (status {status})")
-    result = json.loads(out.strip().splitlines()[-1])
-    return {"wall": wall, "cpu": usage.ru_utime + usage.ru_stime, "rss_mib": usage.ru_maxrss / 1024, **result}
+    run = run_child([sys.executable, "-c", CHILD, str(capture), store, *options], env={**os.environ, **env})
+    return {"wall": run.wall_s, "cpu": run.cpu_s, "rss_mib": run.peak_rss_mib, **run.last_json()}
 
 
 def main() -> None:
@@ -149,7 +139,7 @@ def main() -> None:
                 if record:
                     recorder(endpoint, "reset-recording")
                     recorder(endpoint, "start-recording")
-                got = run_child(capture, store, env, extra)
+                got = ingest_child(capture, store, env, extra)
                 if record:
                     recorder(endpoint, "stop-recording")
                     recorded = (store, recorder(endpoint, "download-recording").decode())

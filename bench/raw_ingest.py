@@ -55,6 +55,8 @@ import psutil
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from _measure import run_child  # noqa: E402  (bench/ is on the path: python bench/<script>.py)
+
 from piv3etl.allocator import SETTINGS as ALLOCATOR_SETTINGS  # noqa: E402  (after the path above)
 
 BARE = r"""
@@ -182,14 +184,8 @@ def _subprocess(code: str, files: list[Path], threads: int | None, *more_args: s
         env["OMP_NUM_THREADS"] = str(threads)
         env["BLOSC_NTHREADS"] = str(threads)
         env["ZARR_THREADING__MAX_WORKERS"] = str(threads)
-    res = subprocess.run(
-        [sys.executable, "-c", code, json.dumps([str(f) for f in files]), *more_args],
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    return res.stdout.strip().splitlines()[-1]
+    run = run_child([sys.executable, "-c", code, json.dumps([str(f) for f in files]), *more_args], env=env)
+    return run.stdout.strip().splitlines()[-1]
 
 
 def bare_loop(files: list[Path], threads: int | None, allocator: bool = False) -> tuple[float, float, list[float]]:

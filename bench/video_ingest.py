@@ -26,13 +26,12 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from _measure import children_cpu  # noqa: E402
+from _measure import children_cpu, run_child  # noqa: E402
 
 ENV = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}
 
@@ -108,9 +107,8 @@ def make_clip(path: Path, seconds: float, camera: str) -> None:
 
 def timed(args: list[str]) -> tuple[float, float]:
     """(wall, CPU) seconds of one command."""
-    t, c = time.perf_counter(), children_cpu()
-    subprocess.run(args, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    return time.perf_counter() - t, children_cpu() - c
+    run = run_child(args)
+    return run.wall_s, run.cpu_s
 
 
 def ours(clip: Path, work: Path, config: dict, name: str) -> dict:
