@@ -91,6 +91,9 @@ class Manifests:
         # Units staged through this object, as Arrow tables: the commit uses them instead of reading the files
         # back (the files are for a recovery by another process after a crash).
         self._staged: dict[Location, dict[str, pa.Table]] = {}
+        # And what each of them supersedes ({} for none): the commit needs it for every unit, and reading each
+        # unit's _supersedes.json back was one GET per unit on S3.
+        self._supersedes: dict[Location, dict[str, list[str]]] = {}
         if check_layout:
             self.check_layout()
 
@@ -201,15 +204,22 @@ class Manifests:
             (final / SUPERSEDES).write_text(json.dumps(supersedes, sort_keys=True))
         (final / COMPLETE).write_bytes(b"")
         self._staged[final] = tables
+        self._supersedes[final] = dict(supersedes or {})
 
     def pending_runs(self) -> list[str]:
         return sorted(d for d in (self.dir / PENDING).list_dir()[0] if not d.startswith("."))
 
     def pending_units(self, run_id: str) -> list[Location]:
         """The complete staged units of ``run_id`` (one listing: also on S3)."""
+        return self._pending_listing(run_id)[0]
+
+    def _pending_listing(self, run_id: str) -> tuple[list[Location], set[str]]:
+        """(complete units, names of the units that supersede others), from one listing of the run's folder."""
         d = self.dir / PENDING / run_id
-        complete = {rel.split("/")[0] for rel, _ in d.walk() if rel.count("/") == 1 and rel.endswith(f"/{COMPLETE}")}
-        return [d / u for u in sorted(complete) if not u.startswith(".")]
+        files = [rel.split("/") for rel, _ in d.walk() if rel.count("/") == 1]
+        complete = {unit for unit, name in files if name == COMPLETE and not unit.startswith(".")}
+        superseding = {unit for unit, name in files if name == SUPERSEDES}
+        return [d / u for u in sorted(complete)], superseding
 
     def commit_pending(
         self,
@@ -226,8 +236,8 @@ class Manifests:
         lease check).
         """
         self.write_layout()
-        units = self.pending_units(run_id)
-        replaced = self._superseded(units)
+        units, superseding = self._pending_listing(run_id)
+        replaced = self._superseded(units, superseding)
         extra = dict(extra or {})
         counts: dict[str, int] = {}
         for table in COMMIT_ORDER:
@@ -255,6 +265,7 @@ class Manifests:
         (self.dir / PENDING / run_id).remove_tree()
         for unit in units:
             self._staged.pop(unit, None)
+            self._supersedes.pop(unit, None)
         return counts
 
     def _staged_rows(self, unit: Location, table: str) -> pa.Table | None:
@@ -262,14 +273,19 @@ class Manifests:
             return self._staged[unit].get(table)
         return _read_parquet(unit / f"{table}.parquet", table)
 
-    def _superseded(self, units: list[Location]) -> set[tuple[str, str]]:
+    def _superseded(self, units: list[Location], superseding: set[str] | None = None) -> set[tuple[str, str]]:
+        """(unit, table) pairs that ``units`` replace. Units staged through this object are known without a read;
+        of the others, only those a listing shows with a ``_supersedes.json`` (``superseding``; all when no
+        listing was made) are read: a run staged by Dask workers is committed by another process."""
         out: set[tuple[str, str]] = set()
         for u in units:
-            try:
-                replaced = json.loads((u / SUPERSEDES).read_bytes())
-            except FileNotFoundError:
-                continue
-            for unit, tables in replaced.items():
+            replaced = self._supersedes.get(u)
+            if replaced is None and (superseding is None or u.name in superseding):
+                try:
+                    replaced = json.loads((u / SUPERSEDES).read_bytes())
+                except FileNotFoundError:
+                    continue
+            for unit, tables in (replaced or {}).items():
                 out.update((unit, t) for t in tables)
         return out
 

@@ -141,3 +141,48 @@ def test_rows_rewritten_by_a_later_run_replace_older_ones_on_read(tmp_path):
     assert m.read("frames", columns=["aligned_index"]).column_names == ["aligned_index"]
     con = connect(tmp_path)
     assert sorted(con.execute("SELECT cache_key, frame_index, aligned_index FROM frames").fetchall()) == rows
+
+
+def _count_supersedes_reads(monkeypatch) -> list[str]:
+    from piv3etl.store.location import Location
+    from piv3etl.store.manifest import SUPERSEDES
+
+    reads: list[str] = []
+    read_bytes = Location.read_bytes
+
+    def counted(self):
+        if self.name == SUPERSEDES:
+            reads.append(self.key)
+        return read_bytes(self)
+
+    monkeypatch.setattr(Location, "read_bytes", counted)
+    return reads
+
+
+def test_a_commit_reads_back_no_supersedes_file_it_wrote_and_only_listed_ones_it_did_not(tmp_path, monkeypatch):
+    """Issue 41: the commit read every staged unit's _supersedes.json (one GET per unit on S3), also those this
+    process had just written. Now: none of those; from another process (Dask workers staged), only the units the
+    run folder's listing shows with one."""
+    reads = _count_supersedes_reads(monkeypatch)
+    m = Manifests(tmp_path)
+    for n in range(5):
+        m.stage_unit("r1", f"videos-{n}", {"frames": [frame(n, "r1")]})
+    m.stage_unit("r1", "align-set01", {"frames": [frame(0, "r1", 0)]}, supersedes={"videos-0": ["frames"]})
+    m.commit_pending("r1")
+    assert reads == [] and sorted(m.read("frames").column("frame_index").to_pylist()) == [0, 1, 2, 3, 4]
+    staged_elsewhere = Manifests(tmp_path)
+    for n in range(5):
+        staged_elsewhere.stage_unit("r2", f"videos-{n}", {"frames": [frame(n, "r2", key="k2")]})
+    staged_elsewhere.stage_unit(
+        "r2", "align-set01", {"frames": [frame(0, "r2", 0, key="k2")]}, supersedes={"videos-0": ["frames"]}
+    )
+    Manifests(tmp_path).commit_pending("r2")  # another process: it holds nothing of r2
+    assert len(reads) == 1 and reads[0].endswith("align-set01/_supersedes.json")
+    k2 = [r for r in Manifests(tmp_path).read("frames").to_pylist() if r["cache_key"] == "k2"]
+    assert sorted((r["frame_index"], r["aligned_index"]) for r in k2) == [
+        (0, 0),
+        (1, None),
+        (2, None),
+        (3, None),
+        (4, None),
+    ]
