@@ -134,8 +134,10 @@ def test_store_run_pairs_and_export(tmp_path):
     with pytest.raises(ConfigError, match="multiple of the scale"):
         PatchPairs(root, "zed", "canon", patch=99, mode="sr")
 
-    n = export_pairs(enhance, tmp_path / "pairs")
+    progress = []
+    n = export_pairs(enhance, tmp_path / "pairs", progress=lambda done, total: progress.append((done, total)))
     assert n == len(enhance) and len(list((tmp_path / "pairs" / "low").glob("*.png"))) == n
+    assert progress == [(i, n) for i in range(n)]  # what `piv3etl pairs` draws its bar from
     cli = subprocess.run(
         [
             PIV3ETL,
