@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.markup import escape
@@ -90,39 +91,54 @@ def stats(
         config = StatsConfig.from_dict(overrides)
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    run_id = _ready_to_run(root, wait, verbose)
-    with watch_run(root, run_id, "statistics"), _reported("statistics", verbose):
-        if serial:
-            from piv3etl.stats.run import stats_in_process
-
-            summary = stats_in_process(root, config, run_id=run_id, wait_for_lock_s=wait)
-        else:
-            from piv3etl.orchestration import stats_on_dask
-
-            summary = stats_on_dask(
-                root,
-                config=config,
-                workers=workers,
-                dask_address=dask_address,
-                run_id=run_id,
-                wait_for_lock_s=wait,
-                on_dashboard=print_dashboard,
-            )
+    summary = _run_job(
+        "statistics", root, config, "piv3etl.stats.run:stats_in_process", "stats_on_dask", serial, workers,
+        dask_address, wait, verbose,
+    )  # fmt: skip
     print_counts(f"statistics {summary['run_id']}", summary["counts"], fmt)
     if summary["objects_skipped"]:
         console.print(f"[yellow]objects skipped:[/] {escape(summary['objects_skipped'])}")
     out.print(f"tables in {root / 'stats'}, plots in {root / 'stats' / 'plots'}")
 
 
-def _ready_to_run(root: Location, wait: float, verbose: bool) -> str:
-    """A new run id, once the store is known to be a store and free: before a cluster starts."""
+def _run_job(
+    what: str,
+    root: Location,
+    config: Any,
+    in_process: str,
+    on_dask: str,
+    serial: bool,
+    workers: int,
+    dask_address: str | None,
+    wait: float,
+    verbose: bool,
+) -> Any:
+    """Run a store job (statistics, registration) in this process (``in_process``, "module:function") or as its
+    flow on Dask (``on_dask``, a ``piv3etl.orchestration`` function), with a progress bar of its units. The store
+    is checked to be a store and free first, before a cluster starts; the modules load only when used."""
     from piv3etl.records import new_run_id
     from piv3etl.store.manifest import require_store
 
-    with _reported("preflight", verbose):
+    with _reported(what, verbose):
         require_store(root)
         refuse_if_in_use(root, wait)
-    return new_run_id()
+    run_id = new_run_id()
+    with watch_run(root, run_id, what), _reported(what, verbose):
+        if serial:
+            module, name = in_process.split(":")
+            run = getattr(importlib.import_module(module), name)
+            return run(root, config, run_id=run_id, wait_for_lock_s=wait)
+        from piv3etl import orchestration
+
+        return getattr(orchestration, on_dask)(
+            root,
+            config=config,
+            workers=workers,
+            dask_address=dask_address,
+            run_id=run_id,
+            wait_for_lock_s=wait,
+            on_dashboard=print_dashboard,
+        )
 
 
 @commands.command(examples=EXAMPLES["report"])
@@ -177,24 +193,10 @@ def register(
         cfg = RegisterConfig.from_dict(overrides)
     except (ValueError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    run_id = _ready_to_run(root, wait, verbose)
-    with watch_run(root, run_id, "registering"), _reported("registration", verbose):
-        if serial:
-            from piv3etl.register.run import register_in_process
-
-            summary = register_in_process(root, cfg, run_id=run_id, wait_for_lock_s=wait)
-        else:
-            from piv3etl.orchestration import register_on_dask
-
-            summary = register_on_dask(
-                root,
-                config=cfg,
-                workers=workers,
-                dask_address=dask_address,
-                run_id=run_id,
-                wait_for_lock_s=wait,
-                on_dashboard=print_dashboard,
-            )
+    summary = _run_job(
+        "registration", root, cfg, "piv3etl.register.run:register_in_process", "register_on_dask", serial, workers,
+        dask_address, wait, verbose,
+    )  # fmt: skip
     counts = {k: v for k, v in summary.items() if k not in ("run_id", "committed_rows")}
     print_counts(f"registration {summary['run_id']}", counts, fmt)
 
