@@ -40,8 +40,8 @@ CSS = """
 body{font:14px/1.45 system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
 table{border-collapse:collapse;margin:.5em 0;max-width:100%}td,th{border:1px solid #ddd;padding:3px 8px;
-text-align:left;vertical-align:top;overflow-wrap:anywhere;hyphens:manual}th{background:#f4f4f4;white-space:nowrap}
-.wide{overflow-x:auto;max-width:100%}
+text-align:left;vertical-align:top;overflow-wrap:break-word;hyphens:manual}th{background:#f4f4f4;white-space:nowrap}
+td.long{overflow-wrap:anywhere}.wide{overflow-x:auto;max-width:100%}
 td.hash{white-space:nowrap;font-family:ui-monospace,monospace}
 td.num{text-align:right;font-variant-numeric:tabular-nums}
 .bad{color:#b00020}.warn{color:#a15c00}.ok{color:#1b7a1b}.note{color:#666}
@@ -74,12 +74,14 @@ def table_html(rows: list[dict[str, Any]], columns: list[str], *, empty: str = "
         if len(rows) > MAX_ROWS
         else ""
     )
-    # overflow-wrap:anywhere lets long paths and messages wrap inside the page (a table sizes its columns by
-    # their unbreakable content otherwise, and a failures table ran off the page); the wrapper scrolls whatever
-    # still cannot fit (a very narrow window) instead of cutting it off.
+    # The wrapper scrolls what cannot fit a very narrow window instead of cutting it off.
     return f'<div class="wide"><table><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table></div>{more}'
 
 
+# Columns of paths and messages that quote them: long runs without a space. A table sizes a column by its longest
+# unbreakable run, so these (and only these: other words keep whole) may break anywhere; the failures table ran
+# off the page before.
+LONG_TEXT_COLUMNS = frozenset({"path", "message", "reason", "source_path", "input root", "value"})
 HASH_SHOWN = 12  # hex digits of a sha256 shown in a table; the full value is the cell's tooltip
 
 
@@ -89,6 +91,8 @@ def _cell(column: str, value: Any) -> str:
     if column.endswith("sha256") and isinstance(value, str) and len(value) > HASH_SHOWN:
         # A full hash is 64 characters without a break point: shown whole it forces the other columns to wrap.
         return f'<td class="hash" title="{_e(value)}">{_e(value[:HASH_SHOWN])}…</td>'
+    if column in LONG_TEXT_COLUMNS:
+        return f'<td class="long">{_e(value)}</td>'
     return f"<td>{_e(value)}</td>"
 
 

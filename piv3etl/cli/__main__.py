@@ -2,4 +2,5 @@
 
 from piv3etl.cli import app
 
-app()
+if __name__ == "__main__":  # importing the module (as the package walk of the tests does) runs nothing
+    app()

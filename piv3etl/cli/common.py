@@ -120,6 +120,8 @@ def locate_store(text: str | os.PathLike[str], storage_options: list[str] | None
         from piv3etl.store.manifest import not_a_store_reason
 
         reason = not_a_store_reason(location)
+        # A folder with manifests but no arrays is a store of an older layout or a damaged one: the command's
+        # own checks name what to do (migrate, verify), so it is not turned away here.
         if reason is not None and not (location.path / "manifests").is_dir():
             _fail(reason, 2)
     return location
@@ -306,9 +308,6 @@ def format_option(default: str = "table", formats: tuple[str, ...] = FORMATS) ->
     )
 
 
-CAPTURE_FOLDERS = ("IMAGE_DATA", "VIDEO_DATA")  # what a capture has and a store never has
-
-
 def store_then_input(first: str, second: str | None, legacy_store: str | None, name: str) -> tuple[str, str]:
     """``(store, input)`` from ``COMMAND STORE INPUT`` or the old ``COMMAND INPUT --store STORE``.
 
@@ -323,6 +322,8 @@ def store_then_input(first: str, second: str | None, legacy_store: str | None, n
     else:
         store, input_root = first, second
     if "://" not in store and "://" not in input_root:
+        from piv3etl.store.manifest import CAPTURE_FOLDERS
+
         store_path, input_path = Path(store), Path(input_root)
         if (input_path / "manifests").is_dir() or any((store_path / d).is_dir() for d in CAPTURE_FOLDERS):
             _fail(

@@ -17,7 +17,8 @@ def test_import_contracts_are_kept():
     assert lint, "import-linter is a dev dependency (pip install -e '.[dev]')"
     done = subprocess.run([lint, "--no-cache"], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
-    assert "3 kept, 0 broken" in done.stdout
+    contracts = (REPO / "pyproject.toml").read_text().count("[[tool.importlinter.contracts]]")
+    assert contracts >= 4 and f"{contracts} kept, 0 broken" in done.stdout
 
 
 def test_no_library_module_is_past_600_lines():

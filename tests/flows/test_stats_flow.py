@@ -180,9 +180,11 @@ def test_report_is_valid_self_contained_html_with_every_section(store, tmp_path)
     failures = Manifests(root / "manifests").read("failures").to_pylist()
     assert failures and all(f["path"] in text for f in failures)
     assert "objects were skipped" in text
-    # Readable tables: words break only where a line cannot hold them, and a hash is short with the full value
-    # on hover (a 64-character hash otherwise squeezes the other columns into mid-word breaks).
-    assert "overflow-wrap:anywhere" not in text
+    # Readable tables: words break only where a line cannot hold them, but for paths and the messages that quote
+    # them (long runs without a space), and a hash is short with the full value on hover (a 64-character hash
+    # otherwise squeezes the other columns into mid-word breaks).
+    assert "td,th{" in text and "overflow-wrap:break-word" in text.split("td,th{", 1)[1].split("}", 1)[0]
+    assert '<td class="long">' in text and text.count("overflow-wrap:anywhere") == 1
     hashed = [f["sha256"] for f in failures if f.get("sha256")]
     assert hashed and all(f'title="{h}">{h[:12]}…<' in text for h in hashed)
 
