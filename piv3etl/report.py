@@ -131,16 +131,10 @@ def _run_section(manifests: Manifests) -> str:
         {"field": "code / pipeline version", "value": f"{last['code_version']} / {last['pipeline_version']}"},
         {"field": "ingest runs so far", "value": len(ingests)},
     ]
-    latest: dict[str, dict[str, Any]] = {}
-    for r in runs:
-        latest[r.get("kind") or "ingest"] = r
+    latest = {_kind(r): r for r in runs}  # runs are sorted by id: the last of each kind wins
+    per_kind = Counter(_kind(r) for r in runs)
     kinds = [
-        {
-            "kind": kind,
-            "last run": r["run_id"],
-            "status": r["status"],
-            "runs": sum(1 for x in runs if x["kind"] == kind),
-        }
+        {"kind": kind, "last run": r["run_id"], "status": r["status"], "runs": per_kind[kind]}
         for kind, r in sorted(latest.items())
     ]
     count_rows = [{"count": k, "value": v} for k, v in counts.items()]

@@ -19,6 +19,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from rich.table import Table
+from rich.text import Text
 
 from piv3etl.cli.common import FORMATS, out
 
@@ -103,11 +104,11 @@ def print_rows(
         for r in rows:
             stream.write(dumps(dict(zip(columns, r, strict=True))) + "\n")
     elif out.is_terminal:
-        table = Table(title=title)
+        table = Table(title=Text(title) if title else None)
         for c in columns:
-            table.add_column(c, overflow="fold", justify="right" if c in right_align else "left")
-        for r in rows:
-            table.add_row(*(_text_cell(v, short_floats=True) for v in r))
+            table.add_column(Text(c), overflow="fold", justify="right" if c in right_align else "left")
+        for r in rows:  # Text: a value's [brackets] are data, not rich markup
+            table.add_row(*(Text(_text_cell(v, short_floats=True)) for v in r))
         out.print(table)
     else:
         _write_aligned(stream, columns, rows, title, right_align)
