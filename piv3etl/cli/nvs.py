@@ -15,12 +15,13 @@ from piv3etl.cli.common import (
     choice_option,
     command,
     console,
+    format_option,
     legacy_store_option,
     locate_store,
-    out,
     storage_options_param,
     store_argument,
 )
+from piv3etl.cli.output import print_document, print_rows
 from piv3etl.config import NVS_VARIANTS
 from piv3etl.errors import Piv3Error
 
@@ -95,7 +96,7 @@ def train_command(
             summary = train(out_dir, source, cfg, steps, progress=progress)
         except Piv3Error as exc:
             _fail(str(exc))
-    out.print(json.dumps(summary))
+    print_document(summary)
 
 
 @command(
@@ -126,6 +127,7 @@ def eval_command(
     out_dir: Path = typer.Option(
         Path("nvs-eval"), "--out", file_okay=False, help="Where eval.parquet, eval.md and examples.png go."
     ),
+    fmt: str = format_option(),
 ) -> None:
     """Score runs on the held-out pairs: a variant × dataset table of L1, SSIM and PSNR, and an example grid."""
     from piv3etl.nvs.evaluate import evaluate
@@ -133,8 +135,9 @@ def eval_command(
     store = legacy_store or store
     source = _source(store, rgbd, depth_scale, storage_option) if (store or rgbd) else None
     try:
-        evaluate(runs, out_dir, source)
+        rows = evaluate(runs, out_dir, source)
     except (Piv3Error, FileNotFoundError) as exc:
         _fail(str(exc))
-    out.print((out_dir / "eval.md").read_text())
-    out.print(f"wrote {out_dir / 'eval.parquet'}, {out_dir / 'eval.md'}, {out_dir / 'examples.png'}")
+    columns = list(rows[0]) if rows else ["run"]
+    print_rows(columns, [[r.get(c) for c in columns] for r in rows], fmt)
+    console.print(f"wrote {out_dir / 'eval.parquet'}, {out_dir / 'eval.md'}, {out_dir / 'examples.png'}")

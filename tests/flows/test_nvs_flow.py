@@ -89,9 +89,16 @@ def test_flow_trains_variants_and_eval_ranks_nd_tgt_above_baseline(prefect_api_u
             str(sequence),
             "--out",
             str(tmp_path / "cli-eval"),
+            "--format",
+            "jsonl",
         ],
         capture_output=True,
         text=True,
     )
     assert cli.returncode == 0, cli.stderr
     assert pq.read_table(tmp_path / "cli-eval" / "eval.parquet").num_rows == 1
+    (printed,) = [json.loads(line) for line in cli.stdout.splitlines()]  # the rows, as every command prints them
+    assert (
+        printed["variant"] == "baseline"
+        and printed["l1"] == pq.read_table(tmp_path / "cli-eval" / "eval.parquet").to_pylist()[0]["l1"]
+    )
