@@ -16,7 +16,6 @@ from piv3etl.cli.common import (
     CommandGroup,
     _fail,
     _quiet_orchestration,
-    _reported,
     console,
     dask_address_option,
     format_option,
@@ -161,14 +160,14 @@ def ingest(
     except (ValueError, AttributeError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
     run_id = new_run_id()
-    with _reported("ingest", verbose):
-        from piv3etl.store.manifest import check_manifest_layout
-        from piv3etl.store.preflight import check_writable
+    from piv3etl.store.manifest import check_manifest_layout
+    from piv3etl.store.preflight import check_writable
 
-        check_writable(target)  # reachable, a store or empty, readable manifests, free: before a cluster starts
-        check_manifest_layout(target)
-        refuse_if_in_use(target, wait)
-    with watch_run(target, run_id, "ingesting"), _reported("ingest", verbose):
+    # A failure here or in the run is one line through the command's own `_reported` (common.command).
+    check_writable(target)  # reachable, a store or empty, readable manifests, free: before a cluster starts
+    check_manifest_layout(target)
+    refuse_if_in_use(target, wait)
+    with watch_run(target, run_id, "ingesting"):
         if serial:
             from piv3etl.ingest.run import ingest_in_process
 

@@ -9,7 +9,6 @@ import typer
 from piv3etl.cli.common import (
     CommandGroup,
     _fail,
-    _reported,
     console,
     format_option,
     locate,
@@ -48,7 +47,7 @@ def verify(
     from piv3etl.store.verify import verify_store
 
     root = locate_store(store, storage_option)
-    with progress_bar("verifying arrays") as update, _reported("verify"):
+    with progress_bar("verifying arrays") as update:
         report = verify_store(root, checksums=not quick, progress=update)
     for warning in report.warnings:
         console.print(f"[yellow]warning:[/] {warning}")
@@ -166,7 +165,7 @@ def migrate(store: Path = store_argument("Store written by an older piv3etl (Par
     """Convert the store's manifests into Delta tables in place (idempotent; rerun it after any interruption)."""
     from piv3etl.store.migrate import migrate_store
 
-    with console.status("migrating"), _reported("migrate", False):
+    with console.status("migrating"):
         report = migrate_store(store)
     if report.already:
         out.print(f"{report.store}: manifests are Delta tables already; nothing to do")
@@ -197,7 +196,7 @@ def maintain(
     from piv3etl.store.maintain import maintain_store
 
     root = locate_store(store, storage_option)
-    with console.status("maintaining"), _reported("maintain", False):
+    with console.status("maintaining"):
         report = maintain_store(root, vacuum_hours=vacuum_hours, grace_hours=grace_hours, wait_s=wait)
     out.print(
         f"compacted {sum(report.files_compacted.values())} file(s), vacuumed "
