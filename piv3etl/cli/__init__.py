@@ -1,10 +1,10 @@
 """The ``piv3etl`` command line: one typer app; each module of this package declares one group of its commands.
 
 Conventions every command keeps (tests/cli/test_cli_conventions.py checks them): the store is the first positional
-argument (``--store`` still works where it existed, hidden); camera pairs are ``--pair FROM:TO``; machine-readable
-output is ``--format table|csv|json``; a repeatable option also takes several values; every argument and option
-has help and every command's help ends with examples; ``--verbose`` works on every command. Exit codes are listed
-in ``HELP``.
+argument (``--store`` still works where it existed, hidden); camera pairs are ``--pair FROM:TO``; rows are printed
+by ``cli/output.py`` as ``--format table|csv|json|jsonl``; a repeatable option also takes several values; every
+argument and option has help and every command's help ends with examples; ``--verbose`` works on every command.
+Exit codes are listed in ``HELP``.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import TextColumn
 
 from piv3etl.cli.common import (
     CommandsGroup,
@@ -22,6 +22,7 @@ from piv3etl.cli.common import (
     store_argument,
 )
 from piv3etl.cli.output import print_document, print_rows
+from piv3etl.cli.progress import bar
 from piv3etl.config import NVS_VARIANTS
 from piv3etl.errors import Piv3Error
 
@@ -79,18 +80,11 @@ def train_command(
         cfg = NVSConfig.from_dict({**overrides, "variant": variant})
     except (ValueError, Piv3Error) as exc:
         _fail(f"bad configuration: {exc}", 2)
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("{task.fields[loss]}"),
-        console=console,
-    ) as bar:
-        task = bar.add_task(f"training {variant}", total=steps, loss="")
+    with bar(TextColumn("{task.fields[loss]}")) as shown:
+        task = shown.add_task(f"training {variant}", total=steps, loss="")
 
         def progress(step: int, row: dict[str, float]) -> None:
-            bar.update(task, completed=step, loss=f"loss {row['total']:.3f}")
+            shown.update(task, completed=step, loss=f"loss {row['total']:.3f}")
 
         try:
             summary = train(out_dir, source, cfg, steps, progress=progress)

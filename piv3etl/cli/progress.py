@@ -10,7 +10,15 @@ import time
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING
 
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    ProgressColumn,
+    SpinnerColumn,
+    TextColumn,
+    TimeElapsedColumn,
+)
 
 from piv3etl.cli.common import console
 
@@ -20,13 +28,16 @@ if TYPE_CHECKING:
 SHOW_AFTER_S = 1.0
 
 
-def _bar() -> Progress:
+def bar(*extra_columns: ProgressColumn) -> Progress:
+    """The commands' one bar layout (``extra_columns`` after the elapsed time, e.g. a training loss), on stderr
+    and switched off where stderr is not a terminal."""
     return Progress(
         SpinnerColumn(),
         TextColumn("{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
+        *extra_columns,
         console=console,
         disable=not console.is_terminal,
     )
@@ -36,22 +47,22 @@ def _bar() -> Progress:
 def progress_bar(description: str) -> Iterator[Callable[[int, int | None], None]]:
     """``with progress_bar("exporting") as update: work(progress=update)``; ``update(done, total)`` (``total``
     ``None`` while unknown). The bar appears only once the work has run ``SHOW_AFTER_S``."""
-    bar = _bar()
-    task = bar.add_task(description, total=None)
+    shown_bar = bar()
+    task = shown_bar.add_task(description, total=None)
     started, shown = time.monotonic(), False
 
     def update(done: int, total: int | None = None) -> None:
         nonlocal shown
-        bar.update(task, completed=done, total=total)
+        shown_bar.update(task, completed=done, total=total)
         if not shown and time.monotonic() - started >= SHOW_AFTER_S:
-            bar.start()
+            shown_bar.start()
             shown = True
 
     try:
         yield update
     finally:
         if shown:
-            bar.stop()
+            shown_bar.stop()
 
 
 @contextlib.contextmanager
@@ -66,25 +77,25 @@ def watch_run(store: Location, run_id: str, what: str) -> Iterator[threading.Eve
     stop, failed = threading.Event(), threading.Event()
 
     def watch() -> None:
-        with _bar() as progress:
-            bar = progress.add_task(f"{what}: planning", total=None)
+        with bar() as progress:
+            task = progress.add_task(f"{what}: planning", total=None)
             total = None
             while not stop.is_set():
                 try:
                     if total is None:
                         total = json.loads((pending / PLAN_FILE).read_bytes())["units"]
-                        progress.update(bar, total=total, description=f"{what} ({total} units)")
+                        progress.update(task, total=total, description=f"{what} ({total} units)")
                     else:
                         done = sum(1 for d in pending.list_dir()[0] if not d.startswith("."))
-                        progress.update(bar, completed=done)
+                        progress.update(task, completed=done)
                 except (OSError, ValueError, KeyError):
                     pass  # not written yet, or the store is briefly unreachable: the run itself reports errors
                 stop.wait(0.3 if store.is_local else 1.0)
             if failed.is_set():
-                progress.update(bar, description=f"{what}: stopped")
+                progress.update(task, description=f"{what}: stopped")
             else:
                 done_text = "committed" if total else "nothing new"
-                progress.update(bar, total=total or 1, completed=total or 1, description=f"{what}: {done_text}")
+                progress.update(task, total=total or 1, completed=total or 1, description=f"{what}: {done_text}")
 
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
