@@ -141,6 +141,16 @@ class NoPatchPairsError(Piv3Error, LookupError):
     to change (register the pair first, a smaller patch, ``min_status="weak"``)."""
 
 
+class ExportSelectionError(Piv3Error, LookupError):
+    """``piv3etl export`` was asked for a set the store does not hold, or one that lacks what the layout needs
+    (a ZED recording, poses, every camera aligned); the message names the set, what is missing and what exists."""
+
+
+class ExportTargetError(Piv3Error, FileExistsError):
+    """The export's output folder holds something that is not an export of ours (or one of another layout):
+    refused unless ``--overwrite``."""
+
+
 def parser_boundary(where: str, parser: str, exc: BaseException) -> Piv3Error:
     """The error to raise when ``parser`` failed on ``where`` with an internal exception: ours pass unchanged."""
     if isinstance(exc, Piv3Error):

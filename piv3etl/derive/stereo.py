@@ -76,6 +76,26 @@ def rectification(calib: StereoCalibration) -> Rectification:
     return Rectification(size, left, right, R1, R2, P1, P2, Q)
 
 
+def rectified_cameras(calib: StereoCalibration, width: int, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(K_left, K_right, right_centre_mm)`` of the rectified pair, for frames stored at ``width``×``height``
+    (the calibration's resolution scaled, as a recording stored at a smaller size is): the (3, 3) intrinsics of
+    each rectified eye and the right eye's centre in the left rectified camera's frame (x right, y down, z
+    forward; mm). The rectified eyes share their orientation, so the right camera-to-world pose is the left's
+    times a pure translation by ``right_centre_mm``. Scaling keeps pixel centres where ``cv2.resize`` puts them:
+    ``c' = (c + 0.5) · s − 0.5``."""
+    rect = rectification(calib)
+    sx, sy = width / calib.width, height / calib.height
+    out = []
+    for P in (rect.P1, rect.P2):
+        K = P[:, :3].astype(np.float64, copy=True)
+        K[0, 0], K[0, 2] = K[0, 0] * sx, (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 1], K[1, 2] = K[1, 1] * sy, (K[1, 2] + 0.5) * sy - 0.5
+        out.append(K)
+    # P2 = K2 [I | t] with t = −centre: the centre is −K2⁻¹ P2[:, 3] (in the calibration's pixels, so unscaled K).
+    centre = -np.linalg.solve(rect.P2[:, :3], rect.P2[:, 3])
+    return out[0], out[1], centre
+
+
 def rectify_pair(left: np.ndarray, right: np.ndarray, rect: Rectification) -> tuple[np.ndarray, np.ndarray]:
     """Rectified (left, right), same shapes as the inputs (which must be ``rect.size``)."""
     for name, image in (("left", left), ("right", right)):

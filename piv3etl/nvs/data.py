@@ -193,7 +193,7 @@ def store_sequence_specs(
     tables at ``versions`` (``{table: Delta version}``; default the current ones). Call it in the main process:
     the Delta reader cannot run in a forked DataLoader worker."""
     from piv3etl.decode.zed_calib import StereoCalibration
-    from piv3etl.derive.stereo import rectification
+    from piv3etl.derive.stereo import rectified_cameras
     from piv3etl.store.manifest import Manifests, require_store
     from piv3etl.store.zarr_store import ArrayStore
 
@@ -219,10 +219,7 @@ def store_sequence_specs(
             continue
         frames, depth = store.open_array(video["array"]), store.open_array(d["array"])
         calib = StereoCalibration.from_dict(json.loads(d["calibration"]))
-        K = rectification(calib).P1[:, :3].copy()
-        sx, sy = frames.shape[2] / calib.width, frames.shape[1] / calib.height
-        K[0] *= sx
-        K[1] *= sy
+        K = rectified_cameras(calib, width=int(frames.shape[2]), height=int(frames.shape[1]))[0]
         by_frame = poses[video["cache_key"]]
         out.append(
             StoreSequence(

@@ -12,8 +12,9 @@ import zarr
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.zed_calib import read_calibration
-from piv3etl.errors import StoreError
-from piv3etl.export.piv3cams import export_piv3cams, grid_choice
+from piv3etl.errors import ExportSelectionError, StoreError
+from piv3etl.export.piv3cams import export_piv3cams
+from piv3etl.export.selection import grid_choice
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.query import connect
@@ -79,7 +80,7 @@ def test_export_layout_and_content(aligned_store, tmp_path):
     again = export_piv3cams(root / "store", out)
     assert again.written == {}
     assert set(again.skipped_existing) == video_folders | photos | zed_files | {"IMAGE_DATA/RAW/calib.txt"}
-    with pytest.raises(StoreError, match="no aligned video set"):
+    with pytest.raises(ExportSelectionError, match="no video set set99 .*its sets: set01, set02"):
         export_piv3cams(root / "store", out, sets=["set99"])
 
 
