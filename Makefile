@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 DEMO   := demo
 
-.PHONY: install demo lint test test-fast soak bench fuzz clean
+.PHONY: install readers demo lint test test-fast soak bench fuzz clean
 
 # torch is installed first and exactly (the CPU wheel kept on this machine); any other spec pulls a CUDA build.
 $(STAMP): pyproject.toml
@@ -16,6 +16,23 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# The readers' venv: nerfstudio's and lerobot's own readers, which the export tests load our exports with
+# (tests/export/readers/). Never a piv3etl dependency: --no-deps plus what their readers import. Where it cannot
+# be built (no package index), the reason is kept in $(READERS)/FAILED and those tests skip with it.
+READERS := .venv-readers
+READERS_STAMP := $(READERS)/.installed-stamp
+$(READERS_STAMP): tests/export/readers/requirements.txt
+	rm -rf $(READERS)
+	{ $(PYTHON) -m venv $(READERS) \
+	  && $(READERS)/bin/python -m pip install --quiet --upgrade pip \
+	  && $(READERS)/bin/python -m pip install --quiet torch==2.13.0 \
+	  && $(READERS)/bin/python -m pip install --quiet --no-deps nerfstudio==1.1.5 lerobot==0.4.4 \
+	  && $(READERS)/bin/python -m pip install --quiet -r tests/export/readers/requirements.txt \
+	  && touch $(READERS_STAMP); } 2>$(READERS).log \
+	  || { mkdir -p $(READERS); echo "the readers' venv could not be built: $$(tail -n 3 $(READERS).log)" > $(READERS)/FAILED; }
+
+readers: $(READERS_STAMP)
 
 # The sample contains deliberately broken files, so ingest exits 3 ("some inputs failed"); any other
 # non-zero exit fails the demo. Its 8 s video clips are shorter than the dataset's 25–50 s: --no-clip-limits.
@@ -48,7 +65,7 @@ lint: install
 
 # Two workers (pytest-xdist), one module at a time each: the suite is ~1.3× faster on 2 cores than serially.
 TEST_WORKERS ?= 2
-test: install
+test: install readers
 	bash .ci/install-chromium
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=30
 
@@ -76,4 +93,4 @@ fuzz: install
 	$(BIN)/python tests/fuzz/atheris_parsers.py all --seconds $(FUZZ_SECONDS) --capture $(VENV)/fuzz-capture
 
 clean:
-	rm -rf $(DEMO) .pytest_cache .hypothesis
+	rm -rf $(DEMO) .pytest_cache .hypothesis $(READERS) $(READERS).log

@@ -1,8 +1,9 @@
-"""``piv3etl export``: write a store in another layout (the PIV3CAMS folders)."""
+"""``piv3etl export``: write a store in another layout (the PIV3CAMS folders, nerfstudio datasets, LeRobot v3)."""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.markup import escape
@@ -20,11 +21,12 @@ from piv3etl.cli.common import (
 )
 from piv3etl.cli.output import print_rows
 from piv3etl.cli.progress import progress_bar
-from piv3etl.errors import Piv3Error
+from piv3etl.errors import ExportSelectionError, ExportTargetError, Piv3Error
 
 # The command's choices without importing the exporter (and numpy, zarr) for --help; a test keeps them equal.
 IMAGE_SOURCES = ("srgb", "camera-jpeg")
-LAYOUTS = ("piv3cams",)
+LAYOUTS = ("piv3cams", "nerfstudio", "lerobot")
+VIDEO_CODECS = ("h264", "av1")
 
 commands = CommandGroup()
 
@@ -33,41 +35,59 @@ commands = CommandGroup()
     examples=(
         "piv3etl export demo/store demo/piv3cams --layout piv3cams",
         "piv3etl export demo/store out/ --set set01 set02 --images camera-jpeg",
+        "piv3etl export demo/store demo/nerfstudio --layout nerfstudio --val-every 8",
+        "piv3etl export demo/store demo/lerobot --layout lerobot --max-side 640",
     ),
 )
 def export(
     store: str = store_argument("Store to export (path or s3:// URL)."),
     out_dir: Path = typer.Argument(..., help="Local folder to write the layout into (created if missing)."),
     storage_option: list[str] = storage_options_param(),
-    layout: str = choice_option("piv3cams", "--layout", LAYOUTS, "Target layout (piv3cams: the original dataset's)."),
+    layout: str = choice_option(
+        "piv3cams",
+        "--layout",
+        LAYOUTS,
+        "Target layout: piv3cams (the original dataset's folders), nerfstudio (transforms.json per ZED "
+        "recording), lerobot (a LeRobot v3.0 dataset, one episode per video set).",
+    ),
     sets: list[str] = typer.Option([], "--set", help="Only this video set (repeatable)."),
     images: str = choice_option(
         "srgb",
         "--images",
         IMAGE_SOURCES,
-        "IMAGE_DATA JPEGs from our sRGB development (srgb) or the camera's own JPEG (camera-jpeg).",
+        "piv3cams: IMAGE_DATA JPEGs from our sRGB development (srgb) or the camera's own JPEG (camera-jpeg).",
     ),
-    jpeg_quality: int = typer.Option(95, "--jpeg-quality", min=1, max=100, help="Quality of the photo JPEGs."),
+    jpeg_quality: int = typer.Option(95, "--jpeg-quality", min=1, max=100, help="piv3cams: quality of the JPEGs."),
     png_compression: int = typer.Option(
-        1, "--png-compression", min=0, max=9, help="zlib level of the frame PNGs (lossless at every level)."
+        1, "--png-compression", min=0, max=9, help="zlib level of the PNGs (lossless at every level)."
+    ),
+    every: int = typer.Option(1, "--every", min=1, help="nerfstudio: every N-th tracked frame."),
+    max_side: int | None = typer.Option(
+        None, "--max-side", min=2, help="nerfstudio, lerobot: scale frames (and intrinsics) to at most PX a side."
+    ),
+    val_every: int | None = typer.Option(
+        None, "--val-every", min=2, help="nerfstudio: every N-th instant (both eyes) in val_filenames."
+    ),
+    masks: bool = typer.Option(False, "--masks", help="nerfstudio: masks/ from where each frame has a depth."),
+    right: bool = typer.Option(True, "--right/--no-right", help="nerfstudio: the right eye as its own frames."),
+    video_codec: str = choice_option("h264", "--video-codec", VIDEO_CODECS, "lerobot: the MP4s' codec."),
+    crf: int | None = typer.Option(
+        None, "--crf", min=0, max=63, help="lerobot: the encoder's quality (default 15 for h264, 30 for av1)."
+    ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace what OUT_DIR holds when it is not an export of this layout."
     ),
     fmt: str = format_option(),
 ) -> None:
-    """Write the store in the PIV3CAMS layout: aligned, trimmed video frames as PNG and the photos as JPEG."""
-    from piv3etl.export.piv3cams import export_piv3cams
-
+    """Write the store in another layout: the PIV3CAMS folders (aligned, trimmed frames as PNG, photos as JPEG),
+    a nerfstudio dataset per ZED recording, or one LeRobot v3.0 dataset of the video sets."""
     root = locate_store(store, storage_option)
+    unit = "frames" if layout == "lerobot" else "files"
     try:
-        with progress_bar("exporting files") as update:
-            report = export_piv3cams(
-                root,
-                out_dir,
-                sets=sets or None,
-                images=images,
-                jpeg_quality=jpeg_quality,
-                png_compression=png_compression,
-                on_files=lambda files: update(files, None),
-            )
+        with progress_bar(f"exporting {unit}") as update:
+            report = _run(layout, root, out_dir, sets, locals(), lambda n: update(n, None))
+    except (ExportSelectionError, ExportTargetError) as exc:
+        _fail(str(exc), code=2)
     except Piv3Error as exc:
         _fail(str(exc))
     for where, why in report.skipped_sets.items():
@@ -82,4 +102,41 @@ def export(
         right_align=("files",),
     )
     if report.skipped_existing:
-        out.print(f"{len(report.skipped_existing)} folder(s)/file(s) already exported, kept")
+        out.print(f"{len(report.skipped_existing)} folder(s)/file(s) already exported and unchanged, kept")
+
+
+def _run(layout: str, root: Any, out_dir: Path, sets: list[str], o: dict[str, Any], progress: Any) -> Any:
+    if layout == "nerfstudio":
+        from piv3etl.export.nerfstudio import NerfstudioOptions, export_nerfstudio
+
+        options = NerfstudioOptions(
+            every=o["every"],
+            max_side=o["max_side"],
+            val_every=o["val_every"],
+            masks=o["masks"],
+            right=o["right"],
+            png_compression=o["png_compression"],
+        )
+        return export_nerfstudio(
+            root, out_dir, sets=sets or None, options=options, overwrite=o["overwrite"], on_files=progress
+        )
+    if layout == "lerobot":
+        from piv3etl.export.lerobot import LeRobotOptions, export_lerobot
+
+        crf = o["crf"] if o["crf"] is not None else (15 if o["video_codec"] == "h264" else 30)
+        options = LeRobotOptions(video_codec=o["video_codec"], crf=crf, max_side=o["max_side"])
+        return export_lerobot(
+            root, out_dir, sets=sets or None, options=options, overwrite=o["overwrite"], on_files=progress
+        )
+    from piv3etl.export.piv3cams import export_piv3cams
+
+    return export_piv3cams(
+        root,
+        out_dir,
+        sets=sets or None,
+        images=o["images"],
+        jpeg_quality=o["jpeg_quality"],
+        png_compression=o["png_compression"],
+        overwrite=o["overwrite"],
+        on_files=progress,
+    )

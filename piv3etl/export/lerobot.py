@@ -73,7 +73,9 @@ ROW_GROUP = 64
 @dataclass(frozen=True)
 class LeRobotOptions:
     video_codec: str = "h264"
-    crf: int = 18  # H.264: visually lossless (PSNR ≥ 40 dB on our captures: tests/export/test_lerobot.py)
+    # H.264 crf 15: PSNR ≥ 40 dB even on the sample capture's noisy synthetic texture at 256×144 (crf 18 gave
+    # 39.5 dB there; tests/export/test_training_exports.py), far above on natural 1080p frames.
+    crf: int = 15
     gop: int = 2
     max_side: int | None = None
 
