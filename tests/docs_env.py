@@ -1,8 +1,9 @@
 """The environment the documentation's code blocks run in (Sybil; the root ``conftest.py`` collects README.md and
 docs/*.md): a working directory holding ``demo/capture`` — a small clean capture, as a user's own would be — and
 ``demo/store``, that capture ingested once per test session. Shell blocks run in ``bash -euo pipefail`` with the
-virtual environment's ``piv3etl`` first on PATH; Python blocks run in the same directory, one namespace per
-document. A block that must not run here is preceded by ``<!-- skip: next "why" -->``.
+virtual environment's ``piv3etl`` first on PATH (and, for a block naming ``READERS_PYTHON``, that variable set to
+the readers' venv python, or the block skipped with the reason it is missing); Python blocks run in the same
+directory, one namespace per document. A block that must not run here is preceded by ``<!-- skip: next "why" -->``.
 
 Why Sybil: it is maintained, parses Markdown fences itself, reports every block as its own test with its file and
 line, and has the skip directive; a shell evaluator is the one thing we add.
@@ -50,6 +51,13 @@ def docs_env(docs_workdir):
 
 def run_shell(example) -> None:
     env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ.get('PATH', '')}", "COLUMNS": "200"}
+    if "READERS_PYTHON" in example.parsed:
+        # A block that runs nerfstudio's or lerobot's own reader, as a user does in the environment they train in
+        # (``python`` there): here the readers' venv (make readers), with the torchvision stand-in lerobot needs.
+        from tests.export.readers import HERE, readers_python
+
+        env["READERS_PYTHON"] = str(readers_python())
+        env["PYTHONPATH"] = str(HERE / "shim")
     done = subprocess.run(
         ["bash", "-euo", "pipefail", "-c", example.parsed],
         cwd=example.namespace["docs_env"],

@@ -109,7 +109,7 @@ def _run(layout: str, root: Any, out_dir: Path, sets: list[str], o: dict[str, An
     if layout == "nerfstudio":
         from piv3etl.export.nerfstudio import NerfstudioOptions, export_nerfstudio
 
-        options = NerfstudioOptions(
+        nerfstudio = NerfstudioOptions(
             every=o["every"],
             max_side=o["max_side"],
             val_every=o["val_every"],
@@ -118,7 +118,7 @@ def _run(layout: str, root: Any, out_dir: Path, sets: list[str], o: dict[str, An
             png_compression=o["png_compression"],
         )
         return export_nerfstudio(
-            root, out_dir, sets=sets or None, options=options, overwrite=o["overwrite"], on_files=progress
+            root, out_dir, sets=sets or None, options=nerfstudio, overwrite=o["overwrite"], on_files=progress
         )
     if layout == "lerobot":
         from piv3etl.export.lerobot import LeRobotOptions, export_lerobot

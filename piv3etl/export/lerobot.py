@@ -39,7 +39,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -96,10 +96,10 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
         s = np.sqrt(1.0 + trace) * 2
         q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, s / 4]
     else:
-        i, j, l = k - 1, k % 3, (k + 1) % 3
-        s = np.sqrt(1.0 + m[i, i] - m[j, j] - m[l, l]) * 2
-        q = [0.0, 0.0, 0.0, (m[l, j] - m[j, l]) / s]
-        q[i], q[j], q[l] = s / 4, (m[j, i] + m[i, j]) / s, (m[l, i] + m[i, l]) / s
+        i, j, n = k - 1, k % 3, (k + 1) % 3  # the largest diagonal axis and the two after it, cyclically
+        s = np.sqrt(1.0 + m[i, i] - m[j, j] - m[n, n]) * 2
+        q = [0.0, 0.0, 0.0, (m[n, j] - m[j, n]) / s]
+        q[i], q[j], q[n] = s / 4, (m[j, i] + m[i, j]) / s, (m[n, i] + m[i, n]) / s
     out = np.asarray(q)
     return (out if out[3] >= 0 else -out) / np.linalg.norm(out)
 
@@ -143,8 +143,13 @@ def _frames(selection: StoreSelection, ep: _Episode, camera: str, array_name: st
 
 
 def _encode_video(
-    path: Path, frames: Iterator[np.ndarray], size: tuple[int, int], fps: int, options: LeRobotOptions,
-    length: int, on_frame: Callable[[], None],
+    path: Path,
+    frames: Iterator[np.ndarray],
+    size: tuple[int, int],
+    fps: int,
+    options: LeRobotOptions,
+    length: int,
+    on_frame: Callable[[], None],
 ) -> dict[str, np.ndarray]:
     import av
 
@@ -152,7 +157,7 @@ def _encode_video(
     stats = feature_stats.ImageStats(3, np.dtype(np.uint8))
     sample = feature_stats.sampled_frames(length)
     with av.open(str(path), "w", format="mp4") as container:
-        stream = container.add_stream(VIDEO_CODECS[options.video_codec], rate=fps)
+        stream = cast("av.VideoStream", container.add_stream(VIDEO_CODECS[options.video_codec], rate=fps))
         stream.width, stream.height = size
         stream.pix_fmt = "yuv420p"
         stream.time_base = Fraction(1, fps)
@@ -189,8 +194,14 @@ def _data_schema() -> pa.Schema:
 
 
 def _write_data(
-    path: Path, selection: StoreSelection, ep: _Episode, episode_index: int, from_index: int, fps: int,
-    depth_size: tuple[int, int], on_frame: Callable[[], None],
+    path: Path,
+    selection: StoreSelection,
+    ep: _Episode,
+    episode_index: int,
+    from_index: int,
+    fps: int,
+    depth_size: tuple[int, int],
+    on_frame: Callable[[], None],
 ) -> dict[str, dict[str, np.ndarray]]:
     tracks = ep.video_set.tracks
     rows = {c: tracks[c].rows() for c in CAMERAS}
@@ -248,7 +259,9 @@ def _reindex_data(old: Path, new: Path, episode_index: int, from_index: int) -> 
     pq.write_table(table, new)
 
 
-def _features(sizes: dict[str, tuple[int, int]], depth_size: tuple[int, int], fps: int, options: LeRobotOptions) -> dict[str, Any]:
+def _features(
+    sizes: dict[str, tuple[int, int]], depth_size: tuple[int, int], fps: int, options: LeRobotOptions
+) -> dict[str, Any]:
     image_names = ["height", "width", "channels"]
     features: dict[str, Any] = {}
     for key, (w, h) in sizes.items():
@@ -299,8 +312,13 @@ def _tasks_table(tasks: list[str]) -> pa.Table:
         "index_columns": ["task"],
         "column_indexes": [],
         "columns": [
-            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64",
-             "metadata": None},
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
             {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None},
         ],
         "creator": {"library": "pyarrow", "version": pa.__version__},
@@ -450,14 +468,21 @@ def export_lerobot(
     before = {e["set"]: e for e in previous.get("episodes", [])} if complete else {}
     staging = out / f".lerobot.{uuid.uuid4().hex}.partial"
     files = staging / "files"
-    entries, moves, from_index = [], [], 0
+    entries: list[dict[str, Any]] = []
+    moves: list[tuple[str, str]] = []
+    from_index = 0
     staging.mkdir()
     try:
         for e, ep in enumerate(episodes):
             n = ep.video_set.grid_frames
             old = before.get(ep.scene)
-            entry = {"set": ep.scene, "fingerprint": ep.fingerprint, "episode_index": e, "from_index": from_index,
-                     "length": n}
+            entry = {
+                "set": ep.scene,
+                "fingerprint": ep.fingerprint,
+                "episode_index": e,
+                "from_index": from_index,
+                "length": n,
+            }
             data_rel = _file(DATA_PATH, e)
             if old and old["fingerprint"] == ep.fingerprint:
                 entry["stats"] = old["stats"]
@@ -474,8 +499,13 @@ def export_lerobot(
                 stats: dict[str, Any] = {}
                 for key, (camera, name) in VIDEO_KEYS.items():
                     stats[key] = _encode_video(
-                        files / _file(VIDEO_PATH, e, video_key=key), _frames(selection, ep, camera, name),
-                        sizes[key], fps, options, n, report.file_written,
+                        files / _file(VIDEO_PATH, e, video_key=key),
+                        _frames(selection, ep, camera, name),
+                        sizes[key],
+                        fps,
+                        options,
+                        n,
+                        report.file_written,
                     )
                 stats.update(
                     _write_data(files / data_rel, selection, ep, e, from_index, fps, depth_size, report.file_written)
@@ -516,7 +546,5 @@ def export_lerobot(
         _commit(out, staging, expected, moves, meta, info)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    write_lineage(
-        out, selection.lineage("lerobot", episodes=entries, options=asdict(options), fps=fps, sizes=sizes)
-    )
+    write_lineage(out, selection.lineage("lerobot", episodes=entries, options=asdict(options), fps=fps, sizes=sizes))
     return report

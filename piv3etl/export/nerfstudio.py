@@ -72,7 +72,9 @@ def opencv_to_nerfstudio(c2w_mm: np.ndarray) -> np.ndarray:
     return out
 
 
-def depth_in_other_view(depth_mm: np.ndarray, K_from: np.ndarray, K_to: np.ndarray, centre_mm: np.ndarray) -> np.ndarray:
+def depth_in_other_view(
+    depth_mm: np.ndarray, K_from: np.ndarray, K_to: np.ndarray, centre_mm: np.ndarray
+) -> np.ndarray:
     """A (H, W) uint16 depth map seen from a camera with the same orientation whose centre is ``centre_mm`` in the
     first camera's frame (a rectified stereo eye): each measured pixel re-projected, the nearest kept, 0 elsewhere."""
     if depth_mm.ndim != 2:
@@ -133,7 +135,10 @@ def _kept_frames(rec: ZedRecording, every: int) -> list[dict[str, Any]]:
 
 
 def _write_recording(
-    rec: ZedRecording, options: NerfstudioOptions, selection: StoreSelection, pool: ThreadPoolExecutor,
+    rec: ZedRecording,
+    options: NerfstudioOptions,
+    selection: StoreSelection,
+    pool: ThreadPoolExecutor,
     report: ExportReport,
 ) -> Callable[[Path], dict[str, Any]]:
     store = selection.store
@@ -168,8 +173,9 @@ def _write_recording(
                 if eye == "left":
                     c2w, eye_depth = pose, depth
                 else:
-                    c2w, eye_depth = pose @ right_offset, depth_in_other_view(
-                        depth, K_left, K_right, rec.right_centre_mm
+                    c2w, eye_depth = (
+                        pose @ right_offset,
+                        depth_in_other_view(depth, K_left, K_right, rec.right_centre_mm),
                     )
                 entry: dict[str, Any] = {
                     "file_path": f"images/{eye}_{stem}.png",

@@ -210,9 +210,7 @@ class StoreSelection:
             raise ExportSelectionError(f"set {scene} has no ZED recording in {self.root}")
         video = sorted(videos, key=lambda v: v["source_path"])[0]
         key = video["cache_key"]
-        depth = next(
-            (r for r in self._tables["depth"] if r["cache_key"] == key and r["kind"] == "depth_left"), None
-        )
+        depth = next((r for r in self._tables["depth"] if r["cache_key"] == key and r["kind"] == "depth_left"), None)
         if depth is None or not depth["calibration"]:
             raise ExportSelectionError(
                 f"set {scene}: the ZED recording {video['source_path']} has no depth and calibration in the store "

@@ -12,13 +12,16 @@ import zarr
 
 from piv3etl.config import IngestConfig
 from piv3etl.decode.zed_calib import read_calibration
-from piv3etl.errors import ExportSelectionError, StoreError
+from piv3etl.errors import ExportSelectionError
+from piv3etl.export.lerobot import export_lerobot
+from piv3etl.export.nerfstudio import NerfstudioOptions, export_nerfstudio
 from piv3etl.export.piv3cams import export_piv3cams
 from piv3etl.export.selection import grid_choice
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.query import connect
 from piv3etl.store.verify import verify_store
+from tests.export.readers import run_reader
 
 pytestmark = pytest.mark.slow  # full ingests or real-corpus decoding: not in make test-fast
 
@@ -98,6 +101,9 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
     shutil.copytree(root / "store", store)
     out = tmp_path / "out"
     export_piv3cams(store, out)
+    export_lerobot(store, tmp_path / "lerobot")
+    export_nerfstudio(store, tmp_path / "nerfstudio", options=NerfstudioOptions(every=4))
+    videos_before = _inodes(tmp_path / "lerobot" / "videos")
     before = Manifests(store / "manifests").read("frames").to_pylist()
     first = truth["videos"][0]["set"]
     cfg = IngestConfig.from_dict({"align": {**NO_LIMITS, "offsets": {first: {"p20": 0.1}}}})
@@ -128,6 +134,28 @@ def test_changed_override_realigns_only_that_set(aligned_store, tmp_path):
         for folder in ("canon_frames", "p20_frames", "zed_frames/left", "zed_frames/depth", "zed_frames/pose.txt")
     }
     assert verify_store(store).ok
+
+    # LeRobot: only the re-aligned set's episode is encoded again (its 4 videos and its data file); the other's
+    # videos are the same files (renamed at most, were its position to move), its rows at most re-indexed.
+    again = export_lerobot(store, tmp_path / "lerobot")
+    second = truth["videos"][1]["set"]
+    assert again.written.get(first) == 5 and set(again.written) <= {first, f"{second} (re-indexed)"}
+    videos_after = _inodes(tmp_path / "lerobot" / "videos")
+    episode = json.loads((tmp_path / "lerobot" / "piv3etl.json").read_text())["episodes"]
+    assert [e["set"] for e in episode] == [first, second]
+    kept = {i for p, i in videos_before.items() if "file-001" in p}
+    assert kept == {i for p, i in videos_after.items() if "file-001" in p}, "the other set's MP4s were not re-encoded"
+    assert not {i for p, i in videos_before.items() if "file-000" in p} & set(videos_after.values())
+    read = run_reader("lerobot_reader.py", tmp_path / "lerobot", tmp_path / "lr.npz", 0, episode[1]["from_index"])
+    assert int(read["num_episodes"]) == 2 and int(read["num_frames"]) == sum(e["length"] for e in episode)
+    assert read[f"{episode[1]['from_index']}/episode_index"] == 1
+    assert str(read[f"{episode[1]['from_index']}/task"]) == second
+    # nerfstudio reads only the ZED recording (its frames and poses), which re-alignment does not change.
+    assert export_nerfstudio(store, tmp_path / "nerfstudio", options=NerfstudioOptions(every=4)).written == {}
+
+
+def _inodes(folder: Path) -> dict[str, int]:
+    return {p.relative_to(folder).as_posix(): p.stat().st_ino for p in folder.rglob("*.mp4")}
 
 
 def _documented_layout() -> set[str]:

@@ -190,14 +190,18 @@ def test_quaternions_are_unit_and_rebuild_the_rotation():
 
 
 def test_an_unknown_set_a_set_without_zed_and_a_foreign_folder_exit_2_naming_what_to_do(small_store, tmp_path):
-    res = runner.invoke(app, ["export", str(small_store), str(tmp_path / "a"), "--layout", "nerfstudio", "--set", "set7"])
+    res = runner.invoke(
+        app, ["export", str(small_store), str(tmp_path / "a"), "--layout", "nerfstudio", "--set", "set7"]
+    )
     assert res.exit_code == 2 and "no video set set7" in res.output and "its sets: set01" in res.output
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "notes.txt").write_text("keep me")
     for layout in ("nerfstudio", "lerobot", "piv3cams"):
         res = runner.invoke(app, ["export", str(small_store), str(foreign), "--layout", layout])
-        assert res.exit_code == 2 and "not a " + layout + " export of ours" in res.output and "--overwrite" in res.output
+        assert (
+            res.exit_code == 2 and "not a " + layout + " export of ours" in res.output and "--overwrite" in res.output
+        )
     assert (foreign / "notes.txt").read_text() == "keep me"
     res = runner.invoke(app, ["export", str(small_store), str(foreign), "--layout", "lerobot", "--overwrite"])
     assert res.exit_code == 0, res.output

@@ -24,7 +24,8 @@ def readers_python() -> Path:
 def run_reader(script: str, dataset: Path, out: Path, *args: object) -> dict[str, np.ndarray]:
     python = readers_python()
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "VIRTUAL_ENV"))}
-    env["HF_HUB_OFFLINE"] = "1"
+    env["HF_HUB_OFFLINE"] = "1"  # a file missing from the export fails at once instead of asking the Hub
+    env["PYTHONPATH"] = str(HERE / "shim")  # lerobot's torchvision imports (shim/sitecustomize.py)
     env["HF_HOME"] = str(out.parent / "hf-home")  # the datasets cache of this test only
     done = subprocess.run(
         [str(python), str(HERE / script), str(dataset), str(out), *map(str, args)],
