@@ -171,9 +171,11 @@ def test_the_cli_choices_are_the_libraries_own():
     """The CLI lists choices without importing the exporter (fast --help); they must stay the exporter's."""
     from piv3etl.cli import export
     from piv3etl.config import NVS_VARIANTS
+    from piv3etl.export.lerobot import VIDEO_CODECS
     from piv3etl.export.piv3cams import IMAGE_SOURCES
 
     assert export.IMAGE_SOURCES == IMAGE_SOURCES
+    assert export.VIDEO_CODECS == tuple(VIDEO_CODECS)
     (variant,) = [p for p in COMMANDS["piv3etl", "nvs", "train"].params if p.name == "variant"]
     assert variant.metavar.split("|") == list(NVS_VARIANTS)
 
