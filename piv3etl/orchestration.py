@@ -48,6 +48,12 @@ def register_on_dask(*args: Any, **kwargs: Any) -> Any:
     return run(*args, **kwargs)
 
 
+def export_on_dask(*args: Any, **kwargs: Any) -> Any:
+    from flows.export import export_on_dask as run
+
+    return run(*args, **kwargs)
+
+
 def serve_ingest(*args: Any, **kwargs: Any) -> Any:
     from flows.deploy import serve_ingest as run
 

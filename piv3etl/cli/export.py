@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -11,11 +12,15 @@ from rich.markup import escape
 from piv3etl.cli.common import (
     CommandGroup,
     _fail,
+    _quiet_orchestration,
+    _verbose,
     choice_option,
     console,
+    dask_address_option,
     format_option,
     locate_store,
     out,
+    print_dashboard,
     storage_options_param,
     store_argument,
 )
@@ -36,6 +41,7 @@ commands = CommandGroup()
         "piv3etl export demo/store demo/piv3cams --layout piv3cams",
         "piv3etl export demo/store out/ --set set01 set02 --images camera-jpeg",
         "piv3etl export demo/store demo/nerfstudio --layout nerfstudio --val-every 8",
+        "piv3etl export demo/store demo/nerfstudio --layout nerfstudio --scene 000001 --masks",
         "piv3etl export demo/store demo/lerobot --layout lerobot --max-side 640",
     ),
 )
@@ -51,6 +57,9 @@ def export(
         "recording), lerobot (a LeRobot v3.0 dataset, one episode per video set).",
     ),
     sets: list[str] = typer.Option([], "--set", help="Only this video set (repeatable)."),
+    scenes: list[str] = typer.Option(
+        [], "--scene", help="nerfstudio: only this photo scene's ZED pair (repeatable; with --set: both)."
+    ),
     images: str = choice_option(
         "srgb",
         "--images",
@@ -77,15 +86,46 @@ def export(
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Replace what OUT_DIR holds when it is not an export of this layout."
     ),
+    workers: int | None = typer.Option(
+        None,
+        "--workers",
+        min=1,
+        max=256,
+        help="nerfstudio, lerobot: one set per task on N local Dask workers (default: in this process).",
+    ),
+    dask_address: str | None = dask_address_option(),
     fmt: str = format_option(),
 ) -> None:
     """Write the store in another layout: the PIV3CAMS folders (aligned, trimmed frames as PNG, photos as JPEG),
     a nerfstudio dataset per ZED recording, or one LeRobot v3.0 dataset of the video sets."""
     root = locate_store(store, storage_option)
+    if (workers or dask_address) and layout == "piv3cams":
+        raise typer.BadParameter("the piv3cams layout is written in one process", param_hint="--workers")
     unit = "frames" if layout == "lerobot" else "files"
     try:
-        with progress_bar(f"exporting {unit}") as update:
-            report = _run(layout, root, out_dir, sets, locals(), lambda n: update(n, None))
+        if workers or dask_address:
+            from piv3etl import orchestration
+            from piv3etl.export.folders import ExportReport
+
+            _quiet_orchestration(_verbose.get())
+            layout_options = _options(layout, locals())
+            report = ExportReport(
+                **orchestration.export_on_dask(
+                    layout,
+                    root,
+                    out_dir,
+                    workers=workers or 2,
+                    dask_address=dask_address,
+                    on_dashboard=print_dashboard,
+                    sets=sets or None,
+                    scenes=scenes or None,
+                    options=asdict(layout_options),
+                    overwrite=overwrite,
+                )
+            )
+        else:
+            with progress_bar(f"exporting {unit}") as update:
+                report = _run(layout, root, out_dir, sets, locals(), lambda n: update(n, None))
     except (ExportSelectionError, ExportTargetError) as exc:
         _fail(str(exc), code=2)
     except Piv3Error as exc:
@@ -105,11 +145,11 @@ def export(
         out.print(f"{len(report.skipped_existing)} folder(s)/file(s) already exported and unchanged, kept")
 
 
-def _run(layout: str, root: Any, out_dir: Path, sets: list[str], o: dict[str, Any], progress: Any) -> Any:
+def _options(layout: str, o: dict[str, Any]) -> Any:
     if layout == "nerfstudio":
-        from piv3etl.export.nerfstudio import NerfstudioOptions, export_nerfstudio
+        from piv3etl.export.nerfstudio import NerfstudioOptions
 
-        nerfstudio = NerfstudioOptions(
+        return NerfstudioOptions(
             every=o["every"],
             max_side=o["max_side"],
             val_every=o["val_every"],
@@ -117,16 +157,30 @@ def _run(layout: str, root: Any, out_dir: Path, sets: list[str], o: dict[str, An
             right=o["right"],
             png_compression=o["png_compression"],
         )
+    from piv3etl.export.lerobot import LeRobotOptions
+
+    crf = o["crf"] if o["crf"] is not None else (15 if o["video_codec"] == "h264" else 30)
+    return LeRobotOptions(video_codec=o["video_codec"], crf=crf, max_side=o["max_side"])
+
+
+def _run(layout: str, root: Any, out_dir: Path, sets: list[str], o: dict[str, Any], progress: Any) -> Any:
+    if layout == "nerfstudio":
+        from piv3etl.export.nerfstudio import export_nerfstudio
+
         return export_nerfstudio(
-            root, out_dir, sets=sets or None, options=nerfstudio, overwrite=o["overwrite"], on_files=progress
+            root,
+            out_dir,
+            sets=sets or None,
+            scenes=o["scenes"] or None,
+            options=_options(layout, o),
+            overwrite=o["overwrite"],
+            on_files=progress,
         )
     if layout == "lerobot":
-        from piv3etl.export.lerobot import LeRobotOptions, export_lerobot
+        from piv3etl.export.lerobot import export_lerobot
 
-        crf = o["crf"] if o["crf"] is not None else (15 if o["video_codec"] == "h264" else 30)
-        options = LeRobotOptions(video_codec=o["video_codec"], crf=crf, max_side=o["max_side"])
         return export_lerobot(
-            root, out_dir, sets=sets or None, options=options, overwrite=o["overwrite"], on_files=progress
+            root, out_dir, sets=sets or None, options=_options(layout, o), overwrite=o["overwrite"], on_files=progress
         )
     from piv3etl.export.piv3cams import export_piv3cams
 

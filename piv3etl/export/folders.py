@@ -14,6 +14,7 @@ import json
 import shutil
 import uuid
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -99,6 +100,35 @@ def write_png(path: Path, image: np.ndarray, params: list[int] | None = None) ->
         raise OSError(f"could not write {path}")
 
 
+def _write_made(path: Path, image: np.ndarray | Callable[[], np.ndarray], params: list[int] | None) -> None:
+    write_png(path, image() if callable(image) else image, params)
+
+
+class BoundedWrites:
+    """PNG writes on a thread pool with at most ``limit`` in flight, so memory stays a few frames however long the
+    recording; each finished write is counted in the report (progress)."""
+
+    def __init__(self, pool: ThreadPoolExecutor, report: ExportReport, limit: int = 64):
+        self.pool, self.report, self.limit = pool, report, limit
+        self.pending: list[Future[None]] = []
+
+    def submit(self, path: Path, image: np.ndarray | Callable[[], np.ndarray], params: list[int] | None = None) -> None:
+        """Write ``image`` to ``path`` — or what ``image()`` returns, computed on the pool too (a derived map)."""
+        self.pending.append(self.pool.submit(_write_made, path, image, params))
+        if len(self.pending) > self.limit:  # wait for the oldest half
+            self._wait(self.limit // 2)
+
+    def _wait(self, n: int) -> None:
+        for f in self.pending[:n]:
+            f.result()
+            self.report.file_written()
+        self.pending = self.pending[n:]
+
+    def wait(self) -> None:
+        """Every write done (the first failure raised)."""
+        self._wait(len(self.pending))
+
+
 def replace_folder(tmp: Path, final: Path) -> None:
     """Put the complete folder ``tmp`` at ``final``, replacing an older one (aside, in, then dropped)."""
     if final.exists():
@@ -110,14 +140,19 @@ def replace_folder(tmp: Path, final: Path) -> None:
         tmp.rename(final)
 
 
+def is_current(out: Path, rel: str, version: str) -> bool:
+    """Whether folder ``rel`` of the export is complete at ``version`` (its ``export.json`` says so)."""
+    marker = out / rel / "export.json"
+    return marker.is_file() and json.loads(marker.read_text()).get("version") == version
+
+
 def commit_folder(
     out: Path, rel: str, version: str, fill: Callable[[Path], dict[str, Any]], report: ExportReport
 ) -> None:
     """Write folder ``rel`` via a temporary sibling; an existing one of the same ``version`` is kept. ``fill``
     writes the files and returns the folder's ``export.json`` (with ``files``: how many it wrote)."""
     final = out / rel
-    marker = final / "export.json"
-    if marker.exists() and json.loads(marker.read_text()).get("version") == version:
+    if is_current(out, rel, version):
         report.skipped_existing.append(rel)
         return
     final.parent.mkdir(parents=True, exist_ok=True)

@@ -49,9 +49,12 @@ import pyarrow.parquet as pq
 from piv3etl.errors import ExportSelectionError
 from piv3etl.export import feature_stats
 from piv3etl.export.folders import ExportReport, claim_output, write_lineage, write_text_atomic
+from piv3etl.export.job import run_export
 from piv3etl.export.nerfstudio import scaled_size
 from piv3etl.export.selection import StoreSelection, VideoSet, ZedRecording, fingerprint, frames_in_order
+from piv3etl.lifecycle import Executor, Planned, UnitResult, WorkUnit
 from piv3etl.store.location import Location
+from piv3etl.store.zarr_store import ArrayStore
 
 CODEBASE_VERSION = "v3.0"
 CHUNK_SIZE = 1000
@@ -134,10 +137,10 @@ def _state_rows(ep: _Episode) -> tuple[np.ndarray, np.ndarray]:
     return state, tracked
 
 
-def _frames(selection: StoreSelection, ep: _Episode, camera: str, array_name: str) -> Iterator[np.ndarray]:
+def _frames(store: ArrayStore, ep: _Episode, camera: str, array_name: str) -> Iterator[np.ndarray]:
     track = ep.video_set.tracks[camera]
     path = track.array if array_name == "frames" else f"{track.array.rsplit('/', 1)[0]}/{array_name}"
-    array = selection.store.open_array(path)
+    array = store.open_array(path)
     for _, frame in frames_in_order(array, [r["array_index"] for r in track.rows()]):
         yield frame
 
@@ -195,7 +198,7 @@ def _data_schema() -> pa.Schema:
 
 def _write_data(
     path: Path,
-    selection: StoreSelection,
+    store: ArrayStore,
     ep: _Episode,
     episode_index: int,
     from_index: int,
@@ -223,7 +226,7 @@ def _write_data(
     sample = feature_stats.sampled_frames(n)
     schema = _data_schema()
     path.parent.mkdir(parents=True, exist_ok=True)
-    depth_frames = _frames(selection, ep, "zed", "depth")
+    depth_frames = _frames(store, ep, "zed", "depth")
     with pq.ParquetWriter(path, schema) as writer:
         for start in range(0, n, ROW_GROUP):
             stop = min(start + ROW_GROUP, n)
@@ -426,6 +429,167 @@ def _parquet_bytes(table: pa.Table) -> bytes:
     return bytes(sink.getvalue().to_pybytes())
 
 
+@dataclass(frozen=True)
+class _Encode:
+    """One unit: an episode to encode (its videos and data file, into the staging folder)."""
+
+    episode: _Episode
+    episode_index: int
+    from_index: int
+
+
+class LeRobotExport:
+    """The export as a job (export/job.py): one unit per episode to encode; the commit (re-indexing moved
+    episodes, the metadata, ``info.json`` last) is ``finish_export``, in the calling process."""
+
+    kind = "export"
+
+    def __init__(
+        self,
+        store_root: str | Path | Location,
+        out: str | Path,
+        *,
+        sets: list[str] | None = None,
+        options: LeRobotOptions | None = None,
+        overwrite: bool = False,
+        on_files: Callable[[int], None] | None = None,
+    ):
+        self.store_root, self.out, self.sets, self.overwrite = store_root, Path(out), sets, overwrite
+        self.options = options or LeRobotOptions()
+        self.report = ExportReport(out=str(self.out.resolve()), on_files=on_files)
+        self.run_id = f"lerobot-{self.out.name}"
+        self.staging = self.out / f".lerobot.{uuid.uuid4().hex}.partial"
+        self.fps = 0
+        self.sizes: dict[str, tuple[int, int]] = {}
+        self._entries: list[dict[str, Any]] = []
+        self._moves: list[tuple[str, str]] = []
+        self._reindex: list[tuple[int, int, int]] = []  # (old episode index, new, new from_index)
+        self._lineage: dict[str, Any] = {}
+
+    def __getstate__(self) -> dict[str, Any]:  # to a worker: no progress callback, no plan state
+        state = dict(self.__dict__)
+        state.update(report=ExportReport(out=self.report.out), _entries=[], _lineage={})
+        return state
+
+    def plan_export(self) -> Planned:
+        selection = StoreSelection(self.store_root)
+        self._root = selection.root
+        episodes = _episodes_to_export(selection, selection.check_sets(self.sets), bool(self.sets), self.report)
+        self.fps = round(episodes[0].video_set.grid_fps)
+        for ep in list(episodes):
+            if round(ep.video_set.grid_fps) != self.fps:
+                episodes.remove(ep)
+                self.report.skipped_sets[ep.scene] = (
+                    f"its grid is {ep.video_set.grid_fps:g} fps, the dataset's {self.fps}"
+                )
+        for key, (camera, name) in VIDEO_KEYS.items():
+            array = episodes[0].video_set.tracks[camera].array
+            shape = selection.store.open_array(array if name == "frames" else f"{array.rsplit('/', 1)[0]}/{name}").shape
+            self.sizes[key] = _even_size(int(shape[2]), int(shape[1]), self.options.max_side)
+        previous = claim_output(self.out, "lerobot", self.overwrite)
+        # An export killed in its commit has no info.json: nothing of it is reused, everything is written again.
+        complete = (self.out / "meta" / "info.json").is_file()
+        before = {e["set"]: e for e in previous.get("episodes", [])} if complete else {}
+        self.staging.mkdir()
+        units, from_index = [], 0
+        for e, ep in enumerate(episodes):
+            ep.fingerprint = fingerprint(
+                [t.fingerprint_parts() for t in ep.video_set.tracks.values()],
+                ep.recording.fingerprint_parts(),
+                asdict(self.options),
+                self.sizes,
+                self.fps,
+            )
+            old = before.get(ep.scene)
+            n = ep.video_set.grid_frames
+            entry = {"set": ep.scene, "fingerprint": ep.fingerprint, "episode_index": e, "from_index": from_index}
+            self._entries.append({**entry, "length": n})
+            if old and old["fingerprint"] == ep.fingerprint:
+                self._entries[-1]["stats"] = old["stats"]
+                if old["episode_index"] != e or old["from_index"] != from_index:
+                    self._reindex.append((old["episode_index"], e, from_index))
+                    self.report.written[f"{ep.scene} (re-indexed)"] = 1
+                else:
+                    self.report.skipped_existing.append(ep.scene)
+            else:
+                units.append(WorkUnit(f"lerobot-{ep.scene}", _Encode(ep, e, from_index)))
+            from_index += n
+        self._lineage = selection.lineage("lerobot", options=asdict(self.options), fps=self.fps, sizes=self.sizes)
+        return Planned([("encode", units)])
+
+    def run_unit(self, phase: str, unit: WorkUnit) -> UnitResult:
+        job: _Encode = unit.payload
+        store, e, files = ArrayStore(self._root), job.episode_index, self.staging / "files"
+        n = job.episode.video_set.grid_frames
+        stats: dict[str, Any] = {}
+        for key, (camera, name) in VIDEO_KEYS.items():
+            stats[key] = _encode_video(
+                files / _file(VIDEO_PATH, e, video_key=key),
+                _frames(store, job.episode, camera, name),
+                self.sizes[key],
+                self.fps,
+                self.options,
+                n,
+                self.report.file_written,
+            )
+        data = files / _file(DATA_PATH, e)
+        depth_size = self.sizes["observation.images.zed_left"]
+        stats.update(
+            _write_data(data, store, job.episode, e, job.from_index, self.fps, depth_size, self.report.file_written)
+        )
+        return UnitResult(counts={"episode": e, "stats": {k: feature_stats.to_json(v) for k, v in stats.items()}})
+
+    def finish_export(self, planned: Planned, results: list[UnitResult]) -> ExportReport:
+        files = self.staging / "files"
+        for r in results:
+            entry = self._entries[r.counts["episode"]]
+            entry["stats"] = r.counts["stats"]
+            self.report.written[entry["set"]] = len(self.sizes) + 1
+        for old, new, from_index in self._reindex:
+            _reindex_data(self.out / _file(DATA_PATH, old), files / _file(DATA_PATH, new), new, from_index)
+            self._moves += [
+                (_file(VIDEO_PATH, old, video_key=k), _file(VIDEO_PATH, new, video_key=k)) for k in self.sizes
+            ]
+        entries, video_keys = self._entries, list(self.sizes)
+        expected = {_file(DATA_PATH, e) for e in range(len(entries))} | {
+            _file(VIDEO_PATH, e, video_key=k) for e in range(len(entries)) for k in video_keys
+        }
+        aggregated = {
+            f: feature_stats.to_json(feature_stats.aggregate([feature_stats.from_json(x["stats"][f]) for x in entries]))
+            for f in entries[0]["stats"]
+        }
+        total = sum(x["length"] for x in entries)
+        info = {
+            "codebase_version": CODEBASE_VERSION,
+            "robot_type": "piv3cams_rig",
+            "total_episodes": len(entries),
+            "total_frames": total,
+            "total_tasks": len(entries),
+            "chunks_size": CHUNK_SIZE,
+            "data_files_size_in_mb": 100,
+            "video_files_size_in_mb": 200,
+            "fps": self.fps,
+            "splits": {"train": f"0:{len(entries)}"},
+            "data_path": DATA_PATH,
+            "video_path": VIDEO_PATH,
+            "features": _features(self.sizes, self.sizes["observation.images.zed_left"], self.fps, self.options),
+        }
+        meta = {
+            EPISODES_PATH: _parquet_bytes(
+                pa.Table.from_pylist([_episode_row(x, video_keys, self.fps) for x in entries])
+            ),
+            "meta/tasks.parquet": _parquet_bytes(_tasks_table([x["set"] for x in entries])),
+            "meta/stats.json": (json.dumps(aggregated, indent=1) + "\n").encode(),
+        }
+        _commit(self.out, self.staging, expected, self._moves, meta, info)
+        shutil.rmtree(self.staging, ignore_errors=True)
+        write_lineage(self.out, {**self._lineage, "episodes": entries})
+        return self.report
+
+    def abort(self) -> None:
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+
 def export_lerobot(
     store_root: str | Path | Location,
     out: str | Path,
@@ -434,117 +598,10 @@ def export_lerobot(
     options: LeRobotOptions | None = None,
     overwrite: bool = False,
     on_files: Callable[[int], None] | None = None,
+    executor: Executor | None = None,
 ) -> ExportReport:
     """Write the video sets of ``store_root`` as a LeRobot v3.0 dataset at ``out`` (see the module doc).
-    ``on_files(n)`` is called as the n-th frame (of any feature) is written."""
-    options = options or LeRobotOptions()
-    selection = StoreSelection(store_root)
-    report = ExportReport(out=str(Path(out).resolve()), on_files=on_files)
-    episodes = _episodes_to_export(selection, selection.check_sets(sets), bool(sets), report)
-    fps = round(episodes[0].video_set.grid_fps)
-    for ep in list(episodes):
-        if round(ep.video_set.grid_fps) != fps:
-            episodes.remove(ep)
-            report.skipped_sets[ep.scene] = f"its grid is {ep.video_set.grid_fps:g} fps, the dataset's {fps}"
-    first = episodes[0]
-    sizes = {}
-    for key, (camera, name) in VIDEO_KEYS.items():
-        array = first.video_set.tracks[camera].array
-        shape = selection.store.open_array(array if name == "frames" else f"{array.rsplit('/', 1)[0]}/{name}").shape
-        sizes[key] = _even_size(int(shape[2]), int(shape[1]), options.max_side)
-    depth_size = sizes["observation.images.zed_left"]
-    for ep in episodes:
-        ep.fingerprint = fingerprint(
-            [t.fingerprint_parts() for t in ep.video_set.tracks.values()],
-            ep.recording.fingerprint_parts(),
-            asdict(options),
-            sizes,
-            fps,
-        )
-
-    out = Path(out)
-    previous = claim_output(out, "lerobot", overwrite)
-    complete = (out / "meta" / "info.json").is_file()
-    before = {e["set"]: e for e in previous.get("episodes", [])} if complete else {}
-    staging = out / f".lerobot.{uuid.uuid4().hex}.partial"
-    files = staging / "files"
-    entries: list[dict[str, Any]] = []
-    moves: list[tuple[str, str]] = []
-    from_index = 0
-    staging.mkdir()
-    try:
-        for e, ep in enumerate(episodes):
-            n = ep.video_set.grid_frames
-            old = before.get(ep.scene)
-            entry = {
-                "set": ep.scene,
-                "fingerprint": ep.fingerprint,
-                "episode_index": e,
-                "from_index": from_index,
-                "length": n,
-            }
-            data_rel = _file(DATA_PATH, e)
-            if old and old["fingerprint"] == ep.fingerprint:
-                entry["stats"] = old["stats"]
-                if old["episode_index"] != e or old["from_index"] != from_index:
-                    _reindex_data(out / _file(DATA_PATH, old["episode_index"]), files / data_rel, e, from_index)
-                    moves += [
-                        (_file(VIDEO_PATH, old["episode_index"], video_key=k), _file(VIDEO_PATH, e, video_key=k))
-                        for k in sizes
-                    ]
-                    report.written[f"{ep.scene} (re-indexed)"] = 1
-                else:
-                    report.skipped_existing.append(ep.scene)
-            else:
-                stats: dict[str, Any] = {}
-                for key, (camera, name) in VIDEO_KEYS.items():
-                    stats[key] = _encode_video(
-                        files / _file(VIDEO_PATH, e, video_key=key),
-                        _frames(selection, ep, camera, name),
-                        sizes[key],
-                        fps,
-                        options,
-                        n,
-                        report.file_written,
-                    )
-                stats.update(
-                    _write_data(files / data_rel, selection, ep, e, from_index, fps, depth_size, report.file_written)
-                )
-                entry["stats"] = {k: feature_stats.to_json(v) for k, v in stats.items()}
-                report.written[ep.scene] = len(sizes) + 1
-            entries.append(entry)
-            from_index += n
-        video_keys = list(sizes)
-        expected = {_file(DATA_PATH, e) for e in range(len(entries))} | {
-            _file(VIDEO_PATH, e, video_key=k) for e in range(len(entries)) for k in video_keys
-        }
-        features = _features(sizes, depth_size, fps, options)
-        aggregated = {
-            f: feature_stats.to_json(feature_stats.aggregate([feature_stats.from_json(x["stats"][f]) for x in entries]))
-            for f in entries[0]["stats"]
-        }
-        info = {
-            "codebase_version": CODEBASE_VERSION,
-            "robot_type": "piv3cams_rig",
-            "total_episodes": len(entries),
-            "total_frames": from_index,
-            "total_tasks": len(entries),
-            "chunks_size": CHUNK_SIZE,
-            "data_files_size_in_mb": 100,
-            "video_files_size_in_mb": 200,
-            "fps": fps,
-            "splits": {"train": f"0:{len(entries)}"},
-            "data_path": DATA_PATH,
-            "video_path": VIDEO_PATH,
-            "features": features,
-        }
-        meta = {
-            EPISODES_PATH: _parquet_bytes(pa.Table.from_pylist([_episode_row(x, video_keys, fps) for x in entries])),
-            "meta/tasks.parquet": _parquet_bytes(_tasks_table([x["set"] for x in entries])),
-            "meta/stats.json": (json.dumps(aggregated, indent=1) + "\n").encode(),
-        }
-        _commit(out, staging, expected, moves, meta, info)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    write_lineage(out, selection.lineage("lerobot", episodes=entries, options=asdict(options), fps=fps, sizes=sizes))
-    return report
+    ``on_files(n)`` is called as the n-th frame (of any feature) is written; ``executor``: where the episodes are
+    encoded (default here, one after another)."""
+    job = LeRobotExport(store_root, out, sets=sets, options=options, overwrite=overwrite, on_files=on_files)
+    return run_export(job, executor)

@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from piv3etl.export.folders import (
+    BoundedWrites,
     ExportReport,
     claim_output,
     commit_folder,
@@ -131,18 +132,11 @@ def _write_frames(
         by_array_index: dict[int, list[int]] = {}
         for grid_i, row in enumerate(rows):
             by_array_index.setdefault(row["array_index"], []).append(grid_i)
-        pending = []
+        writes = BoundedWrites(pool, report)
         for array_index, image in frames_in_order(array, wanted):
             for grid_i in by_array_index[array_index]:
-                pending.append(pool.submit(write_png, tmp / f"{grid_i + 1:06d}.png", image, params))
-            if len(pending) > 64:  # bound memory: wait for the oldest writes
-                for f in pending[:32]:
-                    f.result()
-                    report.file_written()
-                pending = pending[32:]
-        for f in pending:
-            f.result()
-            report.file_written()
+                writes.submit(tmp / f"{grid_i + 1:06d}.png", image, params)
+        writes.wait()
         a = track.alignment
         return {
             "files": len(rows),

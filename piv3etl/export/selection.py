@@ -131,6 +131,32 @@ class ZedRecording:
         ]
 
 
+@dataclass(frozen=True)
+class ZedPair:
+    """A ZED stereo pair of a photo scene: rectified left and right images, both depths (uint16 mm) and validity
+    maps, and the rectified cameras at the stored resolution."""
+
+    scene: str
+    pair_index: str
+    source_path: str
+    left: str
+    right: str | None
+    depth_left: str
+    depth_right: str | None
+    valid_left: str | None
+    valid_right: str | None
+    width: int
+    height: int
+    K_left: np.ndarray
+    K_right: np.ndarray
+    right_centre_mm: np.ndarray
+    calibration: str
+    checksums: tuple[str, ...]
+
+    def fingerprint_parts(self) -> list[Any]:
+        return [self.source_path, self.pair_index, self.calibration, list(self.checksums)]
+
+
 def fingerprint(*parts: Any) -> str:
     """A short, stable digest of JSON-able ``parts``: what a layout's folder was made from (rows and options)."""
     text = json.dumps(parts, sort_keys=True, default=str, separators=(",", ":"))
@@ -252,6 +278,65 @@ class StoreSelection:
             calibration=depth["calibration"],
             pose_rows=pose_rows,
         )
+
+    @property
+    def photo_scenes(self) -> list[str]:
+        """Photo scenes with a ZED pair that has depth."""
+        keys = {r["cache_key"] for r in self._tables["depth"] if r["kind"] == "depth_left" and r["index"] is not None}
+        return sorted({r["scene"] for r in self._tables["images"] if r["camera"] == "zed" and r["cache_key"] in keys})
+
+    def check_photo_scenes(self, wanted: list[str] | None) -> list[str]:
+        unknown = sorted(set(wanted or ()) - set(self.photo_scenes))
+        if unknown:
+            raise ExportSelectionError(
+                f"no photo scene with a ZED pair named {', '.join(unknown)} in {self.root}; "
+                f"scenes with one: {', '.join(self.photo_scenes) or 'none'}"
+            )
+        return [s for s in self.photo_scenes if not wanted or s in wanted]
+
+    def zed_pairs(self, scene: str) -> list[ZedPair]:
+        from piv3etl.decode.zed_calib import StereoCalibration
+        from piv3etl.derive.stereo import rectified_cameras
+
+        maps: dict[str, dict[str, dict[str, Any]]] = {}
+        for r in self._tables["depth"]:
+            if r["index"] is not None:
+                maps.setdefault(r["cache_key"], {})[r["kind"]] = r
+        pairs = []
+        images = [r for r in self._tables["images"] if r["scene"] == scene and r["camera"] == "zed"]
+        for image in sorted(images, key=lambda r: r["pair_index"] or r["source_path"]):
+            kinds = maps.get(image["cache_key"], {})
+            depth = kinds.get("depth_left")
+            if depth is None or not depth["calibration"]:
+                continue
+            group = image["array"].rsplit("/", 1)[0]
+            shape = self.store.open_array(image["array"]).shape
+            K_left, K_right, centre = rectified_cameras(
+                StereoCalibration.from_dict(json.loads(depth["calibration"])), width=int(shape[1]), height=int(shape[0])
+            )
+            self._used([image, *kinds.values()])
+            pairs.append(
+                ZedPair(
+                    scene=scene,
+                    pair_index=image["pair_index"] or image["cache_key"][:8],
+                    source_path=image["source_path"],
+                    left=image["array"],
+                    right=f"{group}/right" if self.store.has_array(f"{group}/right") else None,
+                    depth_left=depth["array"],
+                    depth_right=kinds["depth_right"]["array"] if "depth_right" in kinds else None,
+                    valid_left=kinds["validity_left"]["array"] if "validity_left" in kinds else None,
+                    valid_right=kinds["validity_right"]["array"] if "validity_right" in kinds else None,
+                    width=int(shape[1]),
+                    height=int(shape[0]),
+                    K_left=K_left,
+                    K_right=K_right,
+                    right_centre_mm=centre,
+                    calibration=depth["calibration"],
+                    # The pair's content and how its maps were made (the cache key hashes inputs and parameters).
+                    checksums=(image["source_sha256"], image["cache_key"], str(depth["stereo_params"])),
+                )
+            )
+        return pairs
 
     def lineage(self, layout: str, **extra: Any) -> dict[str, Any]:
         """What the export read: the store, every manifest table version, the runs whose rows it used."""

@@ -6,6 +6,7 @@ import json
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import zarr
@@ -75,6 +76,27 @@ def test_nerfstudios_own_dataparser_and_depth_dataset_read_the_stores_frames_dep
             depth_mm = depth_in_other_view(depth_mm, rec.K_left, rec.K_right, centre)
         # nerfstudio's depth in metres: our mm times its depth_unit_scale_factor (1e-3) and the dataparser's scale.
         np.testing.assert_allclose(read[f"depth_{i}"], depth_mm * 1e-3 * float(read["dataparser_scale"]), rtol=1e-6)
+
+
+def test_a_photo_scenes_zed_pair_is_a_two_view_dataset_with_both_measured_depths(small_store, tmp_path):
+    selection = StoreSelection(small_store)
+    (scene,) = selection.photo_scenes
+    (pair,) = selection.zed_pairs(scene)
+    out = tmp_path / "ns"
+    report = export_nerfstudio(small_store, out, scenes=[scene], options=NerfstudioOptions(masks=True))
+    assert set(report.written) == {f"photo-{scene}"}  # --scene alone: no video set
+    read = run_reader("nerfstudio_reader.py", out / f"photo-{scene}", tmp_path / "pair.npz", 0, 1)
+    data = zarr.open_group(small_store / "data.zarr", mode="r")
+    assert list(read["train_files"]) == [f"images/left_{pair.pair_index}.png", f"images/right_{pair.pair_index}.png"]
+    np.testing.assert_allclose(read["train_c2w"][0], np.eye(4)[:3], atol=1e-12)  # the left camera is the world
+    np.testing.assert_allclose(read["train_c2w"][1][:, 3], opencv_to_nerfstudio(np.eye(4))[:3, 3] + [0.12, 0, 0])
+    for i, (image, depth, valid) in enumerate(
+        ((pair.left, pair.depth_left, pair.valid_left), (pair.right, pair.depth_right, pair.valid_right))
+    ):
+        assert np.array_equal(read[f"image_{i}"], data[image][...])
+        np.testing.assert_allclose(read[f"depth_{i}"], data[depth][...] * 1e-3 * float(read["dataparser_scale"]))
+        mask = cv2.imread(str(out / f"photo-{scene}" / "masks" / Path(read["train_files"][i]).name), -1)
+        assert np.array_equal(mask > 0, data[valid][...] > 0)
 
 
 def test_lerobots_own_dataset_reads_the_stores_frames_depth_state_and_timestamps(small_store, zed, tmp_path):
@@ -214,19 +236,13 @@ def test_an_unknown_set_a_set_without_zed_and_a_foreign_folder_exit_2_naming_wha
 def test_a_set_without_poses_is_refused_by_name_and_skipped_otherwise(small_store, tmp_path, monkeypatch):
     from piv3etl.errors import ExportSelectionError
 
-    original = StoreSelection.rows
-
-    def no_poses(self, table):
-        return [] if table == "poses" else original(self, table)
-
-    monkeypatch.setattr(StoreSelection, "rows", no_poses)
     monkeypatch.setattr(StoreSelection, "zed_recording", _without_poses(StoreSelection.zed_recording))
     with pytest.raises(ExportSelectionError, match="set set01: .*no tracked pose"):
         export_nerfstudio(small_store, tmp_path / "a", sets=["set01"])
     with pytest.raises(ExportSelectionError, match="no set of .* can be a LeRobot episode: set01: .*no tracked pose"):
         export_lerobot(small_store, tmp_path / "b")
     report = export_nerfstudio(small_store, tmp_path / "c")
-    assert "no tracked pose" in report.skipped_sets["set01"] and report.written == {}
+    assert "no tracked pose" in report.skipped_sets["set01"] and "set01" not in report.written
 
 
 def _without_poses(zed_recording):
@@ -268,7 +284,7 @@ def test_a_killed_export_leaves_the_previous_complete_one_and_the_rerun_complete
     ns = tmp_path / "ns"
     export_nerfstudio(small_store, ns)
     before = (ns / "set01" / "transforms.json").read_text()
-    monkeypatch.setattr("piv3etl.export.nerfstudio.write_png", _dies_after(40))
+    monkeypatch.setattr("piv3etl.export.folders.write_png", _dies_after(40))
     with pytest.raises(KeyboardInterrupt):
         export_nerfstudio(small_store, ns, options=NerfstudioOptions(every=2))
     assert (ns / "set01" / "transforms.json").read_text() == before
