@@ -13,11 +13,13 @@ from piv3etl.cli.common import (
     CommandGroup,
     _fail,
     _quiet_orchestration,
+    _reported,
     _verbose,
     choice_option,
     console,
     dask_address_option,
     format_option,
+    locate,
     locate_store,
     out,
     print_dashboard,
@@ -27,6 +29,7 @@ from piv3etl.cli.common import (
 from piv3etl.cli.output import print_rows
 from piv3etl.cli.progress import progress_bar
 from piv3etl.errors import ExportSelectionError, ExportTargetError, Piv3Error
+from piv3etl.store.location import is_url
 
 # The command's choices without importing the exporter (and numpy, zarr) for --help; a test keeps them equal.
 IMAGE_SOURCES = ("srgb", "camera-jpeg")
@@ -47,7 +50,11 @@ commands = CommandGroup()
 )
 def export(
     store: str = store_argument("Store to export (path or s3:// URL)."),
-    out_dir: Path = typer.Argument(..., help="Local folder to write the layout into (created if missing)."),
+    out_arg: str = typer.Argument(
+        ...,
+        metavar="OUT",
+        help="Folder to write the layout into (created if missing), or an s3:// URL (written through --cache-dir).",
+    ),
     storage_option: list[str] = storage_options_param(),
     layout: str = choice_option(
         "piv3cams",
@@ -86,6 +93,12 @@ def export(
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Replace what OUT_DIR holds when it is not an export of this layout."
     ),
+    cache_dir: Path | None = typer.Option(
+        None,
+        "--cache-dir",
+        file_okay=False,
+        help="For an s3:// OUT: the local mirror written first (default: one per URL under ~/.cache/piv3etl).",
+    ),
     workers: int | None = typer.Option(
         None,
         "--workers",
@@ -99,6 +112,15 @@ def export(
     """Write the store in another layout: the PIV3CAMS folders (aligned, trimmed frames as PNG, photos as JPEG),
     a nerfstudio dataset per ZED recording, or one LeRobot v3.0 dataset of the video sets."""
     root = locate_store(store, storage_option)
+    target = locate(out_arg, storage_option) if is_url(out_arg) else None
+    if target is not None and target.is_local:  # a file:// URL is a folder
+        out_dir, target = target.path, None
+    elif target is not None:
+        from piv3etl.export.publish import default_cache_dir
+
+        out_dir = cache_dir or default_cache_dir(target)
+    else:
+        out_dir = Path(out_arg)
     if (workers or dask_address) and layout == "piv3cams":
         raise typer.BadParameter("the piv3cams layout is written in one process", param_hint="--workers")
     unit = "frames" if layout == "lerobot" else "files"
@@ -143,6 +165,15 @@ def export(
     )
     if report.skipped_existing:
         out.print(f"{len(report.skipped_existing)} folder(s)/file(s) already exported and unchanged, kept")
+    if target is not None:
+        from piv3etl.export.publish import publish
+
+        with _reported("publishing the export"), progress_bar("uploading files") as update:
+            published = publish(out_dir, target, layout, on_file=lambda n: update(n, None))
+        out.print(
+            f"published to {target.url}: {len(published.uploaded)} file(s) uploaded, {len(published.deleted)} "
+            f"deleted, {published.unchanged} unchanged (mirror {out_dir})"
+        )
 
 
 def _options(layout: str, o: dict[str, Any]) -> Any:

@@ -229,6 +229,10 @@ class Location:
     def write_text(self, text: str) -> str:
         return self.write_bytes(text.encode())
 
+    def upload(self, source: Path) -> str:
+        """This object becomes a copy of the local file ``source`` (whole, never a part). Returns its etag."""
+        return self.objects.put_file(self._k(), source)
+
     def create(self, data: bytes) -> str | None:
         """Write only if nothing is here (``If-None-Match: *`` / ``O_EXCL``): the etag, or None if taken."""
         return self.objects.put_if_absent(self._k(), bytes(data))

@@ -67,6 +67,15 @@ class LocalObjects:
         os.replace(self._temporary(path, data), path)
         return _local_etag(path.stat())
 
+    def put_file(self, key: str, source: Path) -> str:
+        """A copy of the local file ``source``, appearing whole (copied beside, then renamed)."""
+        path = Path(key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+        shutil.copyfile(source, tmp)
+        os.replace(tmp, path)
+        return _local_etag(path.stat())
+
     def put_if_absent(self, key: str, data: bytes) -> str | None:
         """The whole content appears at once or not at all: written to a temporary file, then hard-linked into
         place (``link`` fails if the name exists — the local ``If-None-Match: *``)."""
@@ -184,6 +193,12 @@ class S3Objects:
         import obstore
 
         return self._call(obstore.put, key, data)["e_tag"]
+
+    def put_file(self, key: str, source: Path) -> str:
+        """The local file ``source``, streamed (a multipart upload when large: memory stays a few parts)."""
+        import obstore
+
+        return self._call(obstore.put, key, Path(source))["e_tag"]
 
     def put_if_absent(self, key: str, data: bytes) -> str | None:
         import obstore

@@ -258,7 +258,7 @@ def test_a_killed_export_leaves_the_previous_complete_one_and_the_rerun_complete
     export_lerobot(small_store, out, options=LeRobotOptions(crf=23))
     info_before = (out / "meta" / "info.json").read_text()
     calls = {"n": 0}
-    real = lerobot_export._encode_video
+    real = lerobot_export.encode_video
 
     def dies_on_the_third_camera(*args, **kwargs):
         calls["n"] += 1
@@ -266,7 +266,7 @@ def test_a_killed_export_leaves_the_previous_complete_one_and_the_rerun_complete
             raise KeyboardInterrupt  # as a kill would stop it: mid-encode
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(lerobot_export, "_encode_video", dies_on_the_third_camera)
+    monkeypatch.setattr(lerobot_export, "encode_video", dies_on_the_third_camera)
     with pytest.raises(KeyboardInterrupt):
         export_lerobot(small_store, out, options=LeRobotOptions(crf=15))
     # The previous export is whole: its info.json names files that are all there, nothing staged is visible.
@@ -274,7 +274,7 @@ def test_a_killed_export_leaves_the_previous_complete_one_and_the_rerun_complete
     assert not list(out.glob(".*.partial"))
     for rel in _named_files(out):
         assert (out / rel).is_file(), rel
-    monkeypatch.setattr(lerobot_export, "_encode_video", real)
+    monkeypatch.setattr(lerobot_export, "encode_video", real)
     report = export_lerobot(small_store, out, options=LeRobotOptions(crf=15))
     assert report.written == {"set01": 5} and json.loads((out / "piv3etl.json").read_text())["options"]["crf"] == 15
     for rel in _named_files(out):

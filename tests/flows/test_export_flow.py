@@ -30,6 +30,11 @@ def _frames(path: Path) -> list[np.ndarray]:
         return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
 
 
+def _psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else float(10 * np.log10(255.0**2 / mse))
+
+
 def test_nerfstudio_and_lerobot_on_dask_write_what_the_in_process_export_writes(small_store, tmp_path):
     export_nerfstudio(small_store, tmp_path / "ns-here", options=NerfstudioOptions(every=6))
     _cli(
@@ -59,6 +64,6 @@ def test_nerfstudio_and_lerobot_on_dask_write_what_the_in_process_export_writes(
     assert (here / "meta/stats.json").read_text() == (dask / "meta/stats.json").read_text()
     for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet"):
         assert pq.read_table(here / rel).equals(pq.read_table(dask / rel)), rel
-    for video in sorted((here / "videos").rglob("*.mp4")):
+    for video in sorted((here / "videos").rglob("*.mp4")):  # libx264 is not bit-reproducible: compared decoded
         a, b = _frames(video), _frames(dask / video.relative_to(here))
-        assert len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b)), video
+        assert len(a) == len(b) and min(_psnr(x, y) for x, y in zip(a, b)) >= 40, video

@@ -138,6 +138,54 @@ def s3_demo(s3, small_capture, small_store, tmp_path_factory):
     return {"stores": stores, "captures": captures, "bucket": bucket, "work": work, "outputs": outputs}
 
 
+def _decoded(path: Path) -> list:
+    import av
+
+    with av.open(str(path)) as container:
+        return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+
+
+def _psnr(a, b) -> float:
+    import numpy as np
+
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else float(10 * np.log10(255.0**2 / mse))
+
+
+def test_nerfstudio_and_lerobot_from_a_bucket_to_a_bucket_upload_only_what_changed(s3_demo, s3, tmp_path):
+    """Both exports read the bucket's store and write to the bucket through a local mirror: the objects are the
+    files an export of the local store writes, and a rerun uploads nothing."""
+    bucket, remote, local = s3_demo["bucket"], s3_demo["stores"]["s3"], s3_demo["stores"]["local"]
+    for layout, extra in (("nerfstudio", ("--every", "8")), ("lerobot", ("--max-side", "160"))):
+        url, cache = f"s3://{bucket}/exports/{layout}", tmp_path / f"cache-{layout}"
+        first = cli("export", remote, url, "--layout", layout, "--cache-dir", cache, *extra)
+        assert f"published to {url}:" in first.stdout and " 0 deleted" in first.stdout
+        cli("export", local, tmp_path / f"local-{layout}", "--layout", layout, *extra)
+        want = tree_digest(tmp_path / f"local-{layout}")
+        want.pop("piv3etl.json")
+        prefix = f"exports/{layout}/"
+        got = {
+            key[len(prefix) :]: hashlib.sha256(s3.client.get_object(Bucket=bucket, Key=key)["Body"].read()).hexdigest()
+            for key in s3.keys(bucket, prefix)
+        }
+        lineage = json.loads(s3.client.get_object(Bucket=bucket, Key=prefix + "piv3etl.json")["Body"].read())
+        got.pop("piv3etl.json")
+        assert lineage["store"] == remote and lineage["files"] == got
+        # export.json records the version of the rows, and the rows name their capture (a bucket, a folder);
+        # libx264's MP4s are not bit-reproducible (lerobot_format.encode_video), so they are compared decoded.
+        same_bytes = [k for k in want if not k.endswith(("export.json", ".mp4"))]
+        assert set(got) == set(want) and {k: got[k] for k in same_bytes} == {k: want[k] for k in same_bytes}
+        for key in (k for k in want if k.endswith(".mp4")):
+            body = s3.client.get_object(Bucket=bucket, Key=prefix + key)["Body"].read()
+            (tmp_path / "remote.mp4").write_bytes(body)
+            remote_frames = _decoded(tmp_path / "remote.mp4")
+            local_frames = _decoded(tmp_path / f"local-{layout}" / key)
+            assert len(remote_frames) == len(local_frames)
+            assert min(_psnr(a, b) for a, b in zip(remote_frames, local_frames)) >= 40
+        again = cli("export", remote, url, "--layout", layout, "--cache-dir", cache, *extra)
+        assert "0 file(s) uploaded, 0 deleted" in again.stdout, again.stdout
+
+
 def test_demo_sequence_on_s3_gives_the_rows_and_checksums_of_a_local_run(s3_demo):
     local, remote = s3_demo["stores"]["local"], s3_demo["stores"]["s3"]
     assert "Dask dashboard: http://127.0.0.1:" in s3_demo["outputs"]["s3"]["ingest"].stderr
@@ -155,7 +203,10 @@ def test_demo_sequence_on_s3_gives_the_rows_and_checksums_of_a_local_run(s3_demo
     arrays = {r["path"]: r["sha256"] for r in Manifests(as_location(remote) / "manifests").read("arrays").to_pylist()}
     assert arrays == {r["path"]: r["sha256"] for r in Manifests(local / "manifests").read("arrays").to_pylist()}
     work = s3_demo["work"]
-    assert tree_digest(work / "export-s3") == tree_digest(work / "export-local")
+    exported = {name: tree_digest(work / f"export-{name}") for name in ("s3", "local")}
+    assert exported["s3"].pop("piv3etl.json") != exported["local"].pop("piv3etl.json")  # each names its store
+    assert exported["s3"] == exported["local"]
+    assert json.loads((work / "export-s3" / "piv3etl.json").read_text())["store"] == remote
     assert json.loads(s3_demo["outputs"]["s3"]["sql"].stdout) == json.loads(s3_demo["outputs"]["local"]["sql"].stdout)
     status = json.loads(s3_demo["outputs"]["s3"]["status"].stdout)
     assert status["store"] == remote and status["pending"] == 0 and status["done"] > 0
