@@ -36,3 +36,17 @@ def encode(
     return encode_video(
         frames, path, size=(w, h), fps=fps, codec=codec, lossless=True, vf=vf, audio=tone, extra=extra or ()
     )
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """Peak signal-to-noise ratio of two 8-bit images, in dB (inf when equal)."""
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float("inf") if mse == 0 else float(10 * np.log10(255.0**2 / mse))
+
+
+def decoded_frames(path: Path) -> list[np.ndarray]:
+    """Every frame of a video file as RGB (PyAV)."""
+    import av
+
+    with av.open(str(path)) as container:
+        return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]

@@ -18,14 +18,10 @@ from piv3etl.export.lerobot import LeRobotOptions, export_lerobot, rotation_to_q
 from piv3etl.export.nerfstudio import NerfstudioOptions, depth_in_other_view, export_nerfstudio, opencv_to_nerfstudio
 from piv3etl.export.selection import StoreSelection
 from tests.export.readers import run_reader
+from tests.helpers_video import psnr
 
 pytestmark = pytest.mark.slow
 runner = CliRunner(env={"COLUMNS": "400"})
-
-
-def _psnr(a: np.ndarray, b: np.ndarray) -> float:
-    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
-    return float("inf") if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +118,7 @@ def test_lerobots_own_dataset_reads_the_stores_frames_depth_state_and_timestamps
             array = row["array"] if name == "frames" else row["array"].rsplit("/", 1)[0] + "/" + name
             truth = data[array][row["array_index"]]
             got = np.round(read[f"{i}/{key}"].transpose(1, 2, 0) * 255).astype(np.uint8)
-            assert got.shape == truth.shape and _psnr(got, truth) >= 40.0, (key, i, _psnr(got, truth))
+            assert got.shape == truth.shape and psnr(got, truth) >= 40.0, (key, i, psnr(got, truth))
         depth = read[f"{i}/observation.depth.zed_left"][0].astype(np.uint16)
         assert np.array_equal(depth, data[rec.depth][rows["zed"][i]["array_index"]])  # lossless
         np.testing.assert_allclose(

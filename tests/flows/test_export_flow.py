@@ -8,13 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-import av
-import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
 from piv3etl.export.lerobot import export_lerobot
 from piv3etl.export.nerfstudio import NerfstudioOptions, export_nerfstudio
+from tests.helpers_video import decoded_frames, psnr
 
 pytestmark = [pytest.mark.flow, pytest.mark.slow]
 PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
@@ -23,16 +22,6 @@ PIV3ETL = str(Path(sys.executable).parent / "piv3etl")
 def _cli(*args: str) -> None:
     done = subprocess.run([PIV3ETL, *args], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stdout + done.stderr
-
-
-def _frames(path: Path) -> list[np.ndarray]:
-    with av.open(str(path)) as container:
-        return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
-
-
-def _psnr(a: np.ndarray, b: np.ndarray) -> float:
-    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
-    return float("inf") if mse == 0 else float(10 * np.log10(255.0**2 / mse))
 
 
 def test_nerfstudio_and_lerobot_on_dask_write_what_the_in_process_export_writes(small_store, tmp_path):
@@ -65,5 +54,5 @@ def test_nerfstudio_and_lerobot_on_dask_write_what_the_in_process_export_writes(
     for rel in ("data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet"):
         assert pq.read_table(here / rel).equals(pq.read_table(dask / rel)), rel
     for video in sorted((here / "videos").rglob("*.mp4")):  # libx264 is not bit-reproducible: compared decoded
-        a, b = _frames(video), _frames(dask / video.relative_to(here))
-        assert len(a) == len(b) and min(_psnr(x, y) for x, y in zip(a, b)) >= 40, video
+        a, b = decoded_frames(video), decoded_frames(dask / video.relative_to(here))
+        assert len(a) == len(b) and min(psnr(x, y) for x, y in zip(a, b)) >= 40, video

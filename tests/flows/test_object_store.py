@@ -19,6 +19,7 @@ from piv3etl.store.location import as_location
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.schema import TABLES
 from tests.conftest import SMALL_INGEST
+from tests.helpers_video import decoded_frames, psnr
 from tests.s3 import TEST_KEY_ID, TEST_SECRET
 
 pytestmark = [pytest.mark.flow, pytest.mark.slow]
@@ -138,20 +139,6 @@ def s3_demo(s3, small_capture, small_store, tmp_path_factory):
     return {"stores": stores, "captures": captures, "bucket": bucket, "work": work, "outputs": outputs}
 
 
-def _decoded(path: Path) -> list:
-    import av
-
-    with av.open(str(path)) as container:
-        return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
-
-
-def _psnr(a, b) -> float:
-    import numpy as np
-
-    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
-    return float("inf") if mse == 0 else float(10 * np.log10(255.0**2 / mse))
-
-
 def test_nerfstudio_and_lerobot_from_a_bucket_to_a_bucket_upload_only_what_changed(s3_demo, s3, tmp_path):
     """Both exports read the bucket's store and write to the bucket through a local mirror: the objects are the
     files an export of the local store writes, and a rerun uploads nothing."""
@@ -178,10 +165,10 @@ def test_nerfstudio_and_lerobot_from_a_bucket_to_a_bucket_upload_only_what_chang
         for key in (k for k in want if k.endswith(".mp4")):
             body = s3.client.get_object(Bucket=bucket, Key=prefix + key)["Body"].read()
             (tmp_path / "remote.mp4").write_bytes(body)
-            remote_frames = _decoded(tmp_path / "remote.mp4")
-            local_frames = _decoded(tmp_path / f"local-{layout}" / key)
+            remote_frames = decoded_frames(tmp_path / "remote.mp4")
+            local_frames = decoded_frames(tmp_path / f"local-{layout}" / key)
             assert len(remote_frames) == len(local_frames)
-            assert min(_psnr(a, b) for a, b in zip(remote_frames, local_frames)) >= 40
+            assert min(psnr(a, b) for a, b in zip(remote_frames, local_frames)) >= 40
         again = cli("export", remote, url, "--layout", layout, "--cache-dir", cache, *extra)
         assert "0 file(s) uploaded, 0 deleted" in again.stdout, again.stdout
 

@@ -20,6 +20,7 @@ from piv3etl.store.chunking import array_codecs
 from piv3etl.store.codecs import JpegXLCodec, encode_lossless
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.verify import verify_store
+from tests.helpers_video import psnr
 
 
 def _frames(n=4, size=(320, 180)):
@@ -42,17 +43,12 @@ def _write(path, frames, codec):
     return a
 
 
-def _psnr(a, b):
-    mse = np.mean((a.astype(np.float64) - b) ** 2)
-    return float("inf") if mse == 0 else 10 * np.log10(255**2 / mse)
-
-
 def test_lossless_and_visually_lossless_round_trips(tmp_path):
     frames = _frames()
     exact = _write(tmp_path / "lossless", frames, JpegXLCodec(distance=0.0, effort=1))
     assert np.array_equal(exact[:], frames)
     near = _write(tmp_path / "visually", frames, JpegXLCodec(distance=1.0))
-    assert _psnr(near[:], frames) > 40.0
+    assert psnr(near[:], frames) > 40.0
     size = sum(f.stat().st_size for f in (tmp_path / "visually").rglob("c/*") if f.is_file())
     assert size < frames.nbytes / 10, "visually lossless is at least 10× smaller than raw frames"
 
