@@ -1,6 +1,6 @@
 """Export throughput of one 1080p ZED recording to nerfstudio and LeRobot, against the bare work, in one run:
 
-    python bench/export.py [--width 1920 --height 1080]
+    python bench/export.py [--width 1920 --height 1080] [--repeat N] [--small]
 
 The store: the sample capture's one video set ingested, then its frames arrays (ZED left, right, depth and the
 Canon and P20 clips) rewritten at WIDTH×HEIGHT — each sample frame upscaled (smooth content, like a real
@@ -153,8 +153,11 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=1920)
     parser.add_argument("--height", type=int, default=1080)
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument("--small", action="store_true", help="smoke mode: 320×180 frames")
     parser.add_argument("--build-store", type=Path, help=argparse.SUPPRESS)  # the child that makes the store
     args = parser.parse_args()
+    if args.small:
+        args.width, args.height = 320, 180
     if args.build_store:
         build_store(args.build_store, args.width, args.height)
         return
