@@ -78,7 +78,7 @@ def publish(mirror: Path, target: Location, layout: str, on_file: Callable[[int]
     touched = {_part(rel, layout) for rel in changed | set(stale)}
     gates = sorted(rel for rel in hashes if is_gate(rel) and _part(rel, layout) in touched)
     result = Published(target.url, unchanged=len(hashes) - len(changed))
-    for rel in gates:  # first: readers see the part as absent while it changes
+    for rel in [*gates, *(r for r in stale if is_gate(r))]:  # first: readers see the part as absent meanwhile
         (target / rel).unlink()
     done = 0
     for rel in sorted(changed - set(gates)):
