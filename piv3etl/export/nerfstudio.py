@@ -185,23 +185,17 @@ class _Rig:
     K_right: np.ndarray
     right_offset: np.ndarray  # (4, 4): right camera-to-world = left camera-to-world @ right_offset
     centre_mm: np.ndarray
+    same_cameras: bool  # both eyes share their intrinsics: written once at the top of transforms.json
 
     @classmethod
     def of(cls, source: ZedRecording | ZedPair, max_side: int | None) -> _Rig:
         size = scaled_size(source.width, source.height, max_side)
         offset = np.eye(4)
         offset[:3, 3] = source.right_centre_mm
-        return cls(
-            size,
-            scale_intrinsics(source.K_left, source.width, source.height, *size),
-            scale_intrinsics(source.K_right, source.width, source.height, *size),
-            offset,
-            source.right_centre_mm,
-        )
-
-    @property
-    def same_cameras(self) -> bool:
-        return bool(np.allclose(self.K_left, self.K_right, rtol=0, atol=1e-9))
+        K_left = scale_intrinsics(source.K_left, source.width, source.height, *size)
+        K_right = scale_intrinsics(source.K_right, source.width, source.height, *size)
+        same = bool(np.allclose(K_left, K_right, rtol=0, atol=1e-9))
+        return cls(size, K_left, K_right, offset, source.right_centre_mm, same)
 
 
 @dataclass(frozen=True)
