@@ -56,7 +56,7 @@ import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 import cv2, numpy as np, zarr
-from piv3etl.export.selection import StoreSelection, frames_in_order
+from piv3etl.data.selection import StoreSelection, frames_in_order
 sel = StoreSelection(sys.argv[1]); rec = sel.zed_recording("set01"); out = Path(sys.argv[2]); out.mkdir()
 every = int(sys.argv[3])
 kept = [f for f in rec.frames if rec.poses.get(f["frame_index"]) is not None][::every]
@@ -80,7 +80,7 @@ BARE_MP4 = r"""
 import sys
 from fractions import Fraction
 import av, cv2, numpy as np
-from piv3etl.export.selection import StoreSelection, frames_in_order
+from piv3etl.data.selection import StoreSelection, frames_in_order
 sel = StoreSelection(sys.argv[1]); vs = sel.video_set("set01"); out = sys.argv[2]
 n = 0
 for key, (cam, name) in (("canon", ("canon", "frames")), ("p20", ("p20", "frames")),
@@ -108,7 +108,7 @@ def build_store(root: Path, width: int, height: int) -> Path:
     import zarr
 
     from piv3etl.config import IngestConfig
-    from piv3etl.export.selection import StoreSelection
+    from piv3etl.data.selection import StoreSelection
     from piv3etl.ingest.run import ingest_in_process
     from piv3etl.sample import make_sample
 

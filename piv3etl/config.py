@@ -70,6 +70,11 @@ class StoreConfig:
     chunk_px: int = 512
     # Images larger than one chunk are sharded: one shard (file) per image, chunks indexed inside it.
     shard_images: bool = True
+    # Tiles of video frames, depth and confidence (a shard holds many frames): ~256 px, cut to divide the frame
+    # (216×240 at 1080p, 240×256 at 4K). A random 256² training crop then decodes ~5 tiles, 3.2× its pixels, where
+    # 512 px tiles (360×480) decode ~4, 10.5× them; whole frames read as fast, the bytes grow 2-4 %
+    # (`python bench/loader.py`). Not part of the cache key: tiling does not change a value.
+    frame_tile_px: int = 256
     # fsync arrays before they become visible, so a power loss cannot leave a committed array with unflushed data.
     fsync: bool = True
     # On a local disk, write objects of 1 MiB or more with O_DIRECT: the page cache's copy of them cost 0.15-0.19 s
@@ -95,6 +100,8 @@ class StoreConfig:
     def __post_init__(self) -> None:
         if self.chunk_px < 64 or self.chunk_px % 2:
             raise ConfigError(f"store.chunk_px={self.chunk_px}: use an even number ≥ 64 (keeps the CFA phase)")
+        if self.frame_tile_px < 64 or self.frame_tile_px % 2:
+            raise ConfigError(f"store.frame_tile_px={self.frame_tile_px}: use an even number ≥ 64")
         if self.codec not in ("zstd", "lz4", "zlib", "blosclz"):
             raise ConfigError(f"store.codec={self.codec!r}: choose zstd, lz4, zlib or blosclz")
         if self.shuffle not in ("auto", "bitshuffle", "shuffle", "noshuffle"):
@@ -121,7 +128,9 @@ class StoreConfig:
         each array's own codec is in the ``arrays`` table. A lossy RGB codec changes values: it enters as set.
         """
         # How the bytes reach the disk is not what they are.
-        settings = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("fsync", "direct_writes")}
+        settings = {
+            k: v for k, v in dataclasses.asdict(self).items() if k not in ("fsync", "direct_writes", "frame_tile_px")
+        }
         settings.update(codec="zstd", clevel=1, shuffle="auto")
         if self.rgb_lossless:
             settings.update(rgb_codec="blosc", jpegxl_distance=1.0, jpegxl_effort=3)

@@ -61,6 +61,14 @@ class StoreLayoutError(StoreError):
     """The store was written by an incompatible layout or schema version."""
 
 
+class ArrayReadError(StoreError):
+    """A stored chunk cannot be fetched or decoded (names the array, the chunk and its codec)."""
+
+
+class WindowError(Piv3Error, IndexError):
+    """A read asked for pixels outside an array (names the array and its shape)."""
+
+
 class SchemaError(Piv3Error, ValueError):
     """A manifest table does not match its JSON schema."""
 

@@ -44,6 +44,7 @@ from typing import Any
 
 import pyarrow as pa
 
+from piv3etl.data.selection import StoreSelection, fingerprint
 from piv3etl.errors import ExportSelectionError
 from piv3etl.export import feature_stats
 from piv3etl.export.folders import ExportReport, claim_output, write_lineage, write_text_atomic
@@ -71,7 +72,6 @@ from piv3etl.export.lerobot_format import (
     tasks_table,
     write_data,
 )
-from piv3etl.export.selection import StoreSelection, fingerprint
 from piv3etl.lifecycle import Executor, Planned, UnitResult, WorkUnit
 from piv3etl.store.location import Location
 from piv3etl.store.zarr_store import ArrayStore

@@ -17,10 +17,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from piv3etl.data.selection import VideoSet, ZedRecording, frames_in_order
 from piv3etl.errors import ExportSelectionError
 from piv3etl.export import feature_stats
 from piv3etl.export.nerfstudio import scaled_size
-from piv3etl.export.selection import VideoSet, ZedRecording, frames_in_order
 from piv3etl.store.zarr_store import ArrayStore
 
 CODEBASE_VERSION = "v3.0"

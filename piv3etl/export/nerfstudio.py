@@ -39,6 +39,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from piv3etl.data.selection import StoreSelection, ZedPair, ZedRecording, fingerprint, frames_in_order
 from piv3etl.errors import ExportSelectionError
 from piv3etl.export.folders import (
     BoundedWrites,
@@ -49,7 +50,6 @@ from piv3etl.export.folders import (
     write_lineage,
 )
 from piv3etl.export.job import run_export
-from piv3etl.export.selection import StoreSelection, ZedPair, ZedRecording, fingerprint, frames_in_order
 from piv3etl.lifecycle import Executor, Planned, UnitResult, WorkUnit
 from piv3etl.store.location import Location
 from piv3etl.store.zarr_store import ArrayStore

@@ -37,6 +37,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from piv3etl.data.selection import StoreSelection, Track, fingerprint, frames_in_order
 from piv3etl.export.folders import (
     BoundedWrites,
     ExportReport,
@@ -46,7 +47,6 @@ from piv3etl.export.folders import (
     write_png,
     write_text_atomic,
 )
-from piv3etl.export.selection import StoreSelection, Track, fingerprint, frames_in_order
 from piv3etl.store.location import Location
 from piv3etl.store.zarr_store import ArrayStore
 

@@ -1,5 +1,5 @@
-"""One builder per manifest row that several ingest modules write: ``images``, ``videos``, ``frames`` and
-``depth``. Each takes the unit and group it describes plus typed keyword arguments, so every writer fills every
+"""One builder per manifest row that several ingest modules write: ``images``, ``videos``, ``frames``, ``depth``
+and ``cameras``. Each takes the unit and group it describes plus typed keyword arguments, so every writer fills every
 column the same way; ``tests/ingest/test_row_builders.py`` checks each against its JSON schema."""
 
 from __future__ import annotations
@@ -7,6 +7,8 @@ from __future__ import annotations
 import dataclasses
 from datetime import datetime
 from typing import Any
+
+import numpy as np
 
 from piv3etl.config import StereoConfig
 from piv3etl.decode.raw import RawMeta
@@ -238,4 +240,52 @@ def depth_rows(
             "median_depth_mm": m.median_depth_mm,
         }
         for m in maps
+    ]
+
+
+def camera_rows(
+    unit: Unit,
+    group: Group,
+    *,
+    index: str | None,
+    arrays: dict[str, str],
+    calibration: Any,
+    width: int,
+    height: int,
+    run_id: str,
+) -> list[dict[str, Any]]:
+    """The ``cameras`` rows of a ZED pair or recording: each rectified eye's model at the stored size (``arrays``:
+    eye → its image or frames array), so readers need no calibration code."""
+    from piv3etl.derive.stereo import rectification, rectified_cameras
+
+    calib_file = unit.calibration
+    if calib_file is None:
+        raise ValueError("camera rows need the unit's calibration file")
+    rect = rectification(calibration)
+    K_left, K_right, right_centre = rectified_cameras(calibration, width=width, height=height)
+    eyes = {"left": (K_left, np.zeros(3), rect.R1), "right": (K_right, right_centre, rect.R2)}
+    return [
+        {
+            "scene": group.scene,
+            "camera": group.camera,
+            "index": index,
+            "eye": eye,
+            "array": arrays[eye],
+            "width": int(width),
+            "height": int(height),
+            "K": [float(v) for v in K.ravel()],
+            "fx": float(K[0, 0]),
+            "fy": float(K[1, 1]),
+            "cx": float(K[0, 2]),
+            "cy": float(K[1, 2]),
+            "baseline_mm": float(rect.baseline_mm),
+            "centre_mm": [float(v) for v in centre],
+            "rectifying_rotation": [float(v) for v in R.ravel()],
+            "calibration_path": calib_file.path,
+            "resolution": calibration.resolution,
+            "cache_key": unit.key,
+            "run_id": run_id,
+        }
+        for eye, (K, centre, R) in eyes.items()
+        if eye in arrays
     ]

@@ -69,6 +69,7 @@ def ingest_group(
         "frames": [],
         "depth": [],
         "poses": [],
+        "cameras": [],
         "arrays": [],
         "failures": [],
     }

@@ -15,7 +15,7 @@ from piv3etl.decode.zed_calib import calibration_for_size, read_calibration
 from piv3etl.derive.quality import flags_for, score_image
 from piv3etl.derive.stereo import compute_depth, rectification, rectify_pair
 from piv3etl.errors import CalibrationError, InputError
-from piv3etl.ingest.rows import DepthMap, depth_rows, image_row
+from piv3etl.ingest.rows import DepthMap, camera_rows, depth_rows, image_row
 from piv3etl.ingest.units import IMAGE_DIMS, Group, Unit, array_rows, group_attrs, group_path, unit_key
 from piv3etl.records import failure_row
 from piv3etl.store.zarr_store import ArrayStore
@@ -146,4 +146,20 @@ def ingest_stereo(
         maps=maps,
         run_id=run_id,
     )
-    return {"images": [row], "depth": depth, "arrays": array_rows(arrays.values(), unit, run_id), "failures": []}
+    cameras = camera_rows(
+        unit,
+        group,
+        index=left_f.pair_index,
+        arrays={"left": arrays["image"].path, "right": arrays["right"].path},
+        calibration=calib,
+        width=rect.size[0],
+        height=rect.size[1],
+        run_id=run_id,
+    )
+    return {
+        "images": [row],
+        "depth": depth,
+        "cameras": cameras,
+        "arrays": array_rows(arrays.values(), unit, run_id),
+        "failures": [],
+    }

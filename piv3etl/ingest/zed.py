@@ -22,7 +22,7 @@ from piv3etl.derive.align import MotionTracker
 from piv3etl.derive.odometry import Odometry
 from piv3etl.derive.stereo import compute_depth, num_disparities_for, rectification, rectify_pair
 from piv3etl.errors import InputError
-from piv3etl.ingest.rows import DepthMap, depth_rows, frame_rows, video_row
+from piv3etl.ingest.rows import DepthMap, camera_rows, depth_rows, frame_rows, video_row
 from piv3etl.ingest.units import Group, Unit, array_rows, group_attrs, group_path
 from piv3etl.ingest.video import FRAME_DIMS
 from piv3etl.records import failure_row
@@ -40,6 +40,7 @@ def ingest_zed_video(
         "failures": [],
         "depth": [],
         "poses": [],
+        "cameras": [],
     }
     if p.format == "svo" and not pyzed_available():
         rows["failures"].append(failure_row(p.path, p.sha256, "decode_video", svo_v1_error(p.path), unit.key, run_id))
@@ -197,6 +198,16 @@ def ingest_zed_video(
                 DepthMap("depth_left", arrays[2].path, valid_fraction),
                 DepthMap("confidence", arrays[3].path, valid_fraction),
             ],
+        )
+        rows["cameras"] = camera_rows(
+            unit,
+            group,
+            index=None,
+            arrays={"left": arrays[0].path, "right": arrays[1].path},
+            calibration=calib,
+            width=size[1],
+            height=size[0],
+            run_id=run_id,
         )
         common = {"scene": group.scene, "camera": group.camera, "source_path": p.path}
         rows["poses"] = [

@@ -16,7 +16,6 @@ each worker process.
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import re
@@ -235,11 +234,20 @@ def store_sequence_specs(
     return out
 
 
-def open_store_sequences(store_root: str | os.PathLike[str], specs: list[StoreSequence]) -> list[Sequence]:
-    """The sequences of ``specs`` with their arrays opened in this process (safe in a DataLoader worker)."""
-    from piv3etl.store.zarr_store import ArrayStore, read_window
+def open_store_sequences(
+    store_root: str | os.PathLike[str], specs: list[StoreSequence], cache_bytes: int = 256 << 20
+) -> list[Sequence]:
+    """The sequences of ``specs`` with their arrays opened in this process (safe in a DataLoader worker), read
+    through ``TiledArray`` (only the tiles a window touches; one byte cache of ``cache_bytes`` for them all)."""
+    from piv3etl.store.tiles import ByteCache, TiledArray
+    from piv3etl.store.zarr_store import ArrayStore
 
     store = ArrayStore(store_root)
+    zstore, cache = store.zarr_store(read_only=True), ByteCache(cache_bytes)
+
+    def reader(path: str) -> Callable[[int, tuple[int, int, int, int] | None], np.ndarray]:
+        return TiledArray(store.open_array(path), zstore, path, cache).read
+
     return [
         Sequence(
             name=s.name,
@@ -247,8 +255,8 @@ def open_store_sequences(store_root: str | os.PathLike[str], specs: list[StoreSe
             frame_shape=s.frame_shape,
             K=s.K,
             poses=s.poses,
-            read_rgb=functools.partial(read_window, store.open_array(s.frames)),
-            read_depth_mm=functools.partial(read_window, store.open_array(s.depth)),
+            read_rgb=reader(s.frames),
+            read_depth_mm=reader(s.depth),
         )
         for s in specs
     ]

@@ -32,6 +32,7 @@ from piv3etl.errors import ConfigError, NoPatchPairsError
 from piv3etl.register.homography import residual_flow_px
 from piv3etl.store.location import as_location
 from piv3etl.store.manifest import Manifests, require_store
+from piv3etl.store.tiles import ByteCache, TiledArray
 from piv3etl.store.zarr_store import ArrayStore, read_window
 
 STATUS_RANK = {"ok": 2, "weak": 1, "failed": 0}
@@ -72,14 +73,16 @@ def registrations(
 
 
 def warp_patch(arr: Any, frame: int | None, M: np.ndarray, size: int, shape: tuple[int, int]) -> np.ndarray:
-    """The size × size output of source pixels mapped by M (source → patch), reading only the window needed."""
+    """The size × size output of source pixels mapped by M (source → patch), reading only the window needed
+    (``arr``: a zarr array, or a ``TiledArray``, which reads only the tiles of that window)."""
     corners = np.array([[0, 0], [size, 0], [size, size], [0, size]], np.float64).reshape(-1, 1, 2)
     src = cv2.perspectiveTransform(corners, np.linalg.inv(M))[:, 0]
     x0, y0 = np.floor(src.min(axis=0)).astype(int) - 2
     x1, y1 = np.ceil(src.max(axis=0)).astype(int) + 3
     x0, y0 = max(x0, 0), max(y0, 0)
     x1, y1 = min(x1, shape[1]), min(y1, shape[0])
-    window = read_window(arr, frame, (y0, y1, x0, x1))
+    box = (y0, y1, x0, x1)
+    window = arr.read(frame, box) if isinstance(arr, TiledArray) else read_window(arr, frame, box)
     shift = np.array([[1, 0, x0], [0, 1, y0], [0, 0, 1.0]])
     return cv2.warpPerspective(
         window,
@@ -138,6 +141,8 @@ class PatchPairs(Dataset[Any]):
         self.cfg = cfg or RegisterConfig()
         self._store: ArrayStore | None = None
         self._pid: int | None = None
+        self._arrays: dict[str, TiledArray] = {}
+        self._cache: ByteCache | None = None
         # Lineage: the manifest state these pairs come from (every table's Delta version when the set was made).
         self.manifest_versions = Manifests(require_store(store_root) / "manifests").versions()
         self.pairs: list[PairGeometry] = []
@@ -189,11 +194,20 @@ class PatchPairs(Dataset[Any]):
     @property
     def store(self) -> ArrayStore:
         if self._store is None or self._pid != os.getpid():
-            self._store, self._pid = ArrayStore(self.root), os.getpid()
+            self._store, self._pid, self._arrays = ArrayStore(self.root), os.getpid(), {}
+            self._cache = ByteCache(256 << 20)
         return self._store
 
+    def _array(self, path: str) -> TiledArray:
+        """``path`` opened once per process (a DataLoader worker), read through ``TiledArray``."""
+        store = self.store
+        if path not in self._arrays:
+            zstore = store.zarr_store(read_only=True)
+            self._arrays[path] = TiledArray(store.open_array(path), zstore, path, self._cache)
+        return self._arrays[path]
+
     def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_store": None}
+        return {**self.__dict__, "_store": None, "_arrays": {}, "_cache": None}  # reopened in each worker
 
     def _geometry(self, row: dict[str, Any], exclude_parallax: bool) -> PairGeometry | None:
         H = np.asarray(row["homography"], np.float64).reshape(3, 3)
@@ -263,7 +277,7 @@ class PatchPairs(Dataset[Any]):
         row = g.row
         P = self.patch
         to_patch = np.array([[g.frame_scale, 0, -x], [0, g.frame_scale, -y], [0, 0, 1.0]])  # to px → patch px
-        arr_f, arr_t = self.store.open_array(row["array_from"]), self.store.open_array(row["array_to"])
+        arr_f, arr_t = self._array(row["array_from"]), self._array(row["array_to"])
         high = warp_patch(arr_t, row["frame_to"], to_patch, P, (row["height_to"], row["width_to"]))
         if self.mode == "enhance":
             low = warp_patch(arr_f, row["frame_from"], to_patch @ g.H, P, (row["height_from"], row["width_from"]))

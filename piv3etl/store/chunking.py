@@ -34,14 +34,16 @@ def tile_size(n: int, target: int) -> int:
     return target
 
 
-def chunk_layout(shape: tuple[int, ...], cfg: StoreConfig) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
-    """Chunks of at most ``chunk_px`` square over the two image axes (``tile_size``; trailing channel axis
-    whole); one shard per image. Shards must be whole multiples of the chunk, so a shard is the image rounded up to
-    chunk multiples (exactly the image when the tiles divide it).
+def chunk_layout(
+    shape: tuple[int, ...], cfg: StoreConfig, tile_px: int | None = None
+) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
+    """Chunks of at most ``tile_px`` (default ``chunk_px``) square over the two image axes (``tile_size``; trailing
+    channel axis whole); one shard per image. Shards must be whole multiples of the chunk, so a shard is the image
+    rounded up to chunk multiples (exactly the image when the tiles divide it).
     """
     if len(shape) < 2:
         raise ValueError(f"image arrays have at least 2 dimensions, got shape {shape}")
-    c = cfg.chunk_px
+    c = tile_px or cfg.chunk_px
     chunks = (tile_size(shape[0], c), tile_size(shape[1], c), *shape[2:])
     if not cfg.shard_images or (shape[0] <= c and shape[1] <= c):
         return chunks, None
@@ -52,13 +54,14 @@ def chunk_layout(shape: tuple[int, ...], cfg: StoreConfig) -> tuple[tuple[int, .
 def frame_layout(
     frame_shape: tuple[int, ...], dtype: np.dtype, cfg: StoreConfig
 ) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
-    """The spatial chunks and shards of one frame of a frame stream: ``chunk_layout``'s tiles, except for 8-bit frames
-    under lossy JPEG-XL, which get one chunk per frame so no tile edge can show. Lossless tiles cost nothing in size
-    (0.69x the PNG bytes tiled, 0.68x whole, bench/frame_codecs.py) and keep a training crop's read to a few tiles.
+    """The spatial chunks and shards of one frame of a frame stream: ``chunk_layout``'s tiles of ``frame_tile_px``,
+    except for 8-bit frames under lossy JPEG-XL, which get one chunk per frame so no tile edge can show. Lossless
+    tiles cost little in size (2-4 % more bytes at ~256 px than at ~512 px, bench/loader.py) and keep a training
+    crop's read to a few small tiles.
     """
     if not cfg.rgb_lossless and np.dtype(dtype) == np.uint8:
         return tuple(frame_shape), None
-    return chunk_layout(tuple(frame_shape), cfg)
+    return chunk_layout(tuple(frame_shape), cfg, cfg.frame_tile_px)
 
 
 @dataclass(frozen=True)

@@ -26,16 +26,25 @@ from piv3etl.store.objects import LocalObjects, ObjectMeta, S3Objects
 _OPTIONS: dict[str, dict[str, str]] = {}  # bucket → --storage-option values given in this process
 _CLIENTS: dict[tuple[Any, ...], Any] = {}  # (pid, bucket, settings) → client; per process (clients do not survive fork)
 _CLIENTS_LOCK = threading.Lock()
-# obstore's runtime does not survive fork(): a forked child (a torch DataLoader worker, say) that uses obstore
-# hangs, even through a store it creates itself (checked with obstore 0.12). Forked children read arrays through
-# s3fs instead, whose event loop is reset after a fork. Spawned processes (Dask workers) are not affected.
-_FORKED = False
+# obstore's runtime does not survive fork(): a child forked after its parent used obstore (a torch DataLoader
+# worker, say) hangs in it, even through a store it creates itself (checked with obstore 0.12). Such children read
+# arrays through s3fs instead, whose event loop is reset after a fork. A child forked from a process that never
+# used obstore (a fork server's: piv3etl.data.loader starts its workers so) and spawned processes (Dask workers)
+# use obstore as any process does.
+_OBSTORE_USED = False  # this process has created an obstore client
+_FORKED = False  # forked from a process that had: obstore is unsafe here
 
 
 def _after_fork_in_child() -> None:
-    global _FORKED
-    _FORKED = True
+    global _FORKED, _OBSTORE_USED
+    _FORKED = _FORKED or _OBSTORE_USED
+    _OBSTORE_USED = False
     _CLIENTS.clear()
+
+
+def _obstore_used() -> None:
+    global _OBSTORE_USED
+    _OBSTORE_USED = True
 
 
 os.register_at_fork(after_in_child=_after_fork_in_child)
@@ -173,6 +182,7 @@ class Location:
             if client is None:
                 from obstore.store import S3Store
 
+                _obstore_used()
                 client = _CLIENTS[ident] = S3Objects(
                     self.bucket, S3Store(self.bucket, **settings.obstore_kwargs()), self.url
                 )
@@ -198,6 +208,7 @@ class Location:
         from obstore.store import S3Store
         from zarr.storage import ObjectStore
 
+        _obstore_used()
         return ObjectStore(
             S3Store(self.bucket, prefix=self.key or None, **settings.obstore_kwargs()), read_only=read_only
         )

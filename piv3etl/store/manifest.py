@@ -52,6 +52,7 @@ COMMIT_ORDER = (
     "depth",
     "poses",
     "calibration",
+    "cameras",
     "inputs",
     "failures",
     "stats_histograms",

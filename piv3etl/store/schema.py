@@ -31,6 +31,7 @@ TABLES = (
     "depth_density",
     "detections",
     "registration",
+    "cameras",
 )
 # Statistics summaries: whole-table snapshots in STORE/stats/<table>.parquet that each stats run rebuilds from the
 # partial tables above (schemas in schemas/stats/).

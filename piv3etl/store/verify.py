@@ -47,6 +47,16 @@ def _array_description(store: ArrayStore, path: str) -> dict[str, Any]:
     }
 
 
+def _damaged_chunks(store: ArrayStore, path: str) -> list[str]:
+    """The chunks of an unreadable array that fail, named as a loader names them (``piv3etl.store.tiles``)."""
+    from piv3etl.store.tiles import damaged_chunks
+
+    try:
+        return damaged_chunks(store.open_array(path), store.zarr_store(read_only=True), path)
+    except Exception:  # noqa: BLE001 - metadata too damaged to walk the chunks: the array's own problem says so
+        return []
+
+
 def _decode_blocks(arr: Any) -> Iterator[np.ndarray]:
     """The array in blocks of whole shards (or chunks) along axis 0, so memory stays at one shard however long
     a video is."""
@@ -144,6 +154,7 @@ def verify_store(
                     report.problems.append(f"{path}: content checksum differs from the manifest (corrupted data)")
         except Exception as exc:  # a damaged chunk can fail in any codec; report it, check the rest
             report.problems.append(f"{path}: unreadable ({type(exc).__name__}: {exc})")
+            report.problems += _damaged_chunks(store, path)
 
     images = manifests.read("images").to_pylist()
     by_path = {a["path"]: a for a in arrays}

@@ -57,7 +57,14 @@ def test_a_lossless_codec_change_keeps_every_cache_key():
     the old release wrote."""
     f = _input("v.MOV", "mov", "video", "set01", "")
     base = unit_key(f, None, IngestConfig())
-    for store in ({"rgb_codec": "blosc"}, {"clevel": 5, "codec": "lz4"}, {"jpegxl_effort": 7}, {"shuffle": "shuffle"}):
+    # frame_tile_px: frames were tiled at ~512 px before 2026-12-25 (docs/training.md); tiling changes no value
+    for store in (
+        {"rgb_codec": "blosc"},
+        {"clevel": 5, "codec": "lz4"},
+        {"jpegxl_effort": 7},
+        {"shuffle": "shuffle"},
+        {"frame_tile_px": 512},
+    ):
         assert unit_key(f, None, IngestConfig.from_dict({"store": store})) == base, store
 
 

@@ -11,12 +11,12 @@ import pytest
 import zarr
 
 from piv3etl.config import IngestConfig
+from piv3etl.data.selection import grid_choice
 from piv3etl.decode.zed_calib import read_calibration
 from piv3etl.errors import ExportSelectionError
 from piv3etl.export.lerobot import export_lerobot
 from piv3etl.export.nerfstudio import NerfstudioOptions, export_nerfstudio
 from piv3etl.export.piv3cams import export_piv3cams
-from piv3etl.export.selection import grid_choice
 from piv3etl.ingest.run import ingest_in_process
 from piv3etl.store.manifest import Manifests
 from piv3etl.store.query import connect

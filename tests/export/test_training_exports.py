@@ -13,10 +13,10 @@ import zarr
 from typer.testing import CliRunner
 
 from piv3etl.cli import app
+from piv3etl.data.selection import StoreSelection
 from piv3etl.export import lerobot as lerobot_export
 from piv3etl.export.lerobot import LeRobotOptions, export_lerobot, rotation_to_quaternion
 from piv3etl.export.nerfstudio import NerfstudioOptions, depth_in_other_view, export_nerfstudio, opencv_to_nerfstudio
-from piv3etl.export.selection import StoreSelection
 from tests.export.readers import run_reader
 from tests.helpers_video import psnr
 

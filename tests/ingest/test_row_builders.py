@@ -11,7 +11,7 @@ from piv3etl.config import StereoConfig
 from piv3etl.decode.zed_calib import Intrinsics, StereoCalibration, read_calibration, write_calib_txt
 from piv3etl.derive.quality import QualityScores
 from piv3etl.ingest.discovery import InputFile
-from piv3etl.ingest.rows import DepthMap, depth_rows, frame_rows, image_row, video_row
+from piv3etl.ingest.rows import DepthMap, camera_rows, depth_rows, frame_rows, image_row, video_row
 from piv3etl.ingest.units import Group, Unit
 from piv3etl.store.schema import json_schema, to_table
 from piv3etl.store.zarr_store import ArrayInfo
@@ -103,7 +103,7 @@ def test_video_row_has_a_keyword_for_every_column_it_does_not_take_from_the_unit
     assert set(row) == _columns("videos") and to_table("videos", [row]).num_rows == 1
 
 
-def test_frame_image_and_depth_rows_fill_their_schemas(unit):
+def test_frame_image_depth_and_camera_rows_fill_their_schemas(unit):
     u, calib = unit
     group = Group("000001", "zed", (u,))
     frames = frame_rows(
@@ -150,3 +150,15 @@ def test_frame_image_and_depth_rows_fill_their_schemas(unit):
         maps=[DepthMap("depth_left", "a/depth_left", 0.9, 3000.0), DepthMap("confidence", "a/c", 0.9)],
     )
     assert all(set(r) == _columns("depth") for r in depth) and to_table("depth", depth).num_rows == 2
+    cameras = camera_rows(
+        u,
+        group,
+        index="000001",
+        arrays={"left": "a/image", "right": "a/right"},
+        calibration=calibration,
+        width=calibration.width,
+        height=calibration.height,
+        run_id="r",
+    )
+    assert [r["eye"] for r in cameras] == ["left", "right"]
+    assert all(set(r) == _columns("cameras") for r in cameras) and to_table("cameras", cameras).num_rows == 2

@@ -26,7 +26,7 @@ from piv3etl.store.location import Location
 from piv3etl.store.manifest import Manifests, require_store
 from piv3etl.store.zarr_store import ArrayStore
 
-TABLES_READ = ("alignment", "frames", "poses", "depth", "videos", "images", "runs")
+TABLES_READ = ("alignment", "frames", "poses", "depth", "videos", "images", "runs", "registration", "cameras")
 
 
 def grid_choice(
@@ -228,9 +228,6 @@ class StoreSelection:
     def zed_recording(self, scene: str) -> ZedRecording:
         """The set's ZED recording, or an ``ExportSelectionError`` saying what is missing (no ZED clip, no
         depth/calibration, no poses)."""
-        from piv3etl.decode.zed_calib import StereoCalibration
-        from piv3etl.derive.stereo import rectified_cameras
-
         videos = [v for v in self._tables["videos"] if v["scene"] == scene and v["camera"] == "zed" and v["array"]]
         if not videos:
             raise ExportSelectionError(f"set {scene} has no ZED recording in {self.root}")
@@ -254,9 +251,7 @@ class StoreSelection:
         group = video["array"].rsplit("/", 1)[0]
         right = f"{group}/right"
         shape = self.store.open_array(video["array"]).shape
-        K_left, K_right, centre = rectified_cameras(
-            StereoCalibration.from_dict(json.loads(depth["calibration"])), width=int(shape[2]), height=int(shape[1])
-        )
+        K_left, K_right, centre = self._cameras(key, None, depth["calibration"], int(shape[2]), int(shape[1]))
         self._used([video, depth, *pose_rows, *frames])
         return ZedRecording(
             scene=scene,
@@ -295,9 +290,6 @@ class StoreSelection:
         return [s for s in self.photo_scenes if not wanted or s in wanted]
 
     def zed_pairs(self, scene: str) -> list[ZedPair]:
-        from piv3etl.decode.zed_calib import StereoCalibration
-        from piv3etl.derive.stereo import rectified_cameras
-
         maps: dict[str, dict[str, dict[str, Any]]] = {}
         for r in self._tables["depth"]:
             if r["index"] is not None:
@@ -311,8 +303,8 @@ class StoreSelection:
                 continue
             group = image["array"].rsplit("/", 1)[0]
             shape = self.store.open_array(image["array"]).shape
-            K_left, K_right, centre = rectified_cameras(
-                StereoCalibration.from_dict(json.loads(depth["calibration"])), width=int(shape[1]), height=int(shape[0])
+            K_left, K_right, centre = self._cameras(
+                image["cache_key"], depth["index"], depth["calibration"], int(shape[1]), int(shape[0])
             )
             self._used([image, *kinds.values()])
             pairs.append(
@@ -337,6 +329,24 @@ class StoreSelection:
                 )
             )
         return pairs
+
+    def _cameras(
+        self, key: str, index: str | None, calibration: str, width: int, height: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K_left, K_right, right_centre_mm) of a pair or recording: its ``cameras`` rows, or — in a store
+        written before that table — derived from the calibration its depth row kept, as ingest derives them."""
+        rows = {r["eye"]: r for r in self._tables["cameras"] if r["cache_key"] == key and r["index"] == index}
+        if {"left", "right"} <= set(rows) and all((r["width"], r["height"]) == (width, height) for r in rows.values()):
+            self._used(rows.values())
+            return (
+                np.asarray(rows["left"]["K"], np.float64).reshape(3, 3),
+                np.asarray(rows["right"]["K"], np.float64).reshape(3, 3),
+                np.asarray(rows["right"]["centre_mm"], np.float64),
+            )
+        from piv3etl.decode.zed_calib import StereoCalibration
+        from piv3etl.derive.stereo import rectified_cameras
+
+        return rectified_cameras(StereoCalibration.from_dict(json.loads(calibration)), width=width, height=height)
 
     def lineage(self, layout: str, **extra: Any) -> dict[str, Any]:
         """What the export read: the store, every manifest table version, the runs whose rows it used."""
