@@ -68,7 +68,7 @@ def _cpu_of(pids: list[int]) -> float:
     return total / ticks
 
 
-def throughput(store: str, workers: int, batches: int, crop: int | None) -> dict[str, float]:
+def throughput(store: str, workers: int, batches: int, crop: int | None, server: int | None) -> dict[str, float]:
     """Items per second through ``loader`` with ``workers`` processes in the steady state: after enough batches
     that the workers' prefetch queues hold nothing made before the clock started; the workers' CPU (read from
     /proc while they live) and this process's over the timed batches. Indices run over many epochs (``Frames``
@@ -92,13 +92,15 @@ def throughput(store: str, workers: int, batches: int, crop: int | None) -> dict
     for _ in range(warm):
         next(it)
     pids = [w.pid for w in it._workers]
-    cpu0, own0, t0 = _cpu_of(pids), time.process_time(), time.perf_counter()
+    servers = [server] if server else []  # moto's server process: its CPU is what S3 costs on this machine
+    cpu0, own0, srv0, t0 = _cpu_of(pids), time.process_time(), _cpu_of(servers), time.perf_counter()
     n = sum(len(next(it)["image"]) for _ in range(batches))
     wall = time.perf_counter() - t0
     cpu = _cpu_of(pids) - cpu0 + time.process_time() - own0
+    server_cpu = _cpu_of(servers) - srv0
     del it, batches_of
     gc.collect()
-    return {"items_per_s": n / wall, "cpu_s": cpu, "items": n, "wall_s": wall}
+    return {"items_per_s": n / wall, "cpu_s": cpu, "server_cpu_s": server_cpu, "items": n, "wall_s": wall}
 
 
 def loaders(batches: int, *, small: bool, s3: bool) -> list[dict]:
@@ -124,19 +126,26 @@ def loaders(batches: int, *, small: bool, s3: bool) -> list[dict]:
                 aws_secret_access_key=SECRET,
                 region_name="us-east-1",
             )
-            stores["S3 (moto)"] = upload(store, "bench-loader", client)
+            stores["S3 (moto), s3fs"] = upload(store, "bench-loader", client)  # the default array client
+            from piv3etl.store.location import register_options
+
+            obstore_url = upload(store, "bench-loader-obstore", client)
+            register_options(obstore_url, {"array_client": "obstore"})  # --storage-option array_client=obstore
+            stores["S3 (moto), obstore"] = obstore_url
         zarr.config.set({"threading.max_workers": None})
         print(
             f"\nLoaders: Frames over the Canon track (real 1080p frames, default layout), per-worker cache "
             f"{CACHE >> 20} MiB; steady state (after the prefetch queues filled); CPU of the workers and this process"
         )
-        print("| store | workers | read | items/s | CPU s per 100 items | ÷ 1 worker | ÷ local |")
-        print("|---|---:|---|---:|---:|---:|---:|")
+        print("| store | workers | read | items/s | CPU s per 100 items | moto CPU s per 100 | ÷ 1 worker | ÷ local |")
+        print("|---|---:|---|---:|---:|---:|---:|---:|")
         for crop, label in ((CROP, f"random {CROP}² crops, batch {BATCH}"), (None, "whole frames in order, batch 4")):
             for workers in (1, 2):
                 figures = {}
                 for name, url in stores.items():
-                    figures[name] = throughput(url, workers, batches if crop else max(2, batches // 2), crop)
+                    server = moto.pid if moto is not None and name != "local" else None
+                    n = batches if crop else max(2, batches // 2)
+                    figures[name] = throughput(url, workers, n, crop, server)
                 for name, f in figures.items():
                     one = next(
                         (r for r in runs if r["store"] == name and r["read"] == label and r["workers"] == 1), None
@@ -147,7 +156,8 @@ def loaders(batches: int, *, small: bool, s3: bool) -> list[dict]:
                     runs.append(row)
                     print(
                         f"| {name} | {workers} | {label} | {f['items_per_s']:.1f} | "
-                        f"{100 * f['cpu_s'] / max(1, f['items']):.2f} | {row['vs_1_worker']:.2f} | "
+                        f"{100 * f['cpu_s'] / max(1, f['items']):.2f} | "
+                        f"{100 * f['server_cpu_s'] / max(1, f['items']):.2f} | {row['vs_1_worker']:.2f} | "
                         f"{row['vs_local']:.2f} |"
                     )
     finally:

@@ -8,8 +8,8 @@ By default the real camera clips of the shared corpus (phones, a drone, an actio
 
 - reference: ``ffmpeg -i clip -pix_fmt rgb24 out/%06d.png`` (the original workflow), its bytes, and its encode
   CPU = the export's CPU − a bare decode's CPU of the same frames (both user + system of the ffmpeg process);
-- each candidate encodes the same decoded frames, cut into our chunk grid (``chunk_layout``: ~512² tiles), one
-  thread, and decodes them back (checked bit-exact; a codec that is not lossless here fails the run).
+- each candidate encodes the same decoded frames, cut into the frame tiles the store writes (``frame_layout``:
+  ~256² tiles), one thread, and decodes them back (checked bit-exact; a codec that is not lossless here fails the run).
 
 Goals from the issue (the default codec): ≤ 1.0× the PNG export's bytes, and our ingest ≥ 3× the PNG export's
 speed (that one is end to end: ``bench/video_ingest.py --codecs``). Decode CPU is what a training loader pays.
@@ -124,6 +124,7 @@ def candidates() -> dict[str, Codec]:
         ),
         "JPEG-XL lossless, effort 2": (*jxl(2), False),
         "JPEG-LS (CharLS), lossless": (lambda t: ic.jpegls_encode(t, level=0), lambda b, t: ic.jpegls_decode(b), False),
+        "HTJ2K (OpenJPH), lossless": (lambda t: ic.htj2k_encode(t, level=0), lambda b, t: ic.htj2k_decode(b), False),
         "QOI": (lambda t: ic.qoi_encode(t), lambda b, t: ic.qoi_decode(b), False),
         "PNG per chunk (libpng, level 1)": (lambda t: ic.png_encode(t, level=1), lambda b, t: ic.png_decode(b), False),
         "WebP lossless, method 0": (
@@ -196,7 +197,7 @@ def main() -> None:
     args = ap.parse_args()
     from piv3etl.config import StoreConfig
     from piv3etl.decode.video import ffmpeg_exe
-    from piv3etl.store.chunking import chunk_layout
+    from piv3etl.store.chunking import frame_layout
 
     ff = ffmpeg_exe()
     args.workdir.mkdir(parents=True, exist_ok=True)
@@ -226,7 +227,7 @@ def main() -> None:
         export = ffmpeg_cpu([ff, *decode, "-pix_fmt", "rgb24", str(png_dir / "%06d.png")])
         png_bytes = sum(p.stat().st_size for p in png_dir.iterdir())
         png_enc = max(export - bare, 1e-9)
-        chunks, _ = chunk_layout((h, w, 3), StoreConfig())
+        chunks, _ = frame_layout((h, w, 3), np.uint8, StoreConfig())  # the frame tiles the store writes
         print(f"\n{clip.name}: {n} frames of {w}×{h}, chunks {chunks[0]}×{chunks[1]}")
         per_frame = f"{png_bytes / n / 1024:.0f} KiB/frame, encode {png_enc / n * 1000:.1f} ms CPU/frame"
         print(f"  PNG export (ffmpeg): {per_frame}")

@@ -216,6 +216,7 @@ def main() -> None:
     parser.add_argument("--crops", type=int, default=60, help="random crops timed per size")
     parser.add_argument("--batches", type=int, default=12, help="DataLoader batches timed per configuration")
     parser.add_argument("--skip-s3", action="store_true", help="the loaders on a local store only")
+    parser.add_argument("--skip-layouts", action="store_true", help="the loaders only (part 2)")
     parser.add_argument("--small", action="store_true", help="a quick smoke run (few frames, crops and batches)")
     args = parser.parse_args()
     if args.small:  # one clip, two frames: the smoke test of every path, not a figure
@@ -223,7 +224,7 @@ def main() -> None:
         for label in list(CLIPS)[1:]:
             del CLIPS[label]
     warnings.filterwarnings("ignore", message="Numcodecs codecs are not in the Zarr version 3 specification")
-    table = layouts(args.frames, args.crops)
+    table = [] if args.skip_layouts else layouts(args.frames, args.crops)
     from _loader_runs import loaders  # noqa: E402  (bench/: the second half, kept apart to stay short)
 
     runs = loaders(args.batches, small=args.small, s3=not args.skip_s3)

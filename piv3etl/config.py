@@ -71,9 +71,9 @@ class StoreConfig:
     # Images larger than one chunk are sharded: one shard (file) per image, chunks indexed inside it.
     shard_images: bool = True
     # Tiles of video frames, depth and confidence (a shard holds many frames): ~256 px, cut to divide the frame
-    # (216×240 at 1080p, 240×256 at 4K). A random 256² training crop then decodes ~5 tiles, 3.2× its pixels, where
-    # 512 px tiles (360×480) decode ~4, 10.5× them; whole frames read as fast, the bytes grow 2-4 %
-    # (`python bench/loader.py`). Not part of the cache key: tiling does not change a value.
+    # (216×240 at 1080p, 240×256 at 4K). A random 256² training crop then decodes ~4.5 tiles, 3.6× its pixels,
+    # where ~512 px tiles (360×480) decode ~4, 10.5× them: 1.5-2.2× faster crops at the same bytes, whole frames
+    # about as fast (`python bench/loader.py`). Not part of the cache key: tiling does not change a value.
     frame_tile_px: int = 256
     # fsync arrays before they become visible, so a power loss cannot leave a committed array with unflushed data.
     fsync: bool = True

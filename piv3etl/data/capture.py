@@ -104,7 +104,8 @@ class Capture:
         return self._sets[scene]
 
     def zed_recording(self, scene: str) -> ZedRecording | None:
-        """The set's ZED recording with depth and poses, or None when it has none (say why: ``zed_reason``)."""
+        """The set's ZED recording with depth and poses, or None when it has none (``selection.zed_recording``
+        raises with the reason)."""
         if scene not in self._zed:
             try:
                 self._zed[scene] = self.selection.zed_recording(scene)
@@ -124,7 +125,7 @@ class Capture:
     def grid_frames(self, scene: str) -> int:
         return self.video_set(scene).grid_frames
 
-    def sample(self, scene: str, index: int, *, window: Window | None = None, rgb: bool = True) -> Sample:
+    def sample(self, scene: str, index: int, *, window: Window | None = None) -> Sample:
         """Every aligned camera's frame at grid point ``index`` of ``scene`` (``window`` = (y0, y1, x0, x1) cuts
         each camera's frame and the ZED maps, checked against each array's shape), the ZED depth, confidence,
         ``K`` and ``T_c2w`` when the set has a ZED recording with depth, and the ok registrations."""
@@ -134,7 +135,7 @@ class Capture:
         cameras = {}
         for camera, track in vs.tracks.items():
             row = track.frames[int(track.chosen[index])]
-            image = self.array(row["array"]).read(int(row["array_index"]), window) if rgb else np.empty((0, 0, 3))
+            image = self.array(row["array"]).read(int(row["array_index"]), window)
             cameras[camera] = CameraFrame(
                 camera,
                 image,

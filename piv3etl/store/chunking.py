@@ -56,8 +56,8 @@ def frame_layout(
 ) -> tuple[tuple[int, ...], tuple[int, ...] | None]:
     """The spatial chunks and shards of one frame of a frame stream: ``chunk_layout``'s tiles of ``frame_tile_px``,
     except for 8-bit frames under lossy JPEG-XL, which get one chunk per frame so no tile edge can show. Lossless
-    tiles cost little in size (2-4 % more bytes at ~256 px than at ~512 px, bench/loader.py) and keep a training
-    crop's read to a few small tiles.
+    tiles cost nothing measurable in size (0.58-0.66x the PNG bytes at ~256 px, 0.57-0.70x at ~512 px;
+    bench/loader.py) and keep a training crop's read to a few small tiles.
     """
     if not cfg.rgb_lossless and np.dtype(dtype) == np.uint8:
         return tuple(frame_shape), None

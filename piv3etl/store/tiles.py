@@ -1,16 +1,18 @@
-"""Random-access window reads of the store's sharded frame arrays, for training loaders.
+"""Random-access window reads of the store's sharded frame arrays and images, for training loaders.
 
 zarr reads a window of a sharded array correctly, but in the shape a training loader least wants: it fetches the
 shard index and then each inner chunk one after another (one round trip each, which on S3 is most of the time), and
 decodes through its asyncio pipeline (thread hops per chunk). ``TiledArray`` reads the same bytes as zarr would —
-the shard index by a suffix range read, each needed inner chunk by a range read — but all the ranges of one read
-concurrently, keeps shard indexes and chunk bytes in a per-process cache bound in bytes (``ByteCache``), and decodes
-the chunks on the calling thread with one codec thread (a DataLoader worker is one core's work: nothing to
-oversubscribe). Layouts it does not know (unsharded arrays, other codecs) are read through zarr itself, so every
-array still reads, only at zarr's speed; tests/data/test_tiles.py checks both against zarr bit for bit.
+the shard index by a suffix range read, each needed inner chunk by a range read — but all the ranges of one read at
+once (coalesced, as obstore's ``get_ranges`` does), keeps shard indexes and chunk bytes in a per-process cache
+bound in bytes (``ByteCache``), and decodes each chunk on the calling thread with one codec thread as soon as its
+bytes arrive (a DataLoader worker is one core's work: nothing to oversubscribe). Layouts it does not know
+(unsharded arrays, other codecs) are read through zarr itself, so every array still reads, only at zarr's speed;
+tests/store/test_tiles.py checks both against zarr bit for bit.
 
-All IO goes through the zarr store interface (``get`` with a byte range), so the same code reads a local store and
-S3 (zarr's ``ObjectStore`` or ``FsspecStore``).
+The IO boundary: remote stores (zarr's ``ObjectStore`` / ``FsspecStore``) through the zarr store interface
+(``get`` with a byte range, on zarr's own event loop); local ones with ``os.pread`` on kept-open files
+(``_LocalFiles``: zarr's ``LocalStore`` costs a file open and a thread hop per range).
 """
 
 from __future__ import annotations

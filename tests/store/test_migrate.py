@@ -88,10 +88,19 @@ def layout1_store(fixture_capture, tmp_path_factory) -> Path:
     capture = fixture_capture
     store = tmp_path_factory.mktemp("layout1") / "store"
     # with the release's codec: its frames rows carry the checksums of Zstandard-coded shards
-    ingest_in_process(capture, store, IngestConfig.from_dict({**SMALL_INGEST, "store": {"rgb_codec": "blosc"}}))
+    # and its frame tiles (~512 px; the tiles since 2026-12-25 are ~256 px): the stored files it checksummed
+    release = {"rgb_codec": "blosc", "frame_tile_px": 512}
+    ingest_in_process(capture, store, IngestConfig.from_dict({**SMALL_INGEST, "store": release}))
     shutil.rmtree(store / "manifests")
     shutil.copytree(FIXTURE / "manifests", store / "manifests")
     return store
+
+
+def _as_released(m: Manifests, table: str) -> bool:
+    """The table holds what the release wrote; a table it did not have (``cameras``) is there, empty."""
+    if table not in EXPECTED:
+        return m.read(table).num_rows == 0
+    return release_digest(m, table) == EXPECTED[table]
 
 
 @pytest.fixture
@@ -129,7 +138,7 @@ def test_migrate_keeps_every_row_and_the_store_verifies(old_store):
     assert not report.already and report.removed_parts == len(list(FIXTURE.glob("manifests/*/*.parquet")))
     m = Manifests(old_store / "manifests")
     for table in TABLES:
-        assert release_digest(m, table) == EXPECTED[table], table
+        assert _as_released(m, table), table
     result = verify_store(old_store)
     assert result.ok, result.problems
     assert not old_layout_parts(old_store / "manifests") and not (old_store / "manifests" / JOURNAL).exists()
@@ -222,6 +231,6 @@ def test_migrate_killed_at_any_point_finishes_on_rerun(layout1_store, tmp_path):
         assert result.ok, (trial, result.problems)
         m = Manifests(store / "manifests")
         for table in TABLES:
-            assert release_digest(m, table) == EXPECTED[table], (trial, table)
+            assert _as_released(m, table), (trial, table)
     print(f"{interrupted} of {trials} kills left a journal behind")
     assert interrupted >= 5, f"only {interrupted} of {trials // 2} kills aimed inside the migration landed there"

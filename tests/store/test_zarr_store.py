@@ -201,7 +201,9 @@ def test_verify_still_checks_the_older_whole_bytes_checksum_of_frames(tmp_path):
     blob[len(blob) // 2] ^= 0x01
     shard.write_bytes(bytes(blob))
     problems = verify_store(root).problems
-    assert len(problems) == 1 and path in problems[0], problems
+    # the array, and the chunk that fails as a loader would name it (piv3etl.store.tiles)
+    assert len(problems) == 2 and all(path in p for p in problems), problems
+    assert "does not decode with codec" in problems[1]
 
 
 def test_a_strided_view_is_stored_and_hashed_as_its_contiguous_copy(tmp_path):
