@@ -75,7 +75,7 @@ class Sample:
 
 
 class Capture:
-    """A store's video sets for reading, at the table versions current when it is made (``versions``). Arrays are
+    """A store's video sets for reading, at the table versions current when it is made. Arrays are
     opened on first use in each process and read through ``TiledArray`` (only the tiles a window touches, one
     cache of ``cache_bytes`` per process)."""
 
